@@ -1,0 +1,16 @@
+"""motsfusion-jax: MOTSFusion multi-object tracking and segmentation on a JAX geometry core.
+
+The package has three layers, each importing only downwards:
+
+* `motsfusion_jax.core`: the JAX core (se(2) geometry, camera model, LOF,
+  batched Gauss-Newton fitting);
+* the NumPy host layer (association, bookkeeping, I/O);
+* `motsfusion_jax.front`: the command line.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("motsfusion-jax")
+except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = "0+unknown"

@@ -1,0 +1,5 @@
+import sys
+
+from .front.cli import main
+
+sys.exit(main())

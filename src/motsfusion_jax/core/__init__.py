@@ -1,0 +1,36 @@
+"""Layer 1: the JAX geometry core (pure, jit-compiled, batched, differentiable).
+
+Nothing here does I/O or Python loops over pairs; the host layer gathers work
+into padded arrays and makes one call per stage and sequence.
+"""
+
+from .camera import (
+    PIXEL_VARIANCE,
+    back_project,
+    project,
+    projection_jacobian,
+    stereo_position_covariance,
+    transform_points,
+)
+from .fit import MIN_POINTS, Se2Fit, fit_se2
+from .lof import local_outlier_factor, lof_inlier_mask
+from .se2 import SE2, apply_object_centric, recentre, uncentre, wrap_angle
+
+__all__ = [
+    "MIN_POINTS",
+    "PIXEL_VARIANCE",
+    "SE2",
+    "Se2Fit",
+    "apply_object_centric",
+    "back_project",
+    "fit_se2",
+    "local_outlier_factor",
+    "lof_inlier_mask",
+    "project",
+    "projection_jacobian",
+    "recentre",
+    "stereo_position_covariance",
+    "transform_points",
+    "uncentre",
+    "wrap_angle",
+]

@@ -1,0 +1,400 @@
+"""Batched bird's-eye rigid-motion fitting: every frame pair of a sequence in one call.
+
+For each pair b, find ``xi_b`` in se(2) minimising
+
+    sum_i w_bi || SE2.exp(xi_b).apply(src_bi) - dst_bi ||^2
+
+over the valid points i (MOTSFusion stage 3, step 4).  All pairs are one
+least-squares problem with a block-diagonal Jacobian, solved by optimistix's
+Gauss-Newton with `BlockDiagonal3Solver` (one 3x3 solve per pair and step),
+or by an equivalent hand-fused Gauss-Newton loop (``solver="fused"``).
+
+Numerics: each pair is expressed about the weighted centroid ``c`` of its
+source points before fitting, which decouples rotation from translation
+(points may be 60 m from the world origin while the object is 4 m long).  The
+result is mapped back exactly with the adjoint of the translation by ``c``,
+which is linear, so the covariance maps back exactly too.
+
+Differentiation uses the implicit function theorem (optimistix's implicit
+adjoint, with the same block solver), so gradients of ``xi`` with respect to
+the points and the weights cost one extra block solve.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from .block_solver import BlockDiagonal3Solver, add_damping, block_columns, damped_normal_matrix
+from .checks import bool_array, finite_rows, real_array
+from .linalg3 import inv_spd3, solve_spd3, spd_pivots_ok
+from .se2 import SE2
+
+#: A pair needs at least this many valid points to be fitted.
+MIN_POINTS = 3
+
+RobustLoss = Literal["huber", "cauchy"] | None
+Solver = Literal["optimistix", "fused"]
+Init = Literal["closed_form", "zero"]
+
+
+class Se2Fit(eqx.Module):
+    """Per-pair result of `fit_se2` (leading dimensions = the pairs' batch shape).
+
+    Attributes:
+        xi: se(2) motion ``(rho_x, rho_z, theta)`` mapping source to destination
+            points; the identity (zeros) where ``valid`` is False.
+        rms: weighted root-mean-square point distance after the fit (metres).
+        residual_norm: unweighted ``sqrt(sum_i |r_i|^2)`` over the valid points,
+            the quantity the released code thresholds (its fit objective).
+        num_points: number of valid points used.
+        covariance: 3x3 covariance of ``xi``, ``sigma^2 (J^T W J)^-1`` with
+            ``sigma^2 = sum_i w_i |r_i|^2 / (2 n - 3)``; zeros where not valid.
+        valid: at least 3 valid points and a well-posed normal matrix.
+        converged: valid, and the final Gauss-Newton step is below tolerance.
+    """
+
+    xi: Float[Array, "*pairs 3"]
+    rms: Float[Array, "*pairs"]
+    residual_norm: Float[Array, "*pairs"]
+    num_points: Int[Array, "*pairs"]
+    covariance: Float[Array, "*pairs 3 3"]
+    valid: Bool[Array, "*pairs"]
+    converged: Bool[Array, "*pairs"]
+
+    @property
+    def transform(self) -> SE2:
+        return SE2.exp(self.xi)
+
+
+def fit_se2(
+    points_src: Float[Array, "*pairs points dim"],
+    points_dst: Float[Array, "*pairs points dim"],
+    valid: Bool[Array, "*pairs points"] | None = None,
+    weights: Float[Array, "*pairs points"] | None = None,
+    *,
+    robust: RobustLoss = None,
+    robust_scale: float = 0.3,
+    robust_iterations: int = 4,
+    max_steps: int = 20,
+    rtol: float | None = None,
+    atol: float | None = None,
+    solver: Solver = "optimistix",
+    init: Init = "closed_form",
+) -> Se2Fit:
+    """Fit the bird's-eye rigid motion of every pair in one jit-compiled call.
+
+    Args:
+        points_src: points at frame t, padded to a common length; ``dim`` is 2
+            for (x, z) or 3 for (x, y, z), whose height y is ignored.  Metres.
+        points_dst: the corresponding points at frame t+1, same shape.
+        valid: which entries are real correspondences (default: all).  Points
+            with NaN or inf coordinates or non-positive weight are invalid.
+        weights: non-negative per-point weights (default: 1).
+        robust: ``None`` for plain least squares (the paper), or ``"huber"`` /
+            ``"cauchy"`` for iteratively reweighted least squares.
+        robust_scale: scale of the robust loss, metres of point distance.
+        robust_iterations: reweighting rounds after the initial plain fit.
+        max_steps: Gauss-Newton step limit for each solve.
+        rtol, atol: Gauss-Newton termination tolerances on xi (metres and
+            radians) and on the per-point residual scale (metres); default
+            1e-5 in float32 (its rounding floor for metre-scale
+            coordinates is a few 1e-6) and 1e-11 in float64.
+        solver: ``"optimistix"`` (GaussNewton with a block-diagonal linear
+            solver) or ``"fused"`` (the same steps in a hand-written loop).
+        init: Gauss-Newton start: ``"closed_form"``, the exact weighted
+            least-squares motion (each solve then ends after a step or two),
+            or ``"zero"``, the identity, where the released code starts.
+
+    Returns:
+        An `Se2Fit` with the pairs' batch shape.  Pairs with fewer than 3 valid
+        points return the identity with ``valid=False``; no output is NaN.
+    """
+    src = real_array("points_src", points_src, (None, None))
+    dst = real_array("points_dst", points_dst, (None, None))
+    if src.shape[-1] not in (2, 3):
+        raise ValueError(
+            f"points_src must have shape (..., points, 2) or (..., points, 3), got {tuple(src.shape)}"
+        )
+    if dst.shape != src.shape:
+        raise ValueError(
+            f"points_dst must have the shape of points_src {tuple(src.shape)}, got {tuple(dst.shape)}"
+        )
+    batch_shape, n_points = src.shape[:-2], src.shape[-2]
+    valid = (
+        jnp.ones(src.shape[:-1], bool) if valid is None else bool_array("valid", valid, src.shape[:-1])
+    )
+    weights = (
+        jnp.ones(src.shape[:-1], src.dtype)
+        if weights is None
+        else real_array("weights", weights, src.shape[-2:-1])
+    )
+    if weights.shape != src.shape[:-1]:
+        raise ValueError(f"weights must have shape {tuple(src.shape[:-1])}, got {tuple(weights.shape)}")
+    if robust not in (None, "huber", "cauchy"):
+        raise ValueError(f"robust must be None, 'huber' or 'cauchy', got {robust!r}")
+    if solver not in ("optimistix", "fused"):
+        raise ValueError(f"solver must be 'optimistix' or 'fused', got {solver!r}")
+    if init not in ("closed_form", "zero"):
+        raise ValueError(f"init must be 'closed_form' or 'zero', got {init!r}")
+    if not robust_scale > 0:
+        raise ValueError(f"robust_scale must be positive, got {robust_scale}")
+    dtype = jnp.result_type(src, dst, weights)
+    default_tol = 1e-11 if dtype == jnp.float64 else 1e-5
+    rtol = default_tol if rtol is None else rtol
+    atol = default_tol if atol is None else atol
+    if src.shape[-1] == 3:
+        src, dst = src[..., ::2], dst[..., ::2]
+    flat = lambda a, tail: a.astype(dtype).reshape((-1,) + tail)
+    result = _fit_se2_flat(
+        flat(src, (n_points, 2)),
+        flat(dst, (n_points, 2)),
+        valid.reshape(-1, n_points),
+        flat(weights, (n_points,)),
+        robust=robust,
+        robust_scale=float(robust_scale),
+        robust_iterations=int(robust_iterations) if robust else 0,
+        max_steps=int(max_steps),
+        rtol=float(rtol),
+        atol=float(atol),
+        solver=solver,
+        init=init,
+    )
+    return jax.tree_util.tree_map(lambda a: a.reshape(batch_shape + a.shape[1:]), result)
+
+
+# --------------------------------------------------------------------------- core
+#
+# Exact compression of a pair's residuals.  About the weighted centroid of the
+# source points, a_i = src_i - c and b_i = dst_i - c with sum_i w_i a_i = 0, the
+# stacked residual vector sqrt(w_i) (R a_i + t - b_i) equals
+#
+#     t_x v1 + t_z v2 + cos(theta) v3 + sin(theta) v4 - v5
+#
+# for five fixed vectors (v1, v2: sqrt(w) times the unit axes, v3 = sqrt(w) a,
+# v4 = sqrt(w) a_perp, v5 = sqrt(w) b), because R a = cos(theta) a + sin(theta) a_perp.
+# With their Gram matrix factored as L L^T, the 4 + 1 numbers
+#
+#     sqrt(W) (t - b_mean),  (S cos(theta) - alpha) / sqrt(S),  (S sin(theta) - beta) / sqrt(S)
+#
+# (plus a constant) have the same sum of squares, the same J^T J and the same
+# J^T r as the full residual for every xi, hence the same Gauss-Newton iterates.
+# W = sum w, S = sum w |a|^2, alpha = sum w a.b, beta = sum w (a x b).  Each
+# solve then costs one pass over the points for these moments, and every
+# Gauss-Newton step is O(1) per pair.
+
+
+class _Moments(eqx.Module):
+    centre: Float[Array, "pairs 2"]  # weighted centroid of the source points
+    sqrt_total: Float[Array, "pairs"]  # sqrt(W)
+    dst_mean: Float[Array, "pairs 2"]  # weighted mean of b = dst - centre
+    sqrt_spread: Float[Array, "pairs"]  # sqrt(S)
+    alpha: Float[Array, "pairs"]
+    beta: Float[Array, "pairs"]
+
+
+def _moments(src, dst, w) -> _Moments:
+    """Sufficient statistics of each pair's weighted residuals.
+
+    ``src`` and ``dst`` are ``(x, z)`` tuples of ``(pairs, points)`` arrays:
+    coordinate-major layout keeps every pass over the points contiguous.
+    """
+    (sx, sz), (dx, dz) = src, dst
+    total = jnp.sum(w, axis=-1)
+    safe_total = jnp.where(total > 0, total, 1.0)
+    centre = jnp.stack([jnp.sum(w * sx, -1), jnp.sum(w * sz, -1)], -1) / safe_total[:, None]
+    ax, az = sx - centre[:, :1], sz - centre[:, 1:]
+    bx, bz = dx - centre[:, :1], dz - centre[:, 1:]
+    spread = jnp.sum(w * (ax * ax + az * az), axis=-1)
+    alpha = jnp.sum(w * (ax * bx + az * bz), axis=-1)
+    beta = jnp.sum(w * (ax * bz - az * bx), axis=-1)
+    dst_mean = jnp.stack([jnp.sum(w * bx, -1), jnp.sum(w * bz, -1)], -1) / safe_total[:, None]
+    return _Moments(centre, _safe_sqrt(total), dst_mean, _safe_sqrt(spread), alpha, beta)
+
+
+def _squared_distances(xi, src, dst):
+    """``|T(src_i) - dst_i|^2`` for every point, coordinate-major inputs."""
+    (sx, sz), (dx, dz) = src, dst
+    T = SE2.exp(xi)
+    c, s = jnp.cos(T.theta)[:, None], jnp.sin(T.theta)[:, None]
+    ex = c * sx - s * sz + T.translation[:, :1] - dx
+    ez = s * sx + c * sz + T.translation[:, 1:] - dz
+    return ex * ex + ez * ez
+
+
+def _residuals(xi_c, m: _Moments):
+    """Compressed residuals of all pairs, shape (pairs, 4); xi_c is about each pair's centre.
+
+    Divided by sqrt(W), so they are in metres whatever the number of points
+    (their squares sum to the weighted mean squared distance, up to a
+    constant); that keeps the Gauss-Newton tolerances meaningful.  The steps
+    do not change under this constant scaling.
+    """
+    T = SE2.exp(xi_c)
+    scale = m.sqrt_spread * m.sqrt_total
+    safe_scale = jnp.where(scale > 0, scale, 1.0)
+    spread = m.sqrt_spread**2
+    rot_c = (spread * jnp.cos(T.theta) - m.alpha) / safe_scale
+    rot_s = (spread * jnp.sin(T.theta) - m.beta) / safe_scale
+    trans = jnp.where(m.sqrt_total[:, None] > 0, T.translation - m.dst_mean, 0.0)
+    return jnp.concatenate([trans, rot_c[:, None], rot_s[:, None]], axis=-1)
+
+
+def _robust_weights(dist, robust, scale):
+    if robust == "huber":
+        return jnp.where(dist <= scale, 1.0, scale / jnp.maximum(dist, scale))
+    return 1.0 / (1.0 + (dist / scale) ** 2)  # cauchy
+
+
+def _safe_sqrt(x):
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def _translation_adjoint(offset: Float[Array, "pairs 2"]) -> Float[Array, "pairs 3 3"]:
+    """Ad of the pure translation by ``offset``: conjugates a motion into a shifted frame."""
+    return SE2(jnp.zeros_like(offset[:, 0]), offset).adjoint()
+
+
+def _solve_optimistix(xi0, m, *, max_steps, rtol, atol):
+    block = BlockDiagonal3Solver()
+    gn = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=block)
+    sol = optx.least_squares(
+        _residuals,
+        gn,
+        xi0,
+        args=m,
+        max_steps=max_steps,
+        throw=False,
+        adjoint=optx.ImplicitAdjoint(linear_solver=block),
+    )
+    return sol.value
+
+
+def _gauss_newton_step(xi, m):
+    r, lin = jax.linearize(lambda y: _residuals(y, m), xi)
+    blocks = block_columns(lin, xi.shape[0], xi.dtype)
+    g = jnp.einsum("bmi,bm->bi", blocks, r)
+    return solve_spd3(damped_normal_matrix(blocks), g)
+
+
+def _newton_step(xi, m):
+    """Per-pair Newton step ``H^-1 g`` of ``0.5 |r|^2`` with the exact 3x3 Hessians."""
+    grad = jax.grad(lambda y: 0.5 * jnp.sum(_residuals(y, m) ** 2))
+    g, hvp = jax.linearize(grad, xi)
+    hessian = block_columns(hvp, xi.shape[0], xi.dtype)  # (pairs, 3, 3), symmetric
+    return solve_spd3(add_damping(hessian), g)
+
+
+def _solve_fused(xi0, m, *, max_steps, rtol, atol):
+    def cond(state):
+        step, _, done = state
+        return (step < max_steps) & ~done
+
+    def body(state):
+        step, xi, _ = state
+        delta = _gauss_newton_step(xi, m)
+        new = xi - delta
+        done = jnp.max(jnp.abs(delta)) <= atol + rtol * jnp.max(jnp.abs(new))
+        return step + 1, new, done
+
+    _, xi, _ = jax.lax.while_loop(cond, body, (0, xi0, jnp.array(False)))
+    # Implicit differentiation: at the minimiser the gradient g vanishes, so a
+    # Newton step from the detached solution leaves the value unchanged while
+    # its derivative with respect to the data is -H^-1 dg, the implicit-
+    # function derivative with the exact Hessian H.
+    fixed = jax.lax.stop_gradient(xi)
+    return fixed - _newton_step(fixed, m)
+
+
+def _closed_form(m: _Moments):
+    """The exact weighted least-squares motion about the centre (2D Procrustes).
+
+    About the centroid the objective is ``const + W |t - b_mean|^2 -
+    2 (alpha cos(theta) + beta sin(theta))``, minimised by ``theta =
+    atan2(beta, alpha)`` and ``t = b_mean``.  Used as the Gauss-Newton start:
+    plain Gauss-Newton converges only linearly on large-residual pairs (rate
+    about 1 - |(alpha, beta)| / S on the rotation), which outliers make common.
+    """
+    theta = jnp.arctan2(m.beta, m.alpha)
+    return jax.lax.stop_gradient(SE2(theta, m.dst_mean).log())
+
+
+def _solve_weighted(src, dst, w, solve, init):
+    """One weighted least-squares solve; returns (world xi, centred xi, moments)."""
+    m = _moments(src, dst, w)
+    xi0 = _closed_form(m) if init == "closed_form" else jnp.zeros(w.shape[:1] + (3,), w.dtype)
+    xi_c = solve(xi0, m)
+    return jnp.einsum("bij,bj->bi", _translation_adjoint(m.centre), xi_c), xi_c, m
+
+
+@partial(
+    jax.jit,
+    static_argnames=(
+        "robust", "robust_scale", "robust_iterations", "max_steps", "rtol", "atol", "solver", "init",
+    ),
+)
+def _fit_se2_flat(src, dst, valid, weights, *, robust, robust_scale, robust_iterations, max_steps, rtol, atol, solver, init):
+    valid = valid & finite_rows(src) & finite_rows(dst) & jnp.isfinite(weights) & (weights > 0)
+    w = jnp.where(valid, weights, 0.0)
+    # coordinate-major (x, z) tuples, zero at invalid points so nothing non-finite flows on
+    src = tuple(jnp.where(valid, src[..., k], 0.0) for k in range(2))
+    dst = tuple(jnp.where(valid, dst[..., k], 0.0) for k in range(2))
+
+    solve = _solve_optimistix if solver == "optimistix" else _solve_fused
+    solve = partial(solve, max_steps=max_steps, rtol=rtol, atol=atol)
+
+    xi, xi_c, m = _solve_weighted(src, dst, w, solve, init)
+    w_eff = w
+    for _ in range(robust_iterations):
+        # The weights are held constant under differentiation (IRLS fixed point).
+        dist = jnp.sqrt(jax.lax.stop_gradient(_squared_distances(xi, src, dst)))
+        w_eff = w * _robust_weights(dist, robust, robust_scale)
+        xi, xi_c, m = _solve_weighted(src, dst, w_eff, solve, init)
+
+    return _summarise(xi, xi_c, m, src, dst, valid, w_eff, rtol, atol)
+
+
+def _summarise(xi, xi_c, m, src, dst, valid, w_eff, rtol, atol):
+    sq = jnp.where(valid, _squared_distances(xi, src, dst), 0.0)
+    n = jnp.sum(valid, axis=-1)
+    sum_w = jnp.sum(w_eff, axis=-1)
+    weighted_ss = jnp.sum(w_eff * sq, axis=-1)
+    rms = _safe_sqrt(weighted_ss / jnp.where(sum_w > 0, sum_w, 1.0))
+    residual_norm = _safe_sqrt(jnp.sum(sq, axis=-1))
+
+    r, lin = jax.linearize(lambda y: _residuals(y, m), xi_c)
+    blocks = block_columns(lin, xi_c.shape[0], xi_c.dtype)
+    gram = jnp.einsum("bmi,bmj->bij", blocks, blocks)  # J^T W J / W of the full residual
+    normal = add_damping(gram)
+    step = solve_spd3(normal, jnp.einsum("bmi,bm->bi", blocks, r))
+
+    # sigma^2 (J^T W J)^-1 = (weighted_ss / dof) (W gram)^-1, undamped where well posed
+    well_posed = spd_pivots_ok(gram)
+    dof = jnp.maximum(2 * n - 3, 1).astype(xi.dtype)
+    total = m.sqrt_total**2
+    variance = weighted_ss / (dof * jnp.where(total > 0, total, 1.0))
+    gram_inv = inv_spd3(jnp.where(well_posed[:, None, None], gram, jnp.eye(3, dtype=gram.dtype)))
+    ad = _translation_adjoint(m.centre)
+    cov = ad @ (variance[:, None, None] * gram_inv) @ jnp.swapaxes(ad, -1, -2)
+
+    ok = (n >= MIN_POINTS) & well_posed
+    ok = ok & jnp.all(jnp.isfinite(xi), axis=-1) & jnp.all(jnp.isfinite(cov), axis=(-2, -1))
+    tol = atol + rtol * jnp.max(jnp.abs(xi_c), axis=-1)
+    converged = ok & (jnp.max(jnp.abs(step), axis=-1) <= 10 * tol)
+    zero = lambda a: jnp.where(ok.reshape(ok.shape + (1,) * (a.ndim - 1)), a, 0.0)
+    return Se2Fit(
+        xi=zero(xi),
+        rms=zero(rms),
+        residual_norm=zero(residual_norm),
+        num_points=n.astype(jnp.int32),
+        covariance=zero(cov),
+        valid=ok,
+        converged=converged,
+    )

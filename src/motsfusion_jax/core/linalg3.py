@@ -1,0 +1,90 @@
+"""Closed-form 3x3 symmetric positive-definite linear algebra.
+
+Every pair fit, every stereo covariance and the optimistix block solver need a
+solve or an inverse of a 3x3 SPD matrix, thousands at a time.  Written out as
+elementwise arithmetic these vectorise over any batch shape and run the same on
+CPU and GPU, where a batched LAPACK call would loop over tiny matrices.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+def cholesky3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
+    """Lower-triangular L with L L^T = a for symmetric positive-definite a.
+
+    Non-positive pivots are clamped to a tiny positive value so that the result
+    stays finite; callers that must know about rank deficiency check the
+    pivots themselves (see `spd_pivots_ok`).
+    """
+    tiny = jnp.finfo(a.dtype).tiny
+    l00 = jnp.sqrt(jnp.maximum(a[..., 0, 0], tiny))
+    l10 = a[..., 1, 0] / l00
+    l20 = a[..., 2, 0] / l00
+    l11 = jnp.sqrt(jnp.maximum(a[..., 1, 1] - l10**2, tiny))
+    l21 = (a[..., 2, 1] - l20 * l10) / l11
+    l22 = jnp.sqrt(jnp.maximum(a[..., 2, 2] - l20**2 - l21**2, tiny))
+    zero = jnp.zeros_like(l00)
+    return jnp.stack(
+        [
+            jnp.stack([l00, zero, zero], axis=-1),
+            jnp.stack([l10, l11, zero], axis=-1),
+            jnp.stack([l20, l21, l22], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def spd_pivots_ok(a: Float[Array, "*batch 3 3"], rel_tol: float = 1e-7) -> Array:
+    """True where a is numerically positive definite.
+
+    Uses the Schur-complement pivots of the Cholesky factorisation relative to
+    the matrix's trace, so the test is scale-free.
+    """
+    scale = jnp.trace(a, axis1=-2, axis2=-1)
+    p0 = a[..., 0, 0]
+    l10 = a[..., 1, 0] / jnp.where(p0 > 0, p0, 1.0)
+    p1 = a[..., 1, 1] - l10 * a[..., 1, 0]
+    p2 = _det3(a) / jnp.where(p0 * p1 != 0, p0 * p1, 1.0)
+    thresh = rel_tol * scale
+    return (scale > 0) & (p0 > thresh) & (p1 > thresh) & (p2 > thresh)
+
+
+def _det3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch"]:
+    return (
+        a[..., 0, 0] * (a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1])
+        - a[..., 0, 1] * (a[..., 1, 0] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 0])
+        + a[..., 0, 2] * (a[..., 1, 0] * a[..., 2, 1] - a[..., 1, 1] * a[..., 2, 0])
+    )
+
+
+def _forward_sub(l: Array, b: Array) -> Array:
+    y0 = b[..., 0] / l[..., 0, 0]
+    y1 = (b[..., 1] - l[..., 1, 0] * y0) / l[..., 1, 1]
+    y2 = (b[..., 2] - l[..., 2, 0] * y0 - l[..., 2, 1] * y1) / l[..., 2, 2]
+    return jnp.stack([y0, y1, y2], axis=-1)
+
+
+def _backward_sub_transposed(l: Array, y: Array) -> Array:
+    x2 = y[..., 2] / l[..., 2, 2]
+    x1 = (y[..., 1] - l[..., 2, 1] * x2) / l[..., 1, 1]
+    x0 = (y[..., 0] - l[..., 1, 0] * x1 - l[..., 2, 0] * x2) / l[..., 0, 0]
+    return jnp.stack([x0, x1, x2], axis=-1)
+
+
+def solve_spd3(
+    a: Float[Array, "*batch 3 3"], b: Float[Array, "*batch 3"]
+) -> Float[Array, "*batch 3"]:
+    """Solve a x = b for symmetric positive-definite 3x3 a (batched)."""
+    l = cholesky3(a)
+    return _backward_sub_transposed(l, _forward_sub(l, b))
+
+
+def inv_spd3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
+    """Inverse of symmetric positive-definite 3x3 a (batched), symmetrised."""
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=a.dtype), a.shape)
+    cols = solve_spd3(a[..., None, :, :], jnp.swapaxes(eye, -1, -2))
+    inv = jnp.swapaxes(cols, -1, -2)
+    return 0.5 * (inv + jnp.swapaxes(inv, -1, -2))

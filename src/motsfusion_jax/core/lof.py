@@ -1,0 +1,142 @@
+"""Local Outlier Factor on padded point sets, batched over sets.
+
+Definitions (MOTSFusion Sec. III, after Breunig et al. 2000), with N_k(p) the
+k nearest neighbours of p (p itself excluded) and d_k(q) the distance from q to
+its k-th nearest neighbour:
+
+    rd_k(p, q) = max(d_k(q), d(p, q))
+    lrd_k(p)   = 1 / mean_{q in N_k(p)} rd_k(p, q)
+    LOF_k(p)   = mean_{q in N_k(p)} lrd_k(q) / lrd_k(p)
+
+As in scikit-learn, a set of n points uses k_eff = min(k, n - 1) neighbours
+and 1e-10 is added to the mean reachability distance, so duplicated points
+give a finite score.  The scores match ``sklearn.neighbors.LocalOutlierFactor``
+(``-negative_outlier_factor_``) on the same points.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from .checks import bool_array, finite_rows, real_array
+
+#: Neighbourhood size of the released code.
+LOF_NEIGHBOURS = 20
+#: The LOF filter only runs on sets with more than this many points.
+LOF_MIN_POINTS = 100
+#: The LOF filter's result is kept only if more than this many points survive.
+LOF_MIN_INLIERS = 10
+
+_REACH_EPS = 1e-10  # scikit-learn's guard against a zero mean reachability
+
+
+def local_outlier_factor(
+    points: Float[Array, "*sets points dim"],
+    valid: Bool[Array, "*sets points"] | None = None,
+    *,
+    k: int = LOF_NEIGHBOURS,
+) -> Float[Array, "*sets points"]:
+    """LOF score of every point of every padded set (1 = inlier-like, larger = outlier).
+
+    Args:
+        points: point sets padded to a common length, any dimension.
+        valid: which entries are real points; non-finite points count as
+            invalid.  Defaults to all finite points.
+        k: number of neighbours (paper: 20).
+
+    Returns:
+        The LOF score of each valid point; ``+inf`` for invalid points and for
+        every point of a set with fewer than 2 valid points.
+    """
+    points = real_array("points", points, (None, None))
+    if valid is None:
+        valid = jnp.ones(points.shape[:-1], bool)
+    valid = bool_array("valid", valid, points.shape[:-1])
+    if not (isinstance(k, int) and k >= 1):
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    return _lof(points, valid, k=min(k, max(points.shape[-2] - 1, 1)))
+
+
+@partial(jax.jit, static_argnames="k")
+def _lof(points, valid, *, k):
+    valid = valid & finite_rows(points)
+    safe = jnp.where(valid[..., None], points, 0.0)
+    m = points.shape[-2]
+    n_valid = jnp.sum(valid, axis=-1)
+    k_eff = jnp.minimum(k, n_valid - 1)  # (*sets,)
+
+    diff = safe[..., :, None, :] - safe[..., None, :, :]
+    dist = jnp.sqrt(jnp.sum(diff * diff, axis=-1))
+    pair_ok = valid[..., :, None] & valid[..., None, :] & ~jnp.eye(m, dtype=bool)
+    dist = jnp.where(pair_ok, dist, jnp.inf)
+
+    neg_d, idx = jax.lax.top_k(-dist, k)  # nearest first
+    knn_dist = -neg_d  # (*sets, m, k)
+    rank = jnp.arange(k)
+    in_nbhd = rank < k_eff[..., None, None]  # neighbour slots that count
+
+    # k-distance: distance to the k_eff-th neighbour
+    kth = jnp.clip(k_eff - 1, 0, k - 1)
+    k_distance = jnp.take_along_axis(
+        knn_dist, jnp.broadcast_to(kth[..., None, None], knn_dist.shape[:-1] + (1,)), axis=-1
+    )[..., 0]
+    k_distance = jnp.where(jnp.isfinite(k_distance), k_distance, 0.0)
+
+    nbr_kdist = jnp.take_along_axis(
+        jnp.broadcast_to(k_distance[..., None, :], dist.shape), idx, axis=-1
+    )
+    reach = jnp.maximum(nbr_kdist, jnp.where(jnp.isfinite(knn_dist), knn_dist, 0.0))
+    count = jnp.maximum(k_eff, 1)[..., None].astype(points.dtype)
+    mean_reach = jnp.sum(jnp.where(in_nbhd, reach, 0.0), axis=-1) / count
+    lrd = 1.0 / (mean_reach + _REACH_EPS)
+
+    nbr_lrd = jnp.take_along_axis(jnp.broadcast_to(lrd[..., None, :], dist.shape), idx, axis=-1)
+    lof = jnp.sum(jnp.where(in_nbhd, nbr_lrd, 0.0), axis=-1) / count / lrd
+    usable = valid & (k_eff >= 1)[..., None]
+    return jnp.where(usable, lof, jnp.inf)
+
+
+def lof_inlier_mask(
+    points_t: Float[Array, "*sets points dim"],
+    points_t1: Float[Array, "*sets points dim"],
+    valid: Bool[Array, "*sets points"],
+    *,
+    k: int = LOF_NEIGHBOURS,
+    min_points: int = LOF_MIN_POINTS,
+    min_inliers: int = LOF_MIN_INLIERS,
+) -> Bool[Array, "*sets points"]:
+    """The released code's outlier filter for corresponding point sets at t and t+1.
+
+    Sets with more than ``min_points`` valid correspondences are scored with
+    LOF separately at t and at t+1; a correspondence is dropped if its score
+    is above the set's median score in either frame.  The filtered set is used
+    only if more than ``min_inliers`` correspondences remain; otherwise (and
+    for small sets) every valid correspondence is kept.
+    """
+    points_t = real_array("points_t", points_t, (None, None))
+    points_t1 = real_array("points_t1", points_t1, (None, None))
+    if points_t.shape != points_t1.shape:
+        raise ValueError(
+            f"points_t1 must have the shape of points_t {tuple(points_t.shape)}, "
+            f"got {tuple(points_t1.shape)}"
+        )
+    valid = bool_array("valid", valid, points_t.shape[:-1])
+    valid = valid & finite_rows(points_t) & finite_rows(points_t1)
+    k = min(k, max(points_t.shape[-2] - 1, 1))
+    return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers)
+
+
+@partial(jax.jit, static_argnames=("k", "min_points", "min_inliers"))
+def _lof_inlier_mask(points_t, points_t1, valid, *, k, min_points, min_inliers):
+    keep = valid
+    for pts in (points_t, points_t1):
+        score = _lof(pts, valid, k=k)
+        median = jnp.nanmedian(jnp.where(valid, score, jnp.nan), axis=-1)
+        keep = keep & (score <= median[..., None])
+    n_valid = jnp.sum(valid, axis=-1)
+    use_filter = (n_valid > min_points) & (jnp.sum(keep, axis=-1) > min_inliers)
+    return jnp.where(use_filter[..., None], keep, valid)

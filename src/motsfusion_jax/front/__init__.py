@@ -1,0 +1,1 @@
+"""Layer 3: the front (command line; later configuration, pictures, experiments)."""

@@ -1,0 +1,118 @@
+"""Camera geometry: back-projection, projection, Jacobians, stereo covariance."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from motsfusion_jax.core import (
+    back_project,
+    project,
+    projection_jacobian,
+    stereo_position_covariance,
+    transform_points,
+)
+
+# A KITTI-like stereo pair (made-up numbers of the usual size): f = 720 px, baseline 0.54 m,
+# both cameras offset from the reference frame as KITTI's colour cameras are.
+P2 = np.array([[720.0, 0.0, 610.0, 45.0], [0.0, 720.0, 173.0, 0.2], [0.0, 0.0, 1.0, 0.003]])
+P3 = np.array([[720.0, 0.0, 610.0, -343.8], [0.0, 720.0, 173.0, 2.2], [0.0, 0.0, 1.0, 0.003]])
+K = P2[:, :3]
+P_K = np.concatenate([K, np.zeros((3, 1))], axis=1)  # the camera whose frame K back-projects into
+
+finite = dict(allow_nan=False, allow_infinity=False)
+pixels = arrays(np.float64, (6, 2), elements=st.floats(0, 1242, **finite))
+depths = arrays(np.float64, (6,), elements=st.floats(0.5, 80, **finite))
+
+
+@given(pixels, depths)
+def test_project_inverts_back_project(uv, depth):
+    points = back_project(uv, depth, K)
+    np.testing.assert_allclose(np.asarray(points)[:, 2], depth, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(project(points, P_K)), uv, atol=1e-8)
+
+
+def test_transform_points_with_a_pose_and_its_inverse():
+    rng = np.random.default_rng(0)
+    angle = 0.3
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]]
+    T[:3, 3] = [1.0, -0.2, 5.0]
+    pts = rng.normal(size=(7, 3))
+    world = transform_points(T, pts)
+    np.testing.assert_allclose(np.asarray(world), pts @ T[:3, :3].T + T[:3, 3], atol=1e-12)
+    back = transform_points(np.linalg.inv(T), world)
+    np.testing.assert_allclose(np.asarray(back), pts, atol=1e-12)
+    # one pose per frame, aligned with the leading dimension
+    poses = np.stack([np.eye(4), T])
+    both = transform_points(poses, np.stack([pts, pts]))
+    np.testing.assert_allclose(np.asarray(both[1]), np.asarray(world), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(both[0]), pts, atol=1e-12)
+
+
+def test_projection_jacobian_matches_autodiff():
+    pts = jnp.array([[1.0, 0.5, 10.0], [-4.0, 1.5, 35.0], [0.1, -0.3, 6.0]])
+    jac = projection_jacobian(pts, P2)
+    auto = jax.vmap(jax.jacfwd(lambda p: project(p, P2)))(pts)
+    np.testing.assert_allclose(np.asarray(jac), np.asarray(auto), rtol=1e-10, atol=1e-12)
+
+
+@given(arrays(np.float64, (4, 3), elements=st.floats(-10, 10, **finite)))
+def test_covariance_is_symmetric_positive_definite(offsets):
+    pts = offsets + np.array([0.0, 0.0, 30.0])  # in front of the cameras, 20-40 m
+    cov = np.asarray(stereo_position_covariance(pts, P2, P3))
+    np.testing.assert_allclose(cov, np.swapaxes(cov, -1, -2), rtol=1e-12, atol=1e-15)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_covariance_grows_with_depth_about_quadratically():
+    depth = np.array([5.0, 10.0, 20.0, 40.0])
+    pts = np.stack([np.full(4, 1.0), np.full(4, 0.5), depth], axis=1)
+    cov = np.asarray(stereo_position_covariance(pts, P2, P3))
+    sigma_z = np.sqrt(cov[:, 2, 2])
+    sigma_x = np.sqrt(cov[:, 0, 0])
+    # stereo depth error grows like z^2 / (f b); the lateral error like z
+    np.testing.assert_allclose(sigma_z[1:] / sigma_z[:-1], 4.0, rtol=0.05)
+    np.testing.assert_allclose(sigma_x[1:] / sigma_x[:-1], 2.0, rtol=0.2)
+    # closed form of a rectified pair: z = f b / d, var(d) = var(u_L) + var(u_R) = 2 * 0.5 px^2
+    f, b = 720.0, (P2[0, 3] - P3[0, 3]) / 720.0
+    expected = depth**2 / (f * b) * np.sqrt(2 * 0.5)
+    np.testing.assert_allclose(sigma_z, expected, rtol=0.05)
+
+
+def test_world_covariance_is_the_rotated_camera_covariance():
+    angle = 0.4
+    R = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, [3.0, 0.0, -7.0]
+    cam = np.array([[2.0, 1.0, 25.0]])
+    world = cam @ R.T + T[:3, 3]
+    cov_cam = np.asarray(stereo_position_covariance(cam, P2, P3))
+    cov_world = np.asarray(stereo_position_covariance(world, P2, P3, T_world_cam=T))
+    np.testing.assert_allclose(cov_world, R @ cov_cam @ R.T, rtol=1e-9)
+
+
+def test_float32_stays_float32():
+    pts = np.array([[1.0, 0.5, 12.0]], np.float32)
+    assert stereo_position_covariance(pts, P2.astype(np.float32), P3.astype(np.float32)).dtype == jnp.float32
+
+
+@pytest.mark.parametrize(
+    "call, name",
+    [
+        (lambda: back_project(np.zeros((3, 3)), np.ones(3), K), "uv"),
+        (lambda: back_project(np.zeros((3, 2)), np.ones(4), K), "depth"),
+        (lambda: back_project(np.zeros((3, 2)), np.ones(3), np.eye(4)), "K"),
+        (lambda: project(np.zeros((3, 2)), P2), "points"),
+        (lambda: project(np.zeros((3, 3)), P2[:2]), "P"),
+        (lambda: stereo_position_covariance(np.zeros((2, 3)), P2, np.eye(3)), "P_right"),
+        (lambda: transform_points(np.eye(3), np.zeros((2, 3))), "T_b_a"),
+        (lambda: project(np.zeros((3, 3), complex), P2), "points"),
+    ],
+)
+def test_bad_shapes_name_the_argument(call, name):
+    with pytest.raises(ValueError, match=rf"^{name} must"):
+        call()

@@ -1,0 +1,105 @@
+"""Local Outlier Factor: scores against scikit-learn, padding, the released filter."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from sklearn.neighbors import LocalOutlierFactor
+
+from motsfusion_jax.core import local_outlier_factor, lof_inlier_mask
+
+PAD = 48  # every test set is padded to this length, so the kernel compiles once per k
+
+
+def sklearn_lof(points, k=20):
+    clf = LocalOutlierFactor(n_neighbors=min(k, len(points) - 1))  # what sklearn falls back to
+    clf.fit(points)
+    return -clf.negative_outlier_factor_
+
+
+def padded(sets, dim):
+    pts = np.zeros((len(sets), PAD, dim))
+    valid = np.zeros((len(sets), PAD), bool)
+    for i, s in enumerate(sets):
+        pts[i, : len(s)] = s
+        valid[i, : len(s)] = True
+    return pts, valid
+
+
+@given(
+    st.integers(2, PAD),
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([2, 3]),
+)
+def test_scores_match_scikit_learn(n, seed, dim):
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(n, dim)) * rng.uniform(0.1, 3.0, size=dim)
+    pts[: max(1, n // 10)] += rng.normal(scale=8.0, size=(max(1, n // 10), dim))  # a few outliers
+    padded_pts, valid = padded([pts], dim)
+    ours = np.asarray(local_outlier_factor(padded_pts, valid))[0]
+    np.testing.assert_allclose(ours[:n], sklearn_lof(pts), rtol=1e-6)
+    assert np.all(np.isinf(ours[n:]))
+
+
+def test_batch_of_sets_equals_each_set_alone():
+    rng = np.random.default_rng(3)
+    sets = [rng.normal(size=(n, 3)) for n in (5, 21, 22, 48, 30)]
+    pts, valid = padded(sets, 3)
+    batch = np.asarray(local_outlier_factor(pts, valid))
+    for i, s in enumerate(sets):
+        np.testing.assert_allclose(batch[i, : len(s)], sklearn_lof(s), rtol=1e-6)
+
+
+def test_invalid_and_non_finite_points_are_ignored():
+    rng = np.random.default_rng(4)
+    s = rng.normal(size=(30, 2))
+    pts, valid = padded([s], 2)
+    pts[0, 30:35] = np.nan
+    pts[0, 35] = np.inf
+    valid[0, 30:36] = True  # marked valid, but not finite: must not count
+    ours = np.asarray(local_outlier_factor(pts, valid))[0]
+    np.testing.assert_allclose(ours[:30], sklearn_lof(s), rtol=1e-6)
+    assert np.all(np.isinf(ours[30:]))
+
+
+def test_tiny_sets_do_not_produce_nan():
+    pts, valid = padded([np.zeros((1, 2)), np.zeros((0, 2))], 2)
+    out = np.asarray(local_outlier_factor(pts, valid))
+    assert not np.any(np.isnan(out))
+    assert np.all(np.isinf(out))
+
+
+def test_released_filter_drops_outliers_of_large_sets_only():
+    rng = np.random.default_rng(5)
+    n = 150
+    t0 = rng.normal(scale=0.5, size=(n, 3))
+    t1 = t0 + [0.5, 0.0, 0.2] + rng.normal(scale=0.02, size=(n, 3))
+    t1[:8] += rng.normal(scale=6.0, size=(8, 3))  # gross outliers at t+1
+    pts0 = np.zeros((2, 160, 3))
+    pts1 = np.zeros((2, 160, 3))
+    valid = np.zeros((2, 160), bool)
+    pts0[0, :n], pts1[0, :n], valid[0, :n] = t0, t1, True
+    pts0[1, :60], pts1[1, :60], valid[1, :60] = t0[:60], t1[:60], True  # small set: untouched
+    keep = np.asarray(lof_inlier_mask(pts0, pts1, valid))
+    assert not keep[0, :8].any(), "every gross outlier is dropped"
+    assert 0.3 * n <= keep[0].sum() <= 0.5 * n + 1, "about half survive the two median cuts"
+    np.testing.assert_array_equal(keep[1], valid[1])
+    assert not keep[:, n:].any()
+
+
+def test_filter_falls_back_when_too_few_points_survive():
+    pts = np.zeros((1, 110, 2))
+    pts[0, :, 0] = np.arange(110) ** 3 * 1e-3  # spreading points: scores rise along the line
+    valid = np.ones((1, 110), bool)
+    keep = np.asarray(lof_inlier_mask(pts, pts, valid, min_inliers=105))
+    np.testing.assert_array_equal(keep, valid)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="^valid must have shape"):
+        local_outlier_factor(np.zeros((2, 5, 3)), np.ones((2, 4), bool))
+    with pytest.raises(ValueError, match="^points must"):
+        local_outlier_factor(np.zeros(5))
+    with pytest.raises(ValueError, match="^points_t1 must have the shape"):
+        lof_inlier_mask(np.zeros((5, 3)), np.zeros((4, 3)), np.ones(5, bool))
