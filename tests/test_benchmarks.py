@@ -1,0 +1,56 @@
+"""The fitting benchmark runs end to end at a tiny size and writes every promised key.
+
+Nothing here looks at timings: only that the script works and that its
+numbers are consistent (the batched fit reaches the baseline's optimum).
+"""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_benchmark():
+    spec = importlib.util.spec_from_file_location("fit_speed", ROOT / "benchmarks" / "fit_speed.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_generated_pairs_have_the_promised_shape():
+    bench = load_benchmark()
+    src, dst, valid, pose, centres = bench.make_pairs(30, seed=3)
+    counts = valid.sum(1)
+    assert src.shape == (30, bench.MAX_POINTS, 2) and dst.shape == src.shape
+    assert counts.min() >= 20 and counts.max() <= 200
+    assert np.all(valid[:, :20])  # valid points first, padding after
+    assert np.all(np.abs(pose[:, 2]) < 0.5)
+
+
+def test_baseline_recovers_a_noise_free_motion():
+    bench = load_benchmark()
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(50, 2)) + [3.0, 20.0]
+    true = np.array([0.4, -0.2, 0.05])
+    dst = src @ bench._pose_matrix(true)[:, :2].T + true[:2]
+    np.testing.assert_allclose(bench.baseline_fit(src, dst), true, atol=1e-4)
+
+
+def test_benchmark_writes_its_report(tmp_path):
+    bench = load_benchmark()
+    out = tmp_path / "fit.json"
+    assert bench.main(["--pairs", "24", "--baseline-pairs", "6", "--repeats", "1", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    for key in (
+        "pairs", "points_per_pair_max", "baseline_us_per_pair", "batched_us_per_pair", "speedup",
+        "baseline_median_trans_err_m", "batched_median_trans_err_m",
+        "baseline_median_rot_err_rad", "batched_median_rot_err_rad",
+    ):
+        assert key in report
+    assert report["pairs"] == 24 and report["points_per_pair_max"] == 200
+    assert report["speedup"] == report["baseline_us_per_pair"] / report["batched_us_per_pair"]
+    # same least-squares optimum on the same pairs
+    assert abs(report["batched_median_trans_err_m"] - report["baseline_median_trans_err_m"]) < 1e-3
