@@ -33,6 +33,18 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_validate(args: argparse.Namespace) -> int:
+    """Check files or sequence folders; one ``FILE:LINE: message`` line per problem."""
+    from ..host.validate import validate
+
+    report = validate(args.paths, progress=(lambda p: print(f"checking {p}", file=sys.stderr)) if args.verbose else None)
+    for problem in report.problems:
+        print(problem)
+    status = "valid" if report.ok else f"{len(report.problems)} problem(s)"
+    print(f"{report.files_checked} file(s) checked: {status}", file=sys.stderr)
+    return 0 if report.ok else 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="motsfusion-jax",
@@ -42,6 +54,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     info = sub.add_parser("info", help="show versions and the JAX devices in use")
     info.set_defaults(func=_cmd_info)
+    validate = sub.add_parser(
+        "validate",
+        help="check KITTI / KITTI MOTS files or sequence folders",
+        description="Check files or whole sequence folders (format by extension and folder, see docs/data.md). "
+        "Prints one FILE:LINE: message line per problem; exits 0 when all are valid, 2 otherwise.",
+    )
+    validate.add_argument("paths", nargs="+", metavar="PATH")
+    validate.add_argument("-v", "--verbose", action="store_true", help="name each sequence as it is checked")
+    validate.set_defaults(func=_cmd_validate)
     return parser
 
 

@@ -1,0 +1,284 @@
+"""KITTI tracking files: labels and results, calibration, camera poses, seqmaps, PointRCNN detections.
+
+* Labels (``label_02/SEQ.txt``): ``frame track_id type truncated occluded alpha x1 y1 x2
+  y2 h w l x y z rotation_y``, results add a ``score`` column.  ``track_id -1`` and
+  ``DontCare`` are ignore regions; ``x y z`` is the bottom centre of the box in the
+  rectified camera frame.
+* Calibration (``calib/SEQ.txt``): lines ``P0:`` .. ``P3:`` (3x4 row-major), ``R_rect``
+  (3x3), ``Tr_velo_cam`` and ``Tr_imu_velo`` (3x4); the KITTI object spellings
+  ``R0_rect``, ``Tr_velo_to_cam``, ``Tr_imu_to_velo`` are read as the same keys.
+* Poses (KITTI odometry, ORB-SLAM2/3): one row of 12 numbers per frame, the 3x4
+  camera-to-world matrix ``T_world_cam``.
+* Seqmap: ``SEQ empty START END`` per line (TrackEval's ``evaluate_mots.seqmap.*``).
+* PointRCNN (``detections/pointrcnn/CLASS/SEQ.txt``): comma separated ``frame, class
+  (1 pedestrian, 2 car, 3 cyclist), x1, y1, x2, y2, score, h, w, l, x, y, z,
+  rotation_y, alpha``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FormatError
+from ..textfile import Line, format_number, lines, write_text_atomic
+
+KITTI_TYPES = ("Car", "Van", "Truck", "Pedestrian", "Person", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare")
+ROTATION_TOLERANCE = 1e-4  # max |R^T R - I| and |det R - 1| accepted for a pose's rotation
+
+
+@dataclass(frozen=True)
+class TrackingLabel:
+    """One object in one frame of a KITTI tracking label (or result) file."""
+
+    frame: int
+    track_id: int
+    type: str
+    truncated: float
+    occluded: int
+    alpha: float
+    box: tuple[float, float, float, float]  # x1, y1, x2, y2
+    dimensions: tuple[float, float, float]  # h, w, l (metres)
+    location: tuple[float, float, float]  # x, y, z: bottom centre, camera frame
+    rotation_y: float
+    score: float | None = None  # results only
+
+    @property
+    def is_ignore(self) -> bool:
+        return self.track_id < 0 or self.type == "DontCare"
+
+
+def read_tracking_labels(path: str | Path, *, results: bool | None = None, num_frames: int | None = None) -> list[TrackingLabel]:
+    """Read KITTI tracking labels (17 columns) or results (18, with score).
+
+    ``results=None`` accepts either per line; True / False require one.
+    Checks the column count, numbers (finite), the object type, frames inside
+    ``num_frames`` and that no track id repeats within a frame.
+    """
+    allowed = {None: (17, 18), True: (18,), False: (17,)}[results]
+    out: list[TrackingLabel] = []
+    seen: set[tuple[int, int]] = set()
+    for number, fields in lines(path):
+        line = Line(path, number, fields)
+        n = line.expect_columns(*allowed, what="a KITTI tracking line")
+        frame = line.int(0, "frame", minimum=0)
+        track_id = line.int(1, "track_id", minimum=-1)
+        kind = fields[2]
+        if kind not in KITTI_TYPES:
+            raise line.error(f"column 3 (type) must be one of {', '.join(KITTI_TYPES)}, got {kind!r}")
+        truncated = line.float(3, "truncated")
+        occluded = line.int(4, "occluded", minimum=-1)
+        alpha = line.float(5, "alpha")
+        box = tuple(line.floats(6, 4, "box"))
+        dims = tuple(line.floats(10, 3, "dimensions"))
+        loc = tuple(line.floats(13, 3, "location"))
+        rot = line.float(16, "rotation_y")
+        score = line.float(17, "score") if n == 18 else None
+        if num_frames is not None and frame >= num_frames:
+            raise line.error(f"frame {frame} is outside the sequence (frames 0..{num_frames - 1})")
+        if track_id >= 0:
+            if (frame, track_id) in seen:
+                raise line.error(f"track id {track_id} appears twice in frame {frame}")
+            seen.add((frame, track_id))
+        out.append(TrackingLabel(frame, track_id, kind, truncated, occluded, alpha, box, dims, loc, rot, score))
+    return out
+
+
+def write_tracking_labels(path: str | Path, labels: list[TrackingLabel]) -> None:
+    def row(lab: TrackingLabel) -> str:
+        values = [lab.frame, lab.track_id, lab.type, format_number(lab.truncated), lab.occluded, format_number(lab.alpha)]
+        values += [format_number(v) for v in (*lab.box, *lab.dimensions, *lab.location, lab.rotation_y)]
+        if lab.score is not None:
+            values.append(format_number(lab.score))
+        return " ".join(str(v) for v in values)
+
+    write_text_atomic(path, "".join(row(lab) + "\n" for lab in sorted(labels, key=lambda l: l.frame)))
+
+
+# ------------------------------------------------------------ calibration
+
+_CALIB_KEYS = {
+    "P0": ("P0", 12), "P1": ("P1", 12), "P2": ("P2", 12), "P3": ("P3", 12),
+    "R_rect": ("R_rect", 9), "R0_rect": ("R_rect", 9),
+    "Tr_velo_cam": ("Tr_velo_cam", 12), "Tr_velo_to_cam": ("Tr_velo_cam", 12),
+    "Tr_imu_velo": ("Tr_imu_velo", 12), "Tr_imu_to_velo": ("Tr_imu_velo", 12),
+}
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Stereo calibration of a sequence (KITTI conventions; the left colour camera is P2)."""
+
+    P2: np.ndarray  # (3, 4) left colour camera
+    P3: np.ndarray  # (3, 4) right colour camera
+    extra: dict[str, np.ndarray] = field(default_factory=dict)  # P0, P1, R_rect, Tr_velo_cam, Tr_imu_velo
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.P2[:, :3]
+
+    @property
+    def focal(self) -> float:
+        return float(self.P2[0, 0])
+
+    @property
+    def baseline(self) -> float:
+        """Distance between the two colour cameras in metres."""
+        return float((self.P2[0, 3] - self.P3[0, 3]) / self.P2[0, 0])
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Calibration):
+            return NotImplemented
+        return (
+            np.array_equal(self.P2, other.P2)
+            and np.array_equal(self.P3, other.P3)
+            and self.extra.keys() == other.extra.keys()
+            and all(np.array_equal(v, other.extra[k]) for k, v in self.extra.items())
+        )
+
+    __hash__ = None
+
+
+def read_calibration(path: str | Path) -> Calibration:
+    """Read a KITTI tracking calibration file; P2 and P3 are required."""
+    values: dict[str, np.ndarray] = {}
+    for number, fields in lines(path):
+        line = Line(path, number, fields)
+        key = fields[0].rstrip(":")
+        if key not in _CALIB_KEYS:
+            raise line.error(f"unknown calibration key {fields[0]!r} (expected P0: .. P3:, R_rect, Tr_velo_cam, Tr_imu_velo)")
+        name, count = _CALIB_KEYS[key]
+        if len(fields) - 1 != count:
+            raise line.error(f"{key} needs {count} numbers, got {len(fields) - 1}")
+        if name in values:
+            raise line.error(f"{key} is given twice")
+        numbers = np.array(line.floats(1, count, key))
+        values[name] = numbers.reshape(3, 3) if count == 9 else numbers.reshape(3, 4)
+    for required in ("P2", "P3"):
+        if required not in values:
+            raise FormatError(path, f"calibration has no {required}")
+    P2, P3 = values.pop("P2"), values.pop("P3")
+    if not P2[0, 0] > 0 or not P2[1, 1] > 0:
+        raise FormatError(path, f"P2 must have positive focal lengths, got fx={P2[0, 0]}, fy={P2[1, 1]}")
+    if not (P2[0, 3] - P3[0, 3]) > 0:
+        raise FormatError(path, "P3 must be to the right of P2 (positive baseline)")
+    return Calibration(P2, P3, values)
+
+
+def write_calibration(path: str | Path, calib: Calibration) -> None:
+    entries = {"P0": calib.extra.get("P0"), "P1": calib.extra.get("P1"), "P2": calib.P2, "P3": calib.P3}
+    entries.update({k: calib.extra.get(k) for k in ("R_rect", "Tr_velo_cam", "Tr_imu_velo")})
+    text = "".join(
+        f"{key}{':' if key.startswith('P') else ''} {' '.join(format_number(v) for v in np.ravel(m))}\n"
+        for key, m in entries.items()
+        if m is not None
+    )
+    write_text_atomic(path, text)
+
+
+# ------------------------------------------------------------------ poses
+
+
+def read_poses(path: str | Path) -> np.ndarray:
+    """Camera-to-world poses ``T_world_cam``, ``(frames, 4, 4)``; rotations are checked."""
+    poses = []
+    for number, fields in lines(path):
+        line = Line(path, number, fields)
+        line.expect_columns(12, what="a pose (the row-major 3x4 camera-to-world matrix)")
+        m = np.array(line.floats(0, 12, "pose")).reshape(3, 4)
+        R = m[:, :3]
+        off = np.max(np.abs(R.T @ R - np.eye(3)))
+        det = np.linalg.det(R)
+        if off > ROTATION_TOLERANCE or abs(det - 1.0) > ROTATION_TOLERANCE:
+            raise line.error(f"the 3x3 block is not a rotation (|R^T R - I| = {off:.2g}, det = {det:.6g})")
+        pose = np.eye(4)
+        pose[:3] = m
+        poses.append(pose)
+    if not poses:
+        raise FormatError(path, "no poses in the file")
+    return np.stack(poses)
+
+
+def write_poses(path: str | Path, poses: np.ndarray) -> None:
+    poses = np.asarray(poses, np.float64)
+    if poses.ndim != 3 or poses.shape[1:] not in ((4, 4), (3, 4)):
+        raise ValueError(f"poses must have shape (frames, 4, 4) or (frames, 3, 4), got {poses.shape}")
+    write_text_atomic(path, "".join(" ".join(format_number(v) for v in p[:3].ravel()) + "\n" for p in poses))
+
+
+# ---------------------------------------------------------------- seqmaps
+
+
+@dataclass(frozen=True)
+class SeqmapEntry:
+    name: str
+    start: int
+    end: int  # last frame, inclusive
+
+    @property
+    def num_frames(self) -> int:
+        return self.end + 1
+
+
+def read_seqmap(path: str | Path) -> list[SeqmapEntry]:
+    out, seen = [], set()
+    for number, fields in lines(path):
+        line = Line(path, number, fields)
+        line.expect_columns(4, what="a seqmap line (SEQ empty START END)")
+        start = line.int(2, "start", minimum=0)
+        end = line.int(3, "end", minimum=0)
+        if end < start:
+            raise line.error(f"end frame {end} is before start frame {start}")
+        name = fields[0]
+        if name in seen:
+            raise line.error(f"sequence {name} is listed twice")
+        seen.add(name)
+        out.append(SeqmapEntry(name, start, end))
+    return out
+
+
+def write_seqmap(path: str | Path, entries: list[SeqmapEntry]) -> None:
+    write_text_atomic(path, "".join(f"{e.name} empty {e.start:06d} {e.end:06d}\n" for e in entries))
+
+
+# -------------------------------------------------------------- PointRCNN
+
+POINTRCNN_CLASSES = {1: "Pedestrian", 2: "Car", 3: "Cyclist"}
+
+
+@dataclass(frozen=True)
+class PointRcnnDetection:
+    frame: int
+    class_id: int  # 1 pedestrian, 2 car, 3 cyclist (PointRCNN's numbering)
+    box: tuple[float, float, float, float]
+    score: float  # unbounded logit
+    dimensions: tuple[float, float, float]  # h, w, l
+    location: tuple[float, float, float]  # bottom centre, camera frame
+    rotation_y: float
+    alpha: float
+
+
+def read_pointrcnn(path: str | Path, *, num_frames: int | None = None) -> list[PointRcnnDetection]:
+    out = []
+    for number, fields in lines(path, sep=","):
+        line = Line(path, number, fields)
+        line.expect_columns(15, what="a PointRCNN line (frame, class, x1, y1, x2, y2, score, h, w, l, x, y, z, rotation_y, alpha)")
+        frame = line.int(0, "frame", minimum=0)
+        class_id = line.int(1, "class")
+        if class_id not in POINTRCNN_CLASSES:
+            raise line.error(f"column 2 (class) must be 1 (pedestrian), 2 (car) or 3 (cyclist), got {class_id}")
+        if num_frames is not None and frame >= num_frames:
+            raise line.error(f"frame {frame} is outside the sequence (frames 0..{num_frames - 1})")
+        v = line.floats(2, 13, "value")
+        out.append(PointRcnnDetection(frame, class_id, tuple(v[0:4]), v[4], tuple(v[5:8]), tuple(v[8:11]), v[11], v[12]))
+    return out
+
+
+def write_pointrcnn(path: str | Path, detections: list[PointRcnnDetection]) -> None:
+    def row(d: PointRcnnDetection) -> str:
+        values = (*d.box, d.score, *d.dimensions, *d.location, d.rotation_y, d.alpha)
+        return ",".join([str(d.frame), str(d.class_id)] + [format_number(v) for v in values])
+
+    write_text_atomic(path, "".join(row(d) + "\n" for d in sorted(detections, key=lambda d: d.frame)))

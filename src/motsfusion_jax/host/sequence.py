@@ -1,0 +1,445 @@
+"""One clean in-memory model of a sequence, read lazily from a folder or built from arrays.
+
+A `Sequence` knows its name, length, image size, calibration and camera poses
+up front; detections, optical flow, depth and ground truth are fetched per
+frame, so a 1000-frame sequence never sits in memory at once.  The folder
+layout is documented in ``docs/data.md``.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from .errors import FormatError
+from .formats.dense import read_depth, read_flow
+from .formats.kitti import Calibration, read_calibration, read_poses
+from .formats.mots import (
+    IGNORE_CLASS,
+    DetectionRecord,
+    MotsRecord,
+    read_detections_txt,
+    read_instance_png,
+    read_mots_txt,
+    instance_map_to_records,
+    write_mots_txt,
+)
+from .rle import rle_box, rle_object
+
+#: Image size (height, width) used when nothing in a sequence folder states one.
+DEFAULT_IMAGE_SIZE = (375, 1242)
+FRAME_NAME = "{frame:06d}"
+
+
+# ------------------------------------------------------------- per-frame data
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """The detections of one frame (n of them)."""
+
+    class_ids: np.ndarray  # (n,) int: 1 car, 2 pedestrian
+    scores: np.ndarray  # (n,) float
+    boxes: np.ndarray  # (n, 4) float: x1, y1, x2, y2 pixels
+    masks: tuple[str, ...]  # n COCO compressed RLE strings
+    image_size: tuple[int, int]  # (height, width)
+
+    def __len__(self) -> int:
+        return len(self.masks)
+
+    @staticmethod
+    def empty(image_size: tuple[int, int]) -> "Detections":
+        return Detections(np.zeros(0, int), np.zeros(0), np.zeros((0, 4)), (), tuple(image_size))
+
+    @staticmethod
+    def from_records(records: list[DetectionRecord], image_size: tuple[int, int]) -> "Detections":
+        if not records:
+            return Detections.empty(image_size)
+        return Detections(
+            np.array([r.class_id for r in records], int),
+            np.array([r.score for r in records], float),
+            np.array([r.box for r in records], float).reshape(-1, 4),
+            tuple(r.rle for r in records),
+            tuple(image_size),
+        )
+
+    def rle_objects(self) -> list[dict]:
+        return [rle_object(m, *self.image_size) for m in self.masks]
+
+
+@dataclass(frozen=True, eq=False)
+class FrameMasks:
+    """Object masks of one frame: ground truth, or a tracker's output."""
+
+    obj_ids: np.ndarray  # (n,) int
+    class_ids: np.ndarray  # (n,) int
+    masks: tuple[str, ...]  # RLE strings
+    image_size: tuple[int, int]
+    ignore: tuple[str, ...] = ()  # ignore regions (class 10), ground truth only
+
+    def __len__(self) -> int:
+        return len(self.masks)
+
+    @staticmethod
+    def from_records(records: list[MotsRecord], image_size: tuple[int, int]) -> "FrameMasks":
+        objects = [r for r in records if r.class_id != IGNORE_CLASS]
+        return FrameMasks(
+            np.array([r.obj_id for r in objects], int),
+            np.array([r.class_id for r in objects], int),
+            tuple(r.rle for r in objects),
+            tuple(image_size),
+            tuple(r.rle for r in records if r.class_id == IGNORE_CLASS),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Flow:
+    """Optical flow of one frame: pixel (u, v) of frame t moves to (u + du, v + dv)."""
+
+    uv: np.ndarray  # (h, w, 2) float32
+    valid: np.ndarray  # (h, w) bool
+
+
+@dataclass(frozen=True, eq=False)
+class Depth:
+    """Depth of one frame's pixels (z in metres), dense or sparse."""
+
+    depth: np.ndarray  # (h, w) float32, 0 where invalid
+    valid: np.ndarray  # (h, w) bool
+
+    @property
+    def density(self) -> float:
+        return float(self.valid.mean())
+
+
+class FrameSource(Protocol):
+    """Where a `Sequence` gets its per-frame data (a folder, arrays, a generator)."""
+
+    def detections(self, t: int) -> Detections: ...
+    def flow_forward(self, t: int) -> Flow | None: ...
+    def flow_backward(self, t: int) -> Flow | None: ...
+    def depth(self, t: int) -> Depth | None: ...
+    def ground_truth(self, t: int) -> FrameMasks | None: ...
+
+
+# ------------------------------------------------------------------ sequence
+
+
+@dataclass(frozen=True, eq=False)
+class Sequence:
+    """A sequence to track.
+
+    Attributes:
+        name: e.g. ``"0001"``.
+        num_frames: number of frames.
+        image_size: ``(height, width)`` of the left colour camera.
+        calib: stereo calibration (P2, P3, K, baseline).
+        poses: ``(num_frames, 4, 4)`` camera-to-world ``T_world_cam`` per frame.
+    """
+
+    name: str
+    num_frames: int
+    image_size: tuple[int, int]
+    calib: Calibration
+    poses: np.ndarray
+    source: FrameSource = field(repr=False)
+
+    def __post_init__(self):
+        if self.poses.shape != (self.num_frames, 4, 4):
+            raise ValueError(f"poses must have shape ({self.num_frames}, 4, 4), got {self.poses.shape}")
+
+    def _check(self, t: int) -> int:
+        if not 0 <= t < self.num_frames:
+            raise IndexError(f"frame {t} is outside sequence {self.name} (frames 0..{self.num_frames - 1})")
+        return int(t)
+
+    def detections(self, t: int) -> Detections:
+        return self.source.detections(self._check(t))
+
+    def flow_forward(self, t: int) -> Flow | None:
+        """Flow from frame t to t+1 (None for the last frame or when there is none)."""
+        return self.source.flow_forward(self._check(t)) if t < self.num_frames - 1 else None
+
+    def flow_backward(self, t: int) -> Flow | None:
+        """Flow from frame t to t-1 (None for frame 0 or when there is none)."""
+        return self.source.flow_backward(self._check(t)) if t > 0 else None
+
+    def depth(self, t: int) -> Depth | None:
+        return self.source.depth(self._check(t))
+
+    def ground_truth(self, t: int) -> FrameMasks | None:
+        return self.source.ground_truth(self._check(t))
+
+    # ------------------------------------------------------ constructors
+    @staticmethod
+    def from_arrays(
+        name: str,
+        calib: Calibration,
+        poses: np.ndarray,
+        image_size: tuple[int, int],
+        *,
+        detections: list[Detections] | None = None,
+        flow_forward: list[Flow | None] | None = None,
+        flow_backward: list[Flow | None] | None = None,
+        depth: list[Depth | None] | None = None,
+        ground_truth: list[FrameMasks] | None = None,
+    ) -> "Sequence":
+        """A sequence held in memory (e.g. straight from the scene generator)."""
+        poses = np.asarray(poses, float)
+        n = len(poses)
+        for label, items in (("detections", detections), ("flow_forward", flow_forward), ("flow_backward", flow_backward), ("depth", depth), ("ground_truth", ground_truth)):
+            if items is not None and len(items) != n:
+                raise ValueError(f"{label} has {len(items)} frames, poses {n}")
+        source = _ArraySource(tuple(image_size), detections, flow_forward, flow_backward, depth, ground_truth)
+        return Sequence(name, n, tuple(image_size), calib, poses, source)
+
+    @staticmethod
+    def load(root: str | Path, name: str, *, image_size: tuple[int, int] | None = None) -> "Sequence":
+        """Open sequence ``name`` of a sequence folder (layout in docs/data.md); reads lazily.
+
+        Calibration and poses are read (and checked) now; everything else per
+        frame when asked for.  Raises FormatError for a missing or invalid file.
+        """
+        layout = SequenceFolder(Path(root), name)
+        calib = read_calibration(layout.require(layout.calib))
+        poses = read_poses(layout.require(layout.poses))
+        size = tuple(image_size) if image_size is not None else layout.infer_image_size()
+        return Sequence(name, len(poses), size, calib, poses, _FolderSource(layout, calib, size, len(poses)))
+
+
+class _ArraySource:
+    def __init__(self, image_size, detections, flow_forward, flow_backward, depth, ground_truth):
+        self.image_size = image_size
+        self._det, self._ff, self._fb, self._depth, self._gt = detections, flow_forward, flow_backward, depth, ground_truth
+
+    def detections(self, t):
+        return self._det[t] if self._det is not None else Detections.empty(self.image_size)
+
+    def flow_forward(self, t):
+        return self._ff[t] if self._ff is not None else None
+
+    def flow_backward(self, t):
+        return self._fb[t] if self._fb is not None else None
+
+    def depth(self, t):
+        return self._depth[t] if self._depth is not None else None
+
+    def ground_truth(self, t):
+        return self._gt[t] if self._gt is not None else None
+
+
+# ------------------------------------------------------------ folder layout
+
+_FRAME_FILE = re.compile(r"^(\d{6})\.(png|flo|npy|npz)$")
+
+
+class SequenceFolder:
+    """Paths of one sequence inside a sequence root (see docs/data.md)."""
+
+    def __init__(self, root: Path, name: str):
+        self.root, self.name = Path(root), name
+        self.calib = self.root / "calib" / f"{name}.txt"
+        self.poses = self.root / "poses" / f"{name}.txt"
+        self.detections = self.root / "detections" / f"{name}.txt"
+        self.gt_txt = self.root / "instances_txt" / f"{name}.txt"
+        self.gt_png = self.root / "instances" / name
+        self.labels = self.root / "label_02" / f"{name}.txt"
+        self.flow = self.root / "flow" / name
+        self.flow_backward = self.root / "flow_backward" / name
+        self.depth = self.root / "depth" / name
+        self.disparity = self.root / "disparity" / name
+
+    def require(self, path: Path) -> Path:
+        if not path.is_file():
+            raise FormatError(path, f"missing: sequence {self.name} needs this file (see docs/data.md)")
+        return path
+
+    @staticmethod
+    def frame_files(folder: Path) -> dict[int, Path]:
+        """Frame index -> file for the ``FFFFFF.ext`` files of a per-frame folder."""
+        out: dict[int, Path] = {}
+        if folder.is_dir():
+            for p in sorted(folder.iterdir()):
+                m = _FRAME_FILE.match(p.name)
+                if m:
+                    out.setdefault(int(m.group(1)), p)
+        return out
+
+    def infer_image_size(self) -> tuple[int, int]:
+        """The size most of the sequence's files agree on, else the default.
+
+        Candidates: the first PNG of the flow / depth / disparity / instance
+        folders (its header), the first line of the ground truth and of the
+        detections; the most common wins, ties going to the earlier source.
+        A file that disagrees is then reported by the readers.
+        """
+        candidates = []
+        for folder in (self.flow, self.depth, self.disparity, self.gt_png):
+            pngs = [p for p in self.frame_files(folder).values() if p.suffix == ".png"]
+            if pngs:
+                size = _png_size(pngs[0])
+                if size:
+                    candidates.append(size)
+        for path in (self.gt_txt, self.detections):
+            size = _first_mask_size(path)
+            if size:
+                candidates.append(size)
+        if not candidates:
+            return DEFAULT_IMAGE_SIZE
+        return max(candidates, key=lambda c: (candidates.count(c), -candidates.index(c)))
+
+
+def _png_size(path: Path) -> tuple[int, int] | None:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+    except OSError:
+        return None
+    if len(head) < 24 or head[12:16] != b"IHDR":
+        return None
+    width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    return (height, width) if height > 0 and width > 0 else None
+
+
+def _first_mask_size(path: Path) -> tuple[int, int] | None:
+    if not path.is_file():
+        return None
+    with open(path, "rb") as fh:
+        for raw in fh:
+            fields = raw.split()
+            if len(fields) in (6, 10):
+                try:
+                    size = (int(fields[-3]), int(fields[-2]))
+                except ValueError:
+                    return None
+                return size if size[0] > 0 and size[1] > 0 else None
+    return None
+
+
+class _FolderSource:
+    def __init__(self, layout: SequenceFolder, calib: Calibration, image_size, num_frames: int):
+        self.layout, self.calib, self.image_size, self.num_frames = layout, calib, image_size, num_frames
+        self._flow = layout.frame_files(layout.flow)
+        self._flow_back = layout.frame_files(layout.flow_backward)
+        self._depth = layout.frame_files(layout.depth)
+        self._disparity = layout.frame_files(layout.disparity)
+        self._gt_png = layout.frame_files(layout.gt_png)
+        # per-instance caches: the tracker asks for frames t and t+1 repeatedly
+        self.flow_forward = functools.lru_cache(maxsize=4)(self._flow_forward)
+        self.flow_backward = functools.lru_cache(maxsize=4)(self._flow_backward)
+        self.depth = functools.lru_cache(maxsize=4)(self._depth_frame)
+
+    @functools.cached_property
+    def _detections_by_frame(self) -> dict[int, list[DetectionRecord]]:
+        grouped: dict[int, list[DetectionRecord]] = defaultdict(list)
+        if self.layout.detections.is_file():
+            for r in read_detections_txt(self.layout.detections, image_size=self.image_size, num_frames=self.num_frames):
+                grouped[r.frame].append(r)
+        return grouped
+
+    @functools.cached_property
+    def _gt_by_frame(self) -> dict[int, list[MotsRecord]] | None:
+        if not self.layout.gt_txt.is_file():
+            return None
+        grouped: dict[int, list[MotsRecord]] = defaultdict(list)
+        for r in read_mots_txt(self.layout.gt_txt, ground_truth=True, image_size=self.image_size, num_frames=self.num_frames):
+            grouped[r.frame].append(r)
+        return grouped
+
+    def detections(self, t):
+        return Detections.from_records(self._detections_by_frame.get(t, []), self.image_size)
+
+    def _read_flow(self, files, t):
+        path = files.get(t)
+        if path is None:
+            return None
+        uv, valid = read_flow(path)
+        self._check_size(path, uv.shape[:2])
+        return Flow(uv, valid)
+
+    def _flow_forward(self, t):
+        return self._read_flow(self._flow, t)
+
+    def _flow_backward(self, t):
+        return self._read_flow(self._flow_back, t)
+
+    def _depth_frame(self, t):
+        if t in self._depth:
+            path = self._depth[t]
+            depth, valid = read_depth(path)
+        elif t in self._disparity:
+            path = self._disparity[t]
+            depth, valid = read_depth(path, disparity=True, focal=self.calib.focal, baseline=self.calib.baseline)
+        else:
+            return None
+        self._check_size(path, depth.shape)
+        return Depth(depth, valid)
+
+    def ground_truth(self, t):
+        grouped = self._gt_by_frame
+        if grouped is not None:
+            return FrameMasks.from_records(grouped.get(t, []), self.image_size)
+        if t in self._gt_png:
+            ids = read_instance_png(self._gt_png[t], image_size=self.image_size)
+            return FrameMasks.from_records(instance_map_to_records(t, ids), self.image_size)
+        return None
+
+    def _check_size(self, path, shape):
+        if tuple(shape) != tuple(self.image_size):
+            raise FormatError(path, f"image is {shape[0]}x{shape[1]}, the sequence's is {self.image_size[0]}x{self.image_size[1]}")
+
+
+# ------------------------------------------------------------------ results
+
+
+@dataclass(frozen=True)
+class TrackRecord:
+    """One tracked object in one frame (a tracker's output)."""
+
+    frame: int
+    track_id: int
+    class_id: int
+    score: float
+    box: tuple[float, float, float, float]  # x1, y1, x2, y2
+    rle: str
+    image_size: tuple[int, int]
+
+
+@dataclass(frozen=True, eq=False)
+class Tracks:
+    """A tracker's output for one sequence."""
+
+    sequence: str
+    num_frames: int
+    records: tuple[TrackRecord, ...]
+
+    def frame(self, t: int) -> list[TrackRecord]:
+        return [r for r in self.records if r.frame == t]
+
+    def track_ids(self) -> list[int]:
+        return sorted({r.track_id for r in self.records})
+
+    def to_mots_records(self) -> list[MotsRecord]:
+        return [MotsRecord(r.frame, r.track_id, r.class_id, r.image_size[0], r.image_size[1], r.rle) for r in self.records]
+
+    def write_mots(self, path: str | Path) -> None:
+        """KITTI MOTS result file (``frame obj_id class_id height width rle``), written atomically."""
+        write_mots_txt(path, self.to_mots_records())
+
+    @staticmethod
+    def read_mots(path: str | Path, sequence: str, num_frames: int, *, image_size: tuple[int, int] | None = None) -> "Tracks":
+        records = read_mots_txt(path, ground_truth=False, image_size=image_size, num_frames=num_frames)
+        return Tracks(
+            sequence,
+            num_frames,
+            tuple(
+                TrackRecord(r.frame, r.obj_id, r.class_id, 1.0, rle_box(r.rle, r.height, r.width), r.rle, (r.height, r.width))
+                for r in records
+            ),
+        )

@@ -1,0 +1,235 @@
+"""Check files and whole sequence folders; every problem as ``FILE:LINE: message``.
+
+A file's format follows from its extension and the folder it sits in (the
+layout of docs/data.md and of ../shared/kitti); a ``.txt`` file elsewhere is
+recognised from its first line.  A folder that holds sequence sub-folders
+(``calib/``, ``poses/``, ``instances_txt/`` ...) is checked sequence by
+sequence, with cross-checks: frame counts of labels against poses, mask sizes
+against the sequence's image size, frame indices inside the sequence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import FormatError
+from .formats import dense, kitti, mots
+from .sequence import SequenceFolder
+
+SEQUENCE_PARTS = ("calib", "poses", "label_02", "instances_txt", "detections", "instances", "flow", "depth", "disparity")
+_TEXT_SUFFIXES = {".txt", ""}
+_KNOWN_SUFFIXES = {".txt", ".png", ".flo", ".npy", ".npz"}
+
+
+@dataclass(frozen=True)
+class Problem:
+    path: str
+    line: int | None
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}: {self.message}" if self.line is not None else f"{self.path}: {self.message}"
+
+    @staticmethod
+    def of(err: FormatError) -> "Problem":
+        return Problem(err.path, err.line, err.message)
+
+
+@dataclass
+class Report:
+    problems: list[Problem]
+    files_checked: int
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def _guard(problems: list[Problem], check: Callable[[], object]) -> object | None:
+    try:
+        return check()
+    except FormatError as err:
+        problems.append(Problem.of(err))
+        return None
+
+
+def _sniff_text(path: Path) -> str | None:
+    """Guess a text file's format from its first non-blank line."""
+    try:
+        with open(path, "rb") as fh:
+            for raw in fh:
+                text = raw.decode("utf-8", errors="replace").strip()
+                if not text:
+                    continue
+                if text.startswith(("P0:", "P2:", "R_rect", "R0_rect", "Tr_")):
+                    return "calib"
+                if "," in text and len(text.split(",")) == 15:
+                    return "pointrcnn"
+                fields = text.split()
+                if len(fields) == 4 and fields[1] == "empty":
+                    return "seqmap"
+                return {6: "mots", 10: "detections", 12: "poses", 17: "labels", 18: "labels"}.get(len(fields))
+    except OSError:
+        return None
+    return None
+
+
+def file_kind(path: Path) -> str | None:
+    """The format of a file, from its extension and folder (None: not a format we know)."""
+    suffix = path.suffix.lower()
+    parents = [p.name for p in path.parents][:3]
+    parent = parents[0] if parents else ""
+    grandparent = parents[1] if len(parents) > 1 else ""
+    if "seqmap" in path.name:
+        return "seqmap"
+    if suffix == ".flo":
+        return "flo"
+    if suffix in (".npy", ".npz"):
+        return "depth_array"
+    if suffix == ".png":
+        return {"flow": "flow_png", "flow_backward": "flow_png", "depth": "depth_png", "disparity": "disparity_png", "instances": "instance_png"}.get(grandparent, "png")
+    if suffix == ".txt":
+        if "pointrcnn" in parents:
+            return "pointrcnn"
+        by_folder = {"label_02": "labels", "calib": "calib", "poses": "poses", "instances_txt": "mots_gt", "detections": "detections"}
+        return by_folder.get(parent) or _sniff_text(path)
+    return None
+
+
+def check_file(path: Path, *, kind: str | None = None, num_frames: int | None = None, image_size=None, calib=None) -> list[Problem]:
+    """All problems of one file (an empty list when it is valid)."""
+    kind = kind or file_kind(path)
+    problems: list[Problem] = []
+    if kind is None:
+        return [Problem(str(path), None, "unknown file format (see docs/data.md for what goes where)")]
+    readers: dict[str, Callable[[], object]] = {
+        "seqmap": lambda: kitti.read_seqmap(path),
+        "flo": lambda: dense.read_flo(path),
+        "depth_array": lambda: dense.read_depth(path),
+        "flow_png": lambda: dense.read_kitti_flow_png(path),
+        "depth_png": lambda: dense.read_depth_png(path),
+        "disparity_png": (
+            (lambda: dense.read_disparity_png(path, focal=calib.focal, baseline=calib.baseline))
+            if calib is not None
+            else (lambda: dense.read_png(path, channels=1, dtype="uint16"))
+        ),
+        "instance_png": lambda: mots.read_instance_png(path, image_size=image_size),
+        "png": lambda: _any_png(path),
+        "pointrcnn": lambda: kitti.read_pointrcnn(path, num_frames=num_frames),
+        "labels": lambda: kitti.read_tracking_labels(path, num_frames=num_frames),
+        "calib": lambda: kitti.read_calibration(path),
+        "poses": lambda: kitti.read_poses(path),
+        "mots_gt": lambda: mots.read_mots_txt(path, ground_truth=True, image_size=image_size, num_frames=num_frames),
+        "mots": lambda: mots.read_mots_txt(path, image_size=image_size, num_frames=num_frames),
+        "detections": lambda: mots.read_detections_txt(path, image_size=image_size, num_frames=num_frames),
+    }
+    result = _guard(problems, readers[kind])
+    if result is not None and image_size is not None and kind in ("flo", "depth_array", "flow_png", "depth_png", "disparity_png"):
+        shape = result[0].shape[:2]
+        if tuple(shape) != tuple(image_size):
+            problems.append(Problem(str(path), None, f"image is {shape[0]}x{shape[1]}, the sequence's is {image_size[0]}x{image_size[1]}"))
+    return problems
+
+
+def _any_png(path: Path):
+    data = dense._read_bytes(path)
+    dense._check_png_chunks(path, data)
+
+
+# ----------------------------------------------------------- sequence roots
+
+
+def is_sequence_root(folder: Path) -> bool:
+    return folder.is_dir() and any((folder / part).is_dir() for part in ("calib", "poses", "label_02", "instances_txt"))
+
+
+def sequence_names(root: Path) -> list[str]:
+    names: set[str] = set()
+    for part in ("calib", "poses", "label_02", "instances_txt", "detections"):
+        folder = root / part
+        if folder.is_dir():
+            names.update(p.stem for p in folder.glob("*.txt"))
+    return sorted(names)
+
+
+def _check_sequence(root: Path, name: str, covered: set[Path]) -> list[Problem]:
+    layout = SequenceFolder(root, name)
+    problems: list[Problem] = []
+    calib = poses = None
+    if layout.calib.is_file():
+        covered.add(layout.calib)
+        calib = _guard(problems, lambda: kitti.read_calibration(layout.calib))
+    if layout.poses.is_file():
+        covered.add(layout.poses)
+        poses = _guard(problems, lambda: kitti.read_poses(layout.poses))
+    num_frames = None if poses is None else len(poses)
+    image_size = layout.infer_image_size()
+
+    if layout.labels.is_file():
+        covered.add(layout.labels)
+        labels = _guard(problems, lambda: kitti.read_tracking_labels(layout.labels))
+        if labels and num_frames is not None:
+            last = max(l.frame for l in labels)
+            if last >= num_frames:
+                problems.append(Problem(str(layout.labels), None, f"labels reach frame {last}, but {layout.poses} has {num_frames} poses (one per frame)"))
+    for path, kind in ((layout.gt_txt, "mots_gt"), (layout.detections, "detections")):
+        if path.is_file():
+            covered.add(path)
+            problems += check_file(path, kind=kind, num_frames=num_frames, image_size=image_size)
+    for folder, kind in ((layout.flow, "flow"), (layout.flow_backward, "flow"), (layout.depth, "depth"), (layout.disparity, "disparity"), (layout.gt_png, "instances")):
+        if not folder.is_dir():
+            continue
+        named = set(SequenceFolder.frame_files(folder).values())
+        for path in sorted(p for p in folder.iterdir() if p.is_file()):
+            covered.add(path)
+            if path not in named:
+                problems.append(Problem(str(path), None, "per-frame files must be named FFFFFF.png / .flo / .npy / .npz (6-digit frame)"))
+                continue
+            frame = int(path.name[:6])
+            if num_frames is not None and frame >= num_frames:
+                problems.append(Problem(str(path), None, f"frame {frame} is outside the sequence (frames 0..{num_frames - 1})"))
+                continue
+            problems += check_file(path, num_frames=num_frames, image_size=image_size, calib=calib)
+    for path in sorted(root.glob(f"detections/pointrcnn/*/{name}.txt")):
+        covered.add(path)
+        problems += check_file(path, kind="pointrcnn", num_frames=num_frames)
+    return problems
+
+
+def _walk(folder: Path) -> Iterator[Path]:
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.suffix.lower() in _KNOWN_SUFFIXES | {""} and not path.name.startswith("."):
+            if path.suffix == "" and "seqmap" not in path.name:
+                continue
+            yield path
+
+
+def validate(paths: Iterable[str | Path], progress: Callable[[Path], None] | None = None) -> Report:
+    """Check every given file, and every file under every given folder."""
+    problems: list[Problem] = []
+    checked = 0
+    for raw in paths:
+        path = Path(raw)
+        if not path.exists():
+            problems.append(Problem(str(path), None, "no such file or folder"))
+            continue
+        if path.is_file():
+            problems += check_file(path)
+            checked += 1
+            continue
+        covered: set[Path] = set()
+        if is_sequence_root(path):
+            for name in sequence_names(path):
+                if progress:
+                    progress(path / name)
+                problems += _check_sequence(path, name, covered)
+        for file in _walk(path):
+            kind = None if file in covered else file_kind(file)
+            if kind is None:
+                continue  # already checked, or a README or picture beside the data
+            covered.add(file)
+            problems += check_file(file, kind=kind)
+        checked += len(covered)
+    return Report(problems, checked)
