@@ -79,10 +79,13 @@ def project(
     points: Float[Array, "*points 3"], P: Float[Array, "3 4"]
 ) -> Float[Array, "*points 2"]:
     """Pixel coordinates ``(u, v)`` of camera-frame points under a 3x4 projection."""
+    return _project(*_points_and_projection(points, P))
+
+
+def _points_and_projection(points, P):
     points = real_array("points", points, (3,))
     P = real_array("P", P, (3, 4), exact_ndim=2)
-    points, P = common_float(points, P)
-    return _project(points, P)
+    return common_float(points, P)
 
 
 @jax.jit
@@ -95,10 +98,7 @@ def projection_jacobian(
     points: Float[Array, "*points 3"], P: Float[Array, "3 4"]
 ) -> Float[Array, "*points 2 3"]:
     """The 2x3 Jacobian d(u, v)/d(x, y, z) of `project` at each point."""
-    points = real_array("points", points, (3,))
-    P = real_array("P", P, (3, 4), exact_ndim=2)
-    points, P = common_float(points, P)
-    return _projection_jacobian(points, P)
+    return _projection_jacobian(*_points_and_projection(points, P))
 
 
 @jax.jit
