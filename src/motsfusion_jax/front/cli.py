@@ -10,6 +10,7 @@ import argparse
 import platform
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from .. import __version__
 
@@ -45,6 +46,62 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0 if report.ok else 2
 
 
+def _sensor_config(args: argparse.Namespace):
+    from ..scenes import DepthModel, SensorConfig
+
+    return SensorConfig(depth=DepthModel(kind=args.depth), detections=args.detections, seed=args.seed)
+
+
+def _report_scene(stats: dict, out) -> None:
+    from ..scenes.write import summary_lines
+
+    for line in summary_lines(stats):
+        print(line)
+    print(f"wrote {out} (ground truth: {out}/instances_txt/{stats['sequence']}.txt)")
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    """Render the built-in synthetic street into a sequence folder."""
+    from ..scenes import synth_street, write_sequence
+
+    if args.detections != "simulated":
+        print("motsfusion-jax synth: PointRCNN detections exist for the KITTI replay only", file=sys.stderr)
+        return 2
+    scene = synth_street(seed=args.seed, num_frames=args.frames, name=args.name)
+    _report_scene(write_sequence(scene, _sensor_config(args), args.out), args.out)
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    """Render a real KITTI sequence's trajectories into a sequence folder."""
+    from ..host.errors import FormatError
+    from ..host.formats.kitti import read_poses
+    from ..scenes import replay_kitti, write_sequence
+    from ..scenes.replay import parse_frame_range
+
+    root = Path(args.kitti_root)
+    poses = root / "poses" / f"{args.seq}.txt"
+    if not poses.is_file():
+        print(f"motsfusion-jax replay: no sequence {args.seq} under {root} ({poses} is missing)", file=sys.stderr)
+        return 2
+    try:
+        frames = parse_frame_range(args.frames, len(read_poses(poses)))
+        scene = replay_kitti(root, args.seq, frames=frames)
+        stats = write_sequence(scene, _sensor_config(args), args.out, kitti_root=root)
+    except (FormatError, ValueError) as err:
+        print(f"motsfusion-jax replay: {err}", file=sys.stderr)
+        return 2
+    _report_scene(stats, args.out)
+    return 0
+
+
+def _add_sensor_options(parser: argparse.ArgumentParser, detections: list[str]) -> None:
+    parser.add_argument("--depth", choices=["stereo", "lidar", "mono", "none"], default="stereo", help="depth sensor model (default stereo)")
+    parser.add_argument("--detections", choices=detections, default="simulated", help="detection source (default simulated)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="sequence folder to write (docs/data.md layout)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="motsfusion-jax",
@@ -63,6 +120,21 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument("paths", nargs="+", metavar="PATH")
     validate.add_argument("-v", "--verbose", action="store_true", help="name each sequence as it is checked")
     validate.set_defaults(func=_cmd_validate)
+
+    synth = sub.add_parser("synth", help="render the built-in synthetic street into a sequence folder",
+                           description="Render the procedural street (no data files; seeded, byte-identical for a seed).")
+    synth.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
+    synth.add_argument("--name", default="synth", help="sequence name (default synth)")
+    _add_sensor_options(synth, ["simulated"])
+    synth.set_defaults(func=_cmd_synth)
+
+    replay = sub.add_parser("replay", help="render a real KITTI sequence (labels, poses, calibration) into a sequence folder",
+                            description="Replay the real trajectories, occlusions and ego-motion of a KITTI sequence.")
+    replay.add_argument("--kitti-root", default="../shared/kitti", help="KITTI folder with calib/, poses/, label_02/ (default ../shared/kitti)")
+    replay.add_argument("--seq", required=True, help="sequence, e.g. 0001")
+    replay.add_argument("--frames", help="frame range A:B (B exclusive), default all")
+    _add_sensor_options(replay, ["simulated", "pointrcnn"])
+    replay.set_defaults(func=_cmd_replay)
     return parser
 
 

@@ -1,0 +1,32 @@
+"""Scenes to track, rendered: the synthetic street and the KITTI replay (host layer, NumPy).
+
+There are no camera images here, so the tracker's inputs (depth, flow,
+detections with masks, ego-motion, ground truth) are ray-cast from 3D boxes:
+`synth_street` builds a procedural street, `replay_kitti` the real KITTI
+trajectories; `generate` turns either into a lazily rendered `Sequence`, and
+`write_sequence` into a sequence folder (docs/data.md).
+"""
+
+from .generate import SensorConfig, generate
+from .render import Box3D, PinholeCamera, render_frame, scene_flow
+from .replay import replay_kitti
+from .scene import Scene
+from .sensors import DepthModel, FlowModel, SimulatedDetector
+from .synth import synth_street
+from .write import write_sequence
+
+__all__ = [
+    "Box3D",
+    "DepthModel",
+    "FlowModel",
+    "PinholeCamera",
+    "Scene",
+    "SensorConfig",
+    "SimulatedDetector",
+    "generate",
+    "render_frame",
+    "replay_kitti",
+    "scene_flow",
+    "synth_street",
+    "write_sequence",
+]

@@ -1,0 +1,154 @@
+"""Write a generated scene as a sequence folder (docs/data.md) and measure its sensors.
+
+Files: ``calib/``, ``poses/``, ``detections/``, ``flow/`` and ``flow_backward/``
+(KITTI flow PNGs), ``disparity/`` (stereo) or ``depth/`` (LiDAR, mono),
+``instances_txt/`` (KITTI MOTS ground truth), ``label_02/`` (KITTI tracking
+labels), the seqmap ``evaluate_mots.seqmap.train`` (merged with sequences
+already there) and ``generator/SEQ.json`` (settings and measured statistics).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..host.formats.dense import write_depth_png, write_disparity_png, write_kitti_flow_png
+from ..host.formats.kitti import SeqmapEntry, read_seqmap, write_calibration, write_poses, write_seqmap, write_tracking_labels
+from ..host.formats.mots import CAR, PEDESTRIAN, DetectionRecord, write_detections_txt, write_mots_txt
+from ..host.errors import FormatError
+from ..host.textfile import write_text_atomic
+from .generate import MIN_MASK_PX, SEQMAP_NAME, SceneSource, SensorConfig
+from .scene import Scene
+from .sensors import depth_error
+
+CLASS_NAMES = {CAR: "car", PEDESTRIAN: "pedestrian"}
+
+
+def occlusion_gaps(visible: dict[int, list[int]], in_view: dict[int, list[int]], min_px: int = MIN_MASK_PX) -> list[dict]:
+    """Full-occlusion gaps: runs of frames where a track is in view but shows fewer than
+    ``min_px`` pixels (nothing a detector could find), visible right before and after."""
+    gaps = []
+    for track, vis in visible.items():
+        frames = sorted(vis)
+        seen = [t for t in frames if vis[t] >= min_px]
+        for a, b in zip(seen, seen[1:]):
+            if b - a > 1:
+                between = range(a + 1, b)
+                if all(in_view[track].get(t, 0) > 0 and vis.get(t, 0) < min_px for t in between):
+                    gaps.append({"track": track, "last_visible": a, "reappears": b, "length": b - a - 1})
+    return gaps
+
+
+def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti_root: Path | None = None, progress: bool = True) -> dict:
+    """Render ``scene`` into the sequence folder ``out``; returns the measured statistics."""
+    out = Path(out)
+    name = scene.name
+    source = SceneSource(scene, config, kitti_root)
+    calib = scene.calib
+    write_calibration(out / "calib" / f"{name}.txt", calib)
+    write_poses(out / "poses" / f"{name}.txt", scene.poses)
+
+    detections, gt, labels = [], [], []
+    epe, density = [], []
+    counts = defaultdict(lambda: {"gt": 0, "tp": 0, "fp": 0})
+    visible: dict[int, dict[int, int]] = defaultdict(dict)
+    in_view: dict[int, dict[int, int]] = defaultdict(dict)
+    frames = range(scene.num_frames)
+    for t in tqdm(frames, desc=f"rendering {name}", unit="frame", disable=not progress):
+        render = source.render(t)
+        dets = source.detections(t)
+        truth = source.detection_truth[t]
+        classes = source.classes[t]
+        for k, box in enumerate(scene.boxes[t]):
+            if box.track_id >= 0 and classes[k] in CLASS_NAMES:
+                visible[box.track_id][t] = int(render.visible_area[k])
+                in_view[box.track_id][t] = int(render.full_area[k])
+                if render.visible_area[k] >= MIN_MASK_PX:
+                    counts[classes[k]]["gt"] += 1
+        for j in range(len(dets)):
+            k = truth[j]
+            hit = k >= 0 and classes[k] == dets.class_ids[j] and render.visible_area[k] >= MIN_MASK_PX
+            counts[int(dets.class_ids[j])]["tp" if hit else "fp"] += 1
+            detections.append(DetectionRecord(t, tuple(dets.boxes[j]), float(dets.scores[j]), int(dets.class_ids[j]), *scene.image_size, dets.masks[j]))
+        gt += source.mots_records(t)
+        labels += source.tracking_labels(t)
+
+        depth = source.depth(t)
+        if depth is not None:
+            e, d = depth_error(render.depth, depth.depth, depth.valid)
+            epe.append(e)
+            density.append(d)
+            frame_file = f"{t:06d}.png"
+            if config.depth.kind == "stereo":
+                write_disparity_png(out / "disparity" / name / frame_file, depth.depth, focal=calib.focal, baseline=calib.baseline)
+            else:
+                write_depth_png(out / "depth" / name / frame_file, depth.depth, depth.valid)
+        forward = source.flow_forward(t)
+        if forward is not None:
+            write_kitti_flow_png(out / "flow" / name / f"{t:06d}.png", forward.uv, forward.valid)
+        backward = source.flow_backward(t)
+        if backward is not None:
+            write_kitti_flow_png(out / "flow_backward" / name / f"{t:06d}.png", backward.uv, backward.valid)
+
+    write_detections_txt(out / "detections" / f"{name}.txt", detections)
+    write_mots_txt(out / "instances_txt" / f"{name}.txt", gt)
+    write_tracking_labels(out / "label_02" / f"{name}.txt", labels)
+    _merge_seqmap(out / SEQMAP_NAME, SeqmapEntry(name, 0, scene.num_frames - 1))
+
+    gaps = occlusion_gaps(visible, in_view)
+    stats = {
+        "sequence": name,
+        "frames": scene.num_frames,
+        "first_source_frame": scene.first_frame,
+        "image_size": list(scene.image_size),
+        "detections": config.detections,
+        "depth": config.depth.kind,
+        "seed": config.seed,
+        "detector": {
+            CLASS_NAMES[c]: {
+                "ground_truth": v["gt"],
+                "true_positives": v["tp"],
+                "false_positives": v["fp"],
+                "recall": v["tp"] / v["gt"] if v["gt"] else None,
+                "precision": v["tp"] / (v["tp"] + v["fp"]) if v["tp"] + v["fp"] else None,
+            }
+            for c, v in sorted(counts.items())
+            if c in CLASS_NAMES
+        },
+        "depth_epe_m": float(np.mean(epe)) if epe else None,
+        "depth_density": float(np.mean(density)) if density else None,
+        "full_occlusion_gaps": len(gaps),
+        "gap_lengths": sorted(g["length"] for g in gaps),
+        "gaps": gaps,
+        "settings": {"depth_model": asdict(config.depth), "flow_model": asdict(config.flow), "detector": asdict(config.detector)},
+    }
+    write_text_atomic(out / "generator" / f"{name}.json", json.dumps(stats, indent=2) + "\n")
+    return stats
+
+
+def _merge_seqmap(path: Path, entry: SeqmapEntry) -> None:
+    entries = []
+    if path.is_file():
+        try:
+            entries = [e for e in read_seqmap(path) if e.name != entry.name]
+        except FormatError:
+            entries = []  # a broken seqmap of ours is rewritten
+    write_seqmap(path, sorted(entries + [entry], key=lambda e: e.name))
+
+
+def summary_lines(stats: dict) -> list[str]:
+    """A person-readable summary of `write_sequence`'s statistics."""
+    lines = [f"{stats['sequence']}: {stats['frames']} frames, detections {stats['detections']}, depth {stats['depth']}"]
+    for cls, d in stats["detector"].items():
+        r = "-" if d["recall"] is None else f"{d['recall']:.3f}"
+        p = "-" if d["precision"] is None else f"{d['precision']:.3f}"
+        lines.append(f"  {cls:<10} recall {r}  precision {p}  ({d['true_positives']} TP, {d['false_positives']} FP, {d['ground_truth']} visible objects)")
+    if stats["depth_epe_m"] is not None:
+        lines.append(f"  depth      EPE {stats['depth_epe_m']:.2f} m, density {100 * stats['depth_density']:.1f} %")
+    lines.append(f"  full-occlusion gaps: {stats['full_occlusion_gaps']} (lengths {stats['gap_lengths']})")
+    return lines
