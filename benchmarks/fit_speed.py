@@ -32,6 +32,8 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
+from motsfusion_jax.host.textfile import write_text_atomic
+
 CAR_LW = (3.8840, 1.6286)  # KITTI mean car length, width (m)
 PED_LW = (1.0, 1.0)
 MAX_POINTS = 200
@@ -248,10 +250,7 @@ def main(argv=None) -> int:
     print(f"{'method':<30} {'us/pair':>10} {'speed-up':>10} {'trans err m':>12} {'rot err rad':>12} {'converged':>10}")
     for name, us, sp, te, re, conv in rows:
         print(f"{name:<30} {us:>10.2f} {sp:>10.0f} {te:>12.4f} {re:>12.5f} {conv:>10}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     print(f"\nwrote {args.out}")
     return 0
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import DepthModel, SensorConfig, synth_street
 from motsfusion_jax.scenes.generate import SceneSource
 from motsfusion_jax.scenes.render import render_frame, scene_flow
@@ -90,10 +91,7 @@ def main(argv=None) -> int:
     print(f"  frame: render + both flows      {1e3 * timings['frame_total_s']:7.1f} ms  (budget {1e3 * BUDGET_S:.0f} ms)")
     for name, value in sensors.items():
         print(f"  {name:<32}{1e3 * value:7.1f} ms")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(report, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.out}")
     return 0
 

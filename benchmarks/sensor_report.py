@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from motsfusion_jax.scenes import DepthModel, SensorConfig, generate, replay_kitti, synth_street
+from motsfusion_jax.host.textfile import write_text_atomic
+from motsfusion_jax.scenes import DepthModel, generate, replay_kitti, synth_street
 from motsfusion_jax.scenes.sensors import depth_error
 
 
@@ -73,8 +74,7 @@ def main(argv=None) -> int:
             if d["recall"] is not None:
                 print(f"  simulated detector, {cls:<10} recall {d['recall']:.3f} precision {d['precision']:.3f} ({d['visible']} visible)")
     report["command"] = "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:]))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     print(f"\nwrote {args.out}")
     return 0
 
