@@ -60,6 +60,8 @@ def test_depth_at_object_pixels_lies_on_the_box_surface(street):
             inside = np.all((local >= lo - 1e-3) & (local <= hi + 1e-3), axis=1)
             on_face = np.min(np.minimum(np.abs(local - lo), np.abs(local - hi)), axis=1) < 1e-3
             assert inside.all() and on_face.all(), (t, box.kind)
+            # and it is the ray-box distance, by the general (non-separable) ray test
+            np.testing.assert_allclose(render.depth[pix], ray_box_depth(source.camera.rays[pix], box), rtol=1e-5)
         # masks never overlap: one instance map; ground truth ids unique per frame
         ids = [r.obj_id for r in source.mots_records(t)]
         assert len(ids) == len(set(ids))

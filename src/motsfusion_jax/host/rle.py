@@ -81,3 +81,56 @@ def rle_box(counts: str, height: int, width: int) -> tuple[float, float, float, 
     """Bounding box ``(x1, y1, x2, y2)`` of the mask, pixel-edge convention."""
     x, y, w, h = mask_utils.toBbox(rle_object(counts, height, width)).tolist()
     return (x, y, x + w, y + h)
+
+
+def rle_pixels(counts: str) -> np.ndarray:
+    """Column-major linear indices (``col * height + row``) of a mask's pixels, sorted.
+
+    Costs O(runs + area), not O(image): tracking works on these index sets.
+    """
+    runs = np.asarray(rle_counts(counts), np.int64)
+    if runs.size < 2:
+        return np.zeros(0, np.int64)
+    starts = np.cumsum(runs)[:-1][0::2]  # each foreground run starts where a background run ends
+    lengths = runs[1::2]
+    lengths = lengths[: starts.size]
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    offsets = np.repeat(starts - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+    return np.arange(total, dtype=np.int64) + offsets
+
+
+def pixels_to_rle(pixels: np.ndarray, height: int, width: int) -> str:
+    """Compressed RLE string of a mask given by sorted unique column-major indices."""
+    pixels = np.asarray(pixels, np.int64)
+    if pixels.size == 0:
+        return _encode_counts([height * width])
+    breaks = np.flatnonzero(np.diff(pixels) != 1)
+    run_starts = np.concatenate([[pixels[0]], pixels[breaks + 1]])
+    run_ends = np.concatenate([pixels[breaks] + 1, [pixels[-1] + 1]])
+    counts = np.empty(2 * run_starts.size + 1, np.int64)
+    counts[0] = run_starts[0]
+    counts[1::2] = run_ends - run_starts
+    counts[2:-1:2] = run_starts[1:] - run_ends[:-1]
+    counts[-1] = height * width - run_ends[-1]
+    if counts[-1] == 0:
+        counts = counts[:-1]
+    return _encode_counts(counts.tolist())
+
+
+def _encode_counts(runs: list[int]) -> str:
+    """COCO's string form of run lengths (the inverse of `rle_counts`)."""
+    out = []
+    for i, x in enumerate(runs):
+        if i > 2:
+            x -= runs[i - 2]
+        more = True
+        while more:
+            c = x & 0x1F
+            x >>= 5
+            more = (x != -1) if (c & 0x10) else (x != 0)
+            if more:
+                c |= 0x20
+            out.append(chr(c + 48))
+    return "".join(out)
