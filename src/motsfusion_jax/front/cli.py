@@ -95,6 +95,74 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+TRACK_MODES = ("2d", "oracle")
+
+
+def _sequences_to_track(root: Path, seqmap: Path | None) -> list[str]:
+    from ..host.formats.kitti import read_seqmap
+    from ..host.validate import sequence_names
+
+    if seqmap is not None:
+        return [entry.name for entry in read_seqmap(seqmap)]
+    return [name for name in sequence_names(root) if (root / "poses" / f"{name}.txt").is_file()]
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    """Track every sequence of a sequence folder and write KITTI MOTS result files."""
+    import time
+
+    from ..host.errors import FormatError
+    from ..host.sequence import Sequence
+    from ..tracking import build_tracklets, load_config, oracle_tracklets, to_tracks
+
+    try:
+        configs = load_config(args.config)
+        names = _sequences_to_track(args.seq_root, args.seqmap)
+    except FormatError as err:
+        print(f"motsfusion-jax track: {err}", file=sys.stderr)
+        return 2
+    if not names:
+        print(f"motsfusion-jax track: no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt)", file=sys.stderr)
+        return 2
+    for name in names:
+        try:
+            seq = Sequence.load(args.seq_root, name)
+            start = time.perf_counter()
+            if args.mode == "oracle":
+                tracklets = oracle_tracklets(seq, configs["tracklets"])
+            else:
+                tracklets = build_tracklets(seq, configs["tracklets"], progress=True)
+            tracks = to_tracks(tracklets, seq.name, seq.num_frames, seq.image_size)
+            seconds = time.perf_counter() - start
+        except (FormatError, ValueError) as err:
+            print(f"motsfusion-jax track: {err}", file=sys.stderr)
+            return 2
+        tracks.write_mots(args.out / f"{name}.txt")
+        print(f"{name}: {len(tracks.track_ids())} tracks over {seq.num_frames} frames, {seconds / seq.num_frames:.3f} s/frame -> {args.out / (name + '.txt')}")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    """Score KITTI MOTS results against the ground truth of a sequence folder."""
+    import json
+
+    from ..evaluation import evaluate_mots, summary_table
+    from ..host.errors import FormatError
+    from ..host.textfile import write_text_atomic
+
+    try:
+        result = evaluate_mots(args.gt, args.results, seqmap=args.seqmap)
+    except FormatError as err:
+        print(f"motsfusion-jax eval: {err}", file=sys.stderr)
+        return 2
+    print(f"{len(result['sequences'])} sequence(s), {sum(result['sequences'].values())} frames: {args.results}")
+    print(summary_table(result))
+    if args.json:
+        write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _add_sensor_options(parser: argparse.ArgumentParser, detections: list[str]) -> None:
     parser.add_argument("--depth", choices=["stereo", "lidar", "mono", "none"], default="stereo", help="depth sensor model (default stereo)")
     parser.add_argument("--detections", choices=detections, default="simulated", help="detection source (default simulated)")
@@ -135,6 +203,23 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--frames", help="frame range A:B (B exclusive), default all")
     _add_sensor_options(replay, ["simulated", "pointrcnn"])
     replay.set_defaults(func=_cmd_replay)
+
+    track = sub.add_parser("track", help="track the sequences of a sequence folder, writing KITTI MOTS results",
+                           description="Track every sequence found in --seq-root (or those of --seqmap); writes RESULTS_DIR/SEQ.txt.")
+    track.add_argument("--seq-root", type=Path, required=True, help="sequence folder (docs/data.md layout)")
+    track.add_argument("--out", type=Path, required=True, help="results folder: one KITTI MOTS file per sequence")
+    track.add_argument("--mode", choices=TRACK_MODES, default="2d", help="2d: stage-1 tracklets; oracle: ground-truth association")
+    track.add_argument("--config", type=Path, help="TOML file overriding thresholds ([tracklets] ...)")
+    track.add_argument("--seqmap", type=Path, help="track only the sequences of this seqmap")
+    track.set_defaults(func=_cmd_track)
+
+    evaluate = sub.add_parser("eval", help="score KITTI MOTS results (HOTA, sMOTSA, MOTSA, IDS, ...)",
+                              description="Ground truth at GT/instances_txt/SEQ.txt, results at RESULTS/SEQ.txt; metrics from TrackEval.")
+    evaluate.add_argument("--gt", type=Path, required=True, help="sequence folder with instances_txt/")
+    evaluate.add_argument("--results", type=Path, required=True, help="folder of KITTI MOTS result files")
+    evaluate.add_argument("--seqmap", type=Path, help="sequences and frame counts (default: every ground-truth file)")
+    evaluate.add_argument("--json", type=Path, help="also write every number to this JSON file")
+    evaluate.set_defaults(func=_cmd_eval)
     return parser
 
 

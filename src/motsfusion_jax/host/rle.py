@@ -21,27 +21,38 @@ class RleError(ValueError):
 
 def rle_counts(counts: str) -> list[int]:
     """Decode a compressed RLE string into its run lengths (no size check)."""
-    runs: list[int] = []
-    p, n = 0, len(counts)
-    while p < n:
-        x, k, more = 0, 0, True
-        while more:
-            if p >= n:
-                raise RleError("RLE string ends inside a number")
-            c = ord(counts[p]) - 48
-            if not 0 <= c <= 63:
-                raise RleError(f"RLE string has character {counts[p]!r} outside '0'..'o'")
-            x |= (c & 0x1F) << (5 * k)
-            more = bool(c & 0x20)
-            p += 1
-            k += 1
-            if not more and (c & 0x10):
-                x |= -1 << (5 * k)
-            if k > 13:
-                raise RleError("RLE string has a number too long to be a run length")
-        if len(runs) > 2:
-            x += runs[-2]
-        runs.append(x)
+    return _decode_counts(counts).tolist()
+
+
+def _decode_counts(counts: str) -> np.ndarray:
+    """Vectorised `rle_counts`: run lengths as an int64 array."""
+    try:
+        raw = np.frombuffer(counts.encode("ascii"), np.uint8).astype(np.int64) - 48
+    except UnicodeEncodeError:
+        raise RleError("RLE string has a non-ASCII character") from None
+    if raw.size == 0:
+        return np.zeros(0, np.int64)
+    bad = (raw < 0) | (raw > 63)
+    if bad.any():
+        raise RleError(f"RLE string has character {counts[int(np.argmax(bad))]!r} outside '0'..'o'")
+    more = (raw & 0x20) != 0
+    if more[-1]:
+        raise RleError("RLE string ends inside a number")
+    ends = np.flatnonzero(~more)  # last character of each number
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    group = np.repeat(np.arange(ends.size), ends - starts + 1)
+    shift = np.arange(raw.size) - starts[group]
+    if shift.max() > 12:
+        raise RleError("RLE string has a number too long to be a run length")
+    values = np.zeros(ends.size, np.int64)
+    np.add.at(values, group, (raw & 0x1F) << (5 * shift))
+    negative = (raw[ends] & 0x10) != 0
+    values = np.where(negative, values - (np.int64(1) << (5 * (shift[ends] + 1))), values)
+    # every count after the second is stored as the difference to the one two places before
+    runs = values.copy()
+    if runs.size > 3:
+        runs[3::2] = np.cumsum(values[1::2])[1:]
+        runs[2::2] = np.cumsum(values[2::2])
     return runs
 
 
@@ -88,7 +99,7 @@ def rle_pixels(counts: str) -> np.ndarray:
 
     Costs O(runs + area), not O(image): tracking works on these index sets.
     """
-    runs = np.asarray(rle_counts(counts), np.int64)
+    runs = _decode_counts(counts)
     if runs.size < 2:
         return np.zeros(0, np.int64)
     starts = np.cumsum(runs)[:-1][0::2]  # each foreground run starts where a background run ends

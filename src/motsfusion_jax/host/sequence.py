@@ -100,7 +100,10 @@ class FrameMasks:
 
 @dataclass(frozen=True, eq=False)
 class Flow:
-    """Optical flow of one frame: pixel (u, v) of frame t moves to (u + du, v + dv)."""
+    """Optical flow of one frame: pixel (u, v) of frame t moves to (u + du, v + dv).
+
+    ``uv`` is zero wherever ``valid`` is False (every reader and generator keeps this).
+    """
 
     uv: np.ndarray  # (h, w, 2) float32
     valid: np.ndarray  # (h, w) bool

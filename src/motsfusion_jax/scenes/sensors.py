@@ -141,7 +141,8 @@ class SimulatedDetector:
     [0, 1].  Masks are the visible pixels, dilated or eroded by up to
     ``mask_jitter_px``; boxes are the mask's box jittered by ``box_jitter_px``.
     False positives: ``false_positives_per_frame`` blobs on the background on
-    average.  Scores: Beta(8, 1.5) for true, Beta(2, 3) for false detections.
+    average.  Scores like TrackR-CNN's: Beta(20, 0.6) for true detections (89 %
+    above the released pedestrian threshold 0.9289), Beta(3, 2) for false ones.
     The defaults give cars about recall 0.9 and precision 0.95 on the synthetic
     street (measured by the generator and printed).
     """
@@ -158,6 +159,9 @@ class SimulatedDetector:
     box_jitter_px: float = 1.5
     false_positives_per_frame: float = 0.5
     min_visible_px: int = 20
+    true_score_beta: tuple[float, float] = (20.0, 0.6)
+    false_score_beta: tuple[float, float] = (3.0, 2.0)
+    scripted_dropouts: bool = True  # honour the scene's scripted detector drop-outs
 
     def miss_probability(self, occlusion, truncation, distance, visible_px) -> np.ndarray:
         hidden = np.clip((np.asarray(occlusion) - self.occlusion_knee) / (1.0 - self.occlusion_knee), 0.0, None)
@@ -181,17 +185,17 @@ class SimulatedDetector:
         for k in range(n):
             if classes[k] not in (CAR, PEDESTRIAN) or render.visible_area[k] < self.min_visible_px:
                 continue
-            if k in forced_misses or draws[k] < p_miss[k]:
+            if (self.scripted_dropouts and k in forced_misses) or draws[k] < p_miss[k]:
                 continue
             mask = render.instance == k
             mask = self._jitter_mask(mask, rng)
             if mask.sum() < self.min_visible_px:
                 continue
-            out.append((int(classes[k]), float(rng.beta(8.0, 1.5)), self._box(mask, rng, width, height), encode_mask(mask), k))
+            out.append((int(classes[k]), float(rng.beta(*self.true_score_beta)), self._box(mask, rng, width, height), encode_mask(mask), k))
         for _ in range(rng.poisson(self.false_positives_per_frame)):
             fp = self._false_positive(render, rng)
             if fp is not None:
-                out.append((int(rng.choice([CAR, PEDESTRIAN], p=[0.7, 0.3])), float(rng.beta(2.0, 3.0)), self._box(fp, rng, width, height), encode_mask(fp), -1))
+                out.append((int(rng.choice([CAR, PEDESTRIAN], p=[0.7, 0.3])), float(rng.beta(*self.false_score_beta)), self._box(fp, rng, width, height), encode_mask(fp), -1))
         return out
 
     def _jitter_mask(self, mask: np.ndarray, rng) -> np.ndarray:

@@ -1,0 +1,198 @@
+"""KITTI MOTS evaluation: our readers and TrackEval's metric classes.
+
+The preprocessing follows TrackEval's ``kitti_mots`` dataset exactly (and a
+test checks our numbers against its own evaluator on the same files): per
+class, ground truth and results are matched by Hungarian assignment on mask
+IoU >= 0.5; unmatched results lying more than 50 % inside the ground truth's
+ignore region are removed; ids are relabelled contiguously.  The metrics are
+TrackEval's: CLEAR (with masks: MOTSA = MOTA, sMOTSA = sMOTA, MOTSP = MOTP),
+HOTA and Identity.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pycocotools import mask as mask_utils
+from scipy.optimize import linear_sum_assignment
+
+from ..host.errors import FormatError
+from ..host.formats.kitti import read_poses, read_seqmap
+from ..host.formats.mots import IGNORE_CLASS, MotsRecord, read_mots_txt
+
+CLASS_NAMES = {1: "car", 2: "pedestrian"}
+_EPS = np.finfo("float").eps
+#: The numbers reported per class (percentages 0-100, counts as integers).
+REPORTED = ("HOTA", "DetA", "AssA", "LocA", "sMOTSA", "MOTSA", "MOTSP", "IDF1", "TP", "FP", "FN", "IDS")
+
+
+@dataclass
+class _Frame:
+    gt_ids: np.ndarray
+    gt_classes: np.ndarray
+    gt_masks: list[dict]
+    ignore: dict
+    tr_ids: np.ndarray
+    tr_classes: np.ndarray
+    tr_masks: list[dict]
+    similarity: np.ndarray  # (gt, tracker) mask IoU
+
+
+def _group(records: list[MotsRecord], num_frames: int) -> list[list[MotsRecord]]:
+    frames = [[] for _ in range(num_frames)]
+    for r in records:
+        frames[r.frame].append(r)
+    return frames
+
+
+def _check_results_overlap(path, frames: list[list[MotsRecord]]) -> None:
+    for t, recs in enumerate(frames):
+        if len(recs) < 2:
+            continue
+        merged = recs[0].rle_object()
+        for r in recs[1:]:
+            obj = r.rle_object()
+            if mask_utils.area(mask_utils.merge([merged, obj], intersect=True)) > 0:
+                raise FormatError(path, f"results have overlapping masks in frame {t} (object {r.obj_id}); MOTS results must not overlap")
+            merged = mask_utils.merge([merged, obj], intersect=False)
+
+
+def load_sequence(gt_file: Path, results_file: Path, num_frames: int) -> list[_Frame]:
+    """Ground truth and results of one sequence, frame by frame, with mask IoUs."""
+    gt = _group(read_mots_txt(gt_file, ground_truth=True, num_frames=num_frames), num_frames)
+    if not results_file.is_file():
+        raise FormatError(results_file, "missing: no results for this sequence")
+    results = _group(read_mots_txt(results_file, ground_truth=False, num_frames=num_frames), num_frames)
+    _check_results_overlap(results_file, results)
+    frames = []
+    for g, r in zip(gt, results):
+        objects = [x for x in g if x.class_id != IGNORE_CLASS]
+        ignore = [x.rle_object() for x in g if x.class_id == IGNORE_CLASS]
+        gt_masks = [x.rle_object() for x in objects]
+        tr_masks = [x.rle_object() for x in r]
+        if gt_masks and tr_masks:
+            similarity = np.asarray(mask_utils.iou(gt_masks, tr_masks, [False] * len(tr_masks)), float)
+        else:
+            similarity = np.zeros((len(gt_masks), len(tr_masks)))
+        frames.append(_Frame(
+            np.array([x.obj_id for x in objects], int), np.array([x.class_id for x in objects], int), gt_masks,
+            mask_utils.merge(ignore, intersect=False), np.array([x.obj_id for x in r], int),
+            np.array([x.class_id for x in r], int), tr_masks, similarity,
+        ))
+    return frames
+
+
+def preprocess(frames: list[_Frame], class_id: int) -> dict:
+    """TrackEval's data dict for one class (the kitti_mots preprocessing)."""
+    n = len(frames)
+    data = {key: [None] * n for key in ("gt_ids", "tracker_ids", "similarity_scores")}
+    gt_seen, tr_seen = set(), set()
+    num_gt = num_tr = 0
+    for t, f in enumerate(frames):
+        gmask, tmask = f.gt_classes == class_id, f.tr_classes == class_id
+        gt_ids, tr_ids = f.gt_ids[gmask], f.tr_ids[tmask]
+        tr_masks = [m for m, keep in zip(f.tr_masks, tmask) if keep]
+        sim = f.similarity[gmask][:, tmask]
+        unmatched = np.arange(len(tr_ids))
+        if len(gt_ids) and len(tr_ids):
+            scores = sim.copy()
+            scores[scores < 0.5 - _EPS] = -10000
+            rows, cols = linear_sum_assignment(-scores)
+            cols = cols[scores[rows, cols] > 0 + _EPS]
+            unmatched = np.delete(unmatched, cols)
+        candidates = [tr_masks[i] for i in unmatched]
+        if candidates:
+            ioa = np.asarray(mask_utils.iou(candidates, [f.ignore], [True]), float)
+            remove = unmatched[np.any(ioa > 0.5 + _EPS, axis=1)]
+        else:
+            remove = np.zeros(0, int)
+        tr_ids = np.delete(tr_ids, remove)
+        sim = np.delete(sim, remove, axis=1)
+        data["gt_ids"][t], data["tracker_ids"][t], data["similarity_scores"][t] = gt_ids, tr_ids, sim
+        gt_seen.update(gt_ids.tolist())
+        tr_seen.update(tr_ids.tolist())
+        num_gt += len(gt_ids)
+        num_tr += len(tr_ids)
+    gt_map = {k: i for i, k in enumerate(sorted(gt_seen))}
+    tr_map = {k: i for i, k in enumerate(sorted(tr_seen))}
+    for t in range(n):
+        data["gt_ids"][t] = np.array([gt_map[k] for k in data["gt_ids"][t]], int)
+        data["tracker_ids"][t] = np.array([tr_map[k] for k in data["tracker_ids"][t]], int)
+    data.update(num_timesteps=n, num_gt_ids=len(gt_map), num_tracker_ids=len(tr_map), num_gt_dets=num_gt, num_tracker_dets=num_tr)
+    return data
+
+
+def _metrics():
+    from trackeval.metrics import CLEAR, HOTA, Identity
+
+    return {"HOTA": HOTA(), "CLEAR": CLEAR({"THRESHOLD": 0.5, "PRINT_CONFIG": False}), "Identity": Identity({"THRESHOLD": 0.5, "PRINT_CONFIG": False})}
+
+
+def _report(res: dict) -> dict:
+    hota, clear, ident = res["HOTA"], res["CLEAR"], res["Identity"]
+    pct = lambda v: float(100.0 * np.mean(v))
+    return {
+        "HOTA": pct(hota["HOTA"]), "DetA": pct(hota["DetA"]), "AssA": pct(hota["AssA"]), "LocA": pct(hota["LocA"]),
+        "sMOTSA": pct(clear["sMOTA"]), "MOTSA": pct(clear["MOTA"]), "MOTSP": pct(clear["MOTP"]), "IDF1": pct(ident["IDF1"]),
+        "TP": int(clear["CLR_TP"]), "FP": int(clear["CLR_FP"]), "FN": int(clear["CLR_FN"]), "IDS": int(clear["IDSW"]),
+    }
+
+
+def sequence_lengths(gt_root: Path, names: list[str] | None, seqmap: Path | None) -> dict[str, int]:
+    """Sequences to score and their frame counts: from the seqmap, else poses, else the ground truth."""
+    if seqmap is not None:
+        return {e.name: e.num_frames for e in read_seqmap(seqmap)}
+    if names is None:
+        names = sorted(p.stem for p in (gt_root / "instances_txt").glob("*.txt"))
+    out = {}
+    for name in names:
+        poses = gt_root / "poses" / f"{name}.txt"
+        if poses.is_file():
+            out[name] = len(read_poses(poses))
+        else:
+            frames = [r.frame for r in read_mots_txt(gt_root / "instances_txt" / f"{name}.txt", ground_truth=True)]
+            out[name] = max(frames, default=-1) + 1
+    return out
+
+
+def evaluate_mots(gt_root: str | Path, results_dir: str | Path, *, sequences: list[str] | None = None, seqmap: str | Path | None = None) -> dict:
+    """Score every sequence; returns ``{"per_class": ..., "overall": ..., "per_sequence": ...}``.
+
+    Ground truth at ``gt_root/instances_txt/SEQ.txt``, results at
+    ``results_dir/SEQ.txt`` (KITTI MOTS format).  ``overall`` combines the
+    classes detection-averaged, as TrackEval's ``cls_comb_det_av``.
+    """
+    gt_root, results_dir = Path(gt_root), Path(results_dir)
+    lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None)
+    if not lengths:
+        raise FormatError(gt_root / "instances_txt", "no ground-truth sequences found")
+    metrics = _metrics()
+    per_seq_raw = defaultdict(dict)
+    for name, n in lengths.items():
+        frames = load_sequence(gt_root / "instances_txt" / f"{name}.txt", results_dir / f"{name}.txt", n)
+        for cid, cname in CLASS_NAMES.items():
+            data = preprocess(frames, cid)
+            per_seq_raw[cname][name] = {m: metric.eval_sequence(data) for m, metric in metrics.items()}
+    per_class_raw = {
+        cname: {m: metric.combine_sequences({s: r[m] for s, r in seqs.items()}) for m, metric in metrics.items()}
+        for cname, seqs in per_seq_raw.items()
+    }
+    overall_raw = {m: metric.combine_classes_det_averaged({c: r[m] for c, r in per_class_raw.items()}) for m, metric in metrics.items()}
+    return {
+        "sequences": lengths,
+        "per_class": {c: _report(r) for c, r in per_class_raw.items()},
+        "overall": _report(overall_raw),
+        "per_sequence": {c: {s: _report(r) for s, r in seqs.items()} for c, seqs in per_seq_raw.items()},
+    }
+
+
+def summary_table(result: dict) -> str:
+    """The per-class and overall table a person reads."""
+    head = f"{'class':<12}" + "".join(f"{k:>8}" for k in REPORTED)
+    rows = [head]
+    for name, r in [*result["per_class"].items(), ("overall", result["overall"])]:
+        rows.append(f"{name:<12}" + "".join(f"{r[k]:>8.2f}" if isinstance(r[k], float) else f"{r[k]:>8d}" for k in REPORTED))
+    return "\n".join(rows)

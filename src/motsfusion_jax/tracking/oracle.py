@@ -1,0 +1,53 @@
+"""The oracle tracker: each detection takes the identity of the ground-truth mask it overlaps best.
+
+The upper bound every table of the paper shows: the same detections (and the
+same score / area filtering) as the tracker, associated perfectly.  Detections
+that overlap no ground-truth object of their class get identities of their own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pycocotools import mask as mask_utils
+from scipy.optimize import linear_sum_assignment
+
+from ..host.rle import rle_object
+from ..host.sequence import Sequence
+from .config import TrackletConfig
+from .tracklets import Tracklet, filtered_detections
+
+
+def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> list[Tracklet]:
+    """One tracklet per ground-truth identity (and one per unmatched detection)."""
+    config = config or TrackletConfig()
+    h, w = seq.image_size
+    by_identity: dict[tuple[int, int], Tracklet] = {}
+    unmatched = 0
+    for t in range(seq.num_frames):
+        gt = seq.ground_truth(t)
+        if gt is None:
+            raise ValueError(f"the oracle needs ground truth, and sequence {seq.name} has none for frame {t}")
+        dets = filtered_detections(seq, t, config)
+        owner = [None] * len(dets)
+        for c in (1, 2):
+            di = [j for j, d in enumerate(dets) if d[0] == c]
+            gi = [k for k in range(len(gt)) if gt.class_ids[k] == c]
+            if not di or not gi:
+                continue
+            iou = np.asarray(mask_utils.iou([rle_object(dets[j][3], h, w) for j in di], [rle_object(gt.masks[k], h, w) for k in gi], [0] * len(gi)))
+            rows, cols = linear_sum_assignment(-iou)
+            for r, col in zip(rows, cols):
+                if iou[r, col] > 0:
+                    owner[di[r]] = (c, int(gt.obj_ids[gi[col]]))
+        for j, d in enumerate(dets):
+            key = owner[j]
+            if key is None:
+                unmatched += 1
+                key = (d[0], -unmatched)
+            if key not in by_identity:
+                by_identity[key] = Tracklet(len(by_identity) + 1, d[0])
+            by_identity[key].add(t, d)
+    tracklets = list(by_identity.values())
+    for tr in tracklets:
+        tr.pixels = None
+    return sorted(tracklets, key=lambda tr: (tr.start, tr.id))

@@ -1,0 +1,173 @@
+"""Stage 1: short 2D tracklets from flow-warped masks (MOTSFusion, METHOD.md stage 1).
+
+For each class separately: drop detections under the class score threshold
+and masks of ``min_mask_area`` pixels or fewer; warp every active tracklet's
+last mask into the current frame by forward-splatting its pixels with the
+optical flow; Hungarian assignment on mask IoU, rejecting pairs under the
+class's IoU threshold; unassigned detections start tracklets, unassigned
+tracklets end.  Online: frame t reads only frames t-1 and t.
+
+Masks are handled as sorted column-major pixel-index sets decoded straight
+from the RLE runs, so a mask costs O(its area), never O(image).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from tqdm import tqdm
+
+from ..host.formats.mots import CAR, PEDESTRIAN
+from ..host.rle import rle_pixels
+from ..host.sequence import Flow, Sequence
+from .config import TrackletConfig
+
+CLASSES = (CAR, PEDESTRIAN)
+
+
+@dataclass
+class Tracklet:
+    """One object's run of consecutive detections."""
+
+    id: int
+    class_id: int
+    frames: list[int] = field(default_factory=list)
+    masks: list[str] = field(default_factory=list)  # RLE strings
+    scores: list[float] = field(default_factory=list)
+    boxes: list[tuple[float, float, float, float]] = field(default_factory=list)
+    detections: list[int] = field(default_factory=list)  # index of each entry in its frame's Detections
+    pixels: np.ndarray | None = None  # the last mask, column-major pixel indices
+
+    @property
+    def start(self) -> int:
+        return self.frames[0]
+
+    @property
+    def end(self) -> int:
+        return self.frames[-1]
+
+    def add(self, frame: int, detection) -> None:
+        """Append one of `filtered_detections`' entries."""
+        _, score, box, mask, pixels, index = detection
+        self.frames.append(frame)
+        self.detections.append(index)
+        self.masks.append(mask)
+        self.scores.append(score)
+        self.boxes.append(tuple(float(v) for v in box))
+        self.pixels = pixels
+
+
+def warp_pixels(pixels: np.ndarray, flow: Flow | None, height: int, width: int, stamp: np.ndarray | None = None) -> np.ndarray:
+    """Forward-splat a mask's pixels with the flow (nearest pixel); invalid flow (zero) keeps the pixel.
+
+    Returns the distinct target pixels (column-major indices, unordered).
+    ``stamp`` is an optional reusable int64 buffer of ``height * width``
+    entries that makes removing duplicates O(n) instead of a sort.
+    """
+    if flow is None or pixels.size == 0:
+        return pixels
+    cols, rows = np.divmod(pixels.astype(np.int32), np.int32(height))
+    uv = flow.uv.reshape(-1, 2)[rows * np.int32(width) + cols]  # zero where the flow is invalid
+    r = np.rint(uv[:, 1] + rows).astype(np.int32)
+    c = np.rint(uv[:, 0] + cols).astype(np.int32)
+    # one unsigned comparison per axis rejects both sides of the image
+    inside = (r.view(np.uint32) < height) & (c.view(np.uint32) < width)
+    targets = (c * np.int32(height) + r)[inside].astype(np.int64)
+    if stamp is None:
+        return np.unique(targets)
+    order = np.arange(targets.size, dtype=np.int64)
+    stamp[targets] = order
+    return targets[stamp[targets] == order]  # keeps one of each pixel
+
+
+class _MaskStack:
+    """Reusable flat boolean images for membership tests of many pixel sets."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.buffer = np.zeros((0, size), bool)
+
+    def fill(self, pixel_sets: list[np.ndarray]) -> np.ndarray:
+        if len(pixel_sets) > len(self.buffer):
+            self.buffer = np.zeros((len(pixel_sets), self.size), bool)
+        for j, px in enumerate(pixel_sets):
+            self.buffer[j, px] = True
+        return self.buffer
+
+    def clear(self, pixel_sets: list[np.ndarray]) -> None:
+        for j, px in enumerate(pixel_sets):
+            self.buffer[j, px] = False
+
+
+def mask_iou(warped: list[np.ndarray], detections: list[np.ndarray], stack: _MaskStack) -> np.ndarray:
+    """IoU of every warped tracklet mask with every detection mask (pixel-index sets)."""
+    iou = np.zeros((len(warped), len(detections)))
+    if not warped or not detections:
+        return iou
+    images = stack.fill(detections)
+    det_area = np.array([len(d) for d in detections], float)
+    for i, w in enumerate(warped):
+        if w.size == 0:
+            continue
+        inter = images[: len(detections), w].sum(axis=1)
+        iou[i] = inter / (w.size + det_area - inter)
+    stack.clear(detections)
+    return iou
+
+
+def filtered_detections(seq: Sequence, t: int, config: TrackletConfig):
+    """This frame's usable detections: ``(class, score, box, rle, pixels, index in the frame)``."""
+    dets = seq.detections(t)
+    out = []
+    for j in range(len(dets)):
+        c = int(dets.class_ids[j])
+        if c not in CLASSES or dets.scores[j] < config.score_threshold(c):
+            continue
+        pixels = rle_pixels(dets.masks[j])
+        if pixels.size <= config.min_mask_area:
+            continue
+        out.append((c, float(dets.scores[j]), tuple(dets.boxes[j]), dets.masks[j], pixels, j))
+    return out
+
+
+def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, progress: bool = False) -> list[Tracklet]:
+    """Stage 1 over a whole sequence; tracklets in order of their first frame."""
+    config = config or TrackletConfig()
+    height, width = seq.image_size
+    stack = _MaskStack(height * width)
+    stamp = np.zeros(height * width, np.int64)
+    finished: list[Tracklet] = []
+    active: list[Tracklet] = []
+    next_id = 1
+    for t in tqdm(range(seq.num_frames), desc=f"2D tracklets {seq.name}", unit="frame", disable=not progress):
+        detections = filtered_detections(seq, t, config)
+        flow = seq.flow_forward(t - 1) if t > 0 and active else None
+        still_active: list[Tracklet] = []
+        for c in CLASSES:
+            tracks = [tr for tr in active if tr.class_id == c]
+            dets = [d for d in detections if d[0] == c]
+            warped = [warp_pixels(tr.pixels, flow, height, width, stamp) for tr in tracks]
+            iou = mask_iou(warped, [d[4] for d in dets], stack)
+            matched_tracks, matched_dets = set(), set()
+            if iou.size:
+                rows, cols = linear_sum_assignment(-iou)
+                for i, j in zip(rows, cols):
+                    if iou[i, j] > 0 and iou[i, j] >= config.iou_threshold(c):
+                        tracks[i].add(t, dets[j])
+                        matched_tracks.add(i)
+                        matched_dets.add(j)
+            for i, tr in enumerate(tracks):
+                (still_active if i in matched_tracks else finished).append(tr)
+            for j, d in enumerate(dets):
+                if j not in matched_dets:
+                    tr = Tracklet(next_id, c)
+                    next_id += 1
+                    tr.add(t, d)
+                    still_active.append(tr)
+        active = still_active
+    finished.extend(active)
+    for tr in finished:
+        tr.pixels = None  # release the last masks' index sets
+    return sorted(finished, key=lambda tr: (tr.start, tr.id))

@@ -1,0 +1,129 @@
+"""MOTS evaluation: equal to TrackEval's own kitti_mots evaluation, and its edge cases."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from motsfusion_jax.evaluation import evaluate_mots
+from motsfusion_jax.host.formats import MotsRecord, SeqmapEntry, write_mots_txt, write_seqmap
+from motsfusion_jax.host.rle import encode_mask
+from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
+from motsfusion_jax.tracking import build_tracklets, oracle_tracklets, to_tracks
+from motsfusion_jax.host.sequence import Sequence
+
+trackeval = pytest.importorskip("trackeval")
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory):
+    """A 24-frame street, tracked in 2D and by the oracle, results in TrackEval's tree layout."""
+    root = tmp_path_factory.mktemp("street")
+    write_sequence(synth_street(seed=1, num_frames=24), SensorConfig(seed=1), root, progress=False)
+    seq = Sequence.load(root, "synth")
+    trackers = root / "trackers"
+    for name, tracklets in (("2d", build_tracklets(seq)), ("oracle", oracle_tracklets(seq))):
+        to_tracks(tracklets, seq.name, seq.num_frames, seq.image_size).write_mots(trackers / name / "synth.txt")
+    return root, trackers
+
+
+def trackeval_kitti_mots(gt_root: Path, trackers: Path, tracker: str, out: Path) -> dict:
+    from trackeval.datasets import KittiMOTS
+    from trackeval.metrics import CLEAR, HOTA, Identity
+
+    eval_config = trackeval.Evaluator.get_default_eval_config()
+    eval_config.update(USE_PARALLEL=False, PRINT_RESULTS=False, PRINT_CONFIG=False, TIME_PROGRESS=False, OUTPUT_SUMMARY=False,
+                       OUTPUT_DETAILED=False, PLOT_CURVES=False, DISPLAY_LESS_PROGRESS=True, OUTPUT_EMPTY_CLASSES=False)
+    dataset_config = KittiMOTS.get_default_dataset_config()
+    dataset_config.update(GT_FOLDER=str(gt_root), TRACKERS_FOLDER=str(trackers), TRACKERS_TO_EVAL=[tracker], TRACKER_SUB_FOLDER="",
+                          # TrackEval's seqmap sniffer fails on one-line files, so the sequence is named directly
+                          SEQ_INFO={"synth": 24}, GT_LOC_FORMAT="{gt_folder}/instances_txt/{seq}.txt",
+                          OUTPUT_FOLDER=str(out), PRINT_CONFIG=False)
+    results, _ = trackeval.Evaluator(eval_config).evaluate([KittiMOTS(dataset_config)], [HOTA(), CLEAR(), Identity()])
+    return results["KittiMOTS"][tracker]["COMBINED_SEQ"]
+
+
+@pytest.mark.parametrize("tracker", ["2d", "oracle"])
+def test_numbers_equal_trackevals_own_kitti_mots_evaluation(scored, tracker, tmp_path):
+    root, trackers = scored
+    ours = evaluate_mots(root, trackers / tracker)
+    theirs = trackeval_kitti_mots(root, trackers, tracker, tmp_path)
+    for cls in ("car", "pedestrian"):
+        o, t = ours["per_class"][cls], theirs[cls]
+        assert o["TP"] == t["CLEAR"]["CLR_TP"] and o["FP"] == t["CLEAR"]["CLR_FP"] and o["FN"] == t["CLEAR"]["CLR_FN"]
+        assert o["IDS"] == t["CLEAR"]["IDSW"]
+        for key, metric, field in (("sMOTSA", "CLEAR", "sMOTA"), ("MOTSA", "CLEAR", "MOTA"), ("MOTSP", "CLEAR", "MOTP"),
+                                   ("HOTA", "HOTA", "HOTA"), ("DetA", "HOTA", "DetA"), ("AssA", "HOTA", "AssA"), ("IDF1", "Identity", "IDF1")):
+            assert o[key] == pytest.approx(100 * np.mean(t[metric][field]), abs=1e-9), (cls, key)
+    assert ours["per_class"]["car"]["TP"] > 50
+
+
+def test_oracle_has_no_identity_switches_and_beats_2d(scored):
+    root, trackers = scored
+    oracle, two_d = evaluate_mots(root, trackers / "oracle"), evaluate_mots(root, trackers / "2d")
+    assert oracle["overall"]["IDS"] == 0
+    assert oracle["overall"]["HOTA"] >= two_d["overall"]["HOTA"]
+    assert oracle["overall"]["FN"] == two_d["overall"]["FN"]  # same detections
+
+
+H, W = 10, 12
+
+
+def _square(r0, c0, size=4):
+    m = np.zeros((H, W), bool)
+    m[r0:r0 + size, c0:c0 + size] = True
+    return encode_mask(m)
+
+
+def _case(tmp_path, gt, results, frames):
+    write_mots_txt(tmp_path / "instances_txt" / "s.txt", [MotsRecord(*g, H, W, m) for g, m in gt])
+    write_mots_txt(tmp_path / "res" / "s.txt", [MotsRecord(*r, H, W, m) for r, m in results])
+    write_seqmap(tmp_path / "map.seqmap", [SeqmapEntry("s", 0, frames - 1)])
+    return evaluate_mots(tmp_path, tmp_path / "res", seqmap=tmp_path / "map.seqmap")
+
+
+def test_empty_results_count_every_object_as_missed(tmp_path):
+    r = _case(tmp_path, [((0, 1001, 1), _square(0, 0)), ((1, 1001, 1), _square(0, 1))], [], 2)
+    car = r["per_class"]["car"]
+    assert (car["TP"], car["FP"], car["FN"], car["IDS"]) == (0, 0, 2, 0) and car["MOTSA"] == 0.0
+
+
+def test_empty_ground_truth_counts_every_result_as_false(tmp_path):
+    r = _case(tmp_path, [], [((0, 5, 1), _square(0, 0))], 1)
+    car = r["per_class"]["car"]
+    assert (car["TP"], car["FP"], car["FN"]) == (0, 1, 0)
+
+
+def test_unmatched_result_over_an_ignore_region_is_not_a_false_positive(tmp_path):
+    gt = [((0, 1001, 1), _square(0, 0)), ((0, 10000, 10), _square(5, 6))]
+    inside = _case(tmp_path, gt, [((0, 1, 1), _square(0, 0)), ((0, 2, 1), _square(5, 6))], 1)
+    assert inside["per_class"]["car"]["FP"] == 0
+    outside = _case(tmp_path / "b", [gt[0]], [((0, 1, 1), _square(0, 0)), ((0, 2, 1), _square(5, 6))], 1)
+    assert outside["per_class"]["car"]["FP"] == 1
+
+
+def test_a_switch_across_a_gap_counts_as_an_mots_id_switch(tmp_path):
+    # object seen in frames 0 and 2, missing in frame 1; the result changes id across the gap
+    gt = [((0, 1001, 1), _square(0, 0)), ((2, 1001, 1), _square(0, 0))]
+    r = _case(tmp_path, gt, [((0, 1, 1), _square(0, 0)), ((2, 2, 1), _square(0, 0))], 3)
+    assert r["per_class"]["car"]["IDS"] == 1
+
+
+def test_eval_command_prints_and_writes_json(scored, tmp_path):
+    root, trackers = scored
+    out = tmp_path / "m.json"
+    done = subprocess.run([sys.executable, "-m", "motsfusion_jax", "eval", "--gt", str(root), "--results", str(trackers / "2d"), "--json", str(out)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "sMOTSA" in done.stdout and "pedestrian" in done.stdout and "overall" in done.stdout
+    data = json.loads(out.read_text())
+    for cls in ("car", "pedestrian"):
+        assert set(("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN", "TP", "IDF1")) <= set(data["per_class"][cls])
+        assert isinstance(data["per_class"][cls]["IDS"], int)
+    missing = subprocess.run([sys.executable, "-m", "motsfusion_jax", "eval", "--gt", str(root), "--results", str(tmp_path / "none")],
+                             capture_output=True, text=True)
+    assert missing.returncode == 2 and "missing: no results for this sequence" in missing.stderr

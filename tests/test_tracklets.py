@@ -1,0 +1,143 @@
+"""Stage 1 (2D tracklets), the oracle, and MOTS-ready result masks."""
+
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from motsfusion_jax.host.rle import encode_mask, rle_pixels
+from motsfusion_jax.host.sequence import Detections, Flow, Sequence
+from motsfusion_jax.host.formats.mots import DetectionRecord
+from motsfusion_jax.scenes import FlowModel, SensorConfig, SimulatedDetector, generate, synth_street
+from motsfusion_jax.scenes.synth import SYNTH_CALIB
+from motsfusion_jax.scenes.write import occlusion_gaps
+from motsfusion_jax.tracking import TrackletConfig, build_tracklets, load_config, oracle_tracklets, to_tracks
+from motsfusion_jax.tracking.tracklets import warp_pixels
+
+PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
+                            mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)
+ALL_SCORES = TrackletConfig(pedestrian_score_threshold=0.0)
+
+
+@pytest.fixture(scope="module")
+def perfect_street():
+    scene = synth_street(seed=0, num_frames=100)
+    seq, source = generate(scene, SensorConfig(detector=PERFECT, flow=FlowModel(exact=True)))
+    tracklets = build_tracklets(seq, ALL_SCORES)
+    return scene, seq, source, tracklets
+
+
+def gt_track_of(scene, source, t, detection_index):
+    return scene.boxes[t][source.detection_truth[t][detection_index]].track_id
+
+
+def test_perfect_inputs_never_switch_identity_inside_a_tracklet(perfect_street):
+    scene, seq, source, tracklets = perfect_street
+    for tr in tracklets:
+        owners = {gt_track_of(scene, source, t, j) for t, j in zip(tr.frames, tr.detections)}
+        assert len(owners) == 1, (tr.id, owners)
+
+
+def test_never_occluded_objects_keep_one_tracklet_and_every_gap_starts_a_new_one(perfect_street):
+    scene, seq, source, tracklets = perfect_street
+    tracklet_at = {}
+    for tr in tracklets:
+        for t, j in zip(tr.frames, tr.detections):
+            tracklet_at[(gt_track_of(scene, source, t, j), t)] = tr.id
+    visible, in_view = defaultdict(dict), defaultdict(dict)
+    for t in range(seq.num_frames):
+        render = source.render(t)
+        for k, box in enumerate(scene.boxes[t]):
+            if box.kind in ("Car", "Pedestrian"):
+                visible[box.track_id][t] = int(render.visible_area[k])
+                in_view[box.track_id][t] = int(render.full_area[k])
+    gaps = occlusion_gaps(visible, in_view)
+    gapped = {g["track"] for g in gaps}
+    ids_per_track = defaultdict(set)
+    for (track, t), tid in tracklet_at.items():
+        ids_per_track[track].add(tid)
+    steady = [k for k, vis in visible.items() if k not in gapped and _continuous([t for t, v in vis.items() if v >= 20])]
+    assert len(steady) >= 10
+    for track in steady:
+        assert len(ids_per_track[track]) == 1, track  # never occluded: IDS = 0
+    new_tracklets = sum(tracklet_at[(g["track"], g["last_visible"])] != tracklet_at[(g["track"], g["reappears"])] for g in gaps)
+    print(f"synthetic street (seed 0, 100 frames): {len(gaps)} full-occlusion gaps, {new_tracklets} of them start a new 2D tracklet")
+    assert len(gaps) >= 10 and new_tracklets == len(gaps)
+
+
+def _continuous(frames):
+    return bool(frames) and max(frames) - min(frames) + 1 == len(frames)
+
+
+def test_result_masks_never_overlap_and_ids_are_renumbered(perfect_street):
+    scene, seq, _, tracklets = perfect_street
+    tracks = to_tracks(tracklets, seq.name, seq.num_frames, seq.image_size)
+    assert tracks.track_ids() == list(range(1, len(tracklets) + 1))
+    for t in (0, 40, 80):
+        seen = np.concatenate([rle_pixels(r.rle) for r in tracks.frame(t)])
+        assert seen.size == np.unique(seen).size
+
+
+def test_contested_pixels_go_to_the_higher_score():
+    h, w = 8, 10
+    a, b = np.zeros((h, w), bool), np.zeros((h, w), bool)
+    a[1:5, 1:6], b[3:7, 4:9] = True, True
+    seq = _tiny_sequence([[(0.9, a), (0.6, b)]])
+    tracks = to_tracks(build_tracklets(seq, ALL_SCORES), "tiny", 1, (h, w))
+    high, low = sorted(tracks.records, key=lambda r: -r.score)
+    assert rle_pixels(high.rle).size == a.sum()
+    assert rle_pixels(low.rle).size == (b & ~a).sum()
+
+
+def _tiny_sequence(frames, flows=None):
+    h, w = frames[0][0][1].shape
+    dets = [Detections.from_records([DetectionRecord(t, (0, 0, w, h), s, 1, h, w, encode_mask(m)) for s, m in frame], (h, w)) for t, frame in enumerate(frames)]
+    return Sequence.from_arrays("tiny", SYNTH_CALIB, np.tile(np.eye(4), (len(frames), 1, 1)), (h, w), detections=dets, flow_forward=flows)
+
+
+def test_flow_warp_moves_the_mask_and_association_follows_it():
+    h, w = 20, 30
+    m0, m1, other = np.zeros((h, w), bool), np.zeros((h, w), bool), np.zeros((h, w), bool)
+    m0[5:9, 2:6] = True
+    m1[5:9, 14:18] = True  # moved 12 px right: no overlap without the flow
+    other[12:16, 2:6] = True
+    flow = Flow(np.tile(np.array([12.0, 0.0], np.float32), (h, w, 1)), np.ones((h, w), bool))
+    warped = warp_pixels(rle_pixels(encode_mask(m0)), flow, h, w)
+    np.testing.assert_array_equal(np.sort(warped), rle_pixels(encode_mask(m1)))
+    with_flow = build_tracklets(_tiny_sequence([[(0.9, m0)], [(0.9, m1), (0.8, other)]], flows=[flow, None]), ALL_SCORES)
+    without = build_tracklets(_tiny_sequence([[(0.9, m0)], [(0.9, m1), (0.8, other)]]), ALL_SCORES)
+    assert sorted(len(tr.frames) for tr in with_flow) == [1, 2]
+    assert sorted(len(tr.frames) for tr in without) == [1, 1, 1]
+
+
+def test_thresholds_drop_weak_and_tiny_detections():
+    h, w = 20, 30
+    big, tiny = np.zeros((h, w), bool), np.zeros((h, w), bool)
+    big[2:10, 2:10], tiny[15:17, 20:23] = True, True
+    seq = _tiny_sequence([[(0.5, big), (0.9, tiny)]])
+    assert [len(tr.frames) for tr in build_tracklets(seq, TrackletConfig(car_score_threshold=0.6))] == []
+    assert [tr.frames for tr in build_tracklets(seq, ALL_SCORES)] == [[0]]  # the 6-pixel mask is dropped
+
+
+def test_oracle_follows_the_ground_truth_through_gaps(perfect_street):
+    scene, seq, source, _ = perfect_street
+    oracle = oracle_tracklets(seq, ALL_SCORES)
+    for tr in oracle:
+        owners = {gt_track_of(scene, source, t, j) for t, j in zip(tr.frames, tr.detections)}
+        assert len(owners) == 1
+    assert len(oracle) == len({gt_track_of(scene, source, t, j) for tr in oracle for t, j in zip(tr.frames, tr.detections)})
+
+
+def test_config_file(tmp_path):
+    good = tmp_path / "c.toml"
+    good.write_text("[tracklets]\ncar_iou_threshold = 0.1\nmin_mask_area = 5\n")
+    cfg = load_config(good)["tracklets"]
+    assert cfg.car_iou_threshold == 0.1 and cfg.min_mask_area == 5 and cfg.pedestrian_score_threshold == 0.9289
+    from motsfusion_jax.host import FormatError
+
+    for text, message in [("[tracklets]\ncar_iou = 1\n", "has no setting 'car_iou'"), ("[merging]\n", "unknown section"),
+                          ("[tracklets]\nmin_mask_area = 2.5\n", "must be a int"), ("[tracklets\n", "not valid TOML")]:
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        with pytest.raises(FormatError, match=message):
+            load_config(bad)
