@@ -127,3 +127,63 @@ def test_eval_command_prints_and_writes_json(scored, tmp_path):
     missing = subprocess.run([sys.executable, "-m", "motsfusion_jax", "eval", "--gt", str(root), "--results", str(tmp_path / "none")],
                              capture_output=True, text=True)
     assert missing.returncode == 2 and "missing: no results for this sequence" in missing.stderr
+
+
+# ----------------------------------------------------------------- boxes (MOT)
+
+from motsfusion_jax.evaluation import evaluate_boxes, write_tracking_results  # noqa: E402
+from motsfusion_jax.host.formats import TrackingLabel, write_tracking_labels  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scored_boxes(scored, tmp_path_factory):
+    root, _ = scored
+    seq = Sequence.load(root, "synth")
+    trackers = tmp_path_factory.mktemp("box_trackers")
+    for name, tracklets in (("2d", build_tracklets(seq)), ("oracle", oracle_tracklets(seq))):
+        write_tracking_results(trackers / name / "data" / "synth.txt", to_tracks(tracklets, seq.name, seq.num_frames, seq.image_size))
+    # KITTI tracking seqmaps give the frame count as END (MOTS seqmaps: the last frame)
+    write_seqmap(root / "evaluate_tracking.seqmap.training", [SeqmapEntry("synth", 0, 24)])
+    return root, trackers
+
+
+def trackeval_kitti_boxes(gt_root, trackers, tracker, out):
+    from trackeval.datasets import Kitti2DBox
+    from trackeval.metrics import CLEAR, HOTA
+
+    eval_config = trackeval.Evaluator.get_default_eval_config()
+    eval_config.update(USE_PARALLEL=False, PRINT_RESULTS=False, PRINT_CONFIG=False, TIME_PROGRESS=False, OUTPUT_SUMMARY=False,
+                       OUTPUT_DETAILED=False, PLOT_CURVES=False, DISPLAY_LESS_PROGRESS=True, OUTPUT_EMPTY_CLASSES=False)
+    config = Kitti2DBox.get_default_dataset_config()
+    config.update(GT_FOLDER=str(gt_root), TRACKERS_FOLDER=str(trackers), TRACKERS_TO_EVAL=[tracker], SPLIT_TO_EVAL="training",
+                  OUTPUT_FOLDER=str(out), PRINT_CONFIG=False)
+    results, _ = trackeval.Evaluator(eval_config).evaluate([Kitti2DBox(config)], [HOTA(), CLEAR()])
+    return results["Kitti2DBox"][tracker]["COMBINED_SEQ"]
+
+
+@pytest.mark.parametrize("tracker", ["2d", "oracle"])
+def test_box_numbers_equal_trackevals_kitti_2d_box_evaluation(scored_boxes, tracker, tmp_path):
+    root, trackers = scored_boxes
+    ours = evaluate_boxes(root, trackers / tracker / "data", sequences=["synth"])
+    theirs = trackeval_kitti_boxes(root, trackers, tracker, tmp_path)
+    for cls in ("car", "pedestrian"):
+        o, t = ours["per_class"][cls], theirs[cls]
+        assert (o["TP"], o["FP"], o["FN"], o["IDS*"]) == (t["CLEAR"]["CLR_TP"], t["CLEAR"]["CLR_FP"], t["CLEAR"]["CLR_FN"], t["CLEAR"]["IDSW"])
+        assert o["MOTA*"] == pytest.approx(100 * t["CLEAR"]["MOTA"], abs=1e-9)
+        assert o["HOTA"] == pytest.approx(100 * np.mean(t["HOTA"]["HOTA"]), abs=1e-9)
+        assert o["IDS"] <= o["IDS*"]
+    assert ours["per_class"]["car"]["TP"] > 50
+
+
+def test_box_switch_across_a_gap_counts_in_ids_star_not_in_kittis_ids(tmp_path):
+    car = lambda frame, tid, score=None: TrackingLabel(frame, tid, "Car", 0.0, 0, 0.0, (10.0, 10.0, 60.0, 50.0), (1.5, 1.6, 3.9), (0.0, 1.6, 20.0), 0.0, score)
+    write_tracking_labels(tmp_path / "label_02" / "s.txt", [car(0, 1), car(1, 1), car(2, 1), car(3, 1)])
+    # result: id 7 in frames 0-1, nothing in frame 2 (a gap), id 8 in frame 3: one switch across the gap
+    write_tracking_labels(tmp_path / "res" / "s.txt", [car(0, 7, 1.0), car(1, 7, 1.0), car(3, 8, 1.0)])
+    write_seqmap(tmp_path / "map.seqmap", [SeqmapEntry("s", 0, 3)])
+    gap = evaluate_boxes(tmp_path, tmp_path / "res", seqmap=tmp_path / "map.seqmap")["per_class"]["car"]
+    assert (gap["IDS"], gap["IDS*"], gap["FN"], gap["TP"]) == (0, 1, 1, 3)
+    write_tracking_labels(tmp_path / "res" / "s.txt", [car(0, 7, 1.0), car(1, 7, 1.0), car(2, 8, 1.0), car(3, 8, 1.0)])
+    direct = evaluate_boxes(tmp_path, tmp_path / "res", seqmap=tmp_path / "map.seqmap")["per_class"]["car"]
+    assert (direct["IDS"], direct["IDS*"]) == (1, 1)
+    assert direct["MOTA"] == pytest.approx(100 * (1 - 1 / 4))

@@ -3,9 +3,11 @@
 `evaluate_mots` scores KITTI MOTS results (sMOTSA, MOTSA, MOTSP, TP, FP, FN,
 IDS, HOTA, DetA, AssA, LocA, IDF1) per class, with the ground truth's ignore
 regions, by feeding mask IoUs from pycocotools to TrackEval's official HOTA,
-CLEAR and Identity metric classes.
+CLEAR and Identity metric classes.  `evaluate_boxes` scores KITTI MOT box
+results (MOTA with KITTI's and MOTChallenge's ID switches, MOTP, HOTA).
 """
 
+from .mot import evaluate_boxes, write_tracking_results
 from .mots import CLASS_NAMES, evaluate_mots, summary_table
 
-__all__ = ["CLASS_NAMES", "evaluate_mots", "summary_table"]
+__all__ = ["CLASS_NAMES", "evaluate_boxes", "evaluate_mots", "summary_table", "write_tracking_results"]

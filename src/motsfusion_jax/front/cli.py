@@ -113,6 +113,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
     from ..host.errors import FormatError
     from ..host.sequence import Sequence
+    from ..evaluation.mot import write_tracking_results
     from ..tracking import build_tracklets, load_config, oracle_tracklets, to_tracks
 
     try:
@@ -138,6 +139,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
             print(f"motsfusion-jax track: {err}", file=sys.stderr)
             return 2
         tracks.write_mots(args.out / f"{name}.txt")
+        if args.boxes_out:
+            write_tracking_results(args.boxes_out / f"{name}.txt", tracks)
         print(f"{name}: {len(tracks.track_ids())} tracks over {seq.num_frames} frames, {seconds / seq.num_frames:.3f} s/frame -> {args.out / (name + '.txt')}")
     return 0
 
@@ -150,13 +153,23 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from ..host.errors import FormatError
     from ..host.textfile import write_text_atomic
 
+    from ..evaluation.mot import REPORTED_BOXES, evaluate_boxes
+
     try:
-        result = evaluate_mots(args.gt, args.results, seqmap=args.seqmap)
+        if args.boxes:
+            result = evaluate_boxes(args.gt, args.results, seqmap=args.seqmap)
+        else:
+            result = evaluate_mots(args.gt, args.results, seqmap=args.seqmap)
     except FormatError as err:
         print(f"motsfusion-jax eval: {err}", file=sys.stderr)
         return 2
     print(f"{len(result['sequences'])} sequence(s), {sum(result['sequences'].values())} frames: {args.results}")
-    print(summary_table(result))
+    if args.boxes:
+        print(f"{'class':<12}" + "".join(f"{k:>8}" for k in REPORTED_BOXES))
+        for name, r in result["per_class"].items():
+            print(f"{name:<12}" + "".join(f"{r[k]:>8.2f}" if isinstance(r[k], float) else f"{r[k]:>8d}" for k in REPORTED_BOXES))
+    else:
+        print(summary_table(result))
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
@@ -211,6 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--mode", choices=TRACK_MODES, default="2d", help="2d: stage-1 tracklets; oracle: ground-truth association")
     track.add_argument("--config", type=Path, help="TOML file overriding thresholds ([tracklets] ...)")
     track.add_argument("--seqmap", type=Path, help="track only the sequences of this seqmap")
+    track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes as KITTI tracking results here")
     track.set_defaults(func=_cmd_track)
 
     evaluate = sub.add_parser("eval", help="score KITTI MOTS results (HOTA, sMOTSA, MOTSA, IDS, ...)",
@@ -219,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--results", type=Path, required=True, help="folder of KITTI MOTS result files")
     evaluate.add_argument("--seqmap", type=Path, help="sequences and frame counts (default: every ground-truth file)")
     evaluate.add_argument("--json", type=Path, help="also write every number to this JSON file")
+    evaluate.add_argument("--boxes", action="store_true",
+                          help="KITTI MOT on boxes instead: ground truth GT/label_02/SEQ.txt, KITTI tracking result files; IDS and IDS*")
     evaluate.set_defaults(func=_cmd_eval)
     return parser
 
