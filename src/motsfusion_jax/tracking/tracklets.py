@@ -101,18 +101,34 @@ class _MaskStack:
             self.buffer[j, px] = False
 
 
-def mask_iou(warped: list[np.ndarray], detections: list[np.ndarray], stack: _MaskStack) -> np.ndarray:
-    """IoU of every warped tracklet mask with every detection mask (pixel-index sets)."""
+def _column_range(pixels: np.ndarray, height: int) -> tuple[int, int]:
+    return int(pixels.min() // height), int(pixels.max() // height)
+
+
+def mask_iou(warped: list[np.ndarray], detections: list[np.ndarray], stack: _MaskStack, height: int | None = None) -> np.ndarray:
+    """IoU of every warped tracklet mask with every detection mask (pixel-index sets).
+
+    With ``height`` given, pairs whose image columns do not overlap are skipped
+    (their IoU is 0) without touching their pixels.
+    """
     iou = np.zeros((len(warped), len(detections)))
     if not warped or not detections:
         return iou
     images = stack.fill(detections)
     det_area = np.array([len(d) for d in detections], float)
+    det_cols = [_column_range(d, height) for d in detections] if height else None
     for i, w in enumerate(warped):
         if w.size == 0:
             continue
-        inter = images[: len(detections), w].sum(axis=1)
-        iou[i] = inter / (w.size + det_area - inter)
+        if det_cols is None:
+            candidates = np.arange(len(detections))
+        else:
+            lo, hi = _column_range(w, height)
+            candidates = np.array([j for j, (a, b) in enumerate(det_cols) if a <= hi and b >= lo], int)
+            if candidates.size == 0:
+                continue
+        inter = images[candidates[:, None], w[None, :]].sum(axis=1)
+        iou[i, candidates] = inter / (w.size + det_area[candidates] - inter)
     stack.clear(detections)
     return iou
 
@@ -149,7 +165,7 @@ def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, prog
             tracks = [tr for tr in active if tr.class_id == c]
             dets = [d for d in detections if d[0] == c]
             warped = [warp_pixels(tr.pixels, flow, height, width, stamp) for tr in tracks]
-            iou = mask_iou(warped, [d[4] for d in dets], stack)
+            iou = mask_iou(warped, [d[4] for d in dets], stack, height)
             matched_tracks, matched_dets = set(), set()
             if iou.size:
                 rows, cols = linear_sum_assignment(-iou)
