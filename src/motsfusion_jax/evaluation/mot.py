@@ -27,7 +27,7 @@ from scipy.optimize import linear_sum_assignment
 from ..host.errors import FormatError
 from ..host.formats.kitti import TrackingLabel, read_tracking_labels, write_tracking_labels
 from ..host.sequence import Tracks
-from .mots import CLASS_NAMES, sequence_lengths
+from .mots import CLASS_NAMES, relabelled, sequence_lengths
 
 _EPS = np.finfo("float").eps
 KITTI_CLASS_IDS = {"car": 1, "van": 2, "truck": 3, "pedestrian": 4, "person": 5, "person_sitting": 5, "cyclist": 6, "tram": 7, "misc": 8}
@@ -59,7 +59,7 @@ def write_tracking_results(path: str | Path, tracks: Tracks) -> None:
     ])
 
 
-def _frames(labels, num_frames, results: bool):
+def _frames(labels, num_frames):
     out = [[] for _ in range(num_frames)]
     for lab in labels:
         out[lab.frame].append(lab)
@@ -72,8 +72,6 @@ def preprocess_boxes(gt_frames, tr_frames, cls: str) -> dict:
     keep_classes = [cls_id] + DISTRACTORS[cls]
     n = len(gt_frames)
     data = {k: [None] * n for k in ("gt_ids", "tracker_ids", "similarity_scores")}
-    gt_seen, tr_seen = set(), set()
-    num_gt = num_tr = 0
     for t in range(n):
         gts = [g for g in gt_frames[t] if g.track_id >= 0 and KITTI_CLASS_IDS.get(g.type.lower()) in keep_classes]
         dontcare = np.array([g.box for g in gt_frames[t] if g.type == "DontCare"], float).reshape(-1, 4)
@@ -106,17 +104,7 @@ def preprocess_boxes(gt_frames, tr_frames, cls: str) -> dict:
         sim = np.delete(sim, remove, axis=1)
         keep_gt = (gt_occ <= MAX_OCCLUSION) & (gt_trunc <= MAX_TRUNCATION) & (gt_cls == cls_id)
         data["gt_ids"][t], data["tracker_ids"][t], data["similarity_scores"][t] = gt_ids[keep_gt], tr_ids, sim[keep_gt]
-        gt_seen.update(gt_ids[keep_gt].tolist())
-        tr_seen.update(tr_ids.tolist())
-        num_gt += int(keep_gt.sum())
-        num_tr += len(tr_ids)
-    gt_map = {k: i for i, k in enumerate(sorted(gt_seen))}
-    tr_map = {k: i for i, k in enumerate(sorted(tr_seen))}
-    for t in range(n):
-        data["gt_ids"][t] = np.array([gt_map[k] for k in data["gt_ids"][t]], int)
-        data["tracker_ids"][t] = np.array([tr_map[k] for k in data["tracker_ids"][t]], int)
-    data.update(num_timesteps=n, num_gt_ids=len(gt_map), num_tracker_ids=len(tr_map), num_gt_dets=num_gt, num_tracker_dets=num_tr)
-    return data
+    return relabelled(data)
 
 
 def id_switches(data: dict, threshold: float = 0.5) -> tuple[int, int]:
@@ -156,11 +144,11 @@ def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: l
     for cls in CLASS_NAMES.values():
         seq_hota, seq_clear, ids = {}, {}, [0, 0]
         for name, n in lengths.items():
-            gt = _frames(read_tracking_labels(gt_root / "label_02" / f"{name}.txt", num_frames=n), n, False)
+            gt = _frames(read_tracking_labels(gt_root / "label_02" / f"{name}.txt", num_frames=n), n)
             res_file = results_dir / f"{name}.txt"
             if not res_file.is_file():
                 raise FormatError(res_file, "missing: no results for this sequence")
-            tr = _frames(read_tracking_labels(res_file, results=True, num_frames=n), n, True)
+            tr = _frames(read_tracking_labels(res_file, results=True, num_frames=n), n)
             data = preprocess_boxes(gt, tr, cls)
             seq_hota[name], seq_clear[name] = hota.eval_sequence(data), clear.eval_sequence(data)
             k, m = id_switches(data)

@@ -89,8 +89,6 @@ def preprocess(frames: list[_Frame], class_id: int) -> dict:
     """TrackEval's data dict for one class (the kitti_mots preprocessing)."""
     n = len(frames)
     data = {key: [None] * n for key in ("gt_ids", "tracker_ids", "similarity_scores")}
-    gt_seen, tr_seen = set(), set()
-    num_gt = num_tr = 0
     for t, f in enumerate(frames):
         gmask, tmask = f.gt_classes == class_id, f.tr_classes == class_id
         gt_ids, tr_ids = f.gt_ids[gmask], f.tr_ids[tmask]
@@ -112,16 +110,19 @@ def preprocess(frames: list[_Frame], class_id: int) -> dict:
         tr_ids = np.delete(tr_ids, remove)
         sim = np.delete(sim, remove, axis=1)
         data["gt_ids"][t], data["tracker_ids"][t], data["similarity_scores"][t] = gt_ids, tr_ids, sim
-        gt_seen.update(gt_ids.tolist())
-        tr_seen.update(tr_ids.tolist())
-        num_gt += len(gt_ids)
-        num_tr += len(tr_ids)
-    gt_map = {k: i for i, k in enumerate(sorted(gt_seen))}
-    tr_map = {k: i for i, k in enumerate(sorted(tr_seen))}
-    for t in range(n):
-        data["gt_ids"][t] = np.array([gt_map[k] for k in data["gt_ids"][t]], int)
-        data["tracker_ids"][t] = np.array([tr_map[k] for k in data["tracker_ids"][t]], int)
-    data.update(num_timesteps=n, num_gt_ids=len(gt_map), num_tracker_ids=len(tr_map), num_gt_dets=num_gt, num_tracker_dets=num_tr)
+    return relabelled(data)
+
+
+def relabelled(data: dict) -> dict:
+    """Finish a TrackEval data dict: ids relabelled 0..n-1 and the overview counts."""
+    gt_map = {k: i for i, k in enumerate(sorted({int(k) for ids in data["gt_ids"] for k in ids}))}
+    tr_map = {k: i for i, k in enumerate(sorted({int(k) for ids in data["tracker_ids"] for k in ids}))}
+    data["gt_ids"] = [np.array([gt_map[int(k)] for k in ids], int) for ids in data["gt_ids"]]
+    data["tracker_ids"] = [np.array([tr_map[int(k)] for k in ids], int) for ids in data["tracker_ids"]]
+    data.update(
+        num_timesteps=len(data["gt_ids"]), num_gt_ids=len(gt_map), num_tracker_ids=len(tr_map),
+        num_gt_dets=sum(len(ids) for ids in data["gt_ids"]), num_tracker_dets=sum(len(ids) for ids in data["tracker_ids"]),
+    )
     return data
 
 
