@@ -1,7 +1,6 @@
 """MOTS evaluation: equal to TrackEval's own kitti_mots evaluation, and its edge cases."""
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path

@@ -9,7 +9,6 @@ from motsfusion_jax.host import FormatError
 from motsfusion_jax.host.formats import (
     Calibration,
     DetectionRecord,
-    MotsRecord,
     PointRcnnDetection,
     SeqmapEntry,
     TrackingLabel,

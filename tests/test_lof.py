@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from hypothesis.extra.numpy import arrays
 from sklearn.neighbors import LocalOutlierFactor
 
 from motsfusion_jax.core import local_outlier_factor, lof_inlier_mask

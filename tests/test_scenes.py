@@ -13,7 +13,7 @@ from motsfusion_jax.host.formats import read_tracking_labels
 from motsfusion_jax.host.validate import validate
 from motsfusion_jax.scenes import Box3D, DepthModel, FlowModel, PinholeCamera, SensorConfig, generate, render_frame, replay_kitti, scene_flow, synth_street
 from motsfusion_jax.scenes.render import box_depth_in_crop, image_crop, ray_box_depth
-from motsfusion_jax.scenes.synth import SYNTH_CALIB
+
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti"
 needs_kitti = pytest.mark.skipif(not KITTI.is_dir(), reason=f"real KITTI files not found at {KITTI}")
