@@ -1,0 +1,217 @@
+"""Stage 3: dynamic 3D object fusion (MOTSFusion, METHOD.md stage 3).
+
+For every tracklet and every pair of consecutive frames in it:
+correspondences from the optical flow inside the two masks, world points
+from depth and camera pose, at most 200 sampled, the Local Outlier Factor
+filter, then ONE batched call of `core.fit_se2` for all pairs of the
+sequence.  Per pair the bird's-eye motion, its residual and covariance are
+kept; per frame the object centre (median of the filtered points) and its
+stereo position covariance.  Composing the motions maps every frame's points
+into one object-centric reconstruction (the paper's Fig. 2).
+
+The host side only gathers: correspondences are found with NumPy on pixel
+index sets; the LOF filter runs in fixed-size chunks of pairs (so it compiles
+once); the pairs are padded to a multiple of `PAIR_BUCKET` so sequences of
+similar length reuse one compiled fit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import SE2, fit_se2, lof_inlier_mask, stereo_position_covariance
+from ..host.rle import rle_pixels
+from ..host.sequence import Sequence
+from .tracklets import Tracklet
+
+PAIR_BUCKET = 256  # pairs are padded to a multiple of this: one compilation serves many sequences
+LOF_CHUNK = 128  # pairs scored by LOF per call (memory: chunk x points^2)
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Stage 3 settings (released values)."""
+
+    max_points: int = 200
+    lof_neighbours: int = 20
+    lof_min_points: int = 100
+    lof_min_inliers: int = 10
+    robust: str | None = None  # the paper fits plain least squares
+    seed: int = 0
+
+
+@dataclass(eq=False)
+class TrackletMotion:
+    """The fused 3D motion of one tracklet (world frame; pair i links frames[i] and frames[i+1])."""
+
+    tracklet_id: int
+    frames: list[int]
+    xi: np.ndarray  # (pairs, 3) se(2) motion from frame i to i+1, bird's-eye (x, z)
+    rms: np.ndarray  # (pairs,) metres
+    residual_norm: np.ndarray  # (pairs,) released code's residual measure
+    num_points: np.ndarray  # (pairs,)
+    covariance: np.ndarray  # (pairs, 3, 3)
+    valid: np.ndarray  # (pairs,) bool: a fit with at least 3 points
+    centres: np.ndarray  # (frames, 3) median of the filtered points, world; NaN where none
+    centre_covariance: np.ndarray  # (frames, 3, 3) stereo position covariance at the centre
+    points: list[np.ndarray]  # per frame, the filtered world points (k, 3)
+
+    def object_centric_points(self, reference: int = 0) -> list[np.ndarray]:
+        """Every frame's points moved into frame ``frames[reference]`` by the composed motions."""
+        n = len(self.frames)
+        to_ref = [None] * n
+        to_ref[reference] = SE2.identity(dtype=np.float64)
+        for i in range(reference + 1, n):  # frame i -> i-1 is the inverse of pair i-1
+            to_ref[i] = to_ref[i - 1] @ SE2.exp(self.xi[i - 1]).inverse()
+        for i in range(reference - 1, -1, -1):  # frame i -> i+1 is pair i
+            to_ref[i] = to_ref[i + 1] @ SE2.exp(self.xi[i])
+        return [np.asarray(to_ref[i].apply(p)) if len(p) else p for i, p in enumerate(self.points)]
+
+
+def _world_points(seq: Sequence, t: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points of column-major pixels of frame t, and which had a valid depth."""
+    depth = seq.depth(t)
+    h, w = seq.image_size
+    cols, rows = np.divmod(pixels, h)
+    if depth is None:
+        return np.zeros((len(pixels), 3)), np.zeros(len(pixels), bool)
+    z = depth.depth[rows, cols].astype(np.float64)
+    ok = depth.valid[rows, cols] & (z > 0)
+    K = seq.calib.K
+    x = (cols - K[0, 2]) / K[0, 0] * z
+    y = (rows - K[1, 2]) / K[1, 1] * z
+    cam = np.stack([x, y, z], -1)
+    T = seq.poses[t]
+    return cam @ T[:3, :3].T + T[:3, 3], ok
+
+
+def _has_depth(seq: Sequence, t: int, pixels: np.ndarray) -> np.ndarray:
+    depth = seq.depth(t)
+    if depth is None:
+        return np.zeros(len(pixels), bool)
+    cols, rows = np.divmod(pixels, seq.image_size[0])
+    return depth.valid[rows, cols] & (depth.depth[rows, cols] > 0)
+
+
+def correspondences(seq: Sequence, t: int, mask_t: str, mask_u: str, stamp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel pairs (at t, at t+1) linked by the flow inside both masks, column-major indices.
+
+    The pixels of the mask at t+1 whose backward-flow predecessor lies in the
+    mask at t; without backward flow, the pixels of the mask at t whose
+    forward-flow successor lies in the mask at t+1.
+    """
+    h, w = seq.image_size
+    px_t, px_u = rle_pixels(mask_t), rle_pixels(mask_u)
+    backward = seq.flow_backward(t + 1)
+    if backward is not None:
+        source, target_mask, flow = px_u, px_t, backward
+    else:
+        flow = seq.flow_forward(t)
+        if flow is None:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        source, target_mask = px_t, px_u
+    cols, rows = np.divmod(source, h)
+    uv = flow.uv.reshape(-1, 2)[rows * w + cols]
+    ok = flow.valid.reshape(-1)[rows * w + cols]
+    r = np.rint(rows + uv[:, 1]).astype(np.int64)
+    c = np.rint(cols + uv[:, 0]).astype(np.int64)
+    ok &= (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    target = c * h + r
+    stamp[target_mask] = True
+    ok[ok] = stamp[target[ok]]
+    stamp[target_mask] = False
+    if backward is not None:
+        return target[ok], source[ok]
+    return source[ok], target[ok]
+
+
+def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None) -> dict[int, TrackletMotion]:
+    """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs."""
+    config = config or FusionConfig()
+    h, w = seq.image_size
+    stamp = np.zeros(h * w, bool)
+    m = config.max_points
+    pairs = []  # (tracklet, index of the pair in the tracklet, points_t, points_u)
+    for tr in tracklets:
+        for i in range(len(tr.frames) - 1):
+            t, u = tr.frames[i], tr.frames[i + 1]
+            if u != t + 1:
+                raise ValueError(f"tracklet {tr.id} skips from frame {t} to {u}: stage-1 tracklets are contiguous")
+            a, b = correspondences(seq, t, tr.masks[i], tr.masks[i + 1], stamp)
+            keep = np.flatnonzero(_has_depth(seq, t, a) & _has_depth(seq, u, b))
+            if keep.size > m:
+                rng = np.random.default_rng([config.seed, tr.id, t])
+                keep = np.sort(rng.choice(keep, size=m, replace=False))
+            pairs.append((tr, i, _world_points(seq, t, a[keep])[0], _world_points(seq, u, b[keep])[0]))
+
+    n_pairs = len(pairs)
+    padded = max(PAIR_BUCKET, -(-n_pairs // PAIR_BUCKET) * PAIR_BUCKET)
+    src = np.zeros((padded, m, 3), np.float32)
+    dst = np.zeros((padded, m, 3), np.float32)
+    valid = np.zeros((padded, m), bool)
+    for k, (_, _, pa, pb) in enumerate(pairs):
+        src[k, : len(pa)], dst[k, : len(pb)], valid[k, : len(pa)] = pa, pb, True
+    # only sets with more than lof_min_points correspondences are filtered: score just those
+    inliers = valid.copy()
+    big = np.flatnonzero(valid.sum(axis=1) > config.lof_min_points)
+    for start in range(0, big.size, LOF_CHUNK):
+        rows = big[start : start + LOF_CHUNK]
+        chunk = np.zeros(LOF_CHUNK, int)
+        chunk[: rows.size] = rows  # a fixed chunk size: one compilation
+        scored = np.asarray(lof_inlier_mask(src[chunk], dst[chunk], valid[chunk], k=config.lof_neighbours,
+                                            min_points=config.lof_min_points, min_inliers=config.lof_min_inliers))
+        inliers[rows] = scored[: rows.size]
+    fit = fit_se2(src, dst, inliers, robust=config.robust)
+    fit = {name: np.asarray(getattr(fit, name))[:n_pairs] for name in ("xi", "rms", "residual_norm", "num_points", "covariance", "valid")}
+
+    by_tracklet: dict[int, list[int]] = {}
+    for k, (tr, i, _, _) in enumerate(pairs):
+        by_tracklet.setdefault(tr.id, []).append(k)
+    out = {}
+    for tr in tracklets:
+        ks = by_tracklet.get(tr.id, [])
+        frame_points = []
+        for j, t in enumerate(tr.frames):
+            if ks:
+                # the t+1 side of the pair ending here; the first frame uses its pair's t side
+                k, side = (ks[j - 1], dst) if j > 0 else (ks[0], src)
+                pts = side[k][inliers[k]].astype(np.float64)
+            else:
+                pts = _single_frame_points(seq, t, tr.masks[j], m, config.seed, tr.id)
+            frame_points.append(pts)
+        centres = np.array([np.median(p, axis=0) if len(p) else np.full(3, np.nan) for p in frame_points]).reshape(-1, 3)
+        pick = lambda name, shape: fit[name][ks] if ks else np.zeros(shape)
+        out[tr.id] = TrackletMotion(
+            tr.id, list(tr.frames), pick("xi", (0, 3)), pick("rms", (0,)), pick("residual_norm", (0,)),
+            pick("num_points", (0,)).astype(int), pick("covariance", (0, 3, 3)), pick("valid", (0,)).astype(bool),
+            centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points,
+        )
+    _centre_covariances(seq, out.values())
+    return out
+
+
+def _centre_covariances(seq: Sequence, motions) -> None:
+    """Fill every motion's stereo position covariances with one batched call."""
+    entries = [(mo, j) for mo in motions for j in range(len(mo.frames)) if np.all(np.isfinite(mo.centres[j]))]
+    if not entries:
+        return
+    padded = -(-len(entries) // PAIR_BUCKET) * PAIR_BUCKET
+    centres = np.zeros((padded, 3))
+    centres[:, 2] = 10.0  # harmless padding in front of the camera
+    poses = np.tile(np.eye(4), (padded, 1, 1))
+    for k, (mo, j) in enumerate(entries):
+        centres[k], poses[k] = mo.centres[j], seq.poses[mo.frames[j]]
+    cov = np.asarray(stereo_position_covariance(centres, seq.calib.P2, seq.calib.P3, T_world_cam=poses))
+    for k, (mo, j) in enumerate(entries):
+        mo.centre_covariance[j] = cov[k]
+
+
+def _single_frame_points(seq: Sequence, t: int, mask: str, m: int, seed: int, track: int) -> np.ndarray:
+    """Points of a one-frame tracklet (no pair to fit): its mask's pixels with depth."""
+    pts, ok = _world_points(seq, t, rle_pixels(mask))
+    pts = pts[ok]
+    if len(pts) > m:
+        pts = pts[np.sort(np.random.default_rng([seed, track, t]).choice(len(pts), size=m, replace=False))]
+    return pts

@@ -1,0 +1,107 @@
+"""Stage 3: dynamic 3D object fusion on scenes whose motion is known."""
+
+import numpy as np
+import pytest
+
+from motsfusion_jax.host.sequence import Depth, Sequence
+from motsfusion_jax.scenes import Box3D, FlowModel, SensorConfig, SimulatedDetector, generate
+from motsfusion_jax.scenes.render import CAMERA_HEIGHT
+from motsfusion_jax.scenes.scene import Scene
+from motsfusion_jax.scenes.synth import CAR_DIMS, SYNTH_CALIB
+from motsfusion_jax.tracking import TrackletConfig, build_tracklets
+from motsfusion_jax.tracking.fusion import FusionConfig, fuse
+
+PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
+                            mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)
+FRAMES = 15
+
+
+def turning_car_scene():
+    """A static camera watching a car drive a left-hand curve 12-20 m ahead."""
+    boxes = []
+    for t in range(FRAMES):
+        heading = 0.6 - 0.05 * t  # radians, KITTI rotation_y
+        x = -4.0 + 0.55 * t
+        z = 12.0 + 0.5 * t + 0.02 * t * t
+        boxes.append([Box3D(1, "Car", CAR_DIMS, (x, CAMERA_HEIGHT, z), heading)])
+    return Scene("turn", SYNTH_CALIB, (375, 1242), np.tile(np.eye(4), (FRAMES, 1, 1)), boxes,
+                 np.full(FRAMES, CAMERA_HEIGHT), [[] for _ in range(FRAMES)])
+
+
+@pytest.fixture(scope="module")
+def fused():
+    scene = turning_car_scene()
+    seq, source = generate(scene, SensorConfig(detector=PERFECT, flow=FlowModel(exact=True)))
+    exact = Sequence.from_arrays(
+        "turn", seq.calib, seq.poses, seq.image_size,
+        detections=[seq.detections(t) for t in range(FRAMES)],
+        flow_forward=[seq.flow_forward(t) for t in range(FRAMES)],
+        flow_backward=[seq.flow_backward(t) for t in range(FRAMES)],
+        depth=[Depth(source.render(t).depth, np.ones(seq.image_size, bool)) for t in range(FRAMES)],
+    )
+    tracklets = build_tracklets(exact, TrackletConfig(pedestrian_score_threshold=0.0))
+    return scene, exact, tracklets, fuse(exact, tracklets)
+
+
+def test_one_tracklet_with_every_pair_fitted(fused):
+    scene, seq, tracklets, motions = fused
+    assert len(tracklets) == 1 and len(tracklets[0].frames) == FRAMES
+    motion = motions[tracklets[0].id]
+    assert motion.xi.shape == (FRAMES - 1, 3) and motion.valid.all()
+    assert np.all(motion.num_points >= 50) and np.all(motion.num_points <= 200)
+    assert np.all(motion.rms < 0.05)  # exact inputs: only pixel rounding of the flow remains
+
+
+def test_fitted_motion_moves_the_box_as_the_scene_does(fused):
+    scene, seq, tracklets, motions = fused
+    motion = motions[tracklets[0].id]
+    for i in range(FRAMES - 1):
+        a, b = scene.boxes[i][0], scene.boxes[i + 1][0]
+        centre = np.array(a.location)
+        from motsfusion_jax.core import SE2
+
+        moved = np.asarray(SE2.exp(motion.xi[i]).apply(centre))
+        np.testing.assert_allclose(moved[[0, 2]], np.array(b.location)[[0, 2]], atol=0.05)
+        # KITTI's rotation_y turns the other way round than the bird's-eye theta
+        assert motion.xi[i, 2] == pytest.approx(-(b.rotation_y - a.rotation_y), abs=0.01)
+
+
+def test_object_centric_reconstruction_is_tight(fused):
+    scene, seq, tracklets, motions = fused
+    motion = motions[tracklets[0].id]
+    box = scene.boxes[0][0]  # the reference frame's box (camera = world here)
+    h, w, l = box.dimensions
+    half = np.array([l / 2, h / 2, w / 2])
+    for points in motion.object_centric_points(reference=0):
+        local = box.to_local(points) - np.array([0.0, -h / 2, 0.0])
+        surface_distance = np.max(np.abs(local) - half, axis=1)  # 0 on the surface, < 0 inside
+        assert np.all(np.abs(surface_distance) < 0.2)
+    world = np.concatenate(motion.points)
+    assert np.ptp(world[:, 2]) > 3.0  # in the world the same points spread along the path
+
+
+def test_centres_and_their_covariances(fused):
+    scene, seq, tracklets, motions = fused
+    motion = motions[tracklets[0].id]
+    assert np.all(np.isfinite(motion.centres))
+    cov = motion.centre_covariance
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    depth_sd = np.sqrt(cov[:, 2, 2])
+    assert depth_sd[-1] > depth_sd[0]  # the car drives away: depth uncertainty grows
+
+
+def test_sparse_depth_still_gives_motions(fused):
+    scene, seq, tracklets, _ = fused
+    rng = np.random.default_rng(0)
+    sparse = []
+    for t in range(FRAMES):
+        d = seq.depth(t)
+        keep = rng.uniform(size=d.valid.shape) < 0.3
+        sparse.append(Depth(np.where(keep, d.depth, 0).astype(np.float32), keep))
+    seq_sparse = Sequence.from_arrays("turn", seq.calib, seq.poses, seq.image_size,
+                                      detections=[seq.detections(t) for t in range(FRAMES)],
+                                      flow_forward=[seq.flow_forward(t) for t in range(FRAMES)], depth=sparse)
+    motion = fuse(seq_sparse, tracklets, FusionConfig())[tracklets[0].id]
+    assert motion.valid.all() and np.all(motion.num_points < 200)
+    dense = fuse(seq, tracklets)[tracklets[0].id]
+    np.testing.assert_allclose(motion.xi, dense.xi, atol=0.05)
