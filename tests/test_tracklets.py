@@ -155,3 +155,24 @@ def test_pixel_set_iou_equals_pycocotools_mask_iou():
     ours = mask_iou([rle_pixels(m) for m in masks[:2]], [rle_pixels(m) for m in masks[2:]], _MaskStack(h * w))
     theirs = np.asarray(mask_utils.iou([rle_object(m, h, w) for m in masks[:2]], [rle_object(m, h, w) for m in masks[2:]], [0, 0]))
     np.testing.assert_allclose(ours, theirs, rtol=1e-12)
+
+
+def test_config_print_round_trips_and_track_resumes(tmp_path):
+    import subprocess
+    import sys
+
+    from motsfusion_jax.scenes import write_sequence
+
+    run = lambda *a: subprocess.run([sys.executable, "-m", "motsfusion_jax", *a], capture_output=True, text=True)
+    printed = run("config", "--print")
+    assert printed.returncode == 0 and "[tracklets]" in printed.stdout
+    (tmp_path / "defaults.toml").write_text(printed.stdout)
+    assert load_config(tmp_path / "defaults.toml")["tracklets"] == TrackletConfig()
+
+    write_sequence(synth_street(seed=2, num_frames=3), SensorConfig(seed=2), tmp_path / "root", progress=False)
+    first = run("track", "--seq-root", str(tmp_path / "root"), "--out", str(tmp_path / "res"), "--config", str(tmp_path / "defaults.toml"))
+    assert first.returncode == 0, first.stderr
+    result = tmp_path / "res" / "synth.txt"
+    result.write_text("")  # a finished file is kept as it is by --resume
+    again = run("track", "--seq-root", str(tmp_path / "root"), "--out", str(tmp_path / "res"), "--resume")
+    assert again.returncode == 0 and "skipped (--resume)" in again.stdout and result.read_text() == ""

@@ -126,6 +126,10 @@ def _cmd_track(args: argparse.Namespace) -> int:
         print(f"motsfusion-jax track: no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt)", file=sys.stderr)
         return 2
     for name in names:
+        target = args.out / f"{name}.txt"
+        if args.resume and target.is_file():
+            print(f"{name}: {target} exists, skipped (--resume)")
+            continue
         try:
             seq = Sequence.load(args.seq_root, name)
             start = time.perf_counter()
@@ -173,6 +177,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    """Print the configuration defaults (a TOML file `--config` accepts)."""
+    from ..tracking.config import defaults_toml
+
+    print(defaults_toml(), end="")
     return 0
 
 
@@ -225,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--config", type=Path, help="TOML file overriding thresholds ([tracklets] ...)")
     track.add_argument("--seqmap", type=Path, help="track only the sequences of this seqmap")
     track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes as KITTI tracking results here")
+    track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
     track.set_defaults(func=_cmd_track)
 
     evaluate = sub.add_parser("eval", help="score KITTI MOTS results (HOTA, sMOTSA, MOTSA, IDS, ...)",
@@ -236,6 +249,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--boxes", action="store_true",
                           help="KITTI MOT on boxes instead: ground truth GT/label_02/SEQ.txt, KITTI tracking result files; IDS and IDS*")
     evaluate.set_defaults(func=_cmd_eval)
+
+    config = sub.add_parser("config", help="show the configuration defaults (TOML)")
+    config.add_argument("--print", action="store_true", required=True, help="print every threshold with its default")
+    config.set_defaults(func=_cmd_config)
     return parser
 
 

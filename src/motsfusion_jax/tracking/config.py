@@ -31,6 +31,19 @@ class TrackletConfig:
 SECTIONS = {"tracklets": TrackletConfig}
 
 
+def defaults_toml() -> str:
+    """Every setting with its default, as a TOML file `load_config` reads back."""
+    lines = []
+    for name, cls in SECTIONS.items():
+        lines.append(f"[{name}]")
+        doc = (cls.__doc__ or "").strip().splitlines()[0]
+        lines.append(f"# {doc}")
+        for f in dataclasses.fields(cls):
+            lines.append(f"{f.name} = {getattr(cls(), f.name)!r}")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def load_config(path: str | Path | None) -> dict[str, object]:
     """The stage configurations: defaults, overridden by the tables of a TOML file.
 
