@@ -105,6 +105,13 @@ def test_unmatched_result_over_an_ignore_region_is_not_a_false_positive(tmp_path
     assert outside["per_class"]["car"]["FP"] == 1
 
 
+def test_overlapping_results_are_refused_with_file_and_line(tmp_path):
+    from motsfusion_jax.host import FormatError
+
+    with pytest.raises(FormatError, match=r"res/s\.txt:2: mask of object 2 overlaps another mask in frame 0"):
+        _case(tmp_path, [((0, 1001, 1), _square(0, 0))], [((0, 1, 1), _square(0, 0)), ((0, 2, 1), _square(1, 1))], 1)
+
+
 def test_a_switch_across_a_gap_counts_as_an_mots_id_switch(tmp_path):
     # object seen in frames 0 and 2, missing in frame 1; the result changes id across the gap
     gt = [((0, 1001, 1), _square(0, 0)), ((2, 1001, 1), _square(0, 0))]

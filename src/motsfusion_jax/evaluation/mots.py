@@ -48,25 +48,13 @@ def _group(records: list[MotsRecord], num_frames: int) -> list[list[MotsRecord]]
     return frames
 
 
-def _check_results_overlap(path, frames: list[list[MotsRecord]]) -> None:
-    for t, recs in enumerate(frames):
-        if len(recs) < 2:
-            continue
-        merged = recs[0].rle_object()
-        for r in recs[1:]:
-            obj = r.rle_object()
-            if mask_utils.area(mask_utils.merge([merged, obj], intersect=True)) > 0:
-                raise FormatError(path, f"results have overlapping masks in frame {t} (object {r.obj_id}); MOTS results must not overlap")
-            merged = mask_utils.merge([merged, obj], intersect=False)
-
-
 def load_sequence(gt_file: Path, results_file: Path, num_frames: int) -> list[_Frame]:
     """Ground truth and results of one sequence, frame by frame, with mask IoUs."""
     gt = _group(read_mots_txt(gt_file, ground_truth=True, num_frames=num_frames), num_frames)
     if not results_file.is_file():
         raise FormatError(results_file, "missing: no results for this sequence")
-    results = _group(read_mots_txt(results_file, ground_truth=False, num_frames=num_frames), num_frames)
-    _check_results_overlap(results_file, results)
+    # MOTS results must not overlap (TrackEval refuses them too)
+    results = _group(read_mots_txt(results_file, ground_truth=False, num_frames=num_frames, check_overlap=True), num_frames)
     frames = []
     for g, r in zip(gt, results):
         objects = [x for x in g if x.class_id != IGNORE_CLASS]

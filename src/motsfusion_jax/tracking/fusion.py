@@ -24,7 +24,7 @@ import numpy as np
 from ..core import SE2, fit_se2, lof_inlier_mask, stereo_position_covariance
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
-from .tracklets import Tracklet
+from .tracklets import Tracklet, flow_targets
 
 PAIR_BUCKET = 256  # pairs are padded to a multiple of this: one compilation serves many sequences
 LOF_CHUNK = 128  # pairs scored by LOF per call (memory: chunk x points^2)
@@ -112,13 +112,7 @@ def correspondences(seq: Sequence, t: int, mask_t: str, mask_u: str, stamp: np.n
         if flow is None:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         source, target_mask = px_t, px_u
-    cols, rows = np.divmod(source, h)
-    uv = flow.uv.reshape(-1, 2)[rows * w + cols]
-    ok = flow.valid.reshape(-1)[rows * w + cols]
-    r = np.rint(rows + uv[:, 1]).astype(np.int64)
-    c = np.rint(cols + uv[:, 0]).astype(np.int64)
-    ok &= (r >= 0) & (r < h) & (c >= 0) & (c < w)
-    target = c * h + r
+    target, ok = flow_targets(source, flow, h, w, require_valid=True)
     stamp[target_mask] = True
     ok[ok] = stamp[target[ok]]
     stamp[target_mask] = False

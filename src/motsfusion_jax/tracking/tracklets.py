@@ -59,6 +59,25 @@ class Tracklet:
         self.pixels = pixels
 
 
+def flow_targets(pixels: np.ndarray, flow: Flow, height: int, width: int, *, require_valid: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Where the flow carries each pixel (nearest pixel), in input order.
+
+    Returns the column-major target indices and which targets are inside the
+    image (and, with ``require_valid``, have a valid flow at their source).
+    Invalid flow is zero, so without ``require_valid`` such pixels stay put.
+    """
+    cols, rows = np.divmod(pixels.astype(np.int32), np.int32(height))
+    at = rows * np.int32(width) + cols  # row-major index into the flow arrays
+    uv = flow.uv.reshape(-1, 2)[at]
+    r = np.rint(uv[:, 1] + rows).astype(np.int32)
+    c = np.rint(uv[:, 0] + cols).astype(np.int32)
+    # one unsigned comparison per axis rejects both sides of the image
+    ok = (r.view(np.uint32) < height) & (c.view(np.uint32) < width)
+    if require_valid:
+        ok &= flow.valid.reshape(-1)[at]
+    return (c.astype(np.int64) * height + r), ok
+
+
 def warp_pixels(pixels: np.ndarray, flow: Flow | None, height: int, width: int, stamp: np.ndarray | None = None) -> np.ndarray:
     """Forward-splat a mask's pixels with the flow (nearest pixel); invalid flow (zero) keeps the pixel.
 
@@ -68,13 +87,8 @@ def warp_pixels(pixels: np.ndarray, flow: Flow | None, height: int, width: int, 
     """
     if flow is None or pixels.size == 0:
         return pixels
-    cols, rows = np.divmod(pixels.astype(np.int32), np.int32(height))
-    uv = flow.uv.reshape(-1, 2)[rows * np.int32(width) + cols]  # zero where the flow is invalid
-    r = np.rint(uv[:, 1] + rows).astype(np.int32)
-    c = np.rint(uv[:, 0] + cols).astype(np.int32)
-    # one unsigned comparison per axis rejects both sides of the image
-    inside = (r.view(np.uint32) < height) & (c.view(np.uint32) < width)
-    targets = (c * np.int32(height) + r)[inside].astype(np.int64)
+    targets, inside = flow_targets(pixels, flow, height, width)
+    targets = targets[inside]
     if stamp is None:
         return np.unique(targets)
     order = np.arange(targets.size, dtype=np.int64)

@@ -85,13 +85,16 @@ def read_mots_txt(
     ground_truth: bool = False,
     image_size: tuple[int, int] | None = None,
     num_frames: int | None = None,
+    check_overlap: bool | None = None,
 ) -> list[MotsRecord]:
     """Read a KITTI MOTS annotation (``ground_truth=True``) or result file.
 
     Checks: 6 columns, integer fields, a valid RLE of the line's size (and of
     ``image_size`` = (height, width) when given), frames inside ``num_frames``,
     no object id twice in a frame.  Ground truth additionally: ids follow
-    ``class * 1000 + instance`` (10000 for ignore), and masks do not overlap.
+    ``class * 1000 + instance`` (10000 for ignore), and masks do not overlap
+    (``check_overlap``, default: for ground truth; MOTS results must not
+    overlap either, so the evaluation asks for it too).
     """
     records: list[MotsRecord] = []
     seen: set[tuple[int, int]] = set()
@@ -120,7 +123,8 @@ def read_mots_txt(
         record = MotsRecord(frame, obj_id, class_id, height, width, counts)
         records.append(record)
         line_of[frame].append((number, record))
-    if ground_truth:
+    overlap_matters = ground_truth if check_overlap is None else check_overlap
+    if overlap_matters:
         for frame, entries in line_of.items():
             _check_no_overlap(path, entries)
     return records
