@@ -1,0 +1,69 @@
+"""Object-centric extrapolation and 3D motion consistency (MOTSFusion stage 4).
+
+A tracklet's motion near one of its ends is summarised by one object-centric
+step ``xi_hat = (d_x, d_z, theta)``: the displacement ``d`` of the object
+centre over one frame and the turn ``theta`` about it (`se2.recentre`).
+Extrapolation repeats that step in the object's own frame, always re-centred
+on the current predicted centre, so the displacement turns with the object:
+a constant-turn-rate path (a straight line when ``theta = 0``).
+
+Forward from the centre ``c_0`` of a tracklet's last frame, step ``k`` moves
+the centre by ``R(k theta) d``; backward from the centre of a tracklet's first
+frame (``d`` the step leaving it), step ``k`` moves it by ``-R(-k theta) d``.
+The pose of the object at step ``k`` relative to step 0 is the rotation
+``k theta`` (times the direction's sign) about ``c_0`` followed by the shift
+``c_k - c_0``.
+
+Everything is batched over leading axes, jit-compiled and differentiable in
+``xi_hat``, the centre and the covariances.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .se2 import SE2, _rotate
+
+
+@partial(jax.jit, static_argnames=("steps", "backward"))
+def extrapolate(
+    xi_hat: Float[Array, "*b 3"], centre: Float[Array, "*b 2"], steps: int, backward: bool = False
+) -> tuple[Float[Array, "*b k 2"], Float[Array, "*b k"]]:
+    """Predicted bird's-eye centres and headings for steps ``0 .. steps``.
+
+    Returns ``(centres, turns)``: ``centres[..., k, :]`` is the centre after k
+    steps (``k = 0`` is ``centre`` itself) and ``turns[..., k]`` the object's
+    rotation since step 0 (``k theta``, negated backward).
+    """
+    sign = -1.0 if backward else 1.0
+    k = jnp.arange(1, steps + 1, dtype=xi_hat.dtype)
+    turn = sign * k * xi_hat[..., None, 2]  # (*b, steps)
+    d = jnp.broadcast_to(xi_hat[..., None, :2], turn.shape + (2,))
+    moves = sign * _rotate(jnp.cos(turn), jnp.sin(turn), d)
+    centres = centre[..., None, :] + jnp.cumsum(moves, axis=-2)
+    centres = jnp.concatenate([centre[..., None, :], centres], axis=-2)
+    turns = jnp.concatenate([jnp.zeros_like(turn[..., :1]), turn], axis=-1)
+    return centres, turns
+
+
+def extrapolated_pose(centre0: Float[Array, "*b 2"], centre_k: Float[Array, "*b 2"], turn: Float[Array, "*b"]) -> SE2:
+    """The rigid motion taking the object from step 0 to step k (rotate about ``centre0``, then shift)."""
+    cos, sin = jnp.cos(turn), jnp.sin(turn)
+    return SE2(turn, centre_k - _rotate(cos, sin, centre0))
+
+
+@jax.jit
+def mahalanobis(
+    a: Float[Array, "*b 2"], cov_a: Float[Array, "*b 2 2"], b: Float[Array, "*b 2"], cov_b: Float[Array, "*b 2 2"]
+) -> Float[Array, "*b"]:
+    """Mahalanobis distance of two uncertain positions: ``sqrt(d^T (S_a + S_b)^-1 d)``."""
+    d = a - b
+    s = cov_a + cov_b
+    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    # the 2x2 inverse in closed form: d^T adj(S) d / det(S)
+    q = (s[..., 1, 1] * d[..., 0] ** 2 - (s[..., 0, 1] + s[..., 1, 0]) * d[..., 0] * d[..., 1] + s[..., 0, 0] * d[..., 1] ** 2) / det
+    return jnp.sqrt(jnp.maximum(q, 0.0))
