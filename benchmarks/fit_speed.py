@@ -30,8 +30,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.optimize
 
+from motsfusion_jax.host.baseline import baseline_fit
 from motsfusion_jax.host.textfile import write_text_atomic
 
 CAR_LW = (3.8840, 1.6286)  # KITTI mean car length, width (m)
@@ -106,26 +106,6 @@ def make_pairs(num_pairs: int, seed: int):
 
 
 # ------------------------------------------------------------------ baseline
-
-
-def _pose_matrix(pose):
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return np.array([[c, -s, pose[0]], [s, c, pose[1]]])
-
-
-def baseline_fit(src, dst, norm_ord=None):
-    """The released code's per-pair fit: BFGS from zero on the unsquared residual norm.
-
-    ``norm_ord=None`` is the Frobenius (L2) norm of all residuals; the
-    released code writes ``np.linalg.norm(r, 2)`` on the (n, 2) residual
-    matrix, which NumPy evaluates as the spectral norm (``norm_ord=2``).
-    """
-    homog = np.column_stack([src, np.ones(len(src))])
-
-    def objective(pose):
-        return np.linalg.norm(homog @ _pose_matrix(pose).T - dst, norm_ord)
-
-    return scipy.optimize.minimize(objective, np.zeros(3)).x
 
 
 # ------------------------------------------------------------------ errors

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from motsfusion_jax.host.baseline import pose_matrix
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -35,7 +37,7 @@ def test_baseline_recovers_a_noise_free_motion():
     rng = np.random.default_rng(0)
     src = rng.normal(size=(50, 2)) + [3.0, 20.0]
     true = np.array([0.4, -0.2, 0.05])
-    dst = src @ bench._pose_matrix(true)[:, :2].T + true[:2]
+    dst = src @ pose_matrix(true)[:, :2].T + true[:2]
     np.testing.assert_allclose(bench.baseline_fit(src, dst), true, atol=1e-4)
 
 

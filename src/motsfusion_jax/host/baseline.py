@@ -1,0 +1,61 @@
+"""The released code's per-pair motion fit, kept as the baseline the batched core is measured against.
+
+One ``scipy.optimize.minimize`` (BFGS) per pair, from zero, on the unsquared
+residual norm of the bird's-eye points: the loop the paper names as its
+bottleneck.  `benchmarks/fit_speed.py` compares it with `core.fit_se2` on
+synthetic pairs, `benchmarks/pipeline_speed.py` inside the whole tracker.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.optimize
+
+from ..core import MIN_POINTS, SE2
+
+
+def pose_matrix(pose: np.ndarray) -> np.ndarray:
+    """The 2x3 matrix of a pose vector ``(x, z, theta)`` acting on ``(x, z, 1)``."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return np.array([[c, -s, pose[0]], [s, c, pose[1]]])
+
+
+def baseline_fit(src: np.ndarray, dst: np.ndarray, norm_ord=None) -> np.ndarray:
+    """The released per-pair fit of bird's-eye points (n, 2): the pose ``(x, z, theta)``.
+
+    ``norm_ord=None`` is the Frobenius (L2) norm of all residuals; the
+    released code writes ``np.linalg.norm(r, 2)`` on the (n, 2) residual
+    matrix, which NumPy evaluates as the spectral norm (``norm_ord=2``).
+    """
+    homog = np.column_stack([src, np.ones(len(src))])
+
+    def objective(pose):
+        return np.linalg.norm(homog @ pose_matrix(pose).T - dst, norm_ord)
+
+    return scipy.optimize.minimize(objective, np.zeros(3)).x
+
+
+def baseline_fit_pairs(src: np.ndarray, dst: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
+    """`baseline_fit` over padded pairs (p, m, 3), one Python iteration each.
+
+    Returns the fields the tracker reads from `core.Se2Fit` (``xi`` as se(2)
+    exponential coordinates, ``rms``, ``residual_norm``, ``num_points``,
+    ``valid``; ``covariance`` zeros: the released code has none).
+    """
+    p = src.shape[0]
+    poses = np.zeros((p, 3))
+    rms = np.zeros(p)
+    norm = np.zeros(p)
+    n = valid.sum(axis=1)
+    ok = n >= MIN_POINTS
+    for k in np.flatnonzero(ok):
+        a = src[k][valid[k]][:, [0, 2]].astype(np.float64)
+        b = dst[k][valid[k]][:, [0, 2]].astype(np.float64)
+        poses[k] = baseline_fit(a, b)
+        r = np.column_stack([a, np.ones(len(a))]) @ pose_matrix(poses[k]).T - b
+        sq = np.sum(r * r, axis=1)
+        norm[k] = np.sqrt(sq.sum())
+        rms[k] = np.sqrt(sq.mean())
+    xi = np.asarray(SE2.from_pose(poses).log())
+    xi[~ok] = 0.0
+    return {"xi": xi, "rms": rms, "residual_norm": norm, "num_points": n, "covariance": np.zeros((p, 3, 3)), "valid": ok}
