@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import re
 from collections import defaultdict
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -156,6 +157,21 @@ class Sequence:
     def __post_init__(self):
         if self.poses.shape != (self.num_frames, 4, 4):
             raise ValueError(f"poses must have shape ({self.num_frames}, 4, 4), got {self.poses.shape}")
+        object.__setattr__(self, "_recent", OrderedDict())
+
+    RECENT = 12  # decoded per-frame inputs kept (several stages revisit the frames near the current one)
+
+    def _cached(self, kind: str, t: int, read):
+        key = (kind, t)
+        recent = self._recent
+        if key in recent:
+            recent.move_to_end(key)
+            return recent[key]
+        value = read(t)
+        recent[key] = value
+        if len(recent) > self.RECENT:
+            recent.popitem(last=False)
+        return value
 
     def _check(self, t: int) -> int:
         if not 0 <= t < self.num_frames:
@@ -167,14 +183,14 @@ class Sequence:
 
     def flow_forward(self, t: int) -> Flow | None:
         """Flow from frame t to t+1 (None for the last frame or when there is none)."""
-        return self.source.flow_forward(self._check(t)) if t < self.num_frames - 1 else None
+        return self._cached("flow_forward", self._check(t), self.source.flow_forward) if t < self.num_frames - 1 else None
 
     def flow_backward(self, t: int) -> Flow | None:
         """Flow from frame t to t-1 (None for frame 0 or when there is none)."""
-        return self.source.flow_backward(self._check(t)) if t > 0 else None
+        return self._cached("flow_backward", self._check(t), self.source.flow_backward) if t > 0 else None
 
     def depth(self, t: int) -> Depth | None:
-        return self.source.depth(self._check(t))
+        return self._cached("depth", self._check(t), self.source.depth)
 
     def ground_truth(self, t: int) -> FrameMasks | None:
         return self.source.ground_truth(self._check(t))
@@ -201,6 +217,22 @@ class Sequence:
                 raise ValueError(f"{label} has {len(items)} frames, poses {n}")
         source = _ArraySource(tuple(image_size), detections, flow_forward, flow_backward, depth, ground_truth)
         return Sequence(name, n, tuple(image_size), calib, poses, source)
+
+    def in_memory(self) -> "Sequence":
+        """The same sequence with every frame's inputs read once and held in memory.
+
+        Trackers that visit frames several times (fusion, recovery, several
+        modes) then decode each file once; costs about 25 MB per KITTI frame.
+        """
+        n = self.num_frames
+        return Sequence.from_arrays(
+            self.name, self.calib, self.poses, self.image_size,
+            detections=[self.detections(t) for t in range(n)],
+            flow_forward=[self.flow_forward(t) for t in range(n)],
+            flow_backward=[self.flow_backward(t) for t in range(n)],
+            depth=[self.depth(t) for t in range(n)],
+            ground_truth=[self.ground_truth(t) for t in range(n)] if self.ground_truth(0) is not None else None,
+        )
 
     @staticmethod
     def load(root: str | Path, name: str, *, image_size: tuple[int, int] | None = None) -> "Sequence":

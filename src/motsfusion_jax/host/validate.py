@@ -154,7 +154,7 @@ def sequence_names(root: Path) -> list[str]:
     return sorted(names)
 
 
-def _check_sequence(root: Path, name: str, covered: set[Path]) -> list[Problem]:
+def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "all") -> list[Problem]:
     layout = SequenceFolder(root, name)
     problems: list[Problem] = []
     calib = poses = None
@@ -182,6 +182,7 @@ def _check_sequence(root: Path, name: str, covered: set[Path]) -> list[Problem]:
         if not folder.is_dir():
             continue
         named = set(SequenceFolder.frame_files(folder).values())
+        deep_left = None if frames == "all" else 1
         for path in sorted(p for p in folder.iterdir() if p.is_file()):
             covered.add(path)
             if path not in named:
@@ -191,6 +192,10 @@ def _check_sequence(root: Path, name: str, covered: set[Path]) -> list[Problem]:
             if num_frames is not None and frame >= num_frames:
                 problems.append(Problem(str(path), None, f"frame {frame} is outside the sequence (frames 0..{num_frames - 1})"))
                 continue
+            if deep_left is not None:
+                if deep_left == 0:
+                    continue
+                deep_left -= 1
             problems += check_file(path, num_frames=num_frames, image_size=image_size, calib=calib)
     for path in sorted(root.glob(f"detections/pointrcnn/*/{name}.txt")):
         covered.add(path)
@@ -204,6 +209,19 @@ def _walk(folder: Path) -> Iterator[Path]:
             if path.suffix == "" and "seqmap" not in path.name:
                 continue
             yield path
+
+
+def validate_sequences(root: str | Path, names: Iterable[str]) -> Report:
+    """The check `motsfusion-jax track` runs before any work: every text file of the
+    named sequences in full, the per-frame files' names and frame numbers, and the
+    first file of each per-frame folder in full (the loaders check the rest as they
+    read them)."""
+    root = Path(root)
+    problems: list[Problem] = []
+    covered: set[Path] = set()
+    for name in names:
+        problems += _check_sequence(root, name, covered, frames="first")
+    return Report(problems, len(covered))
 
 
 def validate(paths: Iterable[str | Path], progress: Callable[[Path], None] | None = None) -> Report:
