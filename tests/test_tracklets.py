@@ -131,11 +131,15 @@ def test_oracle_follows_the_ground_truth_through_gaps(perfect_street):
 def test_config_file(tmp_path):
     good = tmp_path / "c.toml"
     good.write_text("[tracklets]\ncar_iou_threshold = 0.1\nmin_mask_area = 5\n")
-    cfg = load_config(good)["tracklets"]
+    good.write_text("[tracklets]\ncar_iou_threshold = 0.1\nmin_mask_area = 5\n[merging]\ncar_threshold = 2.5\nlink_rule = 'hungarian'\n")
+    configs = load_config(good)
+    assert configs["merging"].car_threshold == 2.5 and configs["merging"].link_rule == "hungarian"
+    cfg = configs["tracklets"]
     assert cfg.car_iou_threshold == 0.1 and cfg.min_mask_area == 5 and cfg.pedestrian_score_threshold == 0.9289
     from motsfusion_jax.host import FormatError
 
-    for text, message in [("[tracklets]\ncar_iou = 1\n", "has no setting 'car_iou'"), ("[merging]\n", "unknown section"),
+    for text, message in [("[tracklets]\ncar_iou = 1\n", "has no setting 'car_iou'"), ("[segmentation]\n", "unknown section"),
+                          ("[merging]\nlink_rule = 3\n", "must be a string"), ("[merging]\ncar_threshold = 'x'\n", "must be a float"),
                           ("[tracklets]\nmin_mask_area = 2.5\n", "must be a int"), ("[tracklets\n", "not valid TOML")]:
         bad = tmp_path / "bad.toml"
         bad.write_text(text)

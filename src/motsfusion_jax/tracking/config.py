@@ -28,13 +28,18 @@ class TrackletConfig:
         return {CAR: self.car_iou_threshold, PEDESTRIAN: self.pedestrian_iou_threshold}[class_id]
 
 
-SECTIONS = {"tracklets": TrackletConfig}
+def _sections() -> dict[str, type]:
+    from .fusion import FusionConfig
+    from .merging import MergeConfig
+    from .recovery import RecoveryConfig
+
+    return {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig}
 
 
 def defaults_toml() -> str:
     """Every setting with its default, as a TOML file `load_config` reads back."""
     lines = []
-    for name, cls in SECTIONS.items():
+    for name, cls in _sections().items():
         lines.append(f"[{name}]")
         doc = (cls.__doc__ or "").strip().splitlines()[0]
         lines.append(f"# {doc}")
@@ -47,10 +52,12 @@ def defaults_toml() -> str:
 def load_config(path: str | Path | None) -> dict[str, object]:
     """The stage configurations: defaults, overridden by the tables of a TOML file.
 
-    ``[tracklets]`` sets `TrackletConfig` fields.  Unknown tables or keys and
+    ``[tracklets]``, ``[fusion]``, ``[merging]`` and ``[recovery]`` set the
+    fields of `TrackletConfig`, `FusionConfig`, `MergeConfig` and `RecoveryConfig`.  Unknown tables or keys and
     values of the wrong type are FormatErrors naming the file and the key.
     """
-    configs = {name: cls() for name, cls in SECTIONS.items()}
+    sections = _sections()
+    configs = {name: cls() for name, cls in sections.items()}
     if path is None:
         return configs
     try:
@@ -60,13 +67,17 @@ def load_config(path: str | Path | None) -> dict[str, object]:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise FormatError(path, f"not valid TOML: {err}") from None
     for section, values in data.items():
-        if section not in SECTIONS or not isinstance(values, dict):
-            raise FormatError(path, f"unknown section [{section}] (known: {', '.join(f'[{s}]' for s in SECTIONS)})")
-        fields = {f.name: f for f in dataclasses.fields(SECTIONS[section])}
+        if section not in sections or not isinstance(values, dict):
+            raise FormatError(path, f"unknown section [{section}] (known: {', '.join(f'[{s}]' for s in sections)})")
+        fields = {f.name: f for f in dataclasses.fields(sections[section])}
         for key, value in values.items():
             if key not in fields:
                 raise FormatError(path, f"[{section}] has no setting {key!r} (known: {', '.join(fields)})")
             default = getattr(configs[section], key)
+            if isinstance(default, str):
+                if not isinstance(value, str):
+                    raise FormatError(path, f"[{section}] {key} must be a string, got {value!r}")
+                continue
             if isinstance(default, bool) or not isinstance(value, (int, float)) or (isinstance(default, int) and not isinstance(value, int)):
                 raise FormatError(path, f"[{section}] {key} must be a {type(default).__name__}, got {value!r}")
         configs[section] = dataclasses.replace(configs[section], **values)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import SE2, fit_se2, lof_inlier_mask, stereo_position_covariance
+from ..host.baseline import baseline_fit_pairs
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .tracklets import Tracklet, flow_targets
@@ -32,13 +33,13 @@ LOF_CHUNK = 128  # pairs scored by LOF per call (memory: chunk x points^2)
 
 @dataclass(frozen=True)
 class FusionConfig:
-    """Stage 3 settings (released values)."""
+    """Stage 3, dynamic 3D object fusion (released values)."""
 
     max_points: int = 200
     lof_neighbours: int = 20
     lof_min_points: int = 100
     lof_min_inliers: int = 10
-    robust: str | None = None  # the paper fits plain least squares
+    robust: str = "none"  # none (the paper: plain least squares), huber or cauchy
     seed: int = 0
 
 
@@ -57,17 +58,43 @@ class TrackletMotion:
     centres: np.ndarray  # (frames, 3) median of the filtered points, world; NaN where none
     centre_covariance: np.ndarray  # (frames, 3, 3) stereo position covariance at the centre
     points: list[np.ndarray]  # per frame, the filtered world points (k, 3)
+    matrices: np.ndarray  # (pairs, 3, 3) homogeneous bird's-eye matrix of each pair's motion, acting on (x, z, 1)
+
+    def moved(self, points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+        """World points (k, 3) moved by a bird's-eye homogeneous matrix (y unchanged)."""
+        out = points.copy()
+        out[:, 0] = matrix[0, 0] * points[:, 0] + matrix[0, 1] * points[:, 2] + matrix[0, 2]
+        out[:, 2] = matrix[1, 0] * points[:, 0] + matrix[1, 1] * points[:, 2] + matrix[1, 2]
+        return out
+
+    def to_frame(self, source: int, target: int) -> np.ndarray:
+        """The composed 3x3 matrix taking frame index ``source``'s points to frame index ``target``."""
+        m = np.eye(3)
+        if source < target:
+            for i in range(source, target):  # pair i moves frame i to i+1
+                m = self.matrices[i] @ m
+        else:
+            for i in range(source - 1, target - 1, -1):
+                m = np.linalg.inv(self.matrices[i]) @ m
+        return m
+
+    def fused_near(self, index: int, inward: int, count: int, trusted: np.ndarray) -> np.ndarray:
+        """The points of up to ``count`` frames from frame index ``index`` going ``inward`` (+1 or -1),
+        moved into frame ``index`` by the fitted motions, stopping at the first untrusted pair."""
+        pts = [self.points[index]]
+        i = index
+        while len(pts) < count:
+            nxt = i + inward
+            if nxt < 0 or nxt >= len(self.frames) or not trusted[min(i, nxt)]:
+                break
+            pts.append(self.moved(self.points[nxt], self.to_frame(nxt, index)) if len(self.points[nxt]) else self.points[nxt])
+            i = nxt
+        pts = [p for p in pts if len(p)]
+        return np.concatenate(pts) if pts else np.zeros((0, 3))
 
     def object_centric_points(self, reference: int = 0) -> list[np.ndarray]:
         """Every frame's points moved into frame ``frames[reference]`` by the composed motions."""
-        n = len(self.frames)
-        to_ref = [None] * n
-        to_ref[reference] = SE2.identity(dtype=np.float64)
-        for i in range(reference + 1, n):  # frame i -> i-1 is the inverse of pair i-1
-            to_ref[i] = to_ref[i - 1] @ SE2.exp(self.xi[i - 1]).inverse()
-        for i in range(reference - 1, -1, -1):  # frame i -> i+1 is pair i
-            to_ref[i] = to_ref[i + 1] @ SE2.exp(self.xi[i])
-        return [np.asarray(to_ref[i].apply(p)) if len(p) else p for i, p in enumerate(self.points)]
+        return [self.moved(p, self.to_frame(i, reference)) if len(p) else p for i, p in enumerate(self.points)]
 
 
 def _world_points(seq: Sequence, t: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,24 +148,34 @@ def correspondences(seq: Sequence, t: int, mask_t: str, mask_u: str, stamp: np.n
     return source[ok], target[ok]
 
 
-def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None) -> dict[int, TrackletMotion]:
-    """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs."""
+def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
+         fit_backend: str = "batched") -> dict[int, TrackletMotion]:
+    """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs.
+
+    ``fit_backend="scipy"`` fits pair by pair with the released scipy loop
+    (`host.baseline`), the baseline the batched call is measured against.
+    """
     config = config or FusionConfig()
     h, w = seq.image_size
     stamp = np.zeros(h * w, bool)
     m = config.max_points
     pairs = []  # (tracklet, index of the pair in the tracklet, points_t, points_u)
+    todo = []
     for tr in tracklets:
         for i in range(len(tr.frames) - 1):
             t, u = tr.frames[i], tr.frames[i + 1]
             if u != t + 1:
                 raise ValueError(f"tracklet {tr.id} skips from frame {t} to {u}: stage-1 tracklets are contiguous")
-            a, b = correspondences(seq, t, tr.masks[i], tr.masks[i + 1], stamp)
-            keep = np.flatnonzero(_has_depth(seq, t, a) & _has_depth(seq, u, b))
-            if keep.size > m:
-                rng = np.random.default_rng([config.seed, tr.id, t])
-                keep = np.sort(rng.choice(keep, size=m, replace=False))
-            pairs.append((tr, i, _world_points(seq, t, a[keep])[0], _world_points(seq, u, b[keep])[0]))
+            todo.append((t, tr.id, tr, i))
+    todo.sort(key=lambda e: (e[0], e[1]))  # frame by frame: each frame's inputs are decoded once
+    for t, _, tr, i in todo:
+        u = t + 1
+        a, b = correspondences(seq, t, tr.masks[i], tr.masks[i + 1], stamp)
+        keep = np.flatnonzero(_has_depth(seq, t, a) & _has_depth(seq, u, b))
+        if keep.size > m:
+            rng = np.random.default_rng([config.seed, tr.id, t])
+            keep = np.sort(rng.choice(keep, size=m, replace=False))
+        pairs.append((tr, i, _world_points(seq, t, a[keep])[0], _world_points(seq, u, b[keep])[0]))
 
     n_pairs = len(pairs)
     padded = max(PAIR_BUCKET, -(-n_pairs // PAIR_BUCKET) * PAIR_BUCKET)
@@ -157,8 +194,17 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
         scored = np.asarray(lof_inlier_mask(src[chunk], dst[chunk], valid[chunk], k=config.lof_neighbours,
                                             min_points=config.lof_min_points, min_inliers=config.lof_min_inliers))
         inliers[rows] = scored[: rows.size]
-    fit = fit_se2(src, dst, inliers, robust=config.robust)
-    fit = {name: np.asarray(getattr(fit, name))[:n_pairs] for name in ("xi", "rms", "residual_norm", "num_points", "covariance", "valid")}
+    names = ("xi", "rms", "residual_norm", "num_points", "covariance", "valid")
+    if fit_backend == "scipy":
+        fit = baseline_fit_pairs(src[:n_pairs], dst[:n_pairs], inliers[:n_pairs])
+    elif fit_backend == "batched":
+        fit = fit_se2(src, dst, inliers, robust=None if config.robust == "none" else config.robust)
+        fit = {name: np.asarray(getattr(fit, name))[:n_pairs] for name in names}
+    else:
+        raise ValueError(f"unknown fit backend {fit_backend!r} (batched or scipy)")
+    xi_all = np.zeros((padded, 3), np.float32)
+    xi_all[:n_pairs] = fit["xi"]
+    fit["matrix"] = np.asarray(SE2.exp(xi_all).as_matrix(), np.float64)[:n_pairs]  # one call for every pair
 
     by_tracklet: dict[int, list[int]] = {}
     for k, (tr, i, _, _) in enumerate(pairs):
@@ -180,26 +226,45 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
         out[tr.id] = TrackletMotion(
             tr.id, list(tr.frames), pick("xi", (0, 3)), pick("rms", (0,)), pick("residual_norm", (0,)),
             pick("num_points", (0,)).astype(int), pick("covariance", (0, 3, 3)), pick("valid", (0,)).astype(bool),
-            centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points,
+            centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points, pick("matrix", (0, 3, 3)),
         )
     _centre_covariances(seq, out.values())
     return out
 
 
+def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray) -> np.ndarray:
+    """Stereo position covariances (n, 3, 3) of world centres seen at frames, one batched call."""
+    n = len(frames)
+    if n == 0:
+        return np.zeros((0, 3, 3))
+    padded = -(-n // PAIR_BUCKET) * PAIR_BUCKET
+    c = np.zeros((padded, 3))
+    c[:, 2] = 10.0  # harmless padding in front of the camera
+    poses = np.tile(np.eye(4), (padded, 1, 1))
+    c[:n], poses[:n] = centres, seq.poses[np.asarray(frames, int)]
+    return np.asarray(stereo_position_covariance(c, seq.calib.P2, seq.calib.P3, T_world_cam=poses))[:n]
+
+
 def _centre_covariances(seq: Sequence, motions) -> None:
     """Fill every motion's stereo position covariances with one batched call."""
     entries = [(mo, j) for mo in motions for j in range(len(mo.frames)) if np.all(np.isfinite(mo.centres[j]))]
-    if not entries:
-        return
-    padded = -(-len(entries) // PAIR_BUCKET) * PAIR_BUCKET
-    centres = np.zeros((padded, 3))
-    centres[:, 2] = 10.0  # harmless padding in front of the camera
-    poses = np.tile(np.eye(4), (padded, 1, 1))
-    for k, (mo, j) in enumerate(entries):
-        centres[k], poses[k] = mo.centres[j], seq.poses[mo.frames[j]]
-    cov = np.asarray(stereo_position_covariance(centres, seq.calib.P2, seq.calib.P3, T_world_cam=poses))
+    cov = stereo_covariances(seq, [mo.frames[j] for mo, j in entries], np.array([mo.centres[j] for mo, j in entries]).reshape(-1, 3))
     for k, (mo, j) in enumerate(entries):
         mo.centre_covariance[j] = cov[k]
+
+
+def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each tracklet's centre, covariance and points from its first frame alone (what an online tracker knows then)."""
+    config = config or FusionConfig()
+    found = {}
+    for tr in tracklets:
+        pts = _single_frame_points(seq, tr.start, tr.masks[0], config.max_points, config.seed, tr.id)
+        if len(pts):
+            found[tr.id] = (np.median(pts, axis=0), pts)
+    ids = list(found)
+    start = {tr.id: tr.start for tr in tracklets}
+    cov = stereo_covariances(seq, [start[i] for i in ids], np.array([found[i][0] for i in ids]).reshape(-1, 3))
+    return {i: (found[i][0], cov[k], found[i][1]) for k, i in enumerate(ids)}
 
 
 def _single_frame_points(seq: Sequence, t: int, mask: str, m: int, seed: int, track: int) -> np.ndarray:

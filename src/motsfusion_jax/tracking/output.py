@@ -10,13 +10,14 @@ from ..host.rle import pixels_to_rle, rle_pixels
 from ..host.sequence import TrackRecord, Tracks
 
 
-def to_tracks(tracklets, seq_name: str, num_frames: int, image_size: tuple[int, int], track_of=None) -> Tracks:
+def to_tracks(tracklets, seq_name: str, num_frames: int, image_size: tuple[int, int], track_of=None, ids_out: dict | None = None) -> Tracks:
     """A `Tracks` result where no two masks of a frame share a pixel.
 
     ``track_of`` maps a tracklet to its final track key (merged tracklets share
     one); by default each tracklet is its own track.  A contested pixel goes to
     the higher-scoring mask; masks left empty are dropped.  Track ids become
-    1, 2, ... in order of first appearance.
+    1, 2, ... in order of first appearance; ``ids_out``, when given, receives
+    the map from track key to that id.
     """
     height, width = image_size
     key = track_of or (lambda tr: tr.id)
@@ -28,6 +29,8 @@ def to_tracks(tracklets, seq_name: str, num_frames: int, image_size: tuple[int, 
             per_frame[frame].append((score, k, tr.class_id, mask, box))
             first_seen[k] = min(first_seen.get(k, frame), frame)
     new_id = {k: i + 1 for i, k in enumerate(sorted(first_seen, key=lambda k: (first_seen[k], str(k))))}
+    if ids_out is not None:
+        ids_out.update(new_id)
     taken = np.zeros(height * width, bool)
     records = []
     for frame in sorted(per_frame):

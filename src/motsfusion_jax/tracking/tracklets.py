@@ -39,6 +39,8 @@ class Tracklet:
     boxes: list[tuple[float, float, float, float]] = field(default_factory=list)
     detections: list[int] = field(default_factory=list)  # index of each entry in its frame's Detections
     pixels: np.ndarray | None = None  # the last mask, column-major pixel indices
+    recovered: bool = False  # made by stage 5 (missing-detection recovery), not by a detector
+    centres: list = field(default_factory=list)  # recovered only: the predicted world centre of each frame
 
     @property
     def start(self) -> int:

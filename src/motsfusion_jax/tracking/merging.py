@@ -1,0 +1,394 @@
+"""Stage 4: 3D tracklet merging (MOTSFusion, METHOD.md stage 4) and its online variant.
+
+Each tracklet's motion near its ends is summarised from its Trusted Motion
+Regions (TMR): the contiguous run of fitted transforms nearest that end whose
+residual is under a threshold, at least ``tmr_min_length`` of them.  Each
+transform of the run is made object-centric at the centre of its first frame
+(`core.recentre`) and the median step is extrapolated, always re-centred on
+the current predicted centre (`core.extrapolate`).
+
+Two tracklets A (ending at a) and B (starting at b, a < b <= a + N) are
+compared over the frames a .. b: A extrapolated forward, B backward, the
+Mahalanobis distance of the two predicted bird's-eye positions averaged over
+those frames.  The covariance of a prediction k steps from a measured centre is
+that centre's stereo covariance plus ``(k * process_noise)^2 I``.  Without a
+TMR on one side only the other is extrapolated and compared at the measured
+end of the one without; without either, both are taken as stationary.  Links
+are chosen by one Hungarian assignment over the candidates under the
+threshold, so a tracklet has at most one successor and one predecessor and
+merged tracks never overlap in time.
+
+All TMR steps of a sequence are re-centred in one call, all tracklets are
+extrapolated in one call per direction, and all candidates' distances come
+from one call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ..core import extrapolate, mahalanobis, recentre
+from .fusion import TrackletMotion
+from ..host.rle import rle_pixels
+from .tracklets import Tracklet
+
+BATCH_BUCKET = 64  # batches are padded to multiples of this: few compilations
+ENTRY_BUCKET = 1024
+
+
+@dataclass(frozen=True)
+class MergeConfig:
+    """Stage 4, 3D tracklet merging (threshold tuned on the KITTI replay, see experiments/README.md)."""
+
+    residual_threshold: float = 1.0  # TMR transforms have a residual under this (released: 1.6 on the norm)
+    residual_measure: str = "rms"  # rms (metres per point) or norm (released: sqrt of the sum of squares)
+    max_turn: float = 0.15  # radians per frame: a fit turning faster is not trusted (few, noisy points)
+    turn_weight: float = 1.0  # scales the extrapolated turn rate (0: straight-line extrapolation)
+    tmr_min_length: int = 2  # at least this many contiguous trusted transforms
+    max_gap: int = 20  # N: candidates start at most this many frames after a tracklet ends
+    car_threshold: float = 3.0  # merge cars when the average Mahalanobis distance is under this
+    pedestrian_threshold: float = 0.7  # and pedestrians (they turn and stop: their extrapolation is weaker)
+    process_noise: float = 0.3  # metres per extrapolated frame added (in quadrature) to the stereo std
+    centre_noise: float = 0.5  # metres added (in quadrature) to every centre's stereo std: a partly seen object's centre
+    independent_points: int = 20  # the centre's stereo covariance is a point's x (pi/2) / min(points, this); 1: the paper's
+    reconstruction_frames: int = 10  # an end's centre comes from the fused points of this many frames
+    end_centre: str = "clearest"  # median of the fused points (the paper's centre); extent: the middle of their extent;
+    # clearest: the median centre of the frame with the largest mask, moved to the end
+    link_rule: str = "nearest"  # nearest (soonest consistent successor first) or hungarian (least total distance)
+
+    def threshold(self, class_id: int) -> float:
+        return self.car_threshold if class_id == 1 else self.pedestrian_threshold
+
+
+@dataclass
+class EndMotion:
+    """What merging and recovery use of one end of a tracklet."""
+
+    frame: int  # the reference frame: the last (first) frame with a 3D centre
+    centre: np.ndarray  # (2,) bird's-eye (x, z) world centre there
+    height: float  # world y of the centre there
+    covariance: np.ndarray  # (2, 2) its stereo covariance in (x, z)
+    step: np.ndarray | None  # (3,) median object-centric step (d_x, d_z, theta), None without a TMR
+    tmr: tuple[int, int] | None  # first and last pair index of the TMR
+    spread: float  # median bird's-eye distance of the points to the centre (metres)
+    points: np.ndarray  # (n, 3) the fused points near this end, in this frame (world coordinates)
+
+
+@dataclass
+class TrackletEnds:
+    tracklet_id: int
+    class_id: int
+    start: EndMotion
+    end: EndMotion
+
+
+@dataclass
+class Link:
+    earlier: int  # tracklet ids
+    later: int
+    distance: float  # average Mahalanobis distance
+    kind: str  # "both", "earlier", "later" or "stationary": which sides were extrapolated
+
+
+@dataclass
+class MergeResult:
+    links: list[Link]
+    candidates: list[Link]  # every candidate scored, merged or not
+    ends: dict[int, TrackletEnds]
+    track_of: dict[int, int] = field(default_factory=dict)  # tracklet id -> id of its track's first tracklet
+    extrapolations: dict = field(default_factory=dict)  # `extrapolate_ends` output, reused by recovery
+
+    def chains(self) -> list[list[int]]:
+        """The merged tracks as lists of tracklet ids in time order."""
+        out: dict[int, list[int]] = {}
+        for tid, root in self.track_of.items():
+            out.setdefault(root, []).append(tid)
+        nxt = {link.earlier: link.later for link in self.links}
+        chains = []
+        for root in sorted(out):
+            chain = [root]
+            while chain[-1] in nxt:
+                chain.append(nxt[chain[-1]])
+            chains.append(chain)
+        return chains
+
+
+def end_centre(points: np.ndarray, how: str) -> np.ndarray:
+    """The centre of a tracklet end's fused points.
+
+    ``"median"`` is the paper's per-frame centre.  ``"extent"`` takes the
+    middle of the 5th and 95th percentiles on each axis: an object going out of
+    view shows only its near part in its last frames, and the median follows
+    that part, while the fused extent still spans the whole object.
+    """
+    if how == "median":
+        return np.median(points, axis=0)
+    if how == "extent":
+        lo, hi = np.percentile(points, [5, 95], axis=0)
+        return (lo + hi) / 2
+    raise ValueError(f"unknown end centre {how!r} (median, extent or clearest)")
+
+
+def _clearest_centre(tracklet: Tracklet, motion: TrackletMotion, index: int, inward: int, count: int, trusted: np.ndarray) -> np.ndarray:
+    """The median centre of the frame near an end where the object showed most of itself (largest
+    mask), moved into the end's frame by the fitted motions: the end frames of an object going
+    out of view show only part of it, and their medians follow that part."""
+    best, best_area, i = index, -1, index
+    for _ in range(count):
+        if 0 <= i < len(motion.frames) and np.all(np.isfinite(motion.centres[i])):
+            area = rle_pixels(tracklet.masks[i]).size
+            if area > best_area:
+                best, best_area = i, area
+        nxt = i + inward
+        if nxt < 0 or nxt >= len(motion.frames) or not trusted[min(i, nxt)]:
+            break
+        i = nxt
+    c = motion.centres[best][None, :]
+    return motion.moved(c, motion.to_frame(best, index))[0]
+
+
+def trusted_pairs(motion: TrackletMotion, config: MergeConfig) -> np.ndarray:
+    """Which of a tracklet's fitted pairs count as trusted (valid, residual under the threshold)."""
+    if config.residual_measure not in ("norm", "rms"):
+        raise ValueError(f"unknown residual measure {config.residual_measure!r} (norm or rms)")
+    residual = motion.residual_norm if config.residual_measure == "norm" else motion.rms
+    return motion.valid & (residual < config.residual_threshold) & (np.abs(motion.xi[:, 2]) <= config.max_turn)
+
+
+def _trusted_run(ok: np.ndarray, at_end: bool, min_length: int) -> tuple[int, int] | None:
+    """The contiguous run of trusted pairs nearest one end, or None when shorter than ``min_length``."""
+    order = range(len(ok) - 1, -1, -1) if at_end else range(len(ok))
+    run = []
+    for i in order:
+        if ok[i]:
+            run.append(i)
+        elif run:
+            break
+    if len(run) < min_length:
+        return None
+    return (min(run), max(run))
+
+
+def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig) -> dict[int, TrackletEnds]:
+    """Both ends of every tracklet with a 3D centre; TMR steps re-centred in one batched call."""
+    runs = []  # (tracklet id, which end, pair indices)
+    xi_rows, centre_rows = [], []
+    ends = {}
+    for tr in tracklets:
+        mo = motions.get(tr.id)
+        if mo is None:
+            continue
+        finite = np.flatnonzero(np.all(np.isfinite(mo.centres), axis=1))
+        if finite.size == 0:
+            continue
+        ok = trusted_pairs(mo, config)
+        ok &= np.all(np.isfinite(mo.centres[:-1]), axis=1) if len(ok) else ok
+        sides = {}
+        for name, j, at_end in (("start", finite[0], False), ("end", finite[-1], True)):
+            run = _trusted_run(ok, at_end, config.tmr_min_length)
+            if run is not None:
+                idx = list(range(run[0], run[1] + 1))
+                runs.append((tr.id, name, len(xi_rows), len(xi_rows) + len(idx)))
+                xi_rows.extend(mo.xi[idx])
+                centre_rows.extend(mo.centres[idx])
+            # the centre of the fused points of the frames nearest the end, not of the end frame
+            # alone: an object going out of view shows only part of itself in its last frames
+            inward = 1 if name == "start" else -1
+            pts = mo.fused_near(j, inward, config.reconstruction_frames, ok)
+            if config.end_centre == "clearest":
+                c = _clearest_centre(tr, mo, j, inward, config.reconstruction_frames, ok)
+            else:
+                c = end_centre(pts, config.end_centre) if len(pts) else mo.centres[j]
+            spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2]))) if len(pts) else 0.0
+            cov = mo.centre_covariance[j][np.ix_([0, 2], [0, 2])]
+            if not np.all(np.isfinite(cov)):
+                cov = np.eye(2)  # no stereo model for this centre: one metre either way
+            n_eff = min(len(mo.points[j]), config.independent_points)
+            if n_eff > 1:  # the median of n independent measurements: variance x (pi/2) / n
+                cov = cov * (np.pi / 2) / n_eff
+            cov = cov + config.centre_noise ** 2 * np.eye(2)
+            sides[name] = EndMotion(int(mo.frames[j]), c[[0, 2]].astype(np.float64), float(c[1]), cov, None, run, spread, pts)
+        ends[tr.id] = TrackletEnds(tr.id, tr.class_id, sides["start"], sides["end"])
+    if xi_rows:
+        n = len(xi_rows)
+        padded = -(-n // BATCH_BUCKET) * BATCH_BUCKET
+        xi = np.zeros((padded, 3))
+        centres = np.zeros((padded, 3))
+        xi[:n], centres[:n] = xi_rows, centre_rows
+        hat = np.asarray(recentre(xi, centres))[:n]
+        for tid, name, a, b in runs:
+            step = np.median(hat[a:b], axis=0)
+            step[2] *= config.turn_weight
+            getattr(ends[tid], name).step = step
+    return ends
+
+
+def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
+    """Every end with a TMR extrapolated away from its tracklet, one call per direction.
+
+    Keys ``(tracklet id, "end")`` (forward) and ``(tracklet id, "start")``
+    (backward); values ``(centres (steps + 1, 2), turns (steps + 1,))``.
+    """
+    keys = [(tid, name) for tid, e in ends.items() for name in ("start", "end") if getattr(e, name).step is not None]
+    out = {}
+    if not keys:
+        return out
+    padded = -(-len(keys) // BATCH_BUCKET) * BATCH_BUCKET
+    for name, backward in (("end", False), ("start", True)):
+        sel = [k for k in keys if k[1] == name]
+        if not sel:
+            continue
+        steps_in = np.zeros((padded, 3))
+        centre_in = np.zeros((padded, 2))
+        for row, (tid, _) in enumerate(sel):
+            side = getattr(ends[tid], name)
+            steps_in[row], centre_in[row] = side.step, side.centre
+        centres, turns = extrapolate(steps_in, centre_in, steps=steps, backward=backward)
+        centres, turns = np.asarray(centres), np.asarray(turns)
+        for row, key in enumerate(sel):
+            out[key] = (centres[row], turns[row])
+    return out
+
+
+def _steps_bucket(gap: int) -> int:
+    return max(8, -(-gap // 8) * 8)
+
+
+def extrapolation_steps(config: MergeConfig, extra: int = 0) -> int:
+    """How far every end is extrapolated: the largest gap, plus frames at ends without a centre."""
+    return _steps_bucket(max(config.max_gap, extra) + 8)
+
+
+def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: MergeConfig, tracks: dict,
+                     one_sided_later: bool = False) -> list[Link]:
+    """Average Mahalanobis distance of every (earlier, later) pair, in one batched call.
+
+    ``tracks`` holds the ends' extrapolations (`extrapolate_ends`).
+    ``one_sided_later`` treats every later tracklet as having no motion (the
+    online variant: the later tracklet has only its first frame so far).
+    Pairs further apart than the extrapolations reach get an infinite distance.
+    """
+    if not pairs:
+        return []
+    gaps = [b.start.frame - a.end.frame for a, b in pairs]
+    rows_a, cov_a, rows_b, cov_b, owner = [], [], [], [], []
+    kinds = []
+    q = config.process_noise ** 2 * np.eye(2)
+    for c, ((a, b), g) in enumerate(zip(pairs, gaps)):
+        fa = tracks.get((a.tracklet_id, "end"))
+        if g < 1 or (fa is not None and g >= len(fa[0])):
+            kinds.append("out of reach")
+            continue
+        fb = None if one_sided_later else tracks.get((b.tracklet_id, "start"))
+        if fb is not None and g >= len(fb[0]):
+            kinds.append("out of reach")
+            continue
+        if fa is not None and fb is not None:
+            kinds.append("both")
+            for j in range(g + 1):
+                rows_a.append(fa[0][j]); cov_a.append(a.end.covariance + j * j * q)
+                rows_b.append(fb[0][g - j]); cov_b.append(b.start.covariance + (g - j) ** 2 * q)
+                owner.append(c)
+        elif fa is not None:
+            kinds.append("earlier")
+            rows_a.append(fa[0][g]); cov_a.append(a.end.covariance + g * g * q)
+            rows_b.append(b.start.centre); cov_b.append(b.start.covariance); owner.append(c)
+        elif fb is not None:
+            kinds.append("later")
+            rows_a.append(a.end.centre); cov_a.append(a.end.covariance)
+            rows_b.append(fb[0][g]); cov_b.append(b.start.covariance + g * g * q); owner.append(c)
+        else:
+            kinds.append("stationary")
+            rows_a.append(a.end.centre); cov_a.append(a.end.covariance + g * g * q)
+            rows_b.append(b.start.centre); cov_b.append(b.start.covariance); owner.append(c)
+    n = len(owner)
+    padded = -(-n // ENTRY_BUCKET) * ENTRY_BUCKET
+    arrays = [np.zeros((padded, 2)), np.tile(np.eye(2), (padded, 1, 1)), np.zeros((padded, 2)), np.tile(np.eye(2), (padded, 1, 1))]
+    for arr, rows in zip(arrays, (rows_a, cov_a, rows_b, cov_b)):
+        arr[:n] = rows
+    dist = np.asarray(mahalanobis(*arrays))[:n] if n else np.zeros(0)
+    owner = np.asarray(owner, dtype=int)
+    count = np.bincount(owner, minlength=len(pairs))
+    total = np.bincount(owner, weights=dist, minlength=len(pairs))
+    mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
+    return [Link(a.tracklet_id, b.tracklet_id, float(d), k) for (a, b), d, k in zip(pairs, mean, kinds)]
+
+
+def choose_links(candidates: list[Link], threshold, gaps: dict[tuple[int, int], int] | None = None,
+                 rule: str = "nearest") -> list[Link]:
+    """One-to-one links among the candidates under the threshold (a number, or a function of the candidate).
+
+    ``rule="nearest"`` (default) takes candidates greedily by gap length, then
+    by distance: the consistent tracklet that starts soonest after an end is
+    its direct continuation, and a link may not skip over it.  ``"hungarian"``
+    minimises the total distance instead (it may skip an intermediate
+    tracklet and orphan it); ``"closest"`` takes them greedily by distance alone.
+    """
+    limit = threshold if callable(threshold) else (lambda c: threshold)
+    good = [c for c in candidates if np.isfinite(c.distance) and c.distance < limit(c)]
+    if not good:
+        return []
+    if rule in ("nearest", "closest"):
+        gaps = gaps or {}
+        taken_e, taken_l, out = set(), set(), []
+        if rule == "nearest":
+            order = lambda c: (gaps.get((c.earlier, c.later), 0), c.distance, c.earlier, c.later)
+        else:
+            order = lambda c: (c.distance, c.earlier, c.later)
+        for c in sorted(good, key=order):
+            if c.earlier in taken_e or c.later in taken_l:
+                continue
+            taken_e.add(c.earlier)
+            taken_l.add(c.later)
+            out.append(c)
+        return sorted(out, key=lambda c: c.earlier)
+    if rule != "hungarian":
+        raise ValueError(f"unknown link rule {rule!r} (nearest, closest or hungarian)")
+    earlier = sorted({c.earlier for c in good})
+    later = sorted({c.later for c in good})
+    ei = {t: i for i, t in enumerate(earlier)}
+    li = {t: i for i, t in enumerate(later)}
+    big = 1e6
+    cost = np.full((len(earlier), len(later)), big)
+    best = {}
+    for c in good:
+        cost[ei[c.earlier], li[c.later]] = c.distance
+        best[(c.earlier, c.later)] = c
+    rows, cols = linear_sum_assignment(cost)
+    return sorted((best[(earlier[r], later[k])] for r, k in zip(rows, cols) if cost[r, k] < big), key=lambda c: c.earlier)
+
+
+def _track_of(tracklets: list[Tracklet], links: list[Link]) -> dict[int, int]:
+    prev = {link.later: link.earlier for link in links}
+    out = {}
+    for tr in tracklets:
+        root = tr.id
+        while root in prev:
+            root = prev[root]
+        out[tr.id] = root
+    return out
+
+
+def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None) -> MergeResult:
+    """Offline stage 4: link tracklets whose extrapolated 3D motions agree."""
+    config = config or MergeConfig()
+    ends = tracklet_ends(tracklets, motions, config)
+    by_id = {tr.id: tr for tr in tracklets}
+    pairs = []
+    for a in ends.values():
+        for b in ends.values():
+            ta, tb = by_id[a.tracklet_id], by_id[b.tracklet_id]
+            if a.class_id != b.class_id or tb.start <= ta.end or tb.start - ta.end > config.max_gap:
+                continue
+            if b.start.frame <= a.end.frame:
+                continue
+            pairs.append((a, b))
+    tracks = extrapolate_ends(ends, extrapolation_steps(config))
+    candidates = score_candidates(pairs, config, tracks)
+    gaps = {(a.tracklet_id, b.tracklet_id): by_id[b.tracklet_id].start - by_id[a.tracklet_id].end for a, b in pairs}
+    class_of = {tr.id: tr.class_id for tr in tracklets}
+    links = choose_links(candidates, lambda c: config.threshold(class_of[c.earlier]), gaps, config.link_rule)
+    return MergeResult(links, candidates, ends, _track_of(tracklets, links), tracks)

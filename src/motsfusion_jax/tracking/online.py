@@ -1,0 +1,125 @@
+"""The online variant of stages 4 and 5 (MOTSFusion, METHOD.md "Online version").
+
+Frame by frame: every tracklet that starts at frame t is matched against the
+active tracks (those whose last tracklet ended before t, at most ``max_gap``
+frames ago) by extrapolating each track forward only and comparing with the
+new tracklet's centre at t (one-sided consistency, one Hungarian assignment per
+frame); then every active track not seen at t is filled at t alone, from its
+forward prediction, until its first failed check.
+
+What frame t decides reads nothing after t: a track's motion comes from fits
+of pairs inside its tracklets, all of which ended before t; a new tracklet is
+known by its first frame only (`fusion.first_frame_centres`); a fill reads the
+depth and the forward flow of t-1.  `tests/test_merging.py` checks this by
+truncating the input.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..host.rle import pixels_to_rle
+from ..host.sequence import Sequence
+from .fusion import FusionConfig, TrackletMotion, first_frame_centres
+from .merging import (EndMotion, Link, MergeConfig, MergeResult, choose_links, extrapolate_ends, extrapolation_steps,
+                      score_candidates, tracklet_ends)
+from .recovery import Recoverer, RecoveryConfig, Segmenter, _as_tracklet, flow_warped_box
+from .tracklets import Tracklet
+
+
+@dataclass
+class _Track:
+    root: int
+    last: Tracklet  # its latest real tracklet
+    filling: bool = True
+    prev_box: tuple | None = None
+    fills: list = field(default_factory=list)
+    detected: int = 0  # frames of real detections so far
+
+
+def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
+                fusion_config: FusionConfig | None = None):
+    """Tracklet ends as an online tracker knows them: the start side from the first frame only."""
+    ends = tracklet_ends(tracklets, motions, config)
+    first = first_frame_centres(seq, tracklets, fusion_config)
+    start = {tr.id: tr.start for tr in tracklets}
+    for tid, e in ends.items():
+        if tid in first:
+            c, cov, pts = first[tid]
+            spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2])))
+            n_eff = min(len(pts), config.independent_points)
+            if n_eff > 1:
+                cov = cov * (np.pi / 2) / n_eff
+            e.start = EndMotion(start[tid], c[[0, 2]], float(c[1]),
+                                cov[np.ix_([0, 2], [0, 2])] + config.centre_noise ** 2 * np.eye(2), None, None, spread, pts)
+    return {tid: e for tid, e in ends.items() if tid in first}
+
+
+def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
+                 recovery: RecoveryConfig | None = None, segmenter: Segmenter | None = None, fill: bool = True,
+                 fusion_config: FusionConfig | None = None) -> tuple[MergeResult, list[Tracklet]]:
+    """Online merging (and filling of the current frame): the merge result and the recovered tracklets."""
+    config = config or MergeConfig()
+    ends = online_ends(seq, tracklets, motions, config, fusion_config)
+    tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension))
+    merge = MergeResult([], [], ends, {}, tracks_x)
+    rec = Recoverer(seq, tracklets, motions, merge, config, recovery, segmenter)
+    by_id = {tr.id: tr for tr in tracklets}
+    by_start: dict[int, list[Tracklet]] = {}
+    for tr in tracklets:
+        by_start.setdefault(tr.start, []).append(tr)
+    active: dict[int, _Track] = {}
+    h, w = seq.image_size
+    for t in range(seq.num_frames):
+        new = sorted(by_start.get(t, []), key=lambda tr: tr.id)
+        waiting = [tk for tk in active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
+        pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new
+                 if tk.last.class_id == b.class_id and tk.last.id in ends and b.id in ends]
+        scored = score_candidates(pairs, config, tracks_x, one_sided_later=True)
+        merge.candidates += scored
+        links = choose_links(scored, lambda c: config.threshold(ends[c.earlier].class_id),
+                             {(c.earlier, c.later): t - by_id[c.earlier].end for c in scored}, config.link_rule)
+        root_of_last = {tk.last.id: tk for tk in waiting}
+        continued = set()
+        for link in links:
+            tk = root_of_last[link.earlier]
+            merge.links.append(Link(tk.last.id, link.later, link.distance, link.kind))
+            merge.track_of[link.later] = tk.root
+            tk.last, tk.filling, tk.prev_box = next(b for b in new if b.id == link.later), True, None
+            tk.detected += len(tk.last.frames)
+            continued.add(link.later)
+        for b in new:
+            if b.id not in continued:
+                merge.track_of[b.id] = b.id
+                active[b.id] = _Track(b.id, b, detected=len(b.frames))
+        if not fill:
+            continue
+        for tk in active.values():
+            last = tk.last
+            if last.end >= t or not tk.filling or last.id not in ends or tk.detected < rec.config.min_track_length:
+                continue
+            if t - last.end > rec.config.max_extension:
+                tk.filling = False
+                continue
+            r = rec.reconstruction(last.id, "end")
+            prev = tk.prev_box if tk.prev_box is not None else last.boxes[-1]
+            pred = rec.predict(r, t - r.end.frame, last.class_id, t, rec.config.check_end)
+            box, pixels = rec.attempt(pred, [(rec.config.weight_flow, flow_warped_box(seq, prev, t - 1, t))], last.boxes[-1], at_end=True)
+            if pixels is None:
+                tk.filling = False
+                continue
+            tk.fills.append((t, box, pixels_to_rle(pixels, h, w), pred.centre))
+            tk.prev_box = box
+    for tr in tracklets:
+        merge.track_of.setdefault(tr.id, tr.id)
+    recovered = []
+    next_id = max((tr.id for tr in tracklets), default=0) + 1
+    for tk in sorted({id(t): t for t in active.values()}.values(), key=lambda t: t.root):
+        if tk.fills:
+            tr = _as_tracklet(next_id, tk.last.class_id, tk.fills)
+            merge.track_of[tr.id] = tk.root
+            recovered.append(tr)
+            next_id += 1
+    return merge, recovered

@@ -1,0 +1,152 @@
+"""One sequence through the tracker, in any of its modes, with per-stage timings.
+
+Modes (METHOD.md "Modes", the paper's Table I):
+
+- ``oracle``: detections associated to the ground truth (the upper bound);
+- ``2d``: stage-1 tracklets only;
+- ``nofill``: + 3D fusion and merging (stages 3-4), no recovery;
+- ``full``: + missing-detection recovery (stage 5);
+- ``online``: forward-only merging and filling of the current frame.
+
+MOT (box) results are the same tracks' boxes without the recovered entries
+(KITTI boxes are amodal; the paper does no recovery in MOT mode).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..host.sequence import Sequence, Tracks
+from .config import load_config
+from .fusion import TrackletMotion, fuse
+from .merging import MergeResult, merge_tracklets
+from .online import track_online
+from .oracle import oracle_tracklets
+from .output import to_tracks
+from .recovery import Segmenter, recover
+from .tracklets import Tracklet, build_tracklets
+
+MODES = ("oracle", "2d", "nofill", "full", "online")
+
+
+@dataclass
+class TrackingResult:
+    """Everything one run produced: the result tracks and what led to them."""
+
+    tracks: Tracks
+    mode: str
+    tracklets: list[Tracklet]
+    recovered: list[Tracklet]
+    merge: MergeResult | None
+    motions: dict[int, TrackletMotion] | None
+    track_ids: dict[int, int]  # tracklet id (recovered ones included) -> track id in `tracks`
+    seconds: dict[str, float] = field(default_factory=dict)  # per stage
+
+    def box_tracks(self) -> Tracks:
+        """The tracks without recovered entries: what MOT (box) mode reports."""
+        recovered = {(f, self.track_ids[tr.id]) for tr in self.recovered for f in tr.frames}
+        kept = tuple(r for r in self.tracks.records if (r.frame, r.track_id) not in recovered)
+        return Tracks(self.tracks.sequence, self.tracks.num_frames, kept)
+
+
+def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
+                   progress: bool = False, fit_backend: str = "batched", cache: dict | None = None) -> TrackingResult:
+    """Run one mode on one sequence.  ``configs`` is `load_config`'s dict (defaults when None).
+
+    ``fit_backend="scipy"`` replaces the batched se(2) fit by the released
+    per-pair scipy loop (the baseline of `benchmarks/pipeline_speed.py`).
+    ``cache``, a dict kept by the caller, lets several modes on the same
+    sequence share their stage-1 tracklets and stage-3 fusion (reused only
+    for equal settings); a reused stage reports the seconds it took when it ran,
+    so every mode's timings are those of running it alone.
+    """
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
+    configs = configs or load_config(None)
+    seconds: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[name] = now - clock
+        clock = now
+
+    cache = {} if cache is None else cache
+    if mode == "oracle":
+        tracklets = oracle_tracklets(seq, configs["tracklets"])
+        lap("tracklets")
+    else:
+        key = ("tracklets", seq.name, configs["tracklets"])
+        if key not in cache:
+            cache[key] = (build_tracklets(seq, configs["tracklets"], progress=progress), time.perf_counter() - clock)
+        tracklets, seconds["tracklets"] = cache[key]
+        clock = time.perf_counter()
+    merge = motions = None
+    recovered: list[Tracklet] = []
+    if mode in ("nofill", "full", "online"):
+        key = ("fusion", seq.name, configs["tracklets"], configs["fusion"], fit_backend)
+        if key not in cache:
+            cache[key] = (fuse(seq, tracklets, configs["fusion"], fit_backend=fit_backend), time.perf_counter() - clock)
+        motions, seconds["fusion"] = cache[key]
+        clock = time.perf_counter()
+        if mode == "online":
+            merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], segmenter,
+                                            fill=True, fusion_config=configs["fusion"])
+            lap("merging+recovery")
+        else:
+            merge = merge_tracklets(tracklets, motions, configs["merging"])
+            lap("merging")
+            if mode == "full":
+                recovered = recover(seq, tracklets, motions, merge, configs["merging"], configs["recovery"], segmenter)
+                lap("recovery")
+    everything = tracklets + recovered
+    track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None
+    ids: dict = {}
+    tracks = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids)
+    lap("output")
+    track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
+    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, seconds)
+
+
+def details(result: TrackingResult, seq: Sequence) -> dict:
+    """What a person or `motsfusion-jax plot` wants beside the result file: per track its
+    frames, recovered frames and 3D centres, the merges, the camera path and the timings."""
+    tracks: dict[int, dict] = {}
+    for tr in result.tracklets + result.recovered:
+        tid = result.track_ids.get(tr.id)
+        if tid is None:
+            continue
+        entry = tracks.setdefault(tid, {"class_id": tr.class_id, "frames": [], "recovered_frames": [], "tracklets": [], "centres": []})
+        (entry["recovered_frames"] if tr.recovered else entry["frames"]).extend(int(f) for f in tr.frames)
+        entry["tracklets"].append({"id": tr.id, "start": tr.start, "end": tr.end, "recovered": tr.recovered})
+        mo = result.motions.get(tr.id) if result.motions else None
+        if tr.recovered:
+            entry["centres"] += [[int(f), *c] for f, c in zip(tr.frames, tr.centres)]
+        elif mo is not None:
+            for f, c in zip(mo.frames, mo.centres):
+                if np.all(np.isfinite(c)):
+                    entry["centres"].append([int(f), float(c[0]), float(c[1]), float(c[2])])
+    for entry in tracks.values():
+        entry["frames"].sort()
+        entry["recovered_frames"].sort()
+        entry["centres"].sort()
+    by_id = {tr.id: tr for tr in result.tracklets}
+    links = []
+    if result.merge is not None:
+        for link in result.merge.links:
+            a, b = by_id.get(link.earlier), by_id.get(link.later)
+            if a is None or b is None:
+                continue
+            links.append({"track": result.track_ids[a.id], "earlier": a.id, "later": b.id, "end": a.end, "start": b.start,
+                          "distance": link.distance, "kind": link.kind})
+    return {
+        "sequence": seq.name, "mode": result.mode, "frames": seq.num_frames, "image_size": list(seq.image_size),
+        "seconds": result.seconds,
+        "camera": [[float(p[0, 3]), float(p[1, 3]), float(p[2, 3])] for p in seq.poses],
+        "tracks": {str(k): v for k, v in sorted(tracks.items())},
+        "links": links,
+    }

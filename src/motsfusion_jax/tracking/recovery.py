@@ -1,0 +1,426 @@
+"""Stage 5: missing-detection recovery (MOTSFusion, METHOD.md stage 5; MOTS mode only).
+
+For every frame between two merged tracklets, and frame by frame beyond both
+ends of every track, the object is predicted from its extrapolated 3D motion:
+
+1. the centre (between merged tracklets, the forward prediction of the earlier
+   and the backward prediction of the later blended linearly in time), a 3D box
+   of the class's fixed size there, heading along the motion when the object
+   moves more than ``heading_min_motion`` per frame, else along the main axis
+   of its bird's-eye points (PCA);
+2. a 2D box: the projected 3D box combined with the box interpolated between
+   the tracklets and the previous box moved by the median flow inside it
+   (released weights 0.5 / 0.4 / 0.1 for interpolated / flow / projected;
+   the weights of missing terms are shared out among the others);
+3. a mask from a `Segmenter`; the default, `ReconstructionSegmenter`, projects
+   the object's fused 3D points posed at the frame and keeps the pixels whose
+   measured depth agrees with the predicted surface (its visible part);
+4. the depth check: the mask's depth taken back to 3D must lie near the
+   predicted centre (median bird's-eye distance under min(``check_max``,
+   ``check_factor`` x the same spread on the real detections at the tracklet
+   ends); ``check_end`` at track ends).  An occluder puts the points far in
+   front, so an occluded frame is not filled.
+
+At track ends the fill goes on frame by frame until the check fails, the box
+leaves the image (border margins, or its aspect ratio changes by more than
+``aspect_range`` against the last real box), ``max_extension`` frames have
+been filled, or the sequence ends.  Tracks with fewer than
+``min_track_length`` detected frames are not filled at all: a detector's
+one-frame false positive would otherwise be extended into many.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from ..host.rle import pixels_to_rle, rle_pixels
+from ..host.sequence import Sequence
+from .fusion import TrackletMotion, _world_points
+from .merging import EndMotion, MergeConfig, MergeResult
+from .tracklets import Tracklet
+
+CLASS_DIMS = {1: (1.5261, 1.6286, 3.8840), 2: (1.8, 1.0, 1.0)}  # (h, w, l) metres, KITTI averages; 1 car, 2 pedestrian
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Stage 5, missing-detection recovery (released values)."""
+
+    weight_interpolated: float = 0.5
+    weight_flow: float = 0.4
+    weight_projected: float = 0.1
+    heading_min_motion: float = 0.7  # metres per frame: slower objects take their heading from PCA
+    check_factor: float = 1.8
+    check_max: float = 4.0  # metres
+    check_end: float = 3.0  # metres, at track ends
+    min_spread: float = 0.3  # metres: floor of the measured spread the check scales
+    min_aspect_change: float = 0.5  # the box's aspect ratio against the last real box's
+    max_aspect_change: float = 2.5
+    margin_x: int = 20  # pixels the box keeps from the left and right borders at track ends
+    margin_y: int = 10  # and from the top and bottom
+    max_extension: int = 20  # frames filled at most beyond a track's end (or before its start)
+    depth_tolerance: float = 1.0  # metres; plus relative_tolerance x depth
+    relative_tolerance: float = 0.05
+    min_visible: float = 0.5  # fraction of the projected object that must be visible
+    min_mask_area: int = 10
+    min_track_length: int = 5  # only tracks with this many detected frames are filled (one-frame false positives are not)
+
+
+@dataclass
+class Prediction:
+    """The object as predicted at one frame (world coordinates)."""
+
+    frame: int
+    class_id: int
+    centre: np.ndarray  # (3,) x, y, z
+    heading: float  # bird's-eye angle of the box's length axis (atan2(dz, dx))
+    points: np.ndarray  # (n, 3) its fused points, posed at this frame
+    limit: float  # the depth check's distance (metres)
+
+
+class Segmenter(Protocol):
+    """Box to mask: plug a box-to-mask network in here instead of the reconstruction."""
+
+    def __call__(self, seq: Sequence, frame: int, box: tuple[float, float, float, float], prediction: Prediction) -> np.ndarray | None:
+        """Column-major pixel indices of the object's visible mask, or None for no mask."""
+
+
+def _camera_points(seq: Sequence, frame: int, world: np.ndarray) -> np.ndarray:
+    T = np.linalg.inv(seq.poses[frame])
+    return world @ T[:3, :3].T + T[:3, 3]
+
+
+def _project(seq: Sequence, cam: np.ndarray) -> np.ndarray:
+    K = seq.calib.K
+    return np.stack([K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2], K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]], -1)
+
+
+@dataclass(frozen=True)
+class ReconstructionSegmenter:
+    """The mask from the object's own fused 3D points, no network.
+
+    The posed points are projected and splatted (at least ``splat`` pixels of
+    radius, more where the projected points lie further apart; the nearest
+    depth wins); pixels whose measured depth agrees with that predicted
+    surface within ``tolerance`` are the visible part; small holes are closed.
+    Fewer than ``min_visible`` of the splatted pixels with a measured depth
+    agreeing means the object is hidden: no mask.  Pixels without a measured
+    depth (sparse LiDAR) are kept when the object is visible.
+    """
+
+    depth_tolerance: float = 1.0
+    relative_tolerance: float = 0.05
+    min_visible: float = 0.5
+    splat: int = 2
+    close: int = 5
+
+    def __call__(self, seq, frame, box, prediction):
+        if len(prediction.points) == 0:
+            return None
+        h, w = seq.image_size
+        cam = _camera_points(seq, frame, prediction.points)
+        cam = cam[cam[:, 2] > 0.5]
+        if len(cam) == 0:
+            return None
+        uv = np.rint(_project(seq, cam)).astype(np.int64)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        uv, z = uv[inside], cam[inside, 2]
+        if len(z) == 0:
+            return None
+        # the splat grows with the spacing of the projected points (a near car has few points per pixel)
+        spread = (np.ptp(uv[:, 0]) + 1) * (np.ptp(uv[:, 1]) + 1)
+        splat = int(np.clip(np.ceil(np.sqrt(spread / len(uv))), self.splat, 4 * self.splat + 4))
+        close = max(self.close, 2 * splat + 1)
+        pad = splat + close
+        x0, y0 = max(uv[:, 0].min() - pad, 0), max(uv[:, 1].min() - pad, 0)
+        x1, y1 = min(uv[:, 0].max() + pad + 1, w), min(uv[:, 1].max() + pad + 1, h)
+        predicted = np.full((y1 - y0, x1 - x0), np.inf, np.float32)
+        np.minimum.at(predicted, (uv[:, 1] - y0, uv[:, 0] - x0), z.astype(np.float32))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * splat + 1, 2 * splat + 1))
+        finite = np.isfinite(predicted)
+        surface = cv2.erode(np.where(finite, predicted, 1e9).astype(np.float32), kernel)  # min filter: nearest depth
+        hit = surface < 1e8
+        depth = seq.depth(frame)
+        if depth is None:
+            return None
+        measured = depth.depth[y0:y1, x0:x1]
+        has = depth.valid[y0:y1, x0:x1] & (measured > 0)
+        tol = self.depth_tolerance + self.relative_tolerance * surface
+        agree = hit & has & (np.abs(measured - surface) < tol)
+        checked = hit & has
+        if checked.sum() == 0 or agree.sum() < self.min_visible * checked.sum():
+            return None
+        visible = agree | (hit & ~has)
+        visible = cv2.morphologyEx(visible.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((close, close), np.uint8)).astype(bool)
+        visible &= ~(has & ~agree & hit)  # closing never brings back a pixel that shows something else
+        rows, cols = np.nonzero(visible)
+        if rows.size == 0:
+            return None
+        return np.sort((cols + x0).astype(np.int64) * h + (rows + y0))
+
+
+def _pca_heading(points: np.ndarray) -> float:
+    if len(points) < 3:
+        return 0.0
+    bev = points[:, [0, 2]] - np.median(points[:, [0, 2]], axis=0)
+    _, vecs = np.linalg.eigh(bev.T @ bev)
+    main = vecs[:, -1]
+    return float(np.arctan2(main[1], main[0]))
+
+
+def box_corners(centre: np.ndarray, heading: float, dims: tuple[float, float, float]) -> np.ndarray:
+    """(8, 3) world corners of a box standing on the ground plane's normal (y)."""
+    h, w, l = dims
+    u = np.array([np.cos(heading), np.sin(heading)])
+    v = np.array([-u[1], u[0]])
+    corners = []
+    for a in (-0.5, 0.5):
+        for b in (-0.5, 0.5):
+            bev = centre[[0, 2]] + a * l * u + b * w * v
+            for dy in (-0.5, 0.5):
+                corners.append((bev[0], centre[1] + dy * h, bev[1]))
+    return np.array(corners)
+
+
+def projected_box(seq: Sequence, frame: int, centre: np.ndarray, heading: float, class_id: int):
+    """The 2D box of the class-size 3D box, or None when part of it is behind the camera."""
+    cam = _camera_points(seq, frame, box_corners(centre, heading, CLASS_DIMS[class_id]))
+    if np.any(cam[:, 2] < 0.5):
+        return None
+    uv = _project(seq, cam)
+    return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
+
+
+def flow_warped_box(seq: Sequence, box, frame_from: int, frame_to: int):
+    """``box`` at ``frame_from`` moved by the median flow inside it towards ``frame_to`` (one frame)."""
+    flow = seq.flow_forward(frame_from) if frame_to > frame_from else seq.flow_backward(frame_from)
+    if flow is None:
+        return None
+    h, w = seq.image_size
+    x0, y0 = int(np.clip(np.floor(box[0]), 0, w - 1)), int(np.clip(np.floor(box[1]), 0, h - 1))
+    x1, y1 = int(np.clip(np.ceil(box[2]), x0 + 1, w)), int(np.clip(np.ceil(box[3]), y0 + 1, h))
+    ok = flow.valid[y0:y1, x0:x1]
+    if not ok.any():
+        return None
+    du, dv = np.median(flow.uv[y0:y1, x0:x1][ok], axis=0)
+    return (box[0] + du, box[1] + dv, box[2] + du, box[3] + dv)
+
+
+def combine_boxes(terms: list[tuple[float, tuple | None]]):
+    """Weighted mean of the boxes present; the weights of missing ones are shared out."""
+    present = [(wgt, np.asarray(b, float)) for wgt, b in terms if b is not None and wgt > 0]
+    if not present:
+        return None
+    total = sum(wgt for wgt, _ in present)
+    return tuple(float(v) for v in sum(wgt * b for wgt, b in present) / total)
+
+
+def _box_ok(box, seq: Sequence, reference_box, config: RecoveryConfig, at_end: bool) -> bool:
+    h, w = seq.image_size
+    bw, bh = box[2] - box[0], box[3] - box[1]
+    if bw < 2 or bh < 2 or box[2] <= 0 or box[0] >= w or box[3] <= 0 or box[1] >= h:
+        return False
+    if not at_end:
+        return True
+    if box[0] < config.margin_x or box[2] > w - config.margin_x or box[1] < config.margin_y or box[3] > h - config.margin_y:
+        return False
+    ref = (reference_box[2] - reference_box[0]) / max(reference_box[3] - reference_box[1], 1e-6)
+    change = (bw / bh) / max(ref, 1e-6)
+    return config.min_aspect_change <= change <= config.max_aspect_change
+
+
+def median_distance(seq: Sequence, frame: int, pixels: np.ndarray, centre: np.ndarray) -> float:
+    """Median bird's-eye distance of a mask's 3D points (from the measured depth) to a centre."""
+    pts, ok = _world_points(seq, frame, pixels)
+    if not ok.any():
+        return np.inf
+    pts = pts[ok]
+    return float(np.median(np.hypot(pts[:, 0] - centre[0], pts[:, 2] - centre[2])))
+
+
+@dataclass
+class _Reconstruction:
+    """An end's fused points in its reference frame, and how to pose them."""
+
+    points: np.ndarray  # (n, 3) world points as at the end's reference frame
+    end: EndMotion
+    track: tuple[np.ndarray, np.ndarray] | None  # extrapolated centres and turns, away from the tracklet
+
+
+def _pose_points(rec: _Reconstruction, k: int, centre: np.ndarray) -> tuple[np.ndarray, float | None]:
+    """The reconstruction after k extrapolated steps, its centre moved to ``centre``; and the step's heading."""
+    turn = 0.0
+    heading = None
+    if rec.track is not None and k < len(rec.track[1]):
+        turn = float(rec.track[1][k])
+        centres = rec.track[0]
+        if k >= 1:
+            d = centres[k] - centres[k - 1]
+        else:
+            d = centres[1] - centres[0]
+        if np.hypot(*d) > 0:
+            heading = (float(np.arctan2(d[1], d[0])), float(np.hypot(*d)))
+    c, s = np.cos(turn), np.sin(turn)
+    bev = rec.points[:, [0, 2]] - rec.end.centre
+    moved = np.stack([c * bev[:, 0] - s * bev[:, 1], s * bev[:, 0] + c * bev[:, 1]], -1) + centre[[0, 2]]
+    out = rec.points.copy()
+    out[:, 0], out[:, 2] = moved[:, 0], moved[:, 1]
+    out[:, 1] += centre[1] - rec.end.height
+    return out, heading
+
+
+def _predicted_centre(rec: _Reconstruction, k: int) -> np.ndarray:
+    if rec.track is not None and k < len(rec.track[0]):
+        bev = rec.track[0][k]
+    else:
+        bev = rec.end.centre  # no motion: stationary
+    return np.array([bev[0], rec.end.height, bev[1]])
+
+
+class Recoverer:
+    """Fills missing detections of merged tracks (offline) or of the current frame (online)."""
+
+    def __init__(self, seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], merge: MergeResult,
+                 merge_config: MergeConfig, config: RecoveryConfig | None = None, segmenter: Segmenter | None = None):
+        self.seq, self.merge, self.config = seq, merge, config or RecoveryConfig()
+        c = self.config
+        self.segmenter = segmenter or ReconstructionSegmenter(c.depth_tolerance, c.relative_tolerance, c.min_visible)
+        self.by_id = {tr.id: tr for tr in tracklets}
+        self.motions = motions
+        self.merge_config = merge_config
+        self._recs: dict[tuple[int, str], _Reconstruction] = {}
+
+    def reconstruction(self, tid: int, side: str) -> _Reconstruction | None:
+        key = (tid, side)
+        if key not in self._recs:
+            ends = self.merge.ends.get(tid)
+            if ends is None:
+                return None
+            end = getattr(ends, side)
+            self._recs[key] = _Reconstruction(end.points, end, self.merge.extrapolations.get(key))
+        return self._recs[key]
+
+    def predict(self, rec: _Reconstruction, k: int, class_id: int, frame: int, limit: float,
+                centre: np.ndarray | None = None) -> Prediction:
+        centre = _predicted_centre(rec, k) if centre is None else centre
+        points, motion = _pose_points(rec, k, centre)
+        if motion is not None and motion[1] > self.config.heading_min_motion:
+            heading = motion[0]
+        else:
+            heading = _pca_heading(points)
+        return Prediction(frame, class_id, centre, heading, points, limit)
+
+    def attempt(self, prediction: Prediction, terms: list[tuple[float, tuple | None]], reference_box, at_end: bool):
+        """(box, pixels or None): the combined box and the accepted mask."""
+        c = self.config
+        projected = projected_box(self.seq, prediction.frame, prediction.centre, prediction.heading, prediction.class_id)
+        box = combine_boxes(terms + [(c.weight_projected, projected)])
+        if box is None or not _box_ok(box, self.seq, reference_box, c, at_end):
+            return None, None
+        h, w = self.seq.image_size
+        box = (max(box[0], 0.0), max(box[1], 0.0), min(box[2], w - 1.0), min(box[3], h - 1.0))
+        pixels = self.segmenter(self.seq, prediction.frame, box, prediction)
+        if pixels is None or len(pixels) <= c.min_mask_area:
+            return box, None
+        if median_distance(self.seq, prediction.frame, pixels, prediction.centre) >= prediction.limit:
+            return box, None
+        return box, pixels
+
+    def _spread_limit(self, *ends: EndMotion) -> float:
+        c = self.config
+        spread = max(max(e.spread for e in ends), c.min_spread)
+        return min(c.check_max, c.check_factor * spread)
+
+    def fill_gap(self, earlier: Tracklet, later: Tracklet) -> list[tuple[int, tuple, np.ndarray, np.ndarray]]:
+        """Frames strictly between two merged tracklets that pass the check: (frame, box, pixels, centre)."""
+        c = self.config
+        rec_a, rec_b = self.reconstruction(earlier.id, "end"), self.reconstruction(later.id, "start")
+        if rec_a is None or rec_b is None:
+            return []
+        limit = self._spread_limit(rec_a.end, rec_b.end)
+        a, b = earlier.end, later.start
+        box_a, box_b = np.asarray(earlier.boxes[-1]), np.asarray(later.boxes[0])
+        prev = tuple(box_a)
+        out = []
+        for f in range(a + 1, b):
+            w = (f - a) / (b - a)
+            ca = _predicted_centre(rec_a, f - rec_a.end.frame)
+            cb = _predicted_centre(rec_b, rec_b.end.frame - f)
+            centre = (1 - w) * ca + w * cb
+            near, k = (rec_a, f - rec_a.end.frame) if w <= 0.5 else (rec_b, rec_b.end.frame - f)
+            pred = self.predict(near, k, earlier.class_id, f, limit, centre)
+            interp = tuple((1 - w) * box_a + w * box_b)
+            warped = flow_warped_box(self.seq, prev, f - 1, f)
+            box, pixels = self.attempt(pred, [(c.weight_interpolated, interp), (c.weight_flow, warped)], box_a, at_end=False)
+            prev = box if box is not None else interp
+            if pixels is not None:
+                out.append((f, box, pixels, pred.centre))
+        return out
+
+    def extend(self, tracklet: Tracklet, forward: bool, stop_before: int | None = None) -> list[tuple[int, tuple, np.ndarray, np.ndarray]]:
+        """Frame by frame beyond a track's end (``forward``) or before its start, until a stop rule."""
+        c = self.config
+        rec = self.reconstruction(tracklet.id, "end" if forward else "start")
+        if rec is None:
+            return []
+        limit = c.check_end
+        n = self.seq.num_frames
+        step = 1 if forward else -1
+        f = tracklet.end if forward else tracklet.start
+        prev = tracklet.boxes[-1] if forward else tracklet.boxes[0]
+        reference = prev
+        out = []
+        for _ in range(c.max_extension):
+            g = f + step
+            if g < 0 or g >= n or (stop_before is not None and (g >= stop_before if forward else g <= stop_before)):
+                break
+            k = abs(g - rec.end.frame)
+            pred = self.predict(rec, k, tracklet.class_id, g, limit)
+            warped = flow_warped_box(self.seq, prev, f, g)
+            box, pixels = self.attempt(pred, [(c.weight_flow, warped)], reference, at_end=True)
+            if pixels is None:
+                break
+            out.append((g, box, pixels, pred.centre))
+            prev, f = box, g
+        return out
+
+
+def _as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
+    tr = Tracklet(new_id, class_id, recovered=True)
+    for frame, box, pixels, centre in sorted(entries, key=lambda e: e[0]):
+        tr.frames.append(frame)
+        tr.centres.append([float(v) for v in centre])
+        tr.boxes.append(tuple(float(v) for v in box))
+        tr.scores.append(0.0)
+        tr.detections.append(-1)
+        tr.masks.append(pixels)
+    return tr
+
+
+def recover(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], merge: MergeResult,
+            merge_config: MergeConfig, config: RecoveryConfig | None = None, segmenter: Segmenter | None = None) -> list[Tracklet]:
+    """Offline stage 5: recovered detections as new tracklets (``recovered=True``), added to ``merge.track_of``."""
+    rec = Recoverer(seq, tracklets, motions, merge, merge_config, config, segmenter)
+    by_id = rec.by_id
+    h, w = seq.image_size
+    next_id = max((tr.id for tr in tracklets), default=0) + 1
+    out = []
+    for chain in merge.chains():
+        if sum(len(by_id[t].frames) for t in chain) < rec.config.min_track_length:
+            continue
+        entries = []
+        for a, b in zip(chain, chain[1:]):
+            entries += rec.fill_gap(by_id[a], by_id[b])
+        entries += rec.extend(by_id[chain[-1]], forward=True)
+        entries += rec.extend(by_id[chain[0]], forward=False)
+        if not entries:
+            continue
+        tr = _as_tracklet(next_id, by_id[chain[0]].class_id, [(f, b, pixels_to_rle(p, h, w), c) for f, b, p, c in entries])
+        merge.track_of[tr.id] = merge.track_of[chain[0]]
+        out.append(tr)
+        next_id += 1
+    return out

@@ -1,0 +1,186 @@
+"""Stages 4-5 and the online variant on scenes whose answer is known.
+
+A static camera watches a wall (background, 9 m away) with cars passing behind
+it 14 m away at 0.8 m per frame, inputs exact.  The occlusion splits a car into
+two 2D tracklets; 3D merging must join them, and must not join a car that
+vanishes behind the wall with a different car leaving it in the other
+direction.  Recovery must fill frames where the car is visible but was not
+detected and refuse frames where the wall hides it.
+"""
+
+import numpy as np
+import pytest
+
+from motsfusion_jax.core import extrapolate, mahalanobis
+from motsfusion_jax.host.rle import rle_pixels
+from motsfusion_jax.host.sequence import Depth, Sequence
+from motsfusion_jax.scenes import Box3D, FlowModel, SensorConfig, SimulatedDetector, generate, synth_street
+from motsfusion_jax.scenes.render import CAMERA_HEIGHT
+from motsfusion_jax.scenes.scene import Scene
+from motsfusion_jax.scenes.synth import CAR_DIMS, SYNTH_CALIB
+from motsfusion_jax.tracking import (MergeConfig, TrackletConfig, build_tracklets, fuse, merge_tracklets, recover,
+                                     track_online, track_sequence)
+
+PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
+                            mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=True)
+WALL = Box3D(-1, "Building", (4.0, 0.5, 3.5), (0.0, CAMERA_HEIGHT, 9.0), 0.0)  # x in [-1.75, 1.75], 9 m ahead
+FRAMES = 28
+MISSED = (3, 4, 20)  # frames where the detector misses car 1 although it is visible
+SPEED = 0.8  # metres per frame
+
+
+def _car(track, x, z=14.0):
+    return Box3D(track, "Car", CAR_DIMS, (x, CAMERA_HEIGHT, z), 0.0)
+
+
+def _scene(name, cars_at, forced_misses=None):
+    boxes = [[WALL] + cars_at(t) for t in range(FRAMES)]
+    return Scene(name, SYNTH_CALIB, (375, 1242), np.tile(np.eye(4), (FRAMES, 1, 1)), boxes,
+                 np.full(FRAMES, CAMERA_HEIGHT), [[] for _ in range(FRAMES)], forced_misses or {})
+
+
+def _exact(scene):
+    seq, source = generate(scene, SensorConfig(detector=PERFECT, flow=FlowModel(exact=True)))
+    n = scene.num_frames
+    return Sequence.from_arrays(
+        scene.name, seq.calib, seq.poses, seq.image_size,
+        detections=[seq.detections(t) for t in range(n)],
+        flow_forward=[seq.flow_forward(t) for t in range(n)],
+        flow_backward=[seq.flow_backward(t) for t in range(n)],
+        depth=[Depth(source.render(t).depth, np.ones(seq.image_size, bool)) for t in range(n)],
+        ground_truth=[seq.ground_truth(t) for t in range(n)],
+    )
+
+
+TRACKLETS = TrackletConfig(pedestrian_score_threshold=0.0)
+
+
+@pytest.fixture(scope="module")
+def passing():
+    """Car 1 drives right behind the wall and out again; missed by the detector at MISSED."""
+    scene = _scene("pass", lambda t: [_car(1, -10.0 + SPEED * t)], {t: {1} for t in MISSED})
+    seq = _exact(scene)
+    tracklets = build_tracklets(seq, TRACKLETS)
+    return seq, tracklets, fuse(seq, tracklets)
+
+
+@pytest.fixture(scope="module")
+def crossing():
+    """Car 1 drives right 12 m away, car 2 left 20 m away; both pass behind a wider wall at the same time."""
+    wall = Box3D(-1, "Building", (4.0, 0.5, 4.0), (0.0, CAMERA_HEIGHT, 9.0), 0.0)
+
+    def boxes(t):
+        return [wall, _car(1, -10.0 + SPEED * t, 12.0), _car(2, 10.0 - SPEED * t, 20.0)]
+
+    scene = Scene("cross", SYNTH_CALIB, (375, 1242), np.tile(np.eye(4), (FRAMES, 1, 1)), [boxes(t) for t in range(FRAMES)],
+                  np.full(FRAMES, CAMERA_HEIGHT), [[] for _ in range(FRAMES)])
+    seq = _exact(scene)
+    tracklets = build_tracklets(seq, TRACKLETS)
+    return seq, tracklets, fuse(seq, tracklets)
+
+
+def _identity(seq, tr):
+    """Ground-truth object id the tracklet's first mask overlaps most."""
+    gt = seq.ground_truth(tr.frames[0])
+    px = rle_pixels(tr.masks[0])
+    overlaps = [np.intersect1d(px, rle_pixels(m)).size for m in gt.masks]
+    return int(gt.obj_ids[int(np.argmax(overlaps))])
+
+
+def test_extrapolation_repeats_the_object_centric_step():
+    step = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, np.pi / 2]])
+    centres, turns = extrapolate(step, np.array([[2.0, 3.0], [0.0, 0.0]]), steps=4)
+    np.testing.assert_allclose(centres[0, :, 0], [2, 3, 4, 5, 6], atol=1e-12)  # straight on
+    np.testing.assert_allclose(centres[1, 4], [0.0, 0.0], atol=1e-12)  # four quarter turns close the square
+    back, _ = extrapolate(step[:1], np.array([[2.0, 3.0]]), steps=2, backward=True)
+    np.testing.assert_allclose(back[0, :, 0], [2, 1, 0], atol=1e-12)
+    d = mahalanobis(np.array([3.0, 0.0]), np.eye(2) * 4, np.array([0.0, 0.0]), np.eye(2) * 5)
+    assert float(d) == pytest.approx(1.0)
+
+
+def test_occluded_then_reappearing_car_is_merged(passing):
+    seq, tracklets, motions = passing
+    car = [tr for tr in tracklets if _identity(seq, tr) % 1000 == 1]
+    assert len(car) == 4  # the detector's misses and the wall each break stage 1
+    merge = merge_tracklets(tracklets, motions)
+    assert len({merge.track_of[tr.id] for tr in car}) == 1
+    assert all(link.kind == "both" for link in merge.links)  # every piece has trusted motion
+
+
+def test_two_cars_crossing_behind_a_wall_keep_their_own_tracks(crossing):
+    seq, tracklets, motions = crossing
+    by_object = {}
+    for tr in tracklets:
+        by_object.setdefault(_identity(seq, tr) % 1000, []).append(tr)
+    assert set(by_object) == {1, 2} and len(by_object[1]) >= 2 and len(by_object[2]) >= 2  # the wall broke both
+    merge = merge_tracklets(tracklets, motions)
+    ones = {merge.track_of[tr.id] for tr in by_object[1]}
+    twos = {merge.track_of[tr.id] for tr in by_object[2]}
+    assert len(ones) == 1 and len(twos) == 1 and ones != twos
+    # the wrong pairs were candidates (near in time) and were rejected on their motion
+    ids1, ids2 = {t.id for t in by_object[1]}, {t.id for t in by_object[2]}
+    wrong = [c for c in merge.candidates if (c.earlier in ids1 and c.later in ids2) or (c.earlier in ids2 and c.later in ids1)]
+    assert wrong and all(c.distance > MergeConfig().car_threshold for c in wrong)
+
+
+def test_recovery_fills_visible_frames_and_refuses_occluded_ones(passing):
+    seq, tracklets, motions = passing
+    merge = merge_tracklets(tracklets, motions)
+    recovered = recover(seq, tracklets, motions, merge, MergeConfig())
+    filled = sorted(f for tr in recovered for f in tr.frames)
+    assert set(MISSED) <= set(filled)
+    for f in filled:
+        gt = seq.ground_truth(f)
+        car = [m for o, m in zip(gt.obj_ids, gt.masks) if o % 1000 == 1]
+        assert car, f"frame {f} was filled although the wall hides the car completely"
+    # every filled mask overlaps the car's true visible mask well
+    for tr in recovered:
+        for f, mask in zip(tr.frames, tr.masks):
+            gt = seq.ground_truth(f)
+            truth = rle_pixels(next(m for o, m in zip(gt.obj_ids, gt.masks) if o % 1000 == 1))
+            ours = rle_pixels(mask)
+            inter = np.intersect1d(ours, truth).size
+            assert inter / (ours.size + truth.size - inter) > 0.5, f"frame {f}"
+    hidden = [f for f in range(FRAMES) if not any(o % 1000 == 1 for o in seq.ground_truth(f).obj_ids)]
+    assert hidden and not set(hidden) & set(filled)
+
+
+def test_full_mode_result_has_one_track_for_the_car(passing):
+    seq, _, _ = passing
+    result = track_sequence(seq, "full", cache={})
+    ids = {r.track_id for r in result.tracks.records}
+    assert len(ids) == 1
+    assert {f for tr in result.recovered for f in tr.frames} >= set(MISSED)
+    assert len(result.box_tracks().records) == len(result.tracks.records) - sum(len(tr.frames) for tr in result.recovered)
+
+
+def _truncated(seq, n):
+    keep = range(n)
+    return Sequence.from_arrays(
+        seq.name, seq.calib, seq.poses[:n], seq.image_size,
+        detections=[seq.detections(t) for t in keep], flow_forward=[seq.flow_forward(t) if t < n - 1 else None for t in keep],
+        flow_backward=[seq.flow_backward(t) for t in keep], depth=[seq.depth(t) for t in keep],
+        ground_truth=[seq.ground_truth(t) for t in keep],
+    )
+
+
+def test_online_mode_never_reads_a_future_frame():
+    street = _exact(synth_street(seed=0, num_frames=30))
+    full = track_sequence(street, "online")
+    for cut in (14, 22):
+        part = track_sequence(_truncated(street, cut), "online")
+        before = [(r.frame, r.track_id, r.rle) for r in full.tracks.records if r.frame < cut]
+        assert [(r.frame, r.track_id, r.rle) for r in part.tracks.records] == before
+    assert full.merge.links  # the street has occlusions: the online tracker did merge
+
+
+def test_online_merges_the_reappearing_car(passing):
+    seq, tracklets, motions = passing
+    merge, recovered = track_online(seq, tracklets, motions)
+    car = [tr for tr in tracklets if _identity(seq, tr) % 1000 == 1]
+    assert len({merge.track_of[tr.id] for tr in car}) == 1
+    # forward filling of the current frame only: the miss at frame 20 comes after enough detections
+    # to trust the track; the misses at 3-4 come after only three, and the hidden frames are refused
+    filled = {f for tr in recovered for f in tr.frames}
+    hidden = {f for f in range(FRAMES) if not any(o % 1000 == 1 for o in seq.ground_truth(f).obj_ids)}
+    assert 20 in filled and not filled & hidden and not filled & {3, 4}
