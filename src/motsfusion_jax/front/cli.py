@@ -14,6 +14,8 @@ from pathlib import Path
 
 from .. import __version__
 
+MODES = ("oracle", "2d", "nofill", "full", "online")  # tracking.pipeline.MODES, without importing JAX
+
 
 def _cmd_info(args: argparse.Namespace) -> int:
     """Print versions and the JAX devices this installation will compute on."""
@@ -95,9 +97,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-TRACK_MODES = ("2d", "oracle")
-
-
 def _sequences_to_track(root: Path, seqmap: Path | None) -> list[str]:
     from ..host.formats.kitti import read_seqmap
     from ..host.validate import sequence_names
@@ -107,14 +106,26 @@ def _sequences_to_track(root: Path, seqmap: Path | None) -> list[str]:
     return [name for name in sequence_names(root) if (root / "poses" / f"{name}.txt").is_file()]
 
 
+def write_result(out: Path, result, seq, boxes_out: Path | None = None) -> None:
+    """The KITTI MOTS file, its details JSON (for `plot`), and optionally the boxes (MOT mode: no recovered entries)."""
+    import json
+
+    from ..evaluation.mot import write_tracking_results
+    from ..host.textfile import write_text_atomic
+    from ..tracking.pipeline import details
+
+    result.tracks.write_mots(out / f"{seq.name}.txt")
+    write_text_atomic(out / "details" / f"{seq.name}.json", json.dumps(details(result, seq)) + "\n")
+    if boxes_out:
+        write_tracking_results(boxes_out / f"{seq.name}.txt", result.box_tracks())
+
+
 def _cmd_track(args: argparse.Namespace) -> int:
     """Track every sequence of a sequence folder and write KITTI MOTS result files."""
-    import time
-
     from ..host.errors import FormatError
     from ..host.sequence import Sequence
-    from ..evaluation.mot import write_tracking_results
-    from ..tracking import build_tracklets, load_config, oracle_tracklets, to_tracks
+    from ..host.validate import validate_sequences
+    from ..tracking import load_config, track_sequence
 
     try:
         configs = load_config(args.config)
@@ -125,6 +136,13 @@ def _cmd_track(args: argparse.Namespace) -> int:
     if not names:
         print(f"motsfusion-jax track: no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt)", file=sys.stderr)
         return 2
+    report = validate_sequences(args.seq_root, names)
+    if not report.ok:
+        for problem in report.problems:
+            print(problem, file=sys.stderr)
+        print(f"motsfusion-jax track: {len(report.problems)} problem(s) in the input, nothing tracked "
+              f"(motsfusion-jax validate {args.seq_root} checks every file)", file=sys.stderr)
+        return 2
     for name in names:
         target = args.out / f"{name}.txt"
         if args.resume and target.is_file():
@@ -132,20 +150,17 @@ def _cmd_track(args: argparse.Namespace) -> int:
             continue
         try:
             seq = Sequence.load(args.seq_root, name)
-            start = time.perf_counter()
-            if args.mode == "oracle":
-                tracklets = oracle_tracklets(seq, configs["tracklets"])
-            else:
-                tracklets = build_tracklets(seq, configs["tracklets"], progress=True)
-            tracks = to_tracks(tracklets, seq.name, seq.num_frames, seq.image_size)
-            seconds = time.perf_counter() - start
+            result = track_sequence(seq, args.mode, configs, progress=True)
         except (FormatError, ValueError) as err:
             print(f"motsfusion-jax track: {err}", file=sys.stderr)
             return 2
-        tracks.write_mots(args.out / f"{name}.txt")
-        if args.boxes_out:
-            write_tracking_results(args.boxes_out / f"{name}.txt", tracks)
-        print(f"{name}: {len(tracks.track_ids())} tracks over {seq.num_frames} frames, {seconds / seq.num_frames:.3f} s/frame -> {args.out / (name + '.txt')}")
+        write_result(args.out, result, seq, args.boxes_out)
+        seconds = sum(result.seconds.values())
+        stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
+        links = len(result.merge.links) if result.merge else 0
+        filled = sum(len(tr.frames) for tr in result.recovered)
+        print(f"{name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered), "
+              f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {target}")
     return 0
 
 
@@ -177,6 +192,41 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    """The main job on the built-in default: every mode on the synthetic street, scored, with pictures."""
+    import time
+
+    from .demo import run_demo, table_rows
+
+    start = time.perf_counter()
+    metrics = run_demo(args.out, frames=args.frames, seed=args.seed, pictures=not args.no_pictures)
+    print("\n".join(table_rows(metrics)))
+    full = metrics["full"].get("merges", {})
+    if full:
+        print(f"3D merging (full): {full['links']} merges, {full['correct_links']} correct, {full['wrong_links']} wrong; "
+              f"{full['gaps_bridged']} of {full['gaps_detected_both_sides']} full-occlusion gaps bridged "
+              f"(of {full['gaps']}; the others lack a detection on one side)")
+    print(f"wrote {args.out}/ (data/, results/MODE/, metrics.json, table.md, pictures/) in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    """Pictures of a result folder: overlays (PNG, MP4), bird's-eye tracks, and optionally reconstructions."""
+    from ..host.errors import FormatError
+    from . import plots
+
+    try:
+        written = plots.plot_results(args.seq_root, args.results, args.out, args.seq, video=not args.no_video)
+        if args.reconstruct:
+            written += plots.reconstructions(args.seq_root, args.results, args.out, args.seq, args.reconstruct)
+    except (FormatError, ValueError) as err:
+        print(f"motsfusion-jax plot: {err}", file=sys.stderr)
+        return 2
+    for path in written:
+        print(path)
     return 0
 
 
@@ -233,10 +283,12 @@ def build_parser() -> argparse.ArgumentParser:
                            description="Track every sequence found in --seq-root (or those of --seqmap); writes RESULTS_DIR/SEQ.txt.")
     track.add_argument("--seq-root", type=Path, required=True, help="sequence folder (docs/data.md layout)")
     track.add_argument("--out", type=Path, required=True, help="results folder: one KITTI MOTS file per sequence")
-    track.add_argument("--mode", choices=TRACK_MODES, default="2d", help="2d: stage-1 tracklets; oracle: ground-truth association")
-    track.add_argument("--config", type=Path, help="TOML file overriding thresholds ([tracklets] ...)")
+    track.add_argument("--mode", choices=MODES, default="full",
+                       help="oracle: ground-truth association; 2d: stage-1 tracklets; nofill: + 3D merging; "
+                       "full: + missing-detection recovery (default); online: forward-only merging and filling")
+    track.add_argument("--config", type=Path, help="TOML file overriding thresholds (motsfusion-jax config --print shows them)")
     track.add_argument("--seqmap", type=Path, help="track only the sequences of this seqmap")
-    track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes as KITTI tracking results here")
+    track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes (MOT mode: without recovered entries) as KITTI tracking results here")
     track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
     track.set_defaults(func=_cmd_track)
 
@@ -249,6 +301,25 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--boxes", action="store_true",
                           help="KITTI MOT on boxes instead: ground truth GT/label_02/SEQ.txt, KITTI tracking result files; IDS and IDS*")
     evaluate.set_defaults(func=_cmd_eval)
+
+    demo = sub.add_parser("demo", help="run every mode on the built-in synthetic street, score them, draw pictures",
+                          description="Generates the synthetic street (seed 0), tracks it as oracle / 2D / no fill / full / online, "
+                          "prints the paper's table and writes results, metrics and pictures.")
+    demo.add_argument("--out", type=Path, default=Path("motsfusion-demo"), help="output folder (default ./motsfusion-demo)")
+    demo.add_argument("--frames", type=int, default=100, help="frames of the street (default 100)")
+    demo.add_argument("--seed", type=int, default=0, help="scene and sensor seed (default 0)")
+    demo.add_argument("--no-pictures", action="store_true", help="skip the pictures")
+    demo.set_defaults(func=_cmd_demo)
+
+    plot = sub.add_parser("plot", help="draw overlays, bird's-eye tracks and reconstructions for a result folder")
+    plot.add_argument("--seq-root", type=Path, required=True, help="the sequence folder that was tracked")
+    plot.add_argument("--results", type=Path, required=True, help="result folder (SEQ.txt and details/SEQ.json from track)")
+    plot.add_argument("--out", type=Path, required=True, help="folder for the PNG / MP4 files")
+    plot.add_argument("--seq", action="append", help="only this sequence (repeatable)")
+    plot.add_argument("--reconstruct", type=int, metavar="N", default=0,
+                      help="also draw the N longest tracklets' dynamic reconstructions (re-runs stages 1 and 3)")
+    plot.add_argument("--no-video", action="store_true", help="no MP4")
+    plot.set_defaults(func=_cmd_plot)
 
     config = sub.add_parser("config", help="show the configuration defaults (TOML)")
     config.add_argument("--print", action="store_true", required=True, help="print every threshold with its default")

@@ -1,0 +1,224 @@
+"""Pictures of a tracking run: MOTS overlays, bird's-eye tracks, an object's dynamic reconstruction.
+
+There are no camera images, so overlays draw the masks over a rendering of the
+depth map (near is bright).  Recovered (filled-in) masks are drawn hatched with
+a dashed outline and an ``F`` beside the id.  Everything reads a sequence
+folder, a KITTI MOTS result file and its ``details/SEQ.json`` (written by
+``motsfusion-jax track`` and ``demo``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..host.formats.mots import read_mots_txt
+from ..host.rle import decode_rle
+from ..host.sequence import Sequence
+
+
+def track_colour(track_id: int) -> tuple[int, int, int]:
+    """A stable, well-separated BGR colour per track id (golden-ratio hues)."""
+    hue = int((track_id * 0.618033988749895 % 1.0) * 180)
+    hsv = np.uint8([[[hue, 200, 255]]])
+    return tuple(int(v) for v in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+
+
+def depth_image(seq: Sequence, frame: int) -> np.ndarray:
+    """The depth map as a grey BGR picture: near bright, far dark, no depth black."""
+    h, w = seq.image_size
+    depth = seq.depth(frame)
+    if depth is None:
+        return np.zeros((h, w, 3), np.uint8)
+    inv = np.where(depth.valid & (depth.depth > 0), 1.0 / np.maximum(depth.depth, 1e-3), 0.0)
+    grey = np.clip(inv / 0.25 * 255, 0, 255).astype(np.uint8)  # 4 m and nearer is white
+    grey = cv2.dilate(grey, np.ones((3, 3), np.uint8)) if depth.valid.mean() < 0.5 else grey  # sparse LiDAR: visible dots
+    return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+
+
+def overlay(seq: Sequence, frame: int, records, recovered: set[tuple[int, int]]) -> np.ndarray:
+    """One frame: masks coloured by track id over the depth rendering; filled-in masks hatched."""
+    h, w = seq.image_size
+    image = depth_image(seq, frame)
+    tint = image.copy()
+    hatch = ((np.add.outer(np.arange(h), np.arange(w)) // 4) % 2).astype(bool)
+    labels = []
+    for r in records:  # KITTI MOTS records (frame, obj_id, class_id, ..., rle)
+        mask = decode_rle(r.rle, h, w).astype(bool)
+        if not mask.any():
+            continue
+        colour = track_colour(r.obj_id)
+        filled = (r.frame, r.obj_id) in recovered
+        tint[mask & (hatch if filled else mask)] = colour
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        labels.append((r.obj_id, colour, filled, contours, mask))
+    image = cv2.addWeighted(tint, 0.55, image, 0.45, 0)
+    for track_id, colour, filled, contours, mask in labels:
+        for c in contours:
+            if filled:
+                for k in range(0, len(c), 6):  # dashed outline
+                    cv2.polylines(image, [c[k:k + 3]], False, colour, 2)
+            else:
+                cv2.drawContours(image, [c], -1, colour, 2)
+        ys, xs = np.nonzero(mask)
+        text = f"{track_id}{' F' if filled else ''}"
+        org = (int(xs.min()), max(int(ys.min()) - 4, 12))
+        cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
+    cv2.putText(image, f"frame {frame}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
+    return image
+
+
+def _load(results: Path, seq_name: str):
+    tracks = read_mots_txt(results / f"{seq_name}.txt")
+    details_path = results / "details" / f"{seq_name}.json"
+    details = json.loads(details_path.read_text()) if details_path.is_file() else None
+    recovered = set()
+    if details:
+        for tid, t in details["tracks"].items():
+            recovered.update((f, int(tid)) for f in t["recovered_frames"])
+    return tracks, details, recovered
+
+
+def overlays(seq: Sequence, results: Path, out: Path, frames: list[int] | None = None, video: bool = True) -> list[Path]:
+    """PNG overlays of chosen frames (default: six spread over the sequence), a contact sheet, and an MP4 of all frames."""
+    records, details, recovered = _load(results, seq.name)
+    by_frame: dict[int, list] = {}
+    for r in records:
+        by_frame.setdefault(r.frame, []).append(r)
+    out.mkdir(parents=True, exist_ok=True)
+    if frames is None:
+        # prefer frames with filled-in masks, spread over the sequence
+        filled = sorted({f for f, _ in recovered})
+        spread = list(np.linspace(0, seq.num_frames - 1, 6).astype(int))
+        frames = sorted(set(filled[:: max(1, len(filled) // 3)][:3] + spread))[:6]
+    written = []
+    tiles = []
+    for f in frames:
+        image = overlay(seq, f, by_frame.get(f, []), recovered)
+        path = out / f"overlay_{seq.name}_{f:06d}.png"
+        cv2.imwrite(str(path), image)
+        written.append(path)
+        tiles.append(cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA))
+    if tiles:
+        while len(tiles) % 2:
+            tiles.append(np.zeros_like(tiles[0]))
+        sheet = np.vstack([np.hstack(tiles[i:i + 2]) for i in range(0, len(tiles), 2)])
+        path = out / f"overlays_{seq.name}.png"
+        cv2.imwrite(str(path), sheet)
+        written.append(path)
+    if video:
+        path = out / f"overlay_{seq.name}.mp4"
+        h, w = seq.image_size
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (w, h))
+        if writer.isOpened():
+            for f in range(seq.num_frames):
+                writer.write(overlay(seq, f, by_frame.get(f, []), recovered))
+            writer.release()
+            written.append(path)
+    return written
+
+
+def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
+    """All 3D tracks of a sequence from above: trajectories, camera path, merges and recovered detections."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    cam = np.array(details["camera"])
+    ax.plot(cam[:, 0], cam[:, 2], "k-", lw=2, label="camera")
+    ax.plot(cam[:1, 0], cam[:1, 2], "k^", ms=8)
+    recovered_label = merge_label = False
+    centre_at = {}
+    for tid, t in details["tracks"].items():
+        c = np.array(t["centres"]).reshape(-1, 4)
+        if len(c) == 0:
+            continue
+        colour = np.array(track_colour(int(tid))[::-1]) / 255
+        c = c[np.argsort(c[:, 0])]
+        real = ~np.isin(c[:, 0], t["recovered_frames"])
+        ax.plot(c[real, 1], c[real, 3], ".-", color=colour, ms=3, lw=1)
+        if (~real).any():
+            ax.plot(c[~real, 1], c[~real, 3], "x", color=colour, ms=6, label=None if recovered_label else "recovered")
+            recovered_label = True
+        ax.annotate(tid, (c[0, 1], c[0, 3]), fontsize=7, color=colour)
+        centre_at.update({(int(tid), int(f)): (x, z) for f, x, _, z in c})
+    for link in details["links"]:
+        a, b = centre_at.get((link["track"], link["end"])), centre_at.get((link["track"], link["start"]))
+        if a and b:
+            ax.plot([a[0], b[0]], [a[1], b[1]], "--", color="red", lw=1.5, label=None if merge_label else "3D merge")
+            merge_label = True
+    ax.set_xlabel("x (m, world = first camera)")
+    ax.set_ylabel("z (m, forward)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(title or f"{details['sequence']}: {len(details['tracks'])} tracks, {len(details['links'])} merges ({details['mode']})")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def reconstruction(motion, out: Path, title: str = "") -> Path:
+    """One object's points of every frame in world space beside the object-centric fusion (the paper's Fig. 2)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    cmap = plt.get_cmap("viridis")
+    n = len(motion.frames)
+    fused = motion.object_centric_points(reference=n - 1)
+    for j, (world, centric) in enumerate(zip(motion.points, fused)):
+        if len(world) == 0:
+            continue
+        colour = cmap(j / max(n - 1, 1))
+        axes[0].scatter(world[:, 0], world[:, 2], s=2, color=colour)
+        axes[1].scatter(centric[:, 0], centric[:, 2], s=2, color=colour)
+    axes[0].set_title(f"world space: frames {motion.frames[0]}-{motion.frames[-1]} (colour = time)")
+    axes[1].set_title(f"object-centric: all frames moved into frame {motion.frames[-1]}")
+    for ax in axes:
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("z (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def plot_results(seq_root: Path, results: Path, out: Path, seq_names: list[str] | None = None, video: bool = True) -> list[Path]:
+    """Every picture for every sequence of a result folder."""
+    names = seq_names or sorted(p.stem for p in results.glob("*.txt"))
+    written = []
+    for name in names:
+        seq = Sequence.load(seq_root, name)
+        written += overlays(seq, results, out, video=video)
+        _, details, _ = _load(results, name)
+        if details:
+            written.append(birds_eye(details, out / f"birds_eye_{name}.png"))
+    return written
+
+
+def reconstructions(seq_root: Path, results: Path, out: Path, seq_names: list[str] | None, count: int) -> list[Path]:
+    """The ``count`` longest tracklets' reconstructions per sequence (stages 1 and 3 are re-run with the defaults)."""
+    from ..tracking import build_tracklets, fuse
+
+    names = seq_names or sorted(p.stem for p in results.glob("*.txt"))
+    written = []
+    for name in names:
+        seq = Sequence.load(seq_root, name)
+        tracklets = sorted(build_tracklets(seq), key=lambda tr: -len(tr.frames))[:count]
+        for mo in fuse(seq, tracklets).values():
+            written.append(reconstruction(mo, out / f"reconstruction_{name}_{mo.tracklet_id}.png",
+                                          f"{name}, tracklet {mo.tracklet_id}: dynamic 3D reconstruction"))
+    return written

@@ -1,0 +1,85 @@
+"""The product a person meets: the demo, pictures, validation before tracking, every mode on the CLI."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from motsfusion_jax.front.cli import main
+from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    assert main(["demo", "--out", str(out), "--frames", "12"]) == 0
+    return out
+
+
+def test_demo_writes_results_metrics_table_and_pictures(demo):
+    metrics = json.loads((demo / "metrics.json").read_text())
+    assert list(metrics) == ["oracle", "2d", "nofill", "full", "online"]
+    for mode, entry in metrics.items():
+        assert (demo / "results" / mode / "synth.txt").is_file()
+        assert (demo / "results" / mode / "details" / "synth.json").is_file()
+        for cls in ("car", "pedestrian"):
+            assert set(entry["per_class"][cls]) >= {"sMOTSA", "MOTSA", "HOTA", "AssA", "IDS", "FP", "FN"}
+        assert entry["seconds_per_frame"] > 0
+    assert metrics["oracle"]["per_class"]["car"]["IDS"] == 0
+    table = (demo / "table.md").read_text()
+    assert "+ recovery (full)" in table and "| pedestrian |" in table
+    pictures = sorted(p.name for p in (demo / "pictures").iterdir())
+    assert any(p.startswith("birds_eye_") for p in pictures) and any(p.startswith("overlays_") for p in pictures)
+    image = cv2.imread(str(demo / "pictures" / "overlays_synth.png"))
+    assert image is not None and image.std() > 10  # a picture, not a blank
+
+
+def test_overlay_colours_masks_by_track(demo):
+    from motsfusion_jax.front.plots import overlay, track_colour
+    from motsfusion_jax.host.formats.mots import read_mots_txt
+    from motsfusion_jax.host.rle import decode_rle
+    from motsfusion_jax.host.sequence import Sequence
+
+    seq = Sequence.load(demo / "data", "synth")
+    records = [r for r in read_mots_txt(demo / "results" / "full" / "synth.txt") if r.frame == 5]
+    assert records
+    image = overlay(seq, 5, records, set())
+    r = max(records, key=lambda r: decode_rle(r.rle, *seq.image_size).sum())
+    mask = decode_rle(r.rle, *seq.image_size).astype(bool)
+    inside = image[mask].astype(float).mean(axis=0)
+    colour = np.array(track_colour(r.obj_id), float)
+    grey = np.full(3, inside.mean())
+    assert np.linalg.norm(inside - colour) < np.linalg.norm(grey - colour)  # the mask is tinted with its track's colour
+
+
+def test_plot_command_draws_any_result_folder(demo, tmp_path):
+    assert main(["plot", "--seq-root", str(demo / "data"), "--results", str(demo / "results" / "online"),
+                 "--out", str(tmp_path), "--no-video", "--reconstruct", "1"]) == 0
+    names = {p.name for p in tmp_path.iterdir()}
+    assert "birds_eye_synth.png" in names and any(n.startswith("reconstruction_synth_") for n in names)
+
+
+def test_track_stops_before_any_work_on_bad_input(tmp_path, capsys):
+    root = tmp_path / "root"
+    write_sequence(synth_street(seed=1, num_frames=3), SensorConfig(seed=1), root, progress=False)
+    detections = root / "detections" / "synth.txt"
+    lines = detections.read_text().splitlines()
+    lines[1] = "1 not-a-number " + lines[1].split(" ", 2)[2]
+    detections.write_text("\n".join(lines) + "\n")
+    assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "res")]) == 2
+    err = capsys.readouterr().err
+    assert f"{detections}:2:" in err and "nothing tracked" in err
+    assert not (tmp_path / "res").exists()
+
+
+@pytest.mark.parametrize("mode", ["nofill", "online"])
+def test_track_cli_runs_the_3d_modes(tmp_path, mode):
+    root = tmp_path / "root"
+    write_sequence(synth_street(seed=2, num_frames=6), SensorConfig(seed=2), root, progress=False)
+    done = subprocess.run([sys.executable, "-m", "motsfusion_jax", "track", "--seq-root", str(root), "--out", str(tmp_path / "res"),
+                           "--mode", mode, "--boxes-out", str(tmp_path / "boxes")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "merges" in done.stdout and (tmp_path / "res" / "synth.txt").is_file() and (tmp_path / "boxes" / "synth.txt").is_file()
