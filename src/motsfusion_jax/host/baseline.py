@@ -56,6 +56,6 @@ def baseline_fit_pairs(src: np.ndarray, dst: np.ndarray, valid: np.ndarray) -> d
         sq = np.sum(r * r, axis=1)
         norm[k] = np.sqrt(sq.sum())
         rms[k] = np.sqrt(sq.mean())
-    xi = np.asarray(SE2.from_pose(poses).log())
+    xi = np.array(SE2.from_pose(poses).log())
     xi[~ok] = 0.0
     return {"xi": xi, "rms": rms, "residual_norm": norm, "num_points": n, "covariance": np.zeros((p, 3, 3)), "valid": ok}
