@@ -1,11 +1,19 @@
-"""Speed of the tracking stages per frame, on inputs already in memory.
+"""Speed of every tracking stage per frame, inputs in memory, and the batched fit against the scipy loop.
 
-Stage 1 (2D tracklets: flow warping, mask IoU, Hungarian assignment) on the
-synthetic street, whose frames carry about ten detections: the detections and
-flows are rendered first, so only the tracker is timed (budget: 5 ms per
-frame).  Later stages add their rows here.
+On a KITTI-replay sequence (default 0001, frames 0-100, stereo depth,
+simulated detections; the synthetic street when ../shared/kitti is absent):
 
-    python benchmarks/pipeline_speed.py [--frames 60] [--repeats 5]
+- stage 1 (2D tracklets) and the result masks;
+- stage 3 fusion, stage 4 merging, stage 5 recovery with the batched se(2) fit
+  (budget: fusion + merging + recovery 10 ms per frame);
+- the same run with the released per-pair scipy fit in place of the batched
+  call (``fit_backend="scipy"``), side by side, and how far the two runs'
+  tracking results differ.
+
+Medians of ``--repeats`` runs after one warm-up run (compilation excluded and
+reported separately).
+
+    python benchmarks/pipeline_speed.py [--kitti-root ../shared/kitti] [--seq 0001] [--frames 0:100] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -20,54 +28,98 @@ import numpy as np
 
 from motsfusion_jax.host.sequence import Sequence
 from motsfusion_jax.host.textfile import write_text_atomic
-from motsfusion_jax.scenes import generate, synth_street
-from motsfusion_jax.tracking import build_tracklets, to_tracks
+from motsfusion_jax.scenes import generate, replay_kitti, synth_street
+from motsfusion_jax.scenes.replay import parse_frame_range
+from motsfusion_jax.host.formats.kitti import read_poses
+from motsfusion_jax.tracking import load_config, track_sequence
 
 STAGE1_BUDGET_MS = 5.0
+STAGES_3_5_BUDGET_MS = 10.0
 
 
 def materialised(seq: Sequence) -> Sequence:
-    """The same sequence with every detection and forward flow computed once and held in memory."""
-    return Sequence.from_arrays(
-        seq.name, seq.calib, seq.poses, seq.image_size,
-        detections=[seq.detections(t) for t in range(seq.num_frames)],
-        flow_forward=[seq.flow_forward(t) for t in range(seq.num_frames)],
-    )
+    """The same sequence with every per-frame input computed once and held in memory."""
+    return seq.in_memory()
+
+
+def compare(a, b) -> dict:
+    """How far two tracking results differ: identical records, links, motions."""
+    ra = {(r.frame, r.track_id, r.rle) for r in a.tracks.records}
+    rb = {(r.frame, r.track_id, r.rle) for r in b.tracks.records}
+    xa = np.concatenate([m.xi for m in a.motions.values() if len(m.xi)])
+    xb = np.concatenate([b.motions[k].xi for k, m in a.motions.items() if len(m.xi)])
+    la = {(l.earlier, l.later) for l in a.merge.links}
+    lb = {(l.earlier, l.later) for l in b.merge.links}
+    return {
+        "records": [len(ra), len(rb)], "identical_records_fraction": len(ra & rb) / max(len(ra | rb), 1),
+        "links": [len(la), len(lb)], "common_links": len(la & lb),
+        "recovered": [sum(len(t.frames) for t in a.recovered), sum(len(t.frames) for t in b.recovered)],
+        "median_abs_xi_difference": [float(v) for v in np.median(np.abs(xa - xb), axis=0)],
+    }
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--frames", type=int, default=60)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--kitti-root", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "kitti")
+    parser.add_argument("--seq", default="0001")
+    parser.add_argument("--frames", default="0:100", help="frame range A:B of the replay (default 0:100)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--no-baseline", action="store_true", help="skip the scipy run")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "pipeline_speed.json")
     args = parser.parse_args(argv)
 
-    print(f"rendering {args.frames} frames of the synthetic street ...", flush=True)
-    seq = materialised(generate(synth_street(seed=0, num_frames=args.frames))[0])
-    detections = np.mean([len(seq.detections(t)) for t in range(seq.num_frames)])
-    stage1, output = [], []
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        tracklets = build_tracklets(seq)
-        stage1.append(time.perf_counter() - start)
-        start = time.perf_counter()
-        to_tracks(tracklets, seq.name, seq.num_frames, seq.image_size)
-        output.append(time.perf_counter() - start)
-    per_frame = lambda times: 1e3 * float(np.median(times)) / seq.num_frames
+    if (args.kitti_root / "poses" / f"{args.seq}.txt").is_file():
+        frames = parse_frame_range(args.frames, len(read_poses(args.kitti_root / "poses" / f"{args.seq}.txt")))
+        scene = replay_kitti(args.kitti_root, args.seq, frames=frames)
+        source = f"KITTI replay {args.seq} frames {frames[0]}-{frames[1]}"
+    else:
+        scene = synth_street(seed=0, num_frames=100)
+        source = "synthetic street (no KITTI folder found)"
+    print(f"rendering {source} ...", flush=True)
+    seq = materialised(generate(scene)[0])
+    detections = float(np.mean([len(seq.detections(t)) for t in range(seq.num_frames)]))
+    configs = load_config(None)
+
+    def run(fit_backend="batched"):
+        cache: dict = {}
+        return track_sequence(seq, "full", configs, cache=cache, fit_backend=fit_backend)
+
+    start = time.perf_counter()
+    warm = run()
+    first_seconds = time.perf_counter() - start
+    runs = [run() for _ in range(args.repeats)]
+    per_stage = {k: 1e3 * float(np.median([r.seconds[k] for r in runs])) / seq.num_frames for k in warm.seconds}
+    stages_3_5 = sum(per_stage[k] for k in ("fusion", "merging", "recovery"))
     report = {
-        "frames": seq.num_frames,
-        "image_size": list(seq.image_size),
-        "detections_per_frame": float(detections),
-        "repeats": args.repeats,
-        "stage1_tracklets_ms_per_frame": per_frame(stage1),
-        "stage1_budget_ms": STAGE1_BUDGET_MS,
-        "result_masks_ms_per_frame": per_frame(output),
-        "tracklets": len(tracklets),
-        "command": "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:])),
+        "source": source, "frames": seq.num_frames, "image_size": list(seq.image_size), "detections_per_frame": detections,
+        "repeats": args.repeats, "ms_per_frame": per_stage, "fusion_merging_recovery_ms_per_frame": stages_3_5,
+        "stage1_budget_ms": STAGE1_BUDGET_MS, "stages_3_5_budget_ms": STAGES_3_5_BUDGET_MS,
+        "first_run_seconds_with_compilation": first_seconds,
+        "pairs_fitted": int(sum(len(m.xi) for m in warm.motions.values())),
+        "merges": len(warm.merge.links), "recovered": sum(len(t.frames) for t in warm.recovered),
     }
-    print(f"{seq.num_frames} frames, {detections:.1f} detections per frame, median of {args.repeats} runs:")
-    print(f"  stage 1, 2D tracklets        {report['stage1_tracklets_ms_per_frame']:6.2f} ms/frame (budget {STAGE1_BUDGET_MS:.0f})")
-    print(f"  non-overlapping result masks {report['result_masks_ms_per_frame']:6.2f} ms/frame")
+    print(f"{source}: {seq.num_frames} frames, {detections:.1f} detections per frame, {report['pairs_fitted']} pairs; "
+          f"median of {args.repeats} runs, ms per frame:")
+    for k, v in per_stage.items():
+        print(f"  {k:<12} {v:8.2f}")
+    print(f"  fusion + merging + recovery {stages_3_5:.2f} ms/frame (budget {STAGES_3_5_BUDGET_MS:.0f}); "
+          f"stage 1 {per_stage['tracklets']:.2f} (budget {STAGE1_BUDGET_MS:.0f})")
+    if not args.no_baseline:
+        print("the same with the released per-pair scipy fit ...", flush=True)
+        base = run("scipy")
+        base_stage = {k: 1e3 * v / seq.num_frames for k, v in base.seconds.items()}
+        base_3_5 = sum(base_stage[k] for k in ("fusion", "merging", "recovery"))
+        report["scipy_baseline_ms_per_frame"] = base_stage
+        report["scipy_fusion_merging_recovery_ms_per_frame"] = base_3_5
+        report["speedup_fusion"] = base_stage["fusion"] / per_stage["fusion"]
+        report["speedup_fusion_merging_recovery"] = base_3_5 / stages_3_5
+        report["difference"] = compare(warm, base)
+        print(f"  scipy fusion {base_stage['fusion']:.1f} ms/frame vs batched {per_stage['fusion']:.1f}: "
+              f"{report['speedup_fusion']:.1f}x; stages 3-5 {base_3_5:.1f} vs {stages_3_5:.1f}: {report['speedup_fusion_merging_recovery']:.1f}x")
+        d = report["difference"]
+        print(f"  results: {100 * d['identical_records_fraction']:.1f} % of records identical, links {d['links']} "
+              f"({d['common_links']} common), recovered {d['recovered']}, median |xi| difference {np.round(d['median_abs_xi_difference'], 4).tolist()}")
+    report["command"] = "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:]))
     write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.out}")
     return 0

@@ -1,0 +1,147 @@
+"""Shared pieces of the KITTI-replay experiments: rendering, tracking in worker processes, scoring.
+
+Rendered inputs go to ``--work`` (default ``/tmp/motsfusion-experiments``),
+one sequence folder per sensor variant (``sim-stereo``, ``pointrcnn-stereo``,
+``sim-lidar``, ...); a sequence already rendered there is reused.  Results go
+to ``WORK/results/VARIANT/MODE/``; tables and figures to
+``experiments/results/``.  The KITTI data are read from ``--kitti-root`` at
+run time and never copied into the repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from tqdm import tqdm
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+TRAINING = ("0000", "0001", "0003", "0004", "0005", "0009", "0011", "0012", "0015", "0017", "0019", "0020")
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--kitti-root", type=Path, default=HERE.parent.parent / "shared" / "kitti", help="KITTI folder (default ../shared/kitti)")
+    p.add_argument("--seqs", default=",".join(TRAINING), help="comma-separated sequences (default: every training sequence)")
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
+    p.add_argument("--work", type=Path, default=Path("/tmp/motsfusion-experiments"), help="rendered inputs and result files")
+    p.add_argument("--out", type=Path, default=RESULTS, help="tables and figures (default experiments/results)")
+    return p
+
+
+def check_root(root: Path, seqs: list[str]) -> None:
+    missing = [s for s in seqs if not (root / "poses" / f"{s}.txt").is_file()]
+    if missing:
+        sys.exit(f"no KITTI sequence {', '.join(missing)} under {root} (need calib/, poses/, label_02/; see docs/data.md)")
+
+
+def _render_one(kitti_root: str, seq: str, folder: str, depth: str, detections: str) -> tuple[str, dict]:
+    from motsfusion_jax.scenes import DepthModel, SensorConfig, replay_kitti, write_sequence
+
+    scene = replay_kitti(kitti_root, seq)
+    stats = write_sequence(scene, SensorConfig(depth=DepthModel(kind=depth), detections=detections), folder,
+                           kitti_root=Path(kitti_root), progress=False)
+    return seq, stats
+
+
+def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simulated") -> Path:
+    """Replay every sequence once into WORK/DETECTIONS-DEPTH (skipping those already there)."""
+    folder = args.work / f"{'sim' if detections == 'simulated' else detections}-{depth}"
+    todo = [s for s in seqs if not (folder / "generator" / f"{s}.json").is_file()]
+    if todo:
+        with ProcessPoolExecutor(args.workers) as pool:
+            jobs = [pool.submit(_render_one, str(args.kitti_root), s, str(folder), depth, detections) for s in todo]
+            for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"rendering {folder.name}", unit="seq"):
+                job.result()
+    return folder
+
+
+def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, dict]:
+    import dataclasses
+
+    from motsfusion_jax.front.cli import write_result
+    from motsfusion_jax.host.sequence import Sequence
+    from motsfusion_jax.tracking import load_config, track_sequence
+
+    seq_obj = Sequence.load(data, seq)
+    cache: dict = {}  # variants with equal stage-1 and fusion settings share those stages
+    timings = {}
+    for tag, mode, config in variants:
+        configs = {k: dataclasses.replace(v, **(config or {}).get(k, {})) for k, v in load_config(None).items()}
+        result = track_sequence(seq_obj, mode, configs, cache=cache)
+        write_result(Path(results) / tag, result, seq_obj, Path(results) / f"{tag}-boxes")
+        timings[tag] = {"frames": seq_obj.num_frames, **result.seconds}
+    return seq, timings
+
+
+def track(args, data: Path, seqs: list[str], variants, tag: str) -> dict:
+    """Every variant ``(name, mode, config overrides)`` (or plain mode) on every sequence, one worker
+    process per sequence; results in WORK/results/TAG/NAME/; returns per-variant timings."""
+    variants = [(v, v, None) if isinstance(v, str) else v for v in variants]
+    results = args.work / "results" / tag
+    timings: dict[str, dict] = {}
+    with ProcessPoolExecutor(args.workers) as pool:
+        jobs = [pool.submit(_track_one, str(data), s, variants, str(results)) for s in seqs]
+        for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"tracking {tag}", unit="seq"):
+            seq, t = job.result()
+            timings[seq] = t
+    return {"results": results, "timings": timings}
+
+
+def seqmap(data: Path, seqs: list[str], path: Path) -> Path:
+    from motsfusion_jax.host.formats.kitti import read_poses
+
+    lines = [f"{s} empty 000000 {len(read_poses(data / 'poses' / f'{s}.txt')) - 1:06d}" for s in seqs]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def score(data: Path, results: Path, seqs: list[str], boxes: bool = False) -> dict:
+    from motsfusion_jax.evaluation import evaluate_mots
+    from motsfusion_jax.evaluation.mot import evaluate_boxes
+
+    if boxes:
+        # KITTI tracking seqmaps give the frame count as END
+        from motsfusion_jax.host.formats.kitti import read_poses
+
+        path = results / "seqmap_boxes.txt"
+        path.write_text("".join(f"{s} empty 000000 {len(read_poses(data / 'poses' / f'{s}.txt')):06d}\n" for s in seqs))
+        return evaluate_boxes(data, results, seqmap=path)
+    return evaluate_mots(data, results, seqmap=seqmap(data, seqs, results / "seqmap.txt"))
+
+
+def seconds_per_frame(timings: dict, mode: str) -> float:
+    frames = sum(t[mode]["frames"] for t in timings.values())
+    total = sum(v for t in timings.values() for k, v in t[mode].items() if k != "frames")
+    return total / frames
+
+
+def write_table(path: Path, title: str, header: list[str], rows: list[list], notes: list[str]) -> None:
+    from motsfusion_jax.host.textfile import write_text_atomic
+
+    fmt = lambda v: f"{v:.2f}" if isinstance(v, float) else str(v)
+    lines = [f"# {title}", ""] + notes + ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
+    write_text_atomic(path, "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def command_line() -> str:
+    return "python " + " ".join([Path(sys.argv[0]).as_posix()] + sys.argv[1:])
+
+
+def save_json(path: Path, data) -> None:
+    from motsfusion_jax.host.textfile import write_text_atomic
+
+    write_text_atomic(path, json.dumps(data, indent=2, default=str) + "\n")
+
+
+def timed(label: str):
+    start = time.perf_counter()
+    return lambda: print(f"{label}: {time.perf_counter() - start:.0f} s", flush=True)
