@@ -126,7 +126,7 @@ def test_two_cars_crossing_behind_a_wall_keep_their_own_tracks(crossing):
 def test_recovery_fills_visible_frames_and_refuses_occluded_ones(passing):
     seq, tracklets, motions = passing
     merge = merge_tracklets(tracklets, motions)
-    recovered = recover(seq, tracklets, motions, merge, MergeConfig())
+    recovered = recover(seq, tracklets, merge)
     filled = sorted(f for tr in recovered for f in tr.frames)
     assert set(MISSED) <= set(filled)
     for f in filled:

@@ -14,7 +14,7 @@ from .camera import (
 )
 from .fit import MIN_POINTS, Se2Fit, fit_se2
 from .lof import local_outlier_factor, lof_inlier_mask
-from .motion import extrapolate, extrapolated_pose, mahalanobis
+from .motion import extrapolate, mahalanobis
 from .se2 import SE2, apply_object_centric, recentre, uncentre, wrap_angle
 
 __all__ = [
@@ -25,7 +25,6 @@ __all__ = [
     "apply_object_centric",
     "back_project",
     "extrapolate",
-    "extrapolated_pose",
     "fit_se2",
     "local_outlier_factor",
     "lof_inlier_mask",

@@ -10,9 +10,8 @@ a constant-turn-rate path (a straight line when ``theta = 0``).
 Forward from the centre ``c_0`` of a tracklet's last frame, step ``k`` moves
 the centre by ``R(k theta) d``; backward from the centre of a tracklet's first
 frame (``d`` the step leaving it), step ``k`` moves it by ``-R(-k theta) d``.
-The pose of the object at step ``k`` relative to step 0 is the rotation
-``k theta`` (times the direction's sign) about ``c_0`` followed by the shift
-``c_k - c_0``.
+The object's rotation since step 0 is ``k theta`` (times the direction's
+sign), returned beside the centres.
 
 Everything is batched over leading axes, jit-compiled and differentiable in
 ``xi_hat``, the centre and the covariances.
@@ -26,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .se2 import SE2, _rotate
+from .se2 import _rotate
 
 
 @partial(jax.jit, static_argnames=("steps", "backward"))
@@ -48,12 +47,6 @@ def extrapolate(
     centres = jnp.concatenate([centre[..., None, :], centres], axis=-2)
     turns = jnp.concatenate([jnp.zeros_like(turn[..., :1]), turn], axis=-1)
     return centres, turns
-
-
-def extrapolated_pose(centre0: Float[Array, "*b 2"], centre_k: Float[Array, "*b 2"], turn: Float[Array, "*b"]) -> SE2:
-    """The rigid motion taking the object from step 0 to step k (rotate about ``centre0``, then shift)."""
-    cos, sin = jnp.cos(turn), jnp.sin(turn)
-    return SE2(turn, centre_k - _rotate(cos, sin, centre0))
 
 
 @jax.jit

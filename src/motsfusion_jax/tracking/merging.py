@@ -150,6 +150,21 @@ def _clearest_centre(tracklet: Tracklet, motion: TrackletMotion, index: int, inw
     return motion.moved(c, motion.to_frame(best, index))[0]
 
 
+def end_covariance(point_covariance: np.ndarray, num_points: int, config: MergeConfig) -> np.ndarray:
+    """The (x, z) covariance of an end's centre from the 3x3 stereo covariance of one point there.
+
+    Shrunk by (pi/2) / n for the median of n <= ``independent_points`` independent
+    measurements, plus ``centre_noise``^2 (a partly seen object's centre).
+    """
+    cov = point_covariance[np.ix_([0, 2], [0, 2])]
+    if not np.all(np.isfinite(cov)):
+        cov = np.eye(2)  # no stereo model for this centre: one metre either way
+    n_eff = min(num_points, config.independent_points)
+    if n_eff > 1:
+        cov = cov * (np.pi / 2) / n_eff
+    return cov + config.centre_noise ** 2 * np.eye(2)
+
+
 def trusted_pairs(motion: TrackletMotion, config: MergeConfig) -> np.ndarray:
     """Which of a tracklet's fitted pairs count as trusted (valid, residual under the threshold)."""
     if config.residual_measure not in ("norm", "rms"):
@@ -203,13 +218,7 @@ def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
             else:
                 c = end_centre(pts, config.end_centre) if len(pts) else mo.centres[j]
             spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2]))) if len(pts) else 0.0
-            cov = mo.centre_covariance[j][np.ix_([0, 2], [0, 2])]
-            if not np.all(np.isfinite(cov)):
-                cov = np.eye(2)  # no stereo model for this centre: one metre either way
-            n_eff = min(len(mo.points[j]), config.independent_points)
-            if n_eff > 1:  # the median of n independent measurements: variance x (pi/2) / n
-                cov = cov * (np.pi / 2) / n_eff
-            cov = cov + config.centre_noise ** 2 * np.eye(2)
+            cov = end_covariance(mo.centre_covariance[j], len(mo.points[j]), config)
             sides[name] = EndMotion(int(mo.frames[j]), c[[0, 2]].astype(np.float64), float(c[1]), cov, None, run, spread, pts)
         ends[tr.id] = TrackletEnds(tr.id, tr.class_id, sides["start"], sides["end"])
     if xi_rows:

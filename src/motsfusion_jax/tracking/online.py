@@ -23,9 +23,9 @@ import numpy as np
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
-from .merging import (EndMotion, Link, MergeConfig, MergeResult, choose_links, extrapolate_ends, extrapolation_steps,
-                      score_candidates, tracklet_ends)
-from .recovery import Recoverer, RecoveryConfig, Segmenter, _as_tracklet, flow_warped_box
+from .merging import (EndMotion, Link, MergeConfig, MergeResult, choose_links, end_covariance, extrapolate_ends,
+                      extrapolation_steps, score_candidates, tracklet_ends)
+from .recovery import Recoverer, RecoveryConfig, Segmenter, _as_tracklet
 from .tracklets import Tracklet
 
 
@@ -49,11 +49,7 @@ def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tra
         if tid in first:
             c, cov, pts = first[tid]
             spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2])))
-            n_eff = min(len(pts), config.independent_points)
-            if n_eff > 1:
-                cov = cov * (np.pi / 2) / n_eff
-            e.start = EndMotion(start[tid], c[[0, 2]], float(c[1]),
-                                cov[np.ix_([0, 2], [0, 2])] + config.centre_noise ** 2 * np.eye(2), None, None, spread, pts)
+            e.start = EndMotion(start[tid], c[[0, 2]], float(c[1]), end_covariance(cov, len(pts), config), None, None, spread, pts)
     return {tid: e for tid, e in ends.items() if tid in first}
 
 
@@ -65,7 +61,7 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
     ends = online_ends(seq, tracklets, motions, config, fusion_config)
     tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension))
     merge = MergeResult([], [], ends, {}, tracks_x)
-    rec = Recoverer(seq, tracklets, motions, merge, config, recovery, segmenter)
+    rec = Recoverer(seq, tracklets, merge, recovery, segmenter)
     by_id = {tr.id: tr for tr in tracklets}
     by_start: dict[int, list[Tracklet]] = {}
     for tr in tracklets:
@@ -103,20 +99,18 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
             if t - last.end > rec.config.max_extension:
                 tk.filling = False
                 continue
-            r = rec.reconstruction(last.id, "end")
             prev = tk.prev_box if tk.prev_box is not None else last.boxes[-1]
-            pred = rec.predict(r, t - r.end.frame, last.class_id, t, rec.config.check_end)
-            box, pixels = rec.attempt(pred, [(rec.config.weight_flow, flow_warped_box(seq, prev, t - 1, t))], last.boxes[-1], at_end=True)
+            box, pixels, centre = rec.extend_one(last, t - 1, t, prev, last.boxes[-1])
             if pixels is None:
                 tk.filling = False
                 continue
-            tk.fills.append((t, box, pixels_to_rle(pixels, h, w), pred.centre))
+            tk.fills.append((t, box, pixels_to_rle(pixels, h, w), centre))
             tk.prev_box = box
     for tr in tracklets:
         merge.track_of.setdefault(tr.id, tr.id)
     recovered = []
     next_id = max((tr.id for tr in tracklets), default=0) + 1
-    for tk in sorted({id(t): t for t in active.values()}.values(), key=lambda t: t.root):
+    for tk in sorted(active.values(), key=lambda t: t.root):
         if tk.fills:
             tr = _as_tracklet(next_id, tk.last.class_id, tk.fills)
             merge.track_of[tr.id] = tk.root

@@ -101,7 +101,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
             merge = merge_tracklets(tracklets, motions, configs["merging"])
             lap("merging")
             if mode == "full":
-                recovered = recover(seq, tracklets, motions, merge, configs["merging"], configs["recovery"], segmenter)
+                recovered = recover(seq, tracklets, merge, configs["recovery"], segmenter)
                 lap("recovery")
     everything = tracklets + recovered
     track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None

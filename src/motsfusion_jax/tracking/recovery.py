@@ -37,10 +37,10 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from ..host.rle import pixels_to_rle, rle_pixels
+from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
-from .fusion import TrackletMotion, _world_points
-from .merging import EndMotion, MergeConfig, MergeResult
+from .fusion import _world_points
+from .merging import EndMotion, MergeResult
 from .tracklets import Tracklet
 
 CLASS_DIMS = {1: (1.5261, 1.6286, 3.8840), 2: (1.8, 1.0, 1.0)}  # (h, w, l) metres, KITTI averages; 1 car, 2 pedestrian
@@ -244,9 +244,8 @@ def median_distance(seq: Sequence, frame: int, pixels: np.ndarray, centre: np.nd
 
 @dataclass
 class _Reconstruction:
-    """An end's fused points in its reference frame, and how to pose them."""
+    """An end (its fused points, in its reference frame) and how to pose it."""
 
-    points: np.ndarray  # (n, 3) world points as at the end's reference frame
     end: EndMotion
     track: tuple[np.ndarray, np.ndarray] | None  # extrapolated centres and turns, away from the tracklet
 
@@ -265,9 +264,9 @@ def _pose_points(rec: _Reconstruction, k: int, centre: np.ndarray) -> tuple[np.n
         if np.hypot(*d) > 0:
             heading = (float(np.arctan2(d[1], d[0])), float(np.hypot(*d)))
     c, s = np.cos(turn), np.sin(turn)
-    bev = rec.points[:, [0, 2]] - rec.end.centre
+    bev = rec.end.points[:, [0, 2]] - rec.end.centre
     moved = np.stack([c * bev[:, 0] - s * bev[:, 1], s * bev[:, 0] + c * bev[:, 1]], -1) + centre[[0, 2]]
-    out = rec.points.copy()
+    out = rec.end.points.copy()
     out[:, 0], out[:, 2] = moved[:, 0], moved[:, 1]
     out[:, 1] += centre[1] - rec.end.height
     return out, heading
@@ -284,14 +283,12 @@ def _predicted_centre(rec: _Reconstruction, k: int) -> np.ndarray:
 class Recoverer:
     """Fills missing detections of merged tracks (offline) or of the current frame (online)."""
 
-    def __init__(self, seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], merge: MergeResult,
-                 merge_config: MergeConfig, config: RecoveryConfig | None = None, segmenter: Segmenter | None = None):
+    def __init__(self, seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config: RecoveryConfig | None = None,
+                 segmenter: Segmenter | None = None):
         self.seq, self.merge, self.config = seq, merge, config or RecoveryConfig()
         c = self.config
         self.segmenter = segmenter or ReconstructionSegmenter(c.depth_tolerance, c.relative_tolerance, c.min_visible)
         self.by_id = {tr.id: tr for tr in tracklets}
-        self.motions = motions
-        self.merge_config = merge_config
         self._recs: dict[tuple[int, str], _Reconstruction] = {}
 
     def reconstruction(self, tid: int, side: str) -> _Reconstruction | None:
@@ -301,7 +298,7 @@ class Recoverer:
             if ends is None:
                 return None
             end = getattr(ends, side)
-            self._recs[key] = _Reconstruction(end.points, end, self.merge.extrapolations.get(key))
+            self._recs[key] = _Reconstruction(end, self.merge.extrapolations.get(key))
         return self._recs[key]
 
     def predict(self, rec: _Reconstruction, k: int, class_id: int, frame: int, limit: float,
@@ -361,30 +358,31 @@ class Recoverer:
                 out.append((f, box, pixels, pred.centre))
         return out
 
-    def extend(self, tracklet: Tracklet, forward: bool, stop_before: int | None = None) -> list[tuple[int, tuple, np.ndarray, np.ndarray]]:
+    def extend_one(self, tracklet: Tracklet, frame_from: int, frame_to: int, prev_box, reference_box):
+        """One frame beyond a track's end (or before its start), from ``frame_from`` next to it:
+        (box, pixels or None, predicted centre)."""
+        rec = self.reconstruction(tracklet.id, "end" if frame_to > frame_from else "start")
+        pred = self.predict(rec, abs(frame_to - rec.end.frame), tracklet.class_id, frame_to, self.config.check_end)
+        warped = flow_warped_box(self.seq, prev_box, frame_from, frame_to)
+        box, pixels = self.attempt(pred, [(self.config.weight_flow, warped)], reference_box, at_end=True)
+        return box, pixels, pred.centre
+
+    def extend(self, tracklet: Tracklet, forward: bool) -> list[tuple[int, tuple, np.ndarray, np.ndarray]]:
         """Frame by frame beyond a track's end (``forward``) or before its start, until a stop rule."""
-        c = self.config
-        rec = self.reconstruction(tracklet.id, "end" if forward else "start")
-        if rec is None:
+        if self.reconstruction(tracklet.id, "end" if forward else "start") is None:
             return []
-        limit = c.check_end
-        n = self.seq.num_frames
         step = 1 if forward else -1
         f = tracklet.end if forward else tracklet.start
-        prev = tracklet.boxes[-1] if forward else tracklet.boxes[0]
-        reference = prev
+        prev = reference = tracklet.boxes[-1] if forward else tracklet.boxes[0]
         out = []
-        for _ in range(c.max_extension):
+        for _ in range(self.config.max_extension):
             g = f + step
-            if g < 0 or g >= n or (stop_before is not None and (g >= stop_before if forward else g <= stop_before)):
+            if g < 0 or g >= self.seq.num_frames:
                 break
-            k = abs(g - rec.end.frame)
-            pred = self.predict(rec, k, tracklet.class_id, g, limit)
-            warped = flow_warped_box(self.seq, prev, f, g)
-            box, pixels = self.attempt(pred, [(c.weight_flow, warped)], reference, at_end=True)
+            box, pixels, centre = self.extend_one(tracklet, f, g, prev, reference)
             if pixels is None:
                 break
-            out.append((g, box, pixels, pred.centre))
+            out.append((g, box, pixels, centre))
             prev, f = box, g
         return out
 
@@ -401,10 +399,10 @@ def _as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
     return tr
 
 
-def recover(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], merge: MergeResult,
-            merge_config: MergeConfig, config: RecoveryConfig | None = None, segmenter: Segmenter | None = None) -> list[Tracklet]:
+def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config: RecoveryConfig | None = None,
+            segmenter: Segmenter | None = None) -> list[Tracklet]:
     """Offline stage 5: recovered detections as new tracklets (``recovered=True``), added to ``merge.track_of``."""
-    rec = Recoverer(seq, tracklets, motions, merge, merge_config, config, segmenter)
+    rec = Recoverer(seq, tracklets, merge, config, segmenter)
     by_id = rec.by_id
     h, w = seq.image_size
     next_id = max((tr.id for tr in tracklets), default=0) + 1
