@@ -184,3 +184,20 @@ def test_online_merges_the_reappearing_car(passing):
     filled = {f for tr in recovered for f in tr.frames}
     hidden = {f for f in range(FRAMES) if not any(o % 1000 == 1 for o in seq.ground_truth(f).obj_ids)}
     assert 20 in filled and not filled & hidden and not filled & {3, 4}
+
+
+def test_a_track_of_one_frame_tracklets_is_not_filled():
+    """A parked car detected only every other frame: one-frame tracklets, chained by the stationary
+    fall-back.  Such chains are what false-positive blobs on the background make, so they are not filled
+    (min_tracklet_length); with the rule off, the same chain is filled."""
+    from motsfusion_jax.tracking import RecoveryConfig
+
+    scene = _scene("flicker", lambda t: [_car(1, 6.0)], {t: {1} for t in range(1, FRAMES, 2)})
+    seq = _exact(scene)
+    tracklets = build_tracklets(seq, TRACKLETS)
+    assert tracklets and all(len(tr.frames) == 1 for tr in tracklets)
+    merge = merge_tracklets(tracklets, fuse(seq, tracklets))
+    assert len(set(merge.track_of.values())) == 1 and all(link.kind == "stationary" for link in merge.links)
+    assert not recover(seq, tracklets, merge)
+    filled = recover(seq, tracklets, merge, RecoveryConfig(min_tracklet_length=1))
+    assert {f for tr in filled for f in tr.frames} >= set(range(1, FRAMES - 1, 2))

@@ -36,7 +36,7 @@ class _Track:
     filling: bool = True
     prev_box: tuple | None = None
     fills: list = field(default_factory=list)
-    detected: int = 0  # frames of real detections so far
+    members: list = field(default_factory=list)  # its real tracklets so far
 
 
 def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
@@ -84,17 +84,17 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
             merge.links.append(Link(tk.last.id, link.later, link.distance, link.kind))
             merge.track_of[link.later] = tk.root
             tk.last, tk.filling, tk.prev_box = next(b for b in new if b.id == link.later), True, None
-            tk.detected += len(tk.last.frames)
+            tk.members.append(tk.last)
             continued.add(link.later)
         for b in new:
             if b.id not in continued:
                 merge.track_of[b.id] = b.id
-                active[b.id] = _Track(b.id, b, detected=len(b.frames))
+                active[b.id] = _Track(b.id, b, members=[b])
         if not fill:
             continue
         for tk in active.values():
             last = tk.last
-            if last.end >= t or not tk.filling or last.id not in ends or tk.detected < rec.config.min_track_length:
+            if last.end >= t or not tk.filling or last.id not in ends or not rec.config.fills(tk.members) or not rec.config.extends(last):
                 continue
             if t - last.end > rec.config.max_extension:
                 tk.filling = False

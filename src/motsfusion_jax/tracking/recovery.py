@@ -26,7 +26,13 @@ leaves the image (border margins, or its aspect ratio changes by more than
 ``aspect_range`` against the last real box), ``max_extension`` frames have
 been filled, or the sequence ends.  Tracks with fewer than
 ``min_track_length`` detected frames are not filled at all: a detector's
-one-frame false positive would otherwise be extended into many.
+one-frame false positive would otherwise be extended into many.  Nor are
+tracks none of whose 2D tracklets spans ``min_tracklet_length`` frames:
+on the KITTI replay such tracks are, almost all, false-positive blobs on the
+static background, one frame each, chained by the stationary fall-back of
+stage 4, and filling their gaps only adds false positives (docs/tracking.md).
+For the same reason a track is extended beyond an end only when the tracklet
+at that end spans ``min_tracklet_length`` frames.
 """
 
 from __future__ import annotations
@@ -68,6 +74,16 @@ class RecoveryConfig:
     min_visible: float = 0.5  # fraction of the projected object that must be visible
     min_mask_area: int = 10
     min_track_length: int = 5  # only tracks with this many detected frames are filled (one-frame false positives are not)
+    min_tracklet_length: int = 3  # and only tracks with a 2D tracklet of at least this many frames
+
+    def extends(self, tracklet: Tracklet) -> bool:
+        """Whether a track is extended beyond this, its first or last, tracklet."""
+        return tracklet.end - tracklet.start + 1 >= self.min_tracklet_length
+
+    def fills(self, tracklets: list[Tracklet]) -> bool:
+        """Whether a track made of these (detected) tracklets is filled at all."""
+        return (sum(len(tr.frames) for tr in tracklets) >= self.min_track_length
+                and max((tr.end - tr.start + 1 for tr in tracklets), default=0) >= self.min_tracklet_length)
 
 
 @dataclass
@@ -369,7 +385,7 @@ class Recoverer:
 
     def extend(self, tracklet: Tracklet, forward: bool) -> list[tuple[int, tuple, np.ndarray, np.ndarray]]:
         """Frame by frame beyond a track's end (``forward``) or before its start, until a stop rule."""
-        if self.reconstruction(tracklet.id, "end" if forward else "start") is None:
+        if not self.config.extends(tracklet) or self.reconstruction(tracklet.id, "end" if forward else "start") is None:
             return []
         step = 1 if forward else -1
         f = tracklet.end if forward else tracklet.start
@@ -408,7 +424,7 @@ def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config
     next_id = max((tr.id for tr in tracklets), default=0) + 1
     out = []
     for chain in merge.chains():
-        if sum(len(by_id[t].frames) for t in chain) < rec.config.min_track_length:
+        if not rec.config.fills([by_id[t] for t in chain]):
             continue
         entries = []
         for a, b in zip(chain, chain[1:]):
