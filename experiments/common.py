@@ -31,6 +31,9 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
     p.add_argument("--work", type=Path, default=Path("/tmp/motsfusion-experiments"), help="rendered inputs and result files")
     p.add_argument("--out", type=Path, default=RESULTS, help="tables and figures (default experiments/results)")
+    p.add_argument("--resume", action="store_true",
+                   help="do not re-track a sequence whose result files for every variant are already under "
+                        "WORK/results (from an earlier run of the same tracker code; no timings for those)")
     return p
 
 
@@ -85,6 +88,11 @@ def track(args, data: Path, seqs: list[str], variants, tag: str) -> dict:
     variants = [(v, v, None) if isinstance(v, str) else v for v in variants]
     results = args.work / "results" / tag
     timings: dict[str, dict] = {}
+    if getattr(args, "resume", False):
+        done = [s for s in seqs if all((results / name / f"{s}.txt").is_file() for name, _, _ in variants)]
+        if done:
+            print(f"{tag}: {len(done)} sequence(s) already tracked, kept (--resume)", flush=True)
+        seqs = [s for s in seqs if s not in done]
     with ProcessPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(_track_one, str(data), s, variants, str(results)) for s in seqs]
         for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"tracking {tag}", unit="seq"):
