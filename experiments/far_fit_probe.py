@@ -58,33 +58,22 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=common.RESULTS)
     args = p.parse_args(argv)
 
-    from motsfusion_jax.core import lof_inlier_mask, stereo_position_covariance
+    from motsfusion_jax.core import stereo_position_covariance
     from motsfusion_jax.scenes import generate, synth_street
     from motsfusion_jax.tracking import FusionConfig, build_tracklets
-    from motsfusion_jax.tracking.fusion import _has_depth, _world_points, correspondences
+    from motsfusion_jax.tracking.fusion import padded_pairs, pair_points
 
     seq = generate(synth_street(seed=0, num_frames=args.frames))[0].in_memory()
     tracklets = build_tracklets(seq, progress=True)
     config = FusionConfig()
-    h, w = seq.image_size
-    stamp = np.zeros(h * w, bool)
-    m = config.max_points
-    pairs = [(tr, i) for tr in tracklets for i in range(len(tr.frames) - 1)]
+    pairs = pair_points(seq, tracklets, config)  # the fusion stage's correspondences and LOF filter
+    src_all, dst_all, inliers = padded_pairs(pairs, config)
     rows = []
-    for tr, i in tqdm(pairs, desc="fitting pairs", unit="pair"):
+    for k, (tr, i, pa, _) in enumerate(tqdm(pairs, desc="fitting pairs", unit="pair")):
         t = tr.frames[i]
-        a, b = correspondences(seq, t, tr.masks[i], tr.masks[i + 1], stamp)
-        keep = np.flatnonzero(_has_depth(seq, t, a) & _has_depth(seq, t + 1, b))
-        if keep.size <= config.lof_min_inliers:
+        if len(pa) <= config.lof_min_inliers:
             continue
-        if keep.size > m:
-            keep = np.sort(np.random.default_rng([config.seed, tr.id, t]).choice(keep, size=m, replace=False))
-        src, dst = _world_points(seq, t, a[keep])[0], _world_points(seq, t + 1, b[keep])[0]
-        pad = lambda x: np.concatenate([x, np.zeros((m - len(x), 3))])[None]
-        valid = (np.arange(m) < len(src))[None]
-        inliers = np.asarray(lof_inlier_mask(pad(src), pad(dst), valid, k=config.lof_neighbours,
-                                             min_points=config.lof_min_points, min_inliers=config.lof_min_inliers))[0, : len(src)]
-        src, dst = src[inliers], dst[inliers]
+        src, dst = src_all[k][inliers[k]].astype(np.float64), dst_all[k][inliers[k]].astype(np.float64)
         centre = np.median(src, axis=0)
         T = np.linalg.inv(seq.poses[t])
         depth = float((T[:3, :3] @ centre + T[:3, 3])[2])

@@ -148,18 +148,16 @@ def correspondences(seq: Sequence, t: int, mask_t: str, mask_u: str, stamp: np.n
     return source[ok], target[ok]
 
 
-def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
-         fit_backend: str = "batched") -> dict[int, TrackletMotion]:
-    """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs.
+def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) -> list[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
+    """Every frame pair of every tracklet: ``(tracklet, pair index, world points at t, at t+1)``.
 
-    ``fit_backend="scipy"`` fits pair by pair with the released scipy loop
-    (`host.baseline`), the baseline the batched call is measured against.
+    The correspondences of `correspondences` whose pixels have a depth in both
+    frames, at most ``max_points`` of them sampled (seeded per tracklet and frame).
+    Visited frame by frame, so each frame's inputs are decoded once.
     """
-    config = config or FusionConfig()
     h, w = seq.image_size
     stamp = np.zeros(h * w, bool)
     m = config.max_points
-    pairs = []  # (tracklet, index of the pair in the tracklet, points_t, points_u)
     todo = []
     for tr in tracklets:
         for i in range(len(tr.frames) - 1):
@@ -167,7 +165,8 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
             if u != t + 1:
                 raise ValueError(f"tracklet {tr.id} skips from frame {t} to {u}: stage-1 tracklets are contiguous")
             todo.append((t, tr.id, tr, i))
-    todo.sort(key=lambda e: (e[0], e[1]))  # frame by frame: each frame's inputs are decoded once
+    todo.sort(key=lambda e: (e[0], e[1]))
+    pairs = []
     for t, _, tr, i in todo:
         u = t + 1
         a, b = correspondences(seq, t, tr.masks[i], tr.masks[i + 1], stamp)
@@ -176,15 +175,23 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
             rng = np.random.default_rng([config.seed, tr.id, t])
             keep = np.sort(rng.choice(keep, size=m, replace=False))
         pairs.append((tr, i, _world_points(seq, t, a[keep])[0], _world_points(seq, u, b[keep])[0]))
+    return pairs
 
-    n_pairs = len(pairs)
-    padded = max(PAIR_BUCKET, -(-n_pairs // PAIR_BUCKET) * PAIR_BUCKET)
+
+def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pairs' points padded for the batched calls, and which of them the LOF filter kept: ``(src, dst, inliers)``.
+
+    Padded to a multiple of `PAIR_BUCKET` pairs and ``max_points`` points; the
+    filter scores only the sets with more than ``lof_min_points``
+    correspondences (the others keep all), in chunks of `LOF_CHUNK`.
+    """
+    m = config.max_points
+    padded = max(PAIR_BUCKET, -(-len(pairs) // PAIR_BUCKET) * PAIR_BUCKET)
     src = np.zeros((padded, m, 3), np.float32)
     dst = np.zeros((padded, m, 3), np.float32)
     valid = np.zeros((padded, m), bool)
     for k, (_, _, pa, pb) in enumerate(pairs):
         src[k, : len(pa)], dst[k, : len(pb)], valid[k, : len(pa)] = pa, pb, True
-    # only sets with more than lof_min_points correspondences are filtered: score just those
     inliers = valid.copy()
     big = np.flatnonzero(valid.sum(axis=1) > config.lof_min_points)
     for start in range(0, big.size, LOF_CHUNK):
@@ -194,6 +201,22 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
         scored = np.asarray(lof_inlier_mask(src[chunk], dst[chunk], valid[chunk], k=config.lof_neighbours,
                                             min_points=config.lof_min_points, min_inliers=config.lof_min_inliers))
         inliers[rows] = scored[: rows.size]
+    return src, dst, inliers
+
+
+def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
+         fit_backend: str = "batched") -> dict[int, TrackletMotion]:
+    """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs.
+
+    ``fit_backend="scipy"`` fits pair by pair with the released scipy loop
+    (`host.baseline`), the baseline the batched call is measured against.
+    """
+    config = config or FusionConfig()
+    m = config.max_points
+    pairs = pair_points(seq, tracklets, config)
+    n_pairs = len(pairs)
+    src, dst, inliers = padded_pairs(pairs, config)
+    padded = len(src)
     names = ("xi", "rms", "residual_norm", "num_points", "covariance", "valid")
     if fit_backend == "scipy":
         fit = baseline_fit_pairs(src[:n_pairs], dst[:n_pairs], inliers[:n_pairs])
