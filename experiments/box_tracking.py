@@ -26,11 +26,7 @@ def main(argv=None) -> int:
     rows, report = [], {"command": common.command_line()}
     for source in args.sources.split(","):
         data = common.render(args, seqs, "stereo", source)
-        results = args.work / "results" / data.name
-        if all((results / f"{m}-boxes" / f"{s}.txt").is_file() for m in MODES for s in seqs):
-            run = {"results": results}  # method_ablation.py tracked these already
-        else:
-            run = common.track(args, data, seqs, MODES, data.name)
+        run = common.track(args, data, seqs, MODES, data.name, resume=True)  # method_ablation.py tracked these already
         for mode in MODES:
             r = common.score(data, run["results"] / f"{mode}-boxes", seqs, boxes=True)["per_class"]["car"]
             rows.append([source, mode] + [r.get(k, float("nan")) for k in COLUMNS])

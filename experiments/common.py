@@ -82,16 +82,19 @@ def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, 
     return seq, timings
 
 
-def track(args, data: Path, seqs: list[str], variants, tag: str) -> dict:
+def track(args, data: Path, seqs: list[str], variants, tag: str, resume: bool | None = None) -> dict:
     """Every variant ``(name, mode, config overrides)`` (or plain mode) on every sequence, one worker
-    process per sequence; results in WORK/results/TAG/NAME/; returns per-variant timings."""
+    process per sequence; results in WORK/results/TAG/NAME/; returns per-variant timings.
+
+    ``resume`` (default ``args.resume``) keeps the sequences whose result files are all there."""
     variants = [(v, v, None) if isinstance(v, str) else v for v in variants]
     results = args.work / "results" / tag
     timings: dict[str, dict] = {}
-    if getattr(args, "resume", False):
-        done = [s for s in seqs if all((results / name / f"{s}.txt").is_file() for name, _, _ in variants)]
+    if args.resume if resume is None else resume:
+        done = [s for s in seqs if all((results / folder / f"{s}.txt").is_file()
+                                       for name, _, _ in variants for folder in (name, f"{name}-boxes"))]
         if done:
-            print(f"{tag}: {len(done)} sequence(s) already tracked, kept (--resume)", flush=True)
+            print(f"{tag}: {len(done)} sequence(s) already tracked, kept", flush=True)
         seqs = [s for s in seqs if s not in done]
     with ProcessPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(_track_one, str(data), s, variants, str(results)) for s in seqs]
