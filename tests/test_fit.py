@@ -228,8 +228,86 @@ def test_batch_shape_is_kept():
         (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), robust="tukey"), r"^robust must be"),
         (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), solver="lbfgs"), r"^solver must be"),
         (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), init="random"), r"^init must be"),
+        (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), information=np.zeros((2, 5, 2))), r"^information must have shape \(\.\.\., 2, 2\)"),
+        (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), information=np.zeros((2, 4, 2, 2))), r"^information must have shape \(2, 5, 2, 2\)"),
     ],
 )
 def test_bad_input_raises_value_error_naming_the_argument(kwargs, message):
     with pytest.raises(ValueError, match=message):
         fit_se2(**kwargs)
+
+
+# ------------------------------------------------------------- information matrices
+
+
+def ray_noise_pairs(rng, count, n, xi, along=1.0, across=0.05):
+    """Pairs whose destination points are noisy mostly along one direction each (a stereo ray),
+    with the information matrices (inverse covariances) of that noise."""
+    pairs, infos = [], np.tile(np.eye(2), (count, PAD, 1, 1))
+    for k in range(count):
+        s, d = make_pair(rng, n, xi)
+        ray = s / np.linalg.norm(s, axis=1, keepdims=True)  # from a camera at the origin
+        cov = across**2 * np.eye(2) + (along**2 - across**2) * ray[:, :, None] * ray[:, None, :]
+        d = d + np.einsum("nij,nj->ni", np.linalg.cholesky(cov), rng.normal(size=(n, 2)))
+        pairs.append((s, d))
+        infos[k, :n] = np.linalg.inv(cov)
+    return pairs, infos
+
+
+def test_identity_information_is_the_plain_fit():
+    rng = np.random.default_rng(12)
+    pairs = [make_pair(rng, n, rng.normal(size=3) * [1, 1, 0.1], noise=0.2) for n in (3, 17, PAD)]
+    src, dst, valid = pad(pairs)
+    plain = fit_se2(src, dst, valid)
+    same = fit_se2(src, dst, valid, information=np.tile(np.eye(2), (3, PAD, 1, 1)))
+    for field in ("xi", "rms", "reduced_chi2", "covariance"):
+        np.testing.assert_allclose(np.asarray(getattr(same, field)), np.asarray(getattr(plain, field)), rtol=1e-9, atol=1e-12)
+
+
+def test_information_fit_is_the_whitened_least_squares_optimum():
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(13)
+    pairs, info = ray_noise_pairs(rng, 4, 30, np.array([0.6, -0.3, 0.04]))
+    src, dst, valid = pad(pairs)
+    fit = fit_se2(src, dst, valid, information=info)
+    for k, (s, d) in enumerate(pairs):
+        whiten = np.linalg.cholesky(info[k, : len(s)]).transpose(0, 2, 1)
+        res = lambda x: np.einsum("nij,nj->ni", whiten, np.asarray(SE2.exp(jnp.asarray(x)).apply(jnp.asarray(s))) - d).ravel()
+        best = least_squares(res, np.zeros(3), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        np.testing.assert_allclose(np.asarray(fit.xi[k]), best.x, atol=1e-6)
+        r = res(np.asarray(fit.xi[k]))
+        dof = 2 * len(s) - 3
+        assert float(fit.reduced_chi2[k]) == pytest.approx(r @ r / dof, rel=1e-9)
+        J = np.asarray(jax.jacfwd(lambda x: jnp.einsum("nij,nj->ni", whiten, SE2.exp(x).apply(jnp.asarray(s)) - d).ravel())(fit.xi[k]))
+        np.testing.assert_allclose(np.asarray(fit.covariance[k]), r @ r / dof * np.linalg.inv(J.T @ J), rtol=1e-5, atol=1e-12)
+        assert bool(fit.converged[k])
+
+
+def test_whitening_recovers_the_turn_that_ray_noise_hides_from_the_plain_fit():
+    rng = np.random.default_rng(14)
+    xi = np.array([0.2, 1.0, 0.03])
+    pairs, info = ray_noise_pairs(rng, 16, PAD, xi, along=1.5)
+    src, dst, valid = pad(pairs)
+    plain = np.abs(np.asarray(fit_se2(src, dst, valid).xi[:, 2]) - xi[2])
+    whitened = np.abs(np.asarray(fit_se2(src, dst, valid, information=info).xi[:, 2]) - xi[2])
+    assert np.median(whitened) < 0.2 * np.median(plain)
+
+
+def test_points_with_a_bad_information_matrix_are_not_used():
+    rng = np.random.default_rng(15)
+    pairs, info = ray_noise_pairs(rng, 1, 30, np.array([0.3, 0.1, 0.02]))
+    src, dst, valid = pad(pairs)
+    clean = fit_se2(src, dst, valid, information=info)
+    dirty_src, dirty_valid, dirty_info = src.copy(), valid.copy(), info.copy()
+    dirty_valid[0, 30:33] = True
+    dirty_src[0, 30:33] = [[9.0, 40.0], [1.0, 20.0], [2.0, 25.0]]
+    dirty_info[0, 30] = np.nan
+    dirty_info[0, 31] = [[1.0, 2.0], [2.0, 1.0]]  # indefinite
+    dirty_info[0, 32] = -np.eye(2)
+    dirty = fit_se2(dirty_src, dst, dirty_valid, information=dirty_info)
+    assert int(dirty.num_points[0]) == 30
+    np.testing.assert_allclose(np.asarray(dirty.xi), np.asarray(clean.xi), atol=1e-12)
+    grad = jax.grad(lambda i: jnp.sum(fit_se2(dirty_src, dst, dirty_valid, information=i).xi))(jnp.asarray(dirty_info))
+    assert np.all(np.isfinite(np.asarray(grad)))
+    np.testing.assert_array_equal(np.asarray(grad)[0, 30:], 0.0)

@@ -4,7 +4,9 @@ For each pair b, find ``xi_b`` in se(2) minimising
 
     sum_i w_bi || SE2.exp(xi_b).apply(src_bi) - dst_bi ||^2
 
-over the valid points i (MOTSFusion stage 3, step 4).  All pairs are one
+over the valid points i (MOTSFusion stage 3, step 4), or, given a 2x2
+information matrix per point, the whitened ``sum_i w_bi r_bi^T Lambda_bi r_bi``
+of the same residuals.  All pairs are one
 least-squares problem with a block-diagonal Jacobian, solved by optimistix's
 Gauss-Newton with `BlockDiagonal3Solver` (one 3x3 solve per pair and step),
 or by an equivalent hand-fused Gauss-Newton loop (``solver="fused"``).
@@ -33,7 +35,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .block_solver import BlockDiagonal3Solver, add_damping, block_columns, damped_normal_matrix
 from .checks import bool_array, finite_rows, real_array
-from .linalg3 import inv_spd3, solve_spd3, spd_pivots_ok
+from .linalg3 import backward_substitute_transposed, cholesky_small, forward_substitute, inv_spd3, solve_spd3, spd_pivots_ok
 from .se2 import SE2
 
 #: A pair needs at least this many valid points to be fitted.
@@ -53,9 +55,14 @@ class Se2Fit(eqx.Module):
         rms: weighted root-mean-square point distance after the fit (metres).
         residual_norm: unweighted ``sqrt(sum_i |r_i|^2)`` over the valid points,
             the quantity the released code thresholds (its fit objective).
+        reduced_chi2: ``sum_i w_i r_i^T Lambda_i r_i / (2 n - 3)``, the fit's
+            objective per degree of freedom (``Lambda_i = I`` without
+            ``information``: squared metres); about 1 when the information
+            matrices are the true inverse covariances of the residuals.
         num_points: number of valid points used.
         covariance: 3x3 covariance of ``xi``, ``sigma^2 (J^T W J)^-1`` with
-            ``sigma^2 = sum_i w_i |r_i|^2 / (2 n - 3)``; zeros where not valid.
+            ``sigma^2`` = ``reduced_chi2`` and ``W`` the weights times the
+            information matrices; zeros where not valid.
         valid: at least 3 valid points and a well-posed normal matrix.
         converged: valid, and the final Gauss-Newton step is below tolerance.
     """
@@ -63,6 +70,7 @@ class Se2Fit(eqx.Module):
     xi: Float[Array, "*pairs 3"]
     rms: Float[Array, "*pairs"]
     residual_norm: Float[Array, "*pairs"]
+    reduced_chi2: Float[Array, "*pairs"]
     num_points: Int[Array, "*pairs"]
     covariance: Float[Array, "*pairs 3 3"]
     valid: Bool[Array, "*pairs"]
@@ -78,6 +86,7 @@ def fit_se2(
     points_dst: Float[Array, "*pairs points dim"],
     valid: Bool[Array, "*pairs points"] | None = None,
     weights: Float[Array, "*pairs points"] | None = None,
+    information: Float[Array, "*pairs points 2 2"] | None = None,
     *,
     robust: RobustLoss = None,
     robust_scale: float = 0.3,
@@ -97,9 +106,17 @@ def fit_se2(
         valid: which entries are real correspondences (default: all).  Points
             with NaN or inf coordinates or non-positive weight are invalid.
         weights: non-negative per-point weights (default: 1).
+        information: optional per-point 2x2 information matrix (inverse
+            covariance) of the bird's-eye residual in (x, z), 1/m^2: the fit
+            then minimises ``sum_i w_i r_i^T Lambda_i r_i``.  Stereo points
+            are far less certain along the viewing ray than across it, so
+            whitening stops the noisy depth direction from dominating the
+            turn of a distant object.  Points whose matrix is not finite and
+            positive definite are invalid.
         robust: ``None`` for plain least squares (the paper), or ``"huber"`` /
             ``"cauchy"`` for iteratively reweighted least squares.
-        robust_scale: scale of the robust loss, metres of point distance.
+        robust_scale: scale of the robust loss, metres of point distance
+            (with ``information``: standard deviations, the Mahalanobis length).
         robust_iterations: reweighting rounds after the initial plain fit.
         max_steps: Gauss-Newton step limit for each solve.
         rtol, atol: Gauss-Newton termination tolerances on xi (metres and
@@ -137,6 +154,12 @@ def fit_se2(
     )
     if weights.shape != src.shape[:-1]:
         raise ValueError(f"weights must have shape {tuple(src.shape[:-1])}, got {tuple(weights.shape)}")
+    if information is not None:
+        information = real_array("information", information, (2, 2))
+        if information.shape != src.shape[:-1] + (2, 2):
+            raise ValueError(
+                f"information must have shape {tuple(src.shape[:-1]) + (2, 2)}, got {tuple(information.shape)}"
+            )
     if robust not in (None, "huber", "cauchy"):
         raise ValueError(f"robust must be None, 'huber' or 'cauchy', got {robust!r}")
     if solver not in ("optimistix", "fused"):
@@ -145,7 +168,7 @@ def fit_se2(
         raise ValueError(f"init must be 'closed_form' or 'zero', got {init!r}")
     if not robust_scale > 0:
         raise ValueError(f"robust_scale must be positive, got {robust_scale}")
-    dtype = jnp.result_type(src, dst, weights)
+    dtype = jnp.result_type(src, dst, weights, *(() if information is None else (information,)))
     default_tol = 1e-11 if dtype == jnp.float64 else 1e-5
     rtol = default_tol if rtol is None else rtol
     atol = default_tol if atol is None else atol
@@ -157,6 +180,7 @@ def fit_se2(
         flat(dst, (n_points, 2)),
         valid.reshape(-1, n_points),
         flat(weights, (n_points,)),
+        None if information is None else flat(information, (n_points, 2, 2)),
         robust=robust,
         robust_scale=float(robust_scale),
         robust_iterations=int(robust_iterations) if robust else 0,
@@ -171,32 +195,69 @@ def fit_se2(
 
 # --------------------------------------------------------------------------- core
 #
-# Exact compression of a pair's residuals.  About the weighted centroid of the
-# source points, a_i = src_i - c and b_i = dst_i - c with sum_i w_i a_i = 0, the
-# stacked residual vector sqrt(w_i) (R a_i + t - b_i) equals
+# Exact compression of a pair's residuals.  About a centre c, with a_i = src_i - c
+# and b_i = dst_i - c, the residual R a_i + t - b_i is linear in
+# u = (t_x, t_z, cos(theta), sin(theta)):  A_i u - b_i  with  A_i = [I | a_i | a_i_perp],
+# because R a = cos(theta) a + sin(theta) a_perp.  The weighted objective
 #
-#     t_x v1 + t_z v2 + cos(theta) v3 + sin(theta) v4 - v5
+#     sum_i w_i (A_i u - b_i)^T Lambda_i (A_i u - b_i) = u^T G u - 2 h^T u + const
 #
-# for five fixed vectors (v1, v2: sqrt(w) times the unit axes, v3 = sqrt(w) a,
-# v4 = sqrt(w) a_perp, v5 = sqrt(w) b), because R a = cos(theta) a + sin(theta) a_perp.
-# With their Gram matrix factored as L L^T, the 4 + 1 numbers
+# (Lambda_i = I unless a per-point information matrix is given) is therefore
+# fixed by the 4x4 matrix G = sum w A^T Lambda A and the 4-vector h = sum w A^T Lambda b.
+# With G / W = U^T U (W the total weight), the four numbers  U u - U^-T h / W
+# have the same sum of squares (up to a constant and the factor 1 / W), the
+# same J^T J and the same J^T r as the full residual for every xi, hence the
+# same Gauss-Newton iterates.  Each solve costs one pass over the points for
+# these moments, and every Gauss-Newton step is O(1) per pair.
 #
-#     sqrt(W) (t - b_mean),  (S cos(theta) - alpha) / sqrt(S),  (S sin(theta) - beta) / sqrt(S)
-#
-# (plus a constant) have the same sum of squares, the same J^T J and the same
-# J^T r as the full residual for every xi, hence the same Gauss-Newton iterates.
-# W = sum w, S = sum w |a|^2, alpha = sum w a.b, beta = sum w (a x b).  Each
-# solve then costs one pass over the points for these moments, and every
-# Gauss-Newton step is O(1) per pair.
+# Without information matrices, about the weighted centroid G is diagonal,
+# diag(W, W, S, S) with S = sum w |a|^2, and h = (W b_mean, alpha, beta) with
+# alpha = sum w a.b and beta = sum w (a x b): the moments are then formed
+# directly, and the closed-form start below is the exact minimiser.
 
 
 class _Moments(eqx.Module):
+    """Sufficient statistics of each pair's weighted residuals, isotropic points."""
+
     centre: Float[Array, "pairs 2"]  # weighted centroid of the source points
     sqrt_total: Float[Array, "pairs"]  # sqrt(W)
     dst_mean: Float[Array, "pairs 2"]  # weighted mean of b = dst - centre
     sqrt_spread: Float[Array, "pairs"]  # sqrt(S)
     alpha: Float[Array, "pairs"]
     beta: Float[Array, "pairs"]
+
+    def residuals(self, xi_c):
+        T = SE2.exp(xi_c)
+        scale = self.sqrt_spread * self.sqrt_total
+        safe_scale = jnp.where(scale > 0, scale, 1.0)
+        spread = self.sqrt_spread**2
+        rot_c = (spread * jnp.cos(T.theta) - self.alpha) / safe_scale
+        rot_s = (spread * jnp.sin(T.theta) - self.beta) / safe_scale
+        trans = jnp.where(self.sqrt_total[:, None] > 0, T.translation - self.dst_mean, 0.0)
+        return jnp.concatenate([trans, rot_c[:, None], rot_s[:, None]], axis=-1)
+
+    def start(self):
+        """The exact minimiser: ``theta = atan2(beta, alpha)``, ``t = b_mean`` (see `_closed_form`)."""
+        return jnp.arctan2(self.beta, self.alpha), self.dst_mean
+
+
+class _InformationMoments(eqx.Module):
+    """The same with a 2x2 information matrix per point: the general 4x4 form."""
+
+    centre: Float[Array, "pairs 2"]  # the centre the pair is expressed about
+    sqrt_total: Float[Array, "pairs"]  # sqrt(W), W = sum of w times half the information's trace
+    factor: Float[Array, "pairs 4 4"]  # U, upper triangular, U^T U = G / W
+    target: Float[Array, "pairs 4"]  # U^-T h / W
+    relaxed: Float[Array, "pairs 4"]  # G^-1 h: the minimiser over u without cos^2 + sin^2 = 1
+
+    def residuals(self, xi_c):
+        T = SE2.exp(xi_c)
+        u = jnp.concatenate([T.translation, jnp.cos(T.theta)[:, None], jnp.sin(T.theta)[:, None]], -1)
+        return jnp.einsum("bij,bj->bi", self.factor, u) - self.target
+
+    def start(self):
+        """The relaxed minimiser projected onto the unit circle (see `_closed_form`)."""
+        return jnp.arctan2(self.relaxed[:, 3], self.relaxed[:, 2]), self.relaxed[:, :2]
 
 
 def _moments(src, dst, w) -> _Moments:
@@ -218,17 +279,51 @@ def _moments(src, dst, w) -> _Moments:
     return _Moments(centre, _safe_sqrt(total), dst_mean, _safe_sqrt(spread), alpha, beta)
 
 
-def _squared_distances(xi, src, dst):
-    """``|T(src_i) - dst_i|^2`` for every point, coordinate-major inputs."""
+def _information_moments(src, dst, w, info) -> _InformationMoments:
+    """`_moments` with a 2x2 information matrix per point: ``info`` is ``(xx, xz, zz)``.
+
+    The centre is the centroid weighted by ``w`` times half the trace of each
+    information matrix (any centre is exact; this one keeps G well scaled).
+    """
+    (sx, sz), (dx, dz) = src, dst
+    lxx, lxz, lzz = info
+    omega = w * 0.5 * (lxx + lzz)
+    total = jnp.sum(omega, axis=-1)
+    safe_total = jnp.where(total > 0, total, 1.0)
+    centre = jnp.stack([jnp.sum(omega * sx, -1), jnp.sum(omega * sz, -1)], -1) / safe_total[:, None]
+    ax, az = sx - centre[:, :1], sz - centre[:, 1:]
+    bx, bz = dx - centre[:, :1], dz - centre[:, 1:]
+    # the columns of A_i (each a 2-vector per point): e_x, e_z, a, a_perp; and b
+    cols = ((1.0, 0.0), (0.0, 1.0), (ax, az), (-az, ax))
+    lam = lambda v: (lxx * v[0] + lxz * v[1], lxz * v[0] + lzz * v[1])
+    dot = lambda u, v: jnp.sum(w * (u[0] * v[0] + u[1] * v[1]), axis=-1)
+    lam_cols = [lam(c) for c in cols]
+    gram = jnp.stack([jnp.stack([dot(lam_cols[i], cols[j]) for j in range(4)], -1) for i in range(4)], -2)
+    h = jnp.stack([dot(lam_cols[i], (bx, bz)) for i in range(4)], -1)
+    has = total > 0
+    gram = jnp.where(has[:, None, None], gram / safe_total[:, None, None], jnp.eye(4, dtype=gram.dtype))
+    h = jnp.where(has[:, None], h / safe_total[:, None], 0.0)
+    lower = cholesky_small(gram)
+    target = forward_substitute(lower, h)
+    relaxed = backward_substitute_transposed(lower, target)
+    return _InformationMoments(centre, _safe_sqrt(total), jnp.swapaxes(lower, -1, -2), target, relaxed)
+
+
+def _squared_distances(xi, src, dst, info=None):
+    """``|T(src_i) - dst_i|^2`` for every point, coordinate-major inputs; with
+    ``info = (xx, xz, zz)`` the squared Mahalanobis length ``r^T Lambda r`` instead."""
     (sx, sz), (dx, dz) = src, dst
     T = SE2.exp(xi)
     c, s = jnp.cos(T.theta)[:, None], jnp.sin(T.theta)[:, None]
     ex = c * sx - s * sz + T.translation[:, :1] - dx
     ez = s * sx + c * sz + T.translation[:, 1:] - dz
-    return ex * ex + ez * ez
+    if info is None:
+        return ex * ex + ez * ez
+    lxx, lxz, lzz = info
+    return lxx * ex * ex + 2 * lxz * ex * ez + lzz * ez * ez
 
 
-def _residuals(xi_c, m: _Moments):
+def _residuals(xi_c, m: _Moments | _InformationMoments):
     """Compressed residuals of all pairs, shape (pairs, 4); xi_c is about each pair's centre.
 
     Divided by sqrt(W), so they are in metres whatever the number of points
@@ -236,14 +331,7 @@ def _residuals(xi_c, m: _Moments):
     constant); that keeps the Gauss-Newton tolerances meaningful.  The steps
     do not change under this constant scaling.
     """
-    T = SE2.exp(xi_c)
-    scale = m.sqrt_spread * m.sqrt_total
-    safe_scale = jnp.where(scale > 0, scale, 1.0)
-    spread = m.sqrt_spread**2
-    rot_c = (spread * jnp.cos(T.theta) - m.alpha) / safe_scale
-    rot_s = (spread * jnp.sin(T.theta) - m.beta) / safe_scale
-    trans = jnp.where(m.sqrt_total[:, None] > 0, T.translation - m.dst_mean, 0.0)
-    return jnp.concatenate([trans, rot_c[:, None], rot_s[:, None]], axis=-1)
+    return m.residuals(xi_c)
 
 
 def _robust_weights(dist, robust, scale):
@@ -313,22 +401,23 @@ def _solve_fused(xi0, m, *, max_steps, rtol, atol):
     return fixed - _newton_step(fixed, m)
 
 
-def _closed_form(m: _Moments):
-    """The exact weighted least-squares motion about the centre (2D Procrustes).
+def _closed_form(m: _Moments | _InformationMoments):
+    """The Gauss-Newton start: the minimiser over u = (t, cos, sin) without the unit-circle constraint, projected.
 
-    About the centroid the objective is ``const + W |t - b_mean|^2 -
-    2 (alpha cos(theta) + beta sin(theta))``, minimised by ``theta =
-    atan2(beta, alpha)`` and ``t = b_mean``.  Used as the Gauss-Newton start:
-    plain Gauss-Newton converges only linearly on large-residual pairs (rate
-    about 1 - |(alpha, beta)| / S on the rotation), which outliers make common.
+    Without information matrices this is the exact weighted least-squares
+    motion about the centroid (2D Procrustes): the objective is ``const +
+    W |t - b_mean|^2 - 2 (alpha cos(theta) + beta sin(theta))``, minimised by
+    ``theta = atan2(beta, alpha)`` and ``t = b_mean``.  Plain Gauss-Newton
+    from zero converges only linearly on large-residual pairs (rate about
+    1 - |(alpha, beta)| / S on the rotation), which outliers make common.
     """
-    theta = jnp.arctan2(m.beta, m.alpha)
-    return jax.lax.stop_gradient(SE2(theta, m.dst_mean).log())
+    theta, t = m.start()
+    return jax.lax.stop_gradient(SE2(theta, t).log())
 
 
-def _solve_weighted(src, dst, w, solve, init):
+def _solve_weighted(src, dst, w, info, solve, init):
     """One weighted least-squares solve; returns (world xi, centred xi, moments)."""
-    m = _moments(src, dst, w)
+    m = _moments(src, dst, w) if info is None else _information_moments(src, dst, w, info)
     xi0 = _closed_form(m) if init == "closed_form" else jnp.zeros(w.shape[:1] + (3,), w.dtype)
     xi_c = solve(xi0, m)
     return jnp.einsum("bij,bj->bi", _translation_adjoint(m.centre), xi_c), xi_c, m
@@ -340,8 +429,14 @@ def _solve_weighted(src, dst, w, solve, init):
         "robust", "robust_scale", "robust_iterations", "max_steps", "rtol", "atol", "solver", "init",
     ),
 )
-def _fit_se2_flat(src, dst, valid, weights, *, robust, robust_scale, robust_iterations, max_steps, rtol, atol, solver, init):
+def _fit_se2_flat(src, dst, valid, weights, information, *, robust, robust_scale, robust_iterations, max_steps, rtol, atol, solver, init):
     valid = valid & finite_rows(src) & finite_rows(dst) & jnp.isfinite(weights) & (weights > 0)
+    info = None
+    if information is not None:
+        valid = valid & _positive_definite2(information)
+        # (xx, xz, zz), the identity at invalid points
+        sym = 0.5 * (information + jnp.swapaxes(information, -1, -2))
+        info = tuple(jnp.where(valid, sym[..., i, j], float(i == j)) for i, j in ((0, 0), (0, 1), (1, 1)))
     w = jnp.where(valid, weights, 0.0)
     # coordinate-major (x, z) tuples, zero at invalid points so nothing non-finite flows on
     src = tuple(jnp.where(valid, src[..., k], 0.0) for k in range(2))
@@ -350,23 +445,32 @@ def _fit_se2_flat(src, dst, valid, weights, *, robust, robust_scale, robust_iter
     solve = _solve_optimistix if solver == "optimistix" else _solve_fused
     solve = partial(solve, max_steps=max_steps, rtol=rtol, atol=atol)
 
-    xi, xi_c, m = _solve_weighted(src, dst, w, solve, init)
+    xi, xi_c, m = _solve_weighted(src, dst, w, info, solve, init)
     w_eff = w
     for _ in range(robust_iterations):
         # The weights are held constant under differentiation (IRLS fixed point).
-        dist = jnp.sqrt(jax.lax.stop_gradient(_squared_distances(xi, src, dst)))
+        dist = jnp.sqrt(jax.lax.stop_gradient(_squared_distances(xi, src, dst, info)))
         w_eff = w * _robust_weights(dist, robust, robust_scale)
-        xi, xi_c, m = _solve_weighted(src, dst, w_eff, solve, init)
+        xi, xi_c, m = _solve_weighted(src, dst, w_eff, info, solve, init)
 
-    return _summarise(xi, xi_c, m, src, dst, valid, w_eff, rtol, atol)
+    return _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol)
 
 
-def _summarise(xi, xi_c, m, src, dst, valid, w_eff, rtol, atol):
+def _positive_definite2(a):
+    """True where each 2x2 matrix is finite, symmetric and positive definite."""
+    finite = jnp.all(jnp.isfinite(a), axis=(-2, -1))
+    a = jnp.where(finite[..., None, None], a, 0.0)
+    det = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+    return finite & (a[..., 0, 0] > 0) & (det > 0)
+
+
+def _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol):
     sq = jnp.where(valid, _squared_distances(xi, src, dst), 0.0)
     n = jnp.sum(valid, axis=-1)
     sum_w = jnp.sum(w_eff, axis=-1)
-    weighted_ss = jnp.sum(w_eff * sq, axis=-1)
-    rms = _safe_sqrt(weighted_ss / jnp.where(sum_w > 0, sum_w, 1.0))
+    rms = _safe_sqrt(jnp.sum(w_eff * sq, axis=-1) / jnp.where(sum_w > 0, sum_w, 1.0))
+    whitened = sq if info is None else jnp.where(valid, _squared_distances(xi, src, dst, info), 0.0)
+    weighted_ss = jnp.sum(w_eff * whitened, axis=-1)
     residual_norm = _safe_sqrt(jnp.sum(sq, axis=-1))
 
     r, lin = jax.linearize(lambda y: _residuals(y, m), xi_c)
@@ -379,7 +483,8 @@ def _summarise(xi, xi_c, m, src, dst, valid, w_eff, rtol, atol):
     well_posed = spd_pivots_ok(gram)
     dof = jnp.maximum(2 * n - 3, 1).astype(xi.dtype)
     total = m.sqrt_total**2
-    variance = weighted_ss / (dof * jnp.where(total > 0, total, 1.0))
+    reduced_chi2 = weighted_ss / dof
+    variance = weighted_ss / (dof * jnp.where(total > 0, total, 1.0))  # reduced_chi2 / W
     gram_inv = inv_spd3(jnp.where(well_posed[:, None, None], gram, jnp.eye(3, dtype=gram.dtype)))
     ad = _translation_adjoint(m.centre)
     cov = ad @ (variance[:, None, None] * gram_inv) @ jnp.swapaxes(ad, -1, -2)
@@ -393,6 +498,7 @@ def _summarise(xi, xi_c, m, src, dst, valid, w_eff, rtol, atol):
         xi=zero(xi),
         rms=zero(rms),
         residual_norm=zero(residual_norm),
+        reduced_chi2=zero(reduced_chi2),
         num_points=n.astype(jnp.int32),
         covariance=zero(cov),
         valid=ok,

@@ -88,3 +88,35 @@ def inv_spd3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
     cols = solve_spd3(a[..., None, :, :], jnp.swapaxes(eye, -1, -2))
     inv = jnp.swapaxes(cols, -1, -2)
     return 0.5 * (inv + jnp.swapaxes(inv, -1, -2))
+
+
+def cholesky_small(a: Float[Array, "*batch n n"]) -> Float[Array, "*batch n n"]:
+    """`cholesky3` for any small static n (unrolled, elementwise; pivots clamped the same way)."""
+    n = a.shape[-1]
+    tiny = jnp.finfo(a.dtype).tiny
+    l = [[None] * n for _ in range(n)]
+    for j in range(n):
+        diag = a[..., j, j] - sum((l[j][k] ** 2 for k in range(j)), jnp.zeros_like(a[..., 0, 0]))
+        l[j][j] = jnp.sqrt(jnp.maximum(diag, tiny))
+        for i in range(j + 1, n):
+            off = a[..., i, j] - sum((l[i][k] * l[j][k] for k in range(j)), jnp.zeros_like(a[..., 0, 0]))
+            l[i][j] = off / l[j][j]
+    zero = jnp.zeros_like(a[..., 0, 0])
+    return jnp.stack([jnp.stack([l[i][j] if j <= i else zero for j in range(n)], -1) for i in range(n)], -2)
+
+
+def forward_substitute(l: Float[Array, "*batch n n"], b: Float[Array, "*batch n"]) -> Float[Array, "*batch n"]:
+    """``l^-1 b`` for lower-triangular l (unrolled)."""
+    y = []
+    for i in range(l.shape[-1]):
+        y.append((b[..., i] - sum((l[..., i, k] * y[k] for k in range(i)), jnp.zeros_like(b[..., 0]))) / l[..., i, i])
+    return jnp.stack(y, -1)
+
+
+def backward_substitute_transposed(l: Float[Array, "*batch n n"], y: Float[Array, "*batch n"]) -> Float[Array, "*batch n"]:
+    """``l^-T y`` for lower-triangular l (unrolled)."""
+    n = l.shape[-1]
+    x = [None] * n
+    for i in range(n - 1, -1, -1):
+        x[i] = (y[..., i] - sum((l[..., k, i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(y[..., 0]))) / l[..., i, i]
+    return jnp.stack(x, -1)
