@@ -56,3 +56,23 @@ def test_benchmark_writes_its_report(tmp_path):
     assert report["speedup"] == report["baseline_us_per_pair"] / report["batched_us_per_pair"]
     # same least-squares optimum on the same pairs
     assert abs(report["batched_median_trans_err_m"] - report["baseline_median_trans_err_m"]) < 1e-3
+
+
+def test_whitened_baseline_reaches_the_batched_information_fit():
+    from motsfusion_jax.core import fit_se2
+    from motsfusion_jax.host.baseline import baseline_fit_pairs
+
+    rng = np.random.default_rng(1)
+    n = 40
+    src = np.zeros((2, n, 3))
+    src[..., 0], src[..., 2] = rng.normal(size=(2, n)) * 1.5 + 4.0, rng.normal(size=(2, n)) * 0.8 + 35.0
+    true = np.array([0.3, 1.1, 0.02])
+    dst = src.copy()
+    dst[..., [0, 2]] = src[..., [0, 2]] @ pose_matrix(true)[:, :2].T + true[:2] + rng.normal(scale=0.1, size=(2, n, 2))
+    a = rng.normal(size=(2, n, 2, 2))
+    info = a @ np.swapaxes(a, -1, -2) + 0.5 * np.eye(2)  # random positive-definite information matrices
+    valid = np.ones((2, n), bool)
+    base = baseline_fit_pairs(src, dst, valid, info)
+    fit = fit_se2(src, dst, valid, information=info)
+    np.testing.assert_allclose(base["xi"], np.asarray(fit.xi), atol=1e-3)  # BFGS stops at about 1e-4 relative
+    np.testing.assert_allclose(base["reduced_chi2"], np.asarray(fit.reduced_chi2), rtol=1e-4)

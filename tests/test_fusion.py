@@ -103,5 +103,32 @@ def test_sparse_depth_still_gives_motions(fused):
                                       flow_forward=[seq.flow_forward(t) for t in range(FRAMES)], depth=sparse)
     motion = fuse(seq_sparse, tracklets, FusionConfig())[tracklets[0].id]
     assert motion.valid.all() and np.all(motion.num_points < 200)
-    dense = fuse(seq, tracklets)[tracklets[0].id]
-    np.testing.assert_allclose(motion.xi, dense.xi, atol=0.05)
+    from motsfusion_jax.core import SE2
+
+    for i in range(FRAMES - 1):  # the sparse points still move the box as the scene does
+        a, b = scene.boxes[i][0], scene.boxes[i + 1][0]
+        moved = np.asarray(SE2.exp(motion.xi[i]).apply(np.array(a.location)))
+        np.testing.assert_allclose(moved[[0, 2]], np.array(b.location)[[0, 2]], atol=0.05)
+        assert motion.xi[i, 2] == pytest.approx(-(b.rotation_y - a.rotation_y), abs=0.02)
+
+
+def test_stereo_weighted_fits_move_the_box_too(fused):
+    scene, seq, tracklets, plain = fused
+    motion = fuse(seq, tracklets, FusionConfig(point_weighting="stereo"))[tracklets[0].id]
+    assert motion.valid.all()
+    from motsfusion_jax.core import SE2
+
+    for i in range(FRAMES - 1):
+        a, b = scene.boxes[i][0], scene.boxes[i + 1][0]
+        moved = np.asarray(SE2.exp(motion.xi[i]).apply(np.array(a.location)))
+        np.testing.assert_allclose(moved[[0, 2]], np.array(b.location)[[0, 2]], atol=0.05)
+        assert motion.xi[i, 2] == pytest.approx(-(b.rotation_y - a.rotation_y), abs=0.02)
+    # exact depth: the whitened residuals are far below the stereo noise they are scaled by
+    assert np.all(np.isfinite(motion.reduced_chi2)) and np.all(motion.reduced_chi2 < 0.1)
+    assert np.all(plain[tracklets[0].id].reduced_chi2 < 0.05 ** 2 * 2)  # plain: squared metres
+
+
+def test_an_unknown_point_weighting_is_refused(fused):
+    _, seq, tracklets, _ = fused
+    with pytest.raises(ValueError, match="unknown point weighting 'lidar'"):
+        fuse(seq, tracklets, FusionConfig(point_weighting="lidar"))

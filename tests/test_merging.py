@@ -123,6 +123,22 @@ def test_two_cars_crossing_behind_a_wall_keep_their_own_tracks(crossing):
     assert wrong and all(c.distance > MergeConfig().car_threshold for c in wrong)
 
 
+def test_whitened_fits_with_the_chi2_test_merge_and_separate_the_same(passing, crossing):
+    from motsfusion_jax.tracking import FusionConfig
+
+    whitened, chi2 = FusionConfig(point_weighting="stereo"), MergeConfig(residual_measure="chi2")
+    seq, tracklets, _ = passing
+    merge = merge_tracklets(tracklets, fuse(seq, tracklets, whitened), chi2)
+    car = [tr for tr in tracklets if _identity(seq, tr) % 1000 == 1]
+    assert len({merge.track_of[tr.id] for tr in car}) == 1 and all(link.kind == "both" for link in merge.links)
+    seq, tracklets, _ = crossing
+    merge = merge_tracklets(tracklets, fuse(seq, tracklets, whitened), chi2)
+    tracks = {}
+    for tr in tracklets:
+        tracks.setdefault(_identity(seq, tr) % 1000, set()).add(merge.track_of[tr.id])
+    assert len(tracks[1]) == 1 and len(tracks[2]) == 1 and tracks[1] != tracks[2]
+
+
 def test_recovery_fills_visible_frames_and_refuses_occluded_ones(passing):
     seq, tracklets, motions = passing
     merge = merge_tracklets(tracklets, motions)

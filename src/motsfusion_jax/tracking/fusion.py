@@ -40,6 +40,9 @@ class FusionConfig:
     lof_min_points: int = 100
     lof_min_inliers: int = 10
     robust: str = "none"  # none (the paper: plain least squares), huber or cauchy
+    point_weighting: str = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
+    # stereo covariances (better turns of far objects, but measured no better for merging: docs/tracking.md)
+    point_noise: float = 0.05  # metres (each axis) added to a point's stereo std: flow and mask-edge error
     seed: int = 0
 
 
@@ -52,6 +55,7 @@ class TrackletMotion:
     xi: np.ndarray  # (pairs, 3) se(2) motion from frame i to i+1, bird's-eye (x, z)
     rms: np.ndarray  # (pairs,) metres
     residual_norm: np.ndarray  # (pairs,) released code's residual measure
+    reduced_chi2: np.ndarray  # (pairs,) the fit's objective per degree of freedom (whitened: about 1 for a rigid fit)
     num_points: np.ndarray  # (pairs,)
     covariance: np.ndarray  # (pairs, 3, 3)
     valid: np.ndarray  # (pairs,) bool: a fit with at least 3 points
@@ -217,11 +221,12 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
     n_pairs = len(pairs)
     src, dst, inliers = padded_pairs(pairs, config)
     padded = len(src)
-    names = ("xi", "rms", "residual_norm", "num_points", "covariance", "valid")
+    info = point_information(seq, pairs, src, dst, inliers, config)
+    names = ("xi", "rms", "residual_norm", "reduced_chi2", "num_points", "covariance", "valid")
     if fit_backend == "scipy":
-        fit = baseline_fit_pairs(src[:n_pairs], dst[:n_pairs], inliers[:n_pairs])
+        fit = baseline_fit_pairs(src[:n_pairs], dst[:n_pairs], inliers[:n_pairs], None if info is None else info[:n_pairs])
     elif fit_backend == "batched":
-        fit = fit_se2(src, dst, inliers, robust=None if config.robust == "none" else config.robust)
+        fit = fit_se2(src, dst, inliers, information=info, robust=None if config.robust == "none" else config.robust)
         fit = {name: np.asarray(getattr(fit, name))[:n_pairs] for name in names}
     else:
         raise ValueError(f"unknown fit backend {fit_backend!r} (batched or scipy)")
@@ -247,12 +252,41 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
         centres = np.array([np.median(p, axis=0) if len(p) else np.full(3, np.nan) for p in frame_points]).reshape(-1, 3)
         pick = lambda name, shape: fit[name][ks] if ks else np.zeros(shape)
         out[tr.id] = TrackletMotion(
-            tr.id, list(tr.frames), pick("xi", (0, 3)), pick("rms", (0,)), pick("residual_norm", (0,)),
+            tr.id, list(tr.frames), pick("xi", (0, 3)), pick("rms", (0,)), pick("residual_norm", (0,)), pick("reduced_chi2", (0,)),
             pick("num_points", (0,)).astype(int), pick("covariance", (0, 3, 3)), pick("valid", (0,)).astype(bool),
             centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points, pick("matrix", (0, 3, 3)),
         )
     _centre_covariances(seq, out.values())
     return out
+
+
+def point_information(seq: Sequence, pairs, src: np.ndarray, dst: np.ndarray, inliers: np.ndarray,
+                      config: FusionConfig) -> np.ndarray | None:
+    """Per-point 2x2 information matrices of the bird's-eye residuals (padded like ``src``), or None.
+
+    A residual ``T(src_i) - dst_i`` carries the stereo uncertainty of both of
+    its points: the inverse of the (x, z) block of their two world-frame
+    stereo position covariances (frames t and t+1) plus ``point_noise^2`` on
+    each axis for the flow and mask error.  The rotation of the source
+    covariance by the motion is left out: frame-to-frame turns are a few
+    hundredths of a radian.  The identity at points the fit does not use.
+    """
+    if config.point_weighting == "none":
+        return None
+    if config.point_weighting != "stereo":
+        raise ValueError(f"unknown point weighting {config.point_weighting!r} (stereo or none)")
+    padded = len(src)
+    poses = np.tile(np.eye(4), (2, padded, 1, 1))
+    for k, (tr, i, _, _) in enumerate(pairs):
+        poses[0, k], poses[1, k] = seq.poses[tr.frames[i]], seq.poses[tr.frames[i] + 1]
+    # unused entries sit 10 m in front of their camera, so every covariance is finite
+    ahead = poses[:, :, None, :3, 2] * 10.0 + poses[:, :, None, :3, 3]
+    points = np.where(inliers[None, :, :, None], np.stack([src, dst]), ahead).astype(np.float32)
+    cov = np.asarray(stereo_position_covariance(points, seq.calib.P2, seq.calib.P3, T_world_cam=poses.astype(np.float32)))
+    cov = cov[..., [0, 2], :][..., [0, 2]].sum(axis=0).astype(np.float64) + config.point_noise ** 2 * np.eye(2)
+    info = np.linalg.inv(cov)
+    info[~inliers] = np.eye(2)
+    return info.astype(np.float32)
 
 
 def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray) -> np.ndarray:

@@ -44,7 +44,9 @@ class MergeConfig:
     """Stage 4, 3D tracklet merging (threshold tuned on the KITTI replay, see experiments/README.md)."""
 
     residual_threshold: float = 1.0  # TMR transforms have a residual under this (released: 1.6 on the norm)
-    residual_measure: str = "rms"  # rms (metres per point) or norm (released: sqrt of the sum of squares)
+    residual_measure: str = "rms"  # rms (metres per point) or norm (released: sqrt of the sum of squares), both
+    # under residual_threshold; or chi2, the fit's reduced chi-square under chi2_threshold (for whitened fits)
+    chi2_threshold: float = 1.0
     max_turn: float = 0.15  # radians per frame: a fit turning faster is not trusted (few, noisy points)
     turn_weight: float = 1.0  # scales the extrapolated turn rate (0: straight-line extrapolation)
     tmr_min_length: int = 2  # at least this many contiguous trusted transforms
@@ -167,10 +169,14 @@ def end_covariance(point_covariance: np.ndarray, num_points: int, config: MergeC
 
 def trusted_pairs(motion: TrackletMotion, config: MergeConfig) -> np.ndarray:
     """Which of a tracklet's fitted pairs count as trusted (valid, residual under the threshold)."""
-    if config.residual_measure not in ("norm", "rms"):
-        raise ValueError(f"unknown residual measure {config.residual_measure!r} (norm or rms)")
-    residual = motion.residual_norm if config.residual_measure == "norm" else motion.rms
-    return motion.valid & (residual < config.residual_threshold) & (np.abs(motion.xi[:, 2]) <= config.max_turn)
+    if config.residual_measure == "chi2":
+        small = motion.reduced_chi2 < config.chi2_threshold
+    elif config.residual_measure in ("norm", "rms"):
+        residual = motion.residual_norm if config.residual_measure == "norm" else motion.rms
+        small = residual < config.residual_threshold
+    else:
+        raise ValueError(f"unknown residual measure {config.residual_measure!r} (chi2, rms or norm)")
+    return motion.valid & small & (np.abs(motion.xi[:, 2]) <= config.max_turn)
 
 
 def _trusted_run(ok: np.ndarray, at_end: bool, min_length: int) -> tuple[int, int] | None:
