@@ -76,3 +76,14 @@ def test_whitened_baseline_reaches_the_batched_information_fit():
     fit = fit_se2(src, dst, valid, information=info)
     np.testing.assert_allclose(base["xi"], np.asarray(fit.xi), atol=1e-3)  # BFGS stops at about 1e-4 relative
     np.testing.assert_allclose(base["reduced_chi2"], np.asarray(fit.reduced_chi2), rtol=1e-4)
+
+
+def test_lof_benchmark_writes_its_report(tmp_path):
+    spec = importlib.util.spec_from_file_location("lof_speed", ROOT / "benchmarks" / "lof_speed.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "lof.json"
+    assert bench.main(["--frames", "6", "--repeats", "1", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["identical_masks"] is True and report["chunks"] >= 1
+    assert report["speedup"] == report["top_k_ms_per_chunk"] / report["partition_ms_per_chunk"]

@@ -95,6 +95,51 @@ def test_filter_falls_back_when_too_few_points_survive():
     np.testing.assert_array_equal(keep, valid)
 
 
+def stable_lof(points, k=20):
+    """Brute-force LOF whose ties go to the lower index (what lax.top_k does)."""
+    n = len(points)
+    k = min(k, n - 1)
+    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    nbrs = np.argsort(d, axis=1, kind="stable")[:, :k]
+    kdist = np.take_along_axis(d, nbrs[:, -1:], 1)[:, 0]
+    reach = np.maximum(kdist[nbrs], np.take_along_axis(d, nbrs, 1))
+    lrd = 1.0 / (reach.mean(1) + 1e-10)
+    return lrd[nbrs].mean(1) / lrd
+
+
+@pytest.mark.parametrize("selection", ["partition", "top_k"])
+def test_both_selections_match_scikit_learn(selection):
+    rng = np.random.default_rng(6)
+    sets = [rng.normal(size=(n, 3)) * [2.0, 0.5, 1.0] for n in (3, 25, 48)]
+    pts, valid = padded(sets, 3)
+    out = np.asarray(local_outlier_factor(pts, valid, selection=selection))
+    for i, s in enumerate(sets):
+        np.testing.assert_allclose(out[i, : len(s)], sklearn_lof(s), rtol=1e-6)
+
+
+def test_tied_distances_take_the_lower_index_with_either_selection():
+    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(8.0)), -1).reshape(-1, 2)  # 48 points, many ties
+    grid[::7] += 0.25  # and some points off the grid
+    pts, valid = padded([grid], 2)
+    want = stable_lof(grid)
+    for selection in ("partition", "top_k"):
+        np.testing.assert_allclose(np.asarray(local_outlier_factor(pts, valid, selection=selection))[0], want, rtol=1e-9)
+
+
+def test_the_two_selections_agree_to_the_last_bit_in_float32():
+    rng = np.random.default_rng(7)
+    sets = [np.round(rng.normal(size=(n, 3)) * 4) / 4 for n in (1, 2, 21, 40, 48)]  # a coarse grid: ties
+    pts, valid = padded(sets, 3)
+    pts = pts.astype(np.float32)
+    valid[3, 5] = False  # a hole inside a set
+    a = np.asarray(local_outlier_factor(pts, valid, selection="partition"))
+    b = np.asarray(local_outlier_factor(pts, valid, selection="top_k"))
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(np.asarray(lof_inlier_mask(pts, pts[:, ::-1], valid, min_points=20, selection="partition")),
+                                  np.asarray(lof_inlier_mask(pts, pts[:, ::-1], valid, min_points=20, selection="top_k")))
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="^valid must have shape"):
         local_outlier_factor(np.zeros((2, 5, 3)), np.ones((2, 4), bool))
@@ -102,3 +147,5 @@ def test_bad_input():
         local_outlier_factor(np.zeros(5))
     with pytest.raises(ValueError, match="^points_t1 must have the shape"):
         lof_inlier_mask(np.zeros((5, 3)), np.zeros((4, 3)), np.ones(5, bool))
+    with pytest.raises(ValueError, match="^selection must be"):
+        local_outlier_factor(np.zeros((2, 5, 3)), selection="sort")

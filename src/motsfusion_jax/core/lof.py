@@ -17,9 +17,11 @@ give a finite score.  The scores match ``sklearn.neighbors.LocalOutlierFactor``
 from __future__ import annotations
 
 from functools import partial
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .checks import bool_array, finite_rows, real_array
@@ -33,12 +35,21 @@ LOF_MIN_INLIERS = 10
 
 _REACH_EPS = 1e-10  # scikit-learn's guard against a zero mean reachability
 
+#: How every point's k nearest neighbours are found: ``"top_k"`` (XLA's
+#: ``lax.top_k``, everything on the device), ``"partition"`` (NumPy's
+#: introselect through ``jax.pure_callback``, on the host: faster on a CPU, a
+#: round trip from a GPU), or ``"auto"`` (partition on a CPU backend,
+#: top_k elsewhere).  Both give the same neighbours in the same order (nearest
+#: first, ties to the lower index), so the same scores to the last bit.
+Selection = Literal["auto", "partition", "top_k"]
+
 
 def local_outlier_factor(
     points: Float[Array, "*sets points dim"],
     valid: Bool[Array, "*sets points"] | None = None,
     *,
     k: int = LOF_NEIGHBOURS,
+    selection: Selection = "auto",
 ) -> Float[Array, "*sets points"]:
     """LOF score of every point of every padded set (1 = inlier-like, larger = outlier).
 
@@ -47,6 +58,7 @@ def local_outlier_factor(
         valid: which entries are real points; non-finite points count as
             invalid.  Defaults to all finite points.
         k: number of neighbours (paper: 20).
+        selection: how the neighbours are found (see `Selection`).
 
     Returns:
         The LOF score of each valid point; ``+inf`` for invalid points and for
@@ -58,11 +70,55 @@ def local_outlier_factor(
     valid = bool_array("valid", valid, points.shape[:-1])
     if not (isinstance(k, int) and k >= 1):
         raise ValueError(f"k must be a positive integer, got {k!r}")
-    return _lof(points, valid, k=min(k, max(points.shape[-2] - 1, 1)))
+    return _lof(points, valid, k=min(k, max(points.shape[-2] - 1, 1)), selection=_resolve(selection))
 
 
-@partial(jax.jit, static_argnames="k")
-def _lof(points, valid, *, k):
+def _resolve(selection: Selection) -> str:
+    if selection not in ("auto", "partition", "top_k"):
+        raise ValueError(f"selection must be 'auto', 'partition' or 'top_k', got {selection!r}")
+    if selection == "auto":
+        return "partition" if jax.default_backend() == "cpu" else "top_k"
+    return selection
+
+
+def _nearest_host(dist: np.ndarray, *, k: int) -> np.ndarray:
+    """Indices of each row's k smallest entries, smallest first, ties to the lower index (as
+    ``lax.top_k`` orders them), on the host.
+
+    NumPy's introselect finds each row's k-th smallest value (values only:
+    ``argpartition``'s 8-byte index output costs more than the selection); the
+    entries up to it, in index order, are the k, except in the rare rows where
+    the k-th value is tied (or infinite: fewer than k real neighbours), which
+    keep the smaller ones and then the first tied ones; a stable sort of the k
+    by value then orders them as top_k does.
+    """
+    rows = np.asarray(dist).reshape(-1, dist.shape[-1])
+    kth = np.partition(rows, k - 1, axis=-1)[:, k - 1 : k]
+    take = rows <= kth
+    tied = np.flatnonzero(np.count_nonzero(take, axis=-1) > k)
+    if tied.size:
+        nearer = rows[tied] < kth[tied]
+        equal = take[tied] & ~nearer
+        room = k - np.count_nonzero(nearer, axis=-1)[:, None]
+        take[tied] = nearer | (equal & (np.cumsum(equal, axis=-1) <= room))
+    idx = (np.flatnonzero(take) % rows.shape[-1]).reshape(-1, k)
+    idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(rows, idx, -1), axis=-1, kind="stable"), -1)
+    return idx.reshape(dist.shape[:-1] + (k,)).astype(np.int32)
+
+
+def _nearest(dist, k, selection):
+    """``(distances, indices)`` of every point's k nearest, nearest first."""
+    if selection == "top_k":
+        neg_d, idx = jax.lax.top_k(-dist, k)
+        return -neg_d, idx
+    # XLA's CPU top_k takes several times as long as NumPy's introselect on these 200-element rows
+    shape = jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), jnp.int32)
+    idx = jax.pure_callback(partial(_nearest_host, k=k), shape, dist, vmap_method="expand_dims")
+    return jnp.take_along_axis(dist, idx, axis=-1), idx
+
+
+@partial(jax.jit, static_argnames=("k", "selection"))
+def _lof(points, valid, *, k, selection):
     valid = valid & finite_rows(points)
     safe = jnp.where(valid[..., None], points, 0.0)
     m = points.shape[-2]
@@ -74,8 +130,7 @@ def _lof(points, valid, *, k):
     pair_ok = valid[..., :, None] & valid[..., None, :] & ~jnp.eye(m, dtype=bool)
     dist = jnp.where(pair_ok, dist, jnp.inf)
 
-    neg_d, idx = jax.lax.top_k(-dist, k)  # nearest first
-    knn_dist = -neg_d  # (*sets, m, k)
+    knn_dist, idx = _nearest(dist, k, selection)  # (*sets, m, k), nearest first
     rank = jnp.arange(k)
     in_nbhd = rank < k_eff[..., None, None]  # neighbour slots that count
 
@@ -108,6 +163,7 @@ def lof_inlier_mask(
     k: int = LOF_NEIGHBOURS,
     min_points: int = LOF_MIN_POINTS,
     min_inliers: int = LOF_MIN_INLIERS,
+    selection: Selection = "auto",
 ) -> Bool[Array, "*sets points"]:
     """The released code's outlier filter for corresponding point sets at t and t+1.
 
@@ -115,7 +171,8 @@ def lof_inlier_mask(
     LOF separately at t and at t+1; a correspondence is dropped if its score
     is above the set's median score in either frame.  The filtered set is used
     only if more than ``min_inliers`` correspondences remain; otherwise (and
-    for small sets) every valid correspondence is kept.
+    for small sets) every valid correspondence is kept.  ``selection``: see
+    `Selection`.
     """
     points_t = real_array("points_t", points_t, (None, None))
     points_t1 = real_array("points_t1", points_t1, (None, None))
@@ -127,14 +184,15 @@ def lof_inlier_mask(
     valid = bool_array("valid", valid, points_t.shape[:-1])
     valid = valid & finite_rows(points_t) & finite_rows(points_t1)
     k = min(k, max(points_t.shape[-2] - 1, 1))
-    return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers)
+    return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers,
+                            selection=_resolve(selection))
 
 
-@partial(jax.jit, static_argnames=("k", "min_points", "min_inliers"))
-def _lof_inlier_mask(points_t, points_t1, valid, *, k, min_points, min_inliers):
+@partial(jax.jit, static_argnames=("k", "min_points", "min_inliers", "selection"))
+def _lof_inlier_mask(points_t, points_t1, valid, *, k, min_points, min_inliers, selection):
     keep = valid
     for pts in (points_t, points_t1):
-        score = _lof(pts, valid, k=k)
+        score = _lof(pts, valid, k=k, selection=selection)
         median = jnp.nanmedian(jnp.where(valid, score, jnp.nan), axis=-1)
         keep = keep & (score <= median[..., None])
     n_valid = jnp.sum(valid, axis=-1)

@@ -1,0 +1,92 @@
+"""The LOF filter's neighbour search: XLA's ``lax.top_k`` against NumPy's introselect on the host.
+
+Takes the fusion stage's real point sets (the synthetic street, seed 0: flow
+correspondences inside the masks, world points from stereo depth, at most 200
+per pair), keeps the sets the filter scores (more than ``lof_min_points``
+points), and times `core.lof_inlier_mask` on chunks of `fusion.LOF_CHUNK` sets
+with ``selection="top_k"`` and ``selection="partition"``, interleaved in one
+process, median of several runs; and checks that both keep the same points.
+
+    python benchmarks/lof_speed.py [--frames 40] [--repeats 9] [--out benchmarks/results/lof_speed.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from motsfusion_jax.core import lof_inlier_mask
+from motsfusion_jax.host.textfile import write_text_atomic
+from motsfusion_jax.scenes import generate, synth_street
+from motsfusion_jax.tracking import FusionConfig, build_tracklets
+from motsfusion_jax.tracking.fusion import LOF_CHUNK, pair_points
+
+SELECTIONS = ("top_k", "partition")
+
+
+def street_sets(frames: int, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Chunks of the street's scored point sets: ``(points_t, points_t1, valid)``, each (chunks, LOF_CHUNK, ...)."""
+    seq = generate(synth_street(seed=0, num_frames=frames))[0].in_memory()
+    pairs = [(a, b) for _, _, a, b in pair_points(seq, build_tracklets(seq), config) if len(a) > config.lof_min_points]
+    if not pairs:
+        raise SystemExit(f"no point set of the first {frames} street frames has more than {config.lof_min_points} points")
+    chunks = max(1, len(pairs) // LOF_CHUNK)
+    pairs = (pairs * -(-LOF_CHUNK // len(pairs)))[: chunks * LOF_CHUNK]  # whole chunks (repeated sets if too few)
+    m = config.max_points
+    src, dst = np.zeros((len(pairs), m, 3), np.float32), np.zeros((len(pairs), m, 3), np.float32)
+    valid = np.zeros((len(pairs), m), bool)
+    for k, (a, b) in enumerate(pairs):
+        src[k, : len(a)], dst[k, : len(b)], valid[k, : len(a)] = a, b, True
+    split = lambda x: x.reshape((chunks, LOF_CHUNK) + x.shape[1:])
+    return split(src), split(dst), split(valid)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--frames", type=int, default=40, help="street frames to gather sets from (default 40)")
+    p.add_argument("--repeats", type=int, default=9)
+    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "lof_speed.json")
+    args = p.parse_args(argv)
+
+    config = FusionConfig()
+    src, dst, valid = street_sets(args.frames, config)
+
+    def run(selection):
+        return [np.asarray(lof_inlier_mask(s, d, v, k=config.lof_neighbours, min_points=config.lof_min_points,
+                                           min_inliers=config.lof_min_inliers, selection=selection))
+                for s, d, v in zip(src, dst, valid)]
+
+    kept = {sel: run(sel) for sel in SELECTIONS}  # compiles, and the results to compare
+    times = {sel: [] for sel in SELECTIONS}
+    for _ in range(args.repeats):
+        for sel in SELECTIONS:
+            start = time.perf_counter()
+            jax.block_until_ready(run(sel))
+            times[sel].append((time.perf_counter() - start) / len(src))
+    ms = {sel: 1e3 * float(np.median(t)) for sel, t in times.items()}
+    report = {
+        "chunks": int(len(src)), "sets_per_chunk": LOF_CHUNK, "max_points": config.max_points,
+        "mean_points_per_set": float(valid.sum(-1).mean()), "k": config.lof_neighbours, "repeats": args.repeats,
+        "top_k_ms_per_chunk": ms["top_k"], "partition_ms_per_chunk": ms["partition"],
+        "speedup": ms["top_k"] / ms["partition"],
+        "identical_masks": all(np.array_equal(a, b) for a, b in zip(kept["top_k"], kept["partition"])),
+        "backend": jax.default_backend(),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
+    print(f"LOF filter, {report['chunks']} chunk(s) of {LOF_CHUNK} street point sets "
+          f"({report['mean_points_per_set']:.0f} points each on average), median of {args.repeats}:")
+    print(f"  lax.top_k:          {ms['top_k']:7.1f} ms per chunk")
+    print(f"  numpy introselect:  {ms['partition']:7.1f} ms per chunk  ({report['speedup']:.2f}x)")
+    print(f"  same points kept:   {report['identical_masks']}")
+    return 0 if report["identical_masks"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
