@@ -118,23 +118,35 @@ def _world_points(seq: Sequence, t: int, pixels: np.ndarray) -> tuple[np.ndarray
     return cam @ T[:3, :3].T + T[:3, 3], ok
 
 
-def _has_depth(seq: Sequence, t: int, pixels: np.ndarray) -> np.ndarray:
-    depth = seq.depth(t)
-    if depth is None:
-        return np.zeros(len(pixels), bool)
-    cols, rows = np.divmod(pixels, seq.image_size[0])
-    return depth.valid[rows, cols] & (depth.depth[rows, cols] > 0)
+class _FrameCache:
+    """What `pair_points` reads of a frame, kept for the last few frames (pairs are visited in frame order)."""
+
+    def __init__(self, seq: Sequence, size: int = 3):
+        self.seq, self.size, self.has_depth = seq, size, {}
+
+    def depth_mask(self, t: int) -> np.ndarray:
+        """Which pixels of frame t have a depth, flat in column-major order (the masks' pixel order)."""
+        if t not in self.has_depth:
+            if len(self.has_depth) >= self.size:
+                self.has_depth.pop(min(self.has_depth))
+            depth = self.seq.depth(t)
+            h, w = self.seq.image_size
+            self.has_depth[t] = (np.zeros(h * w, bool) if depth is None
+                                 else (depth.valid & (depth.depth > 0)).ravel(order="F"))
+        return self.has_depth[t]
 
 
-def correspondences(seq: Sequence, t: int, mask_t: str, mask_u: str, stamp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def correspondences(seq: Sequence, t: int, mask_t: str | np.ndarray, mask_u: str | np.ndarray,
+                    stamp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixel pairs (at t, at t+1) linked by the flow inside both masks, column-major indices.
 
     The pixels of the mask at t+1 whose backward-flow predecessor lies in the
     mask at t; without backward flow, the pixels of the mask at t whose
-    forward-flow successor lies in the mask at t+1.
+    forward-flow successor lies in the mask at t+1.  A mask is an RLE string
+    or its decoded pixels (`rle_pixels`).
     """
     h, w = seq.image_size
-    px_t, px_u = rle_pixels(mask_t), rle_pixels(mask_u)
+    px_t, px_u = (rle_pixels(m) if isinstance(m, str) else m for m in (mask_t, mask_u))
     backward = seq.flow_backward(t + 1)
     if backward is not None:
         source, target_mask, flow = px_u, px_t, backward
@@ -170,11 +182,17 @@ def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) 
                 raise ValueError(f"tracklet {tr.id} skips from frame {t} to {u}: stage-1 tracklets are contiguous")
             todo.append((t, tr.id, tr, i))
     todo.sort(key=lambda e: (e[0], e[1]))
+    frames = _FrameCache(seq)
+    decoded: dict[int, tuple[int, np.ndarray]] = {}  # tracklet id -> (mask index, its pixels): each mask decoded once
     pairs = []
     for t, _, tr, i in todo:
         u = t + 1
-        a, b = correspondences(seq, t, tr.masks[i], tr.masks[i + 1], stamp)
-        keep = np.flatnonzero(_has_depth(seq, t, a) & _has_depth(seq, u, b))
+        last = decoded.get(tr.id)
+        px_t = last[1] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
+        px_u = rle_pixels(tr.masks[i + 1])
+        decoded[tr.id] = (i + 1, px_u)
+        a, b = correspondences(seq, t, px_t, px_u, stamp)
+        keep = np.flatnonzero(frames.depth_mask(t)[a] & frames.depth_mask(u)[b])
         if keep.size > m:
             rng = np.random.default_rng([config.seed, tr.id, t])
             keep = np.sort(rng.choice(keep, size=m, replace=False))
