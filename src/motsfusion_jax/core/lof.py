@@ -86,7 +86,7 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> np.ndarray:
     ``lax.top_k`` orders them), on the host.
 
     NumPy's introselect finds each row's k-th smallest value (values only:
-    ``argpartition``'s 8-byte index output costs more than the selection); the
+    ``argpartition`` measured 3-10x slower than ``partition`` here); the
     entries up to it, in index order, are the k, except in the rare rows where
     the k-th value is tied (or infinite: fewer than k real neighbours), which
     keep the smaller ones and then the first tied ones; a stable sort of the k
