@@ -1,4 +1,4 @@
-"""Closed-form 3x3 symmetric positive-definite linear algebra.
+"""Closed-form small symmetric positive-definite linear algebra (3x3, and n x n for the 4x4 fit).
 
 Every pair fit, every stereo covariance and the optimistix block solver need a
 solve or an inverse of a 3x3 SPD matrix, thousands at a time.  Written out as
@@ -19,22 +19,7 @@ def cholesky3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
     stays finite; callers that must know about rank deficiency check the
     pivots themselves (see `spd_pivots_ok`).
     """
-    tiny = jnp.finfo(a.dtype).tiny
-    l00 = jnp.sqrt(jnp.maximum(a[..., 0, 0], tiny))
-    l10 = a[..., 1, 0] / l00
-    l20 = a[..., 2, 0] / l00
-    l11 = jnp.sqrt(jnp.maximum(a[..., 1, 1] - l10**2, tiny))
-    l21 = (a[..., 2, 1] - l20 * l10) / l11
-    l22 = jnp.sqrt(jnp.maximum(a[..., 2, 2] - l20**2 - l21**2, tiny))
-    zero = jnp.zeros_like(l00)
-    return jnp.stack(
-        [
-            jnp.stack([l00, zero, zero], axis=-1),
-            jnp.stack([l10, l11, zero], axis=-1),
-            jnp.stack([l20, l21, l22], axis=-1),
-        ],
-        axis=-2,
-    )
+    return cholesky_small(a)
 
 
 def spd_pivots_ok(a: Float[Array, "*batch 3 3"], rel_tol: float = 1e-7) -> Array:
@@ -60,26 +45,12 @@ def _det3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch"]:
     )
 
 
-def _forward_sub(l: Array, b: Array) -> Array:
-    y0 = b[..., 0] / l[..., 0, 0]
-    y1 = (b[..., 1] - l[..., 1, 0] * y0) / l[..., 1, 1]
-    y2 = (b[..., 2] - l[..., 2, 0] * y0 - l[..., 2, 1] * y1) / l[..., 2, 2]
-    return jnp.stack([y0, y1, y2], axis=-1)
-
-
-def _backward_sub_transposed(l: Array, y: Array) -> Array:
-    x2 = y[..., 2] / l[..., 2, 2]
-    x1 = (y[..., 1] - l[..., 2, 1] * x2) / l[..., 1, 1]
-    x0 = (y[..., 0] - l[..., 1, 0] * x1 - l[..., 2, 0] * x2) / l[..., 0, 0]
-    return jnp.stack([x0, x1, x2], axis=-1)
-
-
 def solve_spd3(
     a: Float[Array, "*batch 3 3"], b: Float[Array, "*batch 3"]
 ) -> Float[Array, "*batch 3"]:
     """Solve a x = b for symmetric positive-definite 3x3 a (batched)."""
     l = cholesky3(a)
-    return _backward_sub_transposed(l, _forward_sub(l, b))
+    return backward_substitute_transposed(l, forward_substitute(l, b))
 
 
 def inv_spd3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
@@ -91,17 +62,21 @@ def inv_spd3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
 
 
 def cholesky_small(a: Float[Array, "*batch n n"]) -> Float[Array, "*batch n n"]:
-    """`cholesky3` for any small static n (unrolled, elementwise; pivots clamped the same way)."""
+    """`cholesky3` for any small static n: unrolled elementwise arithmetic, pivots clamped alike."""
     n = a.shape[-1]
     tiny = jnp.finfo(a.dtype).tiny
     l = [[None] * n for _ in range(n)]
     for j in range(n):
-        diag = a[..., j, j] - sum((l[j][k] ** 2 for k in range(j)), jnp.zeros_like(a[..., 0, 0]))
+        diag = a[..., j, j]
+        for k in range(j):
+            diag = diag - l[j][k] ** 2
         l[j][j] = jnp.sqrt(jnp.maximum(diag, tiny))
         for i in range(j + 1, n):
-            off = a[..., i, j] - sum((l[i][k] * l[j][k] for k in range(j)), jnp.zeros_like(a[..., 0, 0]))
+            off = a[..., i, j]
+            for k in range(j):
+                off = off - l[i][k] * l[j][k]
             l[i][j] = off / l[j][j]
-    zero = jnp.zeros_like(a[..., 0, 0])
+    zero = jnp.zeros_like(l[0][0])
     return jnp.stack([jnp.stack([l[i][j] if j <= i else zero for j in range(n)], -1) for i in range(n)], -2)
 
 
@@ -109,7 +84,10 @@ def forward_substitute(l: Float[Array, "*batch n n"], b: Float[Array, "*batch n"
     """``l^-1 b`` for lower-triangular l (unrolled)."""
     y = []
     for i in range(l.shape[-1]):
-        y.append((b[..., i] - sum((l[..., i, k] * y[k] for k in range(i)), jnp.zeros_like(b[..., 0]))) / l[..., i, i])
+        v = b[..., i]
+        for k in range(i):
+            v = v - l[..., i, k] * y[k]
+        y.append(v / l[..., i, i])
     return jnp.stack(y, -1)
 
 
@@ -118,5 +96,8 @@ def backward_substitute_transposed(l: Float[Array, "*batch n n"], y: Float[Array
     n = l.shape[-1]
     x = [None] * n
     for i in range(n - 1, -1, -1):
-        x[i] = (y[..., i] - sum((l[..., k, i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(y[..., 0]))) / l[..., i, i]
+        v = y[..., i]
+        for k in range(i + 1, n):
+            v = v - l[..., k, i] * x[k]
+        x[i] = v / l[..., i, i]
     return jnp.stack(x, -1)
