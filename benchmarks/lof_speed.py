@@ -25,7 +25,7 @@ from motsfusion_jax.core import lof_inlier_mask
 from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import generate, synth_street
 from motsfusion_jax.tracking import FusionConfig, build_tracklets
-from motsfusion_jax.tracking.fusion import LOF_CHUNK, pair_points
+from motsfusion_jax.tracking.fusion import LOF_CHUNK, pad_point_sets, pair_points
 
 SELECTIONS = ("top_k", "partition")
 
@@ -38,11 +38,7 @@ def street_sets(frames: int, config: FusionConfig) -> tuple[np.ndarray, np.ndarr
         raise SystemExit(f"no point set of the first {frames} street frames has more than {config.lof_min_points} points")
     chunks = max(1, len(pairs) // LOF_CHUNK)
     pairs = (pairs * -(-LOF_CHUNK // len(pairs)))[: chunks * LOF_CHUNK]  # whole chunks (repeated sets if too few)
-    m = config.max_points
-    src, dst = np.zeros((len(pairs), m, 3), np.float32), np.zeros((len(pairs), m, 3), np.float32)
-    valid = np.zeros((len(pairs), m), bool)
-    for k, (a, b) in enumerate(pairs):
-        src[k, : len(a)], dst[k, : len(b)], valid[k, : len(a)] = a, b, True
+    src, dst, valid = pad_point_sets(pairs, len(pairs), config.max_points)
     split = lambda x: x.reshape((chunks, LOF_CHUNK) + x.shape[1:])
     return split(src), split(dst), split(valid)
 

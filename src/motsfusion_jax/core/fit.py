@@ -457,7 +457,7 @@ def _fit_se2_flat(src, dst, valid, weights, information, *, robust, robust_scale
 
 
 def _positive_definite2(a):
-    """True where each 2x2 matrix is finite, symmetric and positive definite."""
+    """True where each 2x2 matrix is finite and positive definite (the caller symmetrises it)."""
     finite = jnp.all(jnp.isfinite(a), axis=(-2, -1))
     a = jnp.where(finite[..., None, None], a, 0.0)
     det = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]

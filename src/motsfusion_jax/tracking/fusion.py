@@ -200,6 +200,17 @@ def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) 
     return pairs
 
 
+def pad_point_sets(point_pairs: list[tuple[np.ndarray, np.ndarray]], rows: int, max_points: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Corresponding (k, 3) point sets in float32 arrays of ``rows`` sets and ``max_points`` points: ``(src, dst, valid)``."""
+    src = np.zeros((rows, max_points, 3), np.float32)
+    dst = np.zeros((rows, max_points, 3), np.float32)
+    valid = np.zeros((rows, max_points), bool)
+    for k, (pa, pb) in enumerate(point_pairs):
+        src[k, : len(pa)], dst[k, : len(pb)], valid[k, : len(pa)] = pa, pb, True
+    return src, dst, valid
+
+
 def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pairs' points padded for the batched calls, and which of them the LOF filter kept: ``(src, dst, inliers)``.
 
@@ -207,13 +218,8 @@ def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, n
     filter scores only the sets with more than ``lof_min_points``
     correspondences (the others keep all), in chunks of `LOF_CHUNK`.
     """
-    m = config.max_points
     padded = max(PAIR_BUCKET, -(-len(pairs) // PAIR_BUCKET) * PAIR_BUCKET)
-    src = np.zeros((padded, m, 3), np.float32)
-    dst = np.zeros((padded, m, 3), np.float32)
-    valid = np.zeros((padded, m), bool)
-    for k, (_, _, pa, pb) in enumerate(pairs):
-        src[k, : len(pa)], dst[k, : len(pb)], valid[k, : len(pa)] = pa, pb, True
+    src, dst, valid = pad_point_sets([(pa, pb) for _, _, pa, pb in pairs], padded, config.max_points)
     inliers = valid.copy()
     big = np.flatnonzero(valid.sum(axis=1) > config.lof_min_points)
     for start in range(0, big.size, LOF_CHUNK):
