@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from motsfusion_jax.core import SE2
 from motsfusion_jax.host.sequence import Depth, Sequence
 from motsfusion_jax.scenes import Box3D, FlowModel, SensorConfig, SimulatedDetector, generate
 from motsfusion_jax.scenes.render import CAMERA_HEIGHT
@@ -52,18 +53,19 @@ def test_one_tracklet_with_every_pair_fitted(fused):
     assert np.all(motion.rms < 0.05)  # exact inputs: only pixel rounding of the flow remains
 
 
-def test_fitted_motion_moves_the_box_as_the_scene_does(fused):
-    scene, seq, tracklets, motions = fused
-    motion = motions[tracklets[0].id]
+def assert_moves_the_box(scene, motion, turn_tolerance):
+    """Every fitted pair moves the car's box centre as the scene does (5 cm) and turns it alike."""
     for i in range(FRAMES - 1):
         a, b = scene.boxes[i][0], scene.boxes[i + 1][0]
-        centre = np.array(a.location)
-        from motsfusion_jax.core import SE2
-
-        moved = np.asarray(SE2.exp(motion.xi[i]).apply(centre))
+        moved = np.asarray(SE2.exp(motion.xi[i]).apply(np.array(a.location)))
         np.testing.assert_allclose(moved[[0, 2]], np.array(b.location)[[0, 2]], atol=0.05)
         # KITTI's rotation_y turns the other way round than the bird's-eye theta
-        assert motion.xi[i, 2] == pytest.approx(-(b.rotation_y - a.rotation_y), abs=0.01)
+        assert motion.xi[i, 2] == pytest.approx(-(b.rotation_y - a.rotation_y), abs=turn_tolerance)
+
+
+def test_fitted_motion_moves_the_box_as_the_scene_does(fused):
+    scene, seq, tracklets, motions = fused
+    assert_moves_the_box(scene, motions[tracklets[0].id], turn_tolerance=0.01)
 
 
 def test_object_centric_reconstruction_is_tight(fused):
@@ -103,26 +105,14 @@ def test_sparse_depth_still_gives_motions(fused):
                                       flow_forward=[seq.flow_forward(t) for t in range(FRAMES)], depth=sparse)
     motion = fuse(seq_sparse, tracklets, FusionConfig())[tracklets[0].id]
     assert motion.valid.all() and np.all(motion.num_points < 200)
-    from motsfusion_jax.core import SE2
-
-    for i in range(FRAMES - 1):  # the sparse points still move the box as the scene does
-        a, b = scene.boxes[i][0], scene.boxes[i + 1][0]
-        moved = np.asarray(SE2.exp(motion.xi[i]).apply(np.array(a.location)))
-        np.testing.assert_allclose(moved[[0, 2]], np.array(b.location)[[0, 2]], atol=0.05)
-        assert motion.xi[i, 2] == pytest.approx(-(b.rotation_y - a.rotation_y), abs=0.02)
+    assert_moves_the_box(scene, motion, turn_tolerance=0.02)  # the sparse points still move the box
 
 
 def test_stereo_weighted_fits_move_the_box_too(fused):
     scene, seq, tracklets, plain = fused
     motion = fuse(seq, tracklets, FusionConfig(point_weighting="stereo"))[tracklets[0].id]
     assert motion.valid.all()
-    from motsfusion_jax.core import SE2
-
-    for i in range(FRAMES - 1):
-        a, b = scene.boxes[i][0], scene.boxes[i + 1][0]
-        moved = np.asarray(SE2.exp(motion.xi[i]).apply(np.array(a.location)))
-        np.testing.assert_allclose(moved[[0, 2]], np.array(b.location)[[0, 2]], atol=0.05)
-        assert motion.xi[i, 2] == pytest.approx(-(b.rotation_y - a.rotation_y), abs=0.02)
+    assert_moves_the_box(scene, motion, turn_tolerance=0.02)
     # exact depth: the whitened residuals are far below the stereo noise they are scaled by
     assert np.all(np.isfinite(motion.reduced_chi2)) and np.all(motion.reduced_chi2 < 0.1)
     assert np.all(plain[tracklets[0].id].reduced_chi2 < 0.05 ** 2 * 2)  # plain: squared metres
