@@ -1,10 +1,10 @@
-"""The LOF filter's neighbour search: XLA's ``lax.top_k`` against NumPy's introselect on the host.
+"""The LOF filter's neighbour search: XLA's ``lax.top_k`` against NumPy's sort on the host.
 
 Takes the fusion stage's real point sets (the synthetic street, seed 0: flow
 correspondences inside the masks, world points from stereo depth, at most 200
 per pair), keeps the sets the filter scores (more than ``lof_min_points``
 points), and times `core.lof_inlier_mask` on chunks of `fusion.LOF_CHUNK` sets
-with ``selection="top_k"`` and ``selection="partition"``, interleaved in one
+with ``selection="top_k"`` and ``selection="host"``, interleaved in one
 process, median of several runs; and checks that both keep the same points.
 
     python benchmarks/lof_speed.py [--frames 40] [--repeats 9] [--out benchmarks/results/lof_speed.json]
@@ -22,12 +22,13 @@ import jax
 import numpy as np
 
 from motsfusion_jax.core import lof_inlier_mask
+from motsfusion_jax.core.lof import HOST_THREADS
 from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import generate, synth_street
 from motsfusion_jax.tracking import FusionConfig, build_tracklets
 from motsfusion_jax.tracking.fusion import LOF_CHUNK, pad_point_sets, pair_points
 
-SELECTIONS = ("top_k", "partition")
+SELECTIONS = ("top_k", "host")
 
 
 def street_sets(frames: int, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -69,9 +70,9 @@ def main(argv=None) -> int:
     report = {
         "chunks": int(len(src)), "sets_per_chunk": LOF_CHUNK, "max_points": config.max_points,
         "mean_points_per_set": float(valid.sum(-1).mean()), "k": config.lof_neighbours, "repeats": args.repeats,
-        "top_k_ms_per_chunk": ms["top_k"], "partition_ms_per_chunk": ms["partition"],
-        "speedup": ms["top_k"] / ms["partition"],
-        "identical_masks": all(np.array_equal(a, b) for a, b in zip(kept["top_k"], kept["partition"])),
+        "top_k_ms_per_chunk": ms["top_k"], "host_ms_per_chunk": ms["host"],
+        "speedup": ms["top_k"] / ms["host"], "host_threads": HOST_THREADS,
+        "identical_masks": all(np.array_equal(a, b) for a, b in zip(kept["top_k"], kept["host"])),
         "backend": jax.default_backend(),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
     print(f"LOF filter, {report['chunks']} chunk(s) of {LOF_CHUNK} street point sets "
           f"({report['mean_points_per_set']:.0f} points each on average), median of {args.repeats}:")
     print(f"  lax.top_k:          {ms['top_k']:7.1f} ms per chunk")
-    print(f"  numpy introselect:  {ms['partition']:7.1f} ms per chunk  ({report['speedup']:.2f}x)")
+    print(f"  host sort:          {ms['host']:7.1f} ms per chunk  ({report['speedup']:.2f}x, {HOST_THREADS} thread(s))")
     print(f"  same points kept:   {report['identical_masks']}")
     return 0 if report["identical_masks"] else 1
 

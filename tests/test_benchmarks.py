@@ -86,4 +86,4 @@ def test_lof_benchmark_writes_its_report(tmp_path):
     assert bench.main(["--frames", "6", "--repeats", "1", "--out", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["identical_masks"] is True and report["chunks"] >= 1
-    assert report["speedup"] == report["top_k_ms_per_chunk"] / report["partition_ms_per_chunk"]
+    assert report["speedup"] == report["top_k_ms_per_chunk"] / report["host_ms_per_chunk"]

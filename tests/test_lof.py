@@ -1,11 +1,14 @@
 """Local Outlier Factor: scores against scikit-learn, padding, the released filter."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from sklearn.neighbors import LocalOutlierFactor
 
+from motsfusion_jax.core import lof as lof_module
 from motsfusion_jax.core import local_outlier_factor, lof_inlier_mask
 
 PAD = 48  # every test set is padded to this length, so the kernel compiles once per k
@@ -108,7 +111,7 @@ def stable_lof(points, k=20):
     return lrd[nbrs].mean(1) / lrd
 
 
-@pytest.mark.parametrize("selection", ["partition", "top_k"])
+@pytest.mark.parametrize("selection", ["host", "top_k"])
 def test_both_selections_match_scikit_learn(selection):
     rng = np.random.default_rng(6)
     sets = [rng.normal(size=(n, 3)) * [2.0, 0.5, 1.0] for n in (3, 25, 48)]
@@ -123,7 +126,7 @@ def test_tied_distances_take_the_lower_index_with_either_selection():
     grid[::7] += 0.25  # and some points off the grid
     pts, valid = padded([grid], 2)
     want = stable_lof(grid)
-    for selection in ("partition", "top_k"):
+    for selection in ("host", "top_k"):
         np.testing.assert_allclose(np.asarray(local_outlier_factor(pts, valid, selection=selection))[0], want, rtol=1e-9)
 
 
@@ -133,11 +136,42 @@ def test_the_two_selections_agree_to_the_last_bit_in_float32():
     pts, valid = padded(sets, 3)
     pts = pts.astype(np.float32)
     valid[3, 5] = False  # a hole inside a set
-    a = np.asarray(local_outlier_factor(pts, valid, selection="partition"))
+    a = np.asarray(local_outlier_factor(pts, valid, selection="host"))
     b = np.asarray(local_outlier_factor(pts, valid, selection="top_k"))
     np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(np.asarray(lof_inlier_mask(pts, pts[:, ::-1], valid, min_points=20, selection="partition")),
+    np.testing.assert_array_equal(np.asarray(lof_inlier_mask(pts, pts[:, ::-1], valid, min_points=20, selection="host")),
                                   np.asarray(lof_inlier_mask(pts, pts[:, ::-1], valid, min_points=20, selection="top_k")))
+
+
+def stable_nearest(rows, k):
+    idx = np.argsort(rows, axis=-1, kind="stable")[:, :k]
+    return np.take_along_axis(rows, idx, -1), idx
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_host_search_is_a_stable_sort_in_threads(monkeypatch, dtype):
+    rng = np.random.default_rng(8)
+    rows = np.round(rng.uniform(0, 3, size=(lof_module._HOST_MIN_ROWS + 37, 30)), 1).astype(dtype)  # ties in every row
+    rows[5] = np.inf  # a padded point: every entry infinite
+    rows[9, 20:] = np.inf
+    rows[11, :] = 0.0
+    monkeypatch.setattr(lof_module, "HOST_THREADS", 3)  # uneven pieces
+    want_d, want_i = stable_nearest(rows, 7)
+    got_d, got_i = lof_module._nearest_host(rows.reshape(-1, 1, 30), k=7)
+    assert got_d.shape == got_i.shape == (len(rows), 1, 7) and got_d.dtype == dtype and got_i.dtype == np.int32
+    np.testing.assert_array_equal(got_i[:, 0], want_i)
+    np.testing.assert_array_equal(got_d[:, 0], want_d)
+
+
+def test_distances_per_coordinate_equal_the_reduction_to_the_last_bit():
+    pts = jnp.asarray(np.random.default_rng(9).normal(size=(4, 60, 3)) * [3.0, 1.0, 20.0], jnp.float32)
+
+    @jax.jit
+    def reduction(p):  # what the filter computed before, compiled as inside it
+        diff = p[:, :, None] - p[:, None]
+        return jnp.sum(diff * diff, axis=-1)
+
+    np.testing.assert_array_equal(np.asarray(jax.jit(lof_module._squared_distances)(pts)), np.asarray(reduction(pts)))
 
 
 def test_bad_input():

@@ -16,6 +16,8 @@ give a finite score.  The scores match ``sklearn.neighbors.LocalOutlierFactor``
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import Literal
 
@@ -36,12 +38,17 @@ LOF_MIN_INLIERS = 10
 _REACH_EPS = 1e-10  # scikit-learn's guard against a zero mean reachability
 
 #: How every point's k nearest neighbours are found: ``"top_k"`` (XLA's
-#: ``lax.top_k``, everything on the device), ``"partition"`` (NumPy's
-#: introselect through ``jax.pure_callback``, on the host: faster on a CPU, a
-#: round trip from a GPU), or ``"auto"`` (partition on a CPU backend,
-#: top_k elsewhere).  Both give the same neighbours in the same order (nearest
+#: ``lax.top_k``, everything on the device), ``"host"`` (NumPy's SIMD sort on
+#: the host through ``jax.pure_callback``, split over threads: faster on a
+#: CPU, a round trip from a GPU), or ``"auto"`` (host on a CPU backend, top_k
+#: elsewhere).  Both give the same neighbours in the same order (nearest
 #: first, ties to the lower index), so the same scores to the last bit.
-Selection = Literal["auto", "partition", "top_k"]
+Selection = Literal["auto", "host", "top_k"]
+
+#: Host threads for the neighbour search (NumPy's sort releases the GIL).
+HOST_THREADS = max(1, min(8, os.cpu_count() or 1))
+_HOST_MIN_ROWS = 4096  # below this, one thread
+_pool: ThreadPoolExecutor | None = None
 
 
 def local_outlier_factor(
@@ -74,36 +81,53 @@ def local_outlier_factor(
 
 
 def _resolve(selection: Selection) -> str:
-    if selection not in ("auto", "partition", "top_k"):
-        raise ValueError(f"selection must be 'auto', 'partition' or 'top_k', got {selection!r}")
+    if selection not in ("auto", "host", "top_k"):
+        raise ValueError(f"selection must be 'auto', 'host' or 'top_k', got {selection!r}")
     if selection == "auto":
-        return "partition" if jax.default_backend() == "cpu" else "top_k"
+        return "host" if jax.default_backend() == "cpu" else "top_k"
     return selection
 
 
-def _nearest_host(dist: np.ndarray, *, k: int) -> np.ndarray:
-    """Indices of each row's k smallest entries, smallest first, ties to the lower index (as
-    ``lax.top_k`` orders them), on the host.
+def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(distances, indices)`` of each row's k smallest entries, smallest first, ties to the
+    lower index (as ``lax.top_k`` orders them), on the host.
 
-    NumPy's introselect finds each row's k-th smallest value (values only:
-    ``argpartition`` measured 3-10x slower than ``partition`` here); the
-    entries up to it, in index order, are the k, except in the rare rows where
-    the k-th value is tied (or infinite: fewer than k real neighbours), which
-    keep the smaller ones and then the first tied ones; a stable sort of the k
-    by value then orders them as top_k does.
+    The entries must be non-negative or ``+inf`` (distances).  In float32
+    their bits then order as their values, so one 64-bit key per entry, the
+    bits above the column index, sorts by distance and then by index, and the
+    first k keys of each sorted row hold the answer, distances included.
+    NumPy's sort of integers is vectorised (AVX-512 / AVX2); the rows are
+    split over `HOST_THREADS`.  Other dtypes take a stable argsort.
     """
-    rows = np.asarray(dist).reshape(-1, dist.shape[-1])
-    kth = np.partition(rows, k - 1, axis=-1)[:, k - 1 : k]
-    take = rows <= kth
-    tied = np.flatnonzero(np.count_nonzero(take, axis=-1) > k)
-    if tied.size:
-        nearer = rows[tied] < kth[tied]
-        equal = take[tied] & ~nearer
-        room = k - np.count_nonzero(nearer, axis=-1)[:, None]
-        take[tied] = nearer | (equal & (np.cumsum(equal, axis=-1) <= room))
-    idx = (np.flatnonzero(take) % rows.shape[-1]).reshape(-1, k)
-    idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(rows, idx, -1), axis=-1, kind="stable"), -1)
-    return idx.reshape(dist.shape[:-1] + (k,)).astype(np.int32)
+    dist = np.asarray(dist)
+    rows = np.ascontiguousarray(dist).reshape(-1, dist.shape[-1])
+    if rows.dtype != np.float32:
+        idx = np.argsort(rows, axis=-1, kind="stable")[:, :k]
+        return (np.take_along_axis(rows, idx, -1).reshape(dist.shape[:-1] + (k,)),
+                idx.astype(np.int32).reshape(dist.shape[:-1] + (k,)))
+    out = np.empty((rows.shape[0], k), np.uint64)
+    column = np.arange(rows.shape[-1], dtype=np.uint32)
+
+    def search(lo: int, hi: int) -> None:
+        keys = np.empty((hi - lo, rows.shape[-1], 2), np.uint32)  # little-endian: bits << 32 | index
+        keys[..., 0] = column
+        keys[..., 1] = rows[lo:hi].view(np.uint32)
+        keys = keys.view(np.uint64)[..., 0]
+        keys.sort(axis=-1)
+        out[lo:hi] = keys[:, :k]
+
+    pieces = HOST_THREADS if rows.shape[0] >= _HOST_MIN_ROWS else 1
+    if pieces == 1:
+        search(0, rows.shape[0])
+    else:
+        global _pool
+        if _pool is None:
+            _pool = ThreadPoolExecutor(HOST_THREADS, thread_name_prefix="lof-search")
+        bounds = np.linspace(0, rows.shape[0], pieces + 1).astype(int)
+        list(_pool.map(search, bounds[:-1], bounds[1:]))
+    shape = dist.shape[:-1] + (k,)
+    return (out >> np.uint64(32)).astype(np.uint32).view(np.float32).reshape(shape), \
+        (out & np.uint64(0xFFFFFFFF)).astype(np.int32).reshape(shape)
 
 
 def _nearest(dist, k, selection):
@@ -111,26 +135,52 @@ def _nearest(dist, k, selection):
     if selection == "top_k":
         neg_d, idx = jax.lax.top_k(-dist, k)
         return -neg_d, idx
-    # XLA's CPU top_k takes several times as long as NumPy's introselect on these 200-element rows
-    shape = jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), jnp.int32)
-    idx = jax.pure_callback(partial(_nearest_host, k=k), shape, dist, vmap_method="expand_dims")
-    return jnp.take_along_axis(dist, idx, axis=-1), idx
+    # XLA's CPU top_k takes several times as long as NumPy's sort on these 200-element rows
+    shapes = (jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), dist.dtype), jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), jnp.int32))
+    return jax.pure_callback(partial(_nearest_host, k=k), shapes, dist, vmap_method="expand_dims")
+
+
+def _squared_distances(points):
+    """Squared distances between the points of each set, ``(*sets, m, m)``, one coordinate at a time.
+
+    Summed per coordinate on (sets, m, m) arrays, about 20x faster on a CPU
+    than reducing the (sets, m, m, dim) broadcast of differences, in the order
+    XLA's CPU reduction of three coordinates adds them (x, z, then y), so the
+    distances are the same to the last bit.  ``max(., 0)`` around each square
+    (a no-op) keeps XLA from fusing the square and the sum into a fused
+    multiply-add, which rounds differently.
+    """
+    dim = points.shape[-1]
+    order = (0, 2, 1) if dim == 3 else range(dim)
+    total = None
+    for c in order:
+        d = points[..., :, None, c] - points[..., None, :, c]
+        sq = jnp.maximum(d * d, 0.0)
+        total = sq if total is None else total + sq
+    return total
+
+
+def _gather_rows(values, idx):
+    """``values[s, idx[s, i, j]]`` for every set s: per-point values of each point's neighbours."""
+    sets, m = values.shape
+    offset = (jnp.arange(sets, dtype=idx.dtype) * m)[:, None, None]
+    return values.reshape(-1)[idx + offset]
 
 
 @partial(jax.jit, static_argnames=("k", "selection"))
 def _lof(points, valid, *, k, selection):
+    batch, (m, dim) = points.shape[:-2], points.shape[-2:]
+    points, valid = points.reshape(-1, m, dim), valid.reshape(-1, m)
     valid = valid & finite_rows(points)
     safe = jnp.where(valid[..., None], points, 0.0)
-    m = points.shape[-2]
     n_valid = jnp.sum(valid, axis=-1)
-    k_eff = jnp.minimum(k, n_valid - 1)  # (*sets,)
+    k_eff = jnp.minimum(k, n_valid - 1)  # (sets,)
 
-    diff = safe[..., :, None, :] - safe[..., None, :, :]
-    dist = jnp.sqrt(jnp.sum(diff * diff, axis=-1))
+    dist = jnp.sqrt(_squared_distances(safe))
     pair_ok = valid[..., :, None] & valid[..., None, :] & ~jnp.eye(m, dtype=bool)
     dist = jnp.where(pair_ok, dist, jnp.inf)
 
-    knn_dist, idx = _nearest(dist, k, selection)  # (*sets, m, k), nearest first
+    knn_dist, idx = _nearest(dist, k, selection)  # (sets, m, k), nearest first
     rank = jnp.arange(k)
     in_nbhd = rank < k_eff[..., None, None]  # neighbour slots that count
 
@@ -141,18 +191,16 @@ def _lof(points, valid, *, k, selection):
     )[..., 0]
     k_distance = jnp.where(jnp.isfinite(k_distance), k_distance, 0.0)
 
-    nbr_kdist = jnp.take_along_axis(
-        jnp.broadcast_to(k_distance[..., None, :], dist.shape), idx, axis=-1
-    )
+    nbr_kdist = _gather_rows(k_distance, idx)
     reach = jnp.maximum(nbr_kdist, jnp.where(jnp.isfinite(knn_dist), knn_dist, 0.0))
     count = jnp.maximum(k_eff, 1)[..., None].astype(points.dtype)
     mean_reach = jnp.sum(jnp.where(in_nbhd, reach, 0.0), axis=-1) / count
     lrd = 1.0 / (mean_reach + _REACH_EPS)
 
-    nbr_lrd = jnp.take_along_axis(jnp.broadcast_to(lrd[..., None, :], dist.shape), idx, axis=-1)
+    nbr_lrd = _gather_rows(lrd, idx)
     lof = jnp.sum(jnp.where(in_nbhd, nbr_lrd, 0.0), axis=-1) / count / lrd
     usable = valid & (k_eff >= 1)[..., None]
-    return jnp.where(usable, lof, jnp.inf)
+    return jnp.where(usable, lof, jnp.inf).reshape(batch + (m,))
 
 
 def lof_inlier_mask(

@@ -28,7 +28,7 @@ from ..host.sequence import Sequence
 from .tracklets import Tracklet, flow_targets
 
 PAIR_BUCKET = 256  # pairs are padded to a multiple of this: one compilation serves many sequences
-LOF_CHUNK = 128  # pairs scored by LOF per call (memory: chunk x points^2)
+LOF_CHUNK = 64  # pairs scored by LOF per call (memory: chunk x points^2)
 
 
 @dataclass(frozen=True)
