@@ -12,7 +12,7 @@ from motsfusion_jax.scenes import FlowModel, SensorConfig, SimulatedDetector, ge
 from motsfusion_jax.scenes.synth import SYNTH_CALIB
 from motsfusion_jax.scenes.write import occlusion_gaps
 from motsfusion_jax.tracking import TrackletConfig, build_tracklets, load_config, oracle_tracklets, to_tracks
-from motsfusion_jax.tracking.tracklets import warp_pixels
+from motsfusion_jax.tracking.tracklets import flow_targets, warp_pixels
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)
@@ -108,6 +108,23 @@ def test_flow_warp_moves_the_mask_and_association_follows_it():
     without = build_tracklets(_tiny_sequence([[(0.9, m0)], [(0.9, m1), (0.8, other)]]), ALL_SCORES)
     assert sorted(len(tr.frames) for tr in with_flow) == [1, 2]
     assert sorted(len(tr.frames) for tr in without) == [1, 1, 1]
+
+
+def test_flow_targets_read_any_flow_layout_alike():
+    h, w = 9, 13
+    rng = np.random.default_rng(3)
+    uv = np.round(rng.normal(0, 3, (h, w, 2)), 1).astype(np.float32)
+    uv[2, 3] = (0.5, -0.5)  # halves round to even
+    valid = rng.uniform(size=(h, w)) > 0.2
+    pixels = np.arange(0, h * w, 2)
+    # the reference: a pixel at (row, col) goes to the nearest pixel of (row + dv, col + du)
+    rows, cols = pixels % h, pixels // h
+    r, c = np.rint(rows + uv[rows, cols, 1].astype(float)), np.rint(cols + uv[rows, cols, 0].astype(float))
+    inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    for flow in (Flow(uv, valid), Flow(uv.astype(np.float64), valid), Flow(np.asfortranarray(uv), valid)):
+        target, ok = flow_targets(pixels, flow, h, w, require_valid=True)
+        np.testing.assert_array_equal(ok, inside & valid[rows, cols])
+        np.testing.assert_array_equal(target[ok], (c * h + r)[ok].astype(np.int64))
 
 
 def test_thresholds_drop_weak_and_tiny_detections():

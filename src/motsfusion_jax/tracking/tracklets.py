@@ -70,7 +70,11 @@ def flow_targets(pixels: np.ndarray, flow: Flow, height: int, width: int, *, req
     """
     cols, rows = np.divmod(pixels.astype(np.int32), np.int32(height))
     at = rows * np.int32(width) + cols  # row-major index into the flow arrays
-    uv = flow.uv.reshape(-1, 2)[at]
+    if flow.uv.dtype == np.float32 and flow.uv.flags.c_contiguous:
+        # (du, dv) read as one 8-byte element: a 1-D gather, several times faster than a gather of rows
+        uv = flow.uv.reshape(-1, 2).view(np.uint64)[:, 0][at].view(np.float32).reshape(-1, 2)
+    else:
+        uv = flow.uv.reshape(-1, 2)[at]
     r = np.rint(uv[:, 1] + rows).astype(np.int32)
     c = np.rint(uv[:, 0] + cols).astype(np.int32)
     # one unsigned comparison per axis rejects both sides of the image
