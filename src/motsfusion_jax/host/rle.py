@@ -88,6 +88,11 @@ def rle_area(counts: str, height: int, width: int) -> int:
     return int(mask_utils.area(rle_object(counts, height, width)))
 
 
+def mask_area(counts: str) -> int:
+    """Pixel count of a mask from its run lengths alone (no image size, nothing decoded to pixels)."""
+    return int(_decode_counts(counts)[1::2].sum())
+
+
 def rle_box(counts: str, height: int, width: int) -> tuple[float, float, float, float]:
     """Bounding box ``(x1, y1, x2, y2)`` of the mask, pixel-edge convention."""
     x, y, w, h = mask_utils.toBbox(rle_object(counts, height, width)).tolist()

@@ -32,7 +32,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..core import extrapolate, mahalanobis, recentre
 from .fusion import TrackletMotion
-from ..host.rle import rle_pixels
+from ..host.rle import mask_area
 from .tracklets import Tracklet
 
 BATCH_BUCKET = 64  # batches are padded to multiples of this: few compilations
@@ -141,7 +141,7 @@ def _clearest_centre(tracklet: Tracklet, motion: TrackletMotion, index: int, inw
     best, best_area, i = index, -1, index
     for _ in range(count):
         if 0 <= i < len(motion.frames) and np.all(np.isfinite(motion.centres[i])):
-            area = rle_pixels(tracklet.masks[i]).size
+            area = mask_area(tracklet.masks[i])
             if area > best_area:
                 best, best_area = i, area
         nxt = i + inward
