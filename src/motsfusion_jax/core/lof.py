@@ -230,7 +230,6 @@ def lof_inlier_mask(
             f"got {tuple(points_t1.shape)}"
         )
     valid = bool_array("valid", valid, points_t.shape[:-1])
-    valid = valid & finite_rows(points_t) & finite_rows(points_t1)
     k = min(k, max(points_t.shape[-2] - 1, 1))
     return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers,
                             selection=_resolve(selection))
@@ -238,6 +237,7 @@ def lof_inlier_mask(
 
 @partial(jax.jit, static_argnames=("k", "min_points", "min_inliers", "selection"))
 def _lof_inlier_mask(points_t, points_t1, valid, *, k, min_points, min_inliers, selection):
+    valid = valid & finite_rows(points_t) & finite_rows(points_t1)
     keep = valid
     for pts in (points_t, points_t1):
         score = _lof(pts, valid, k=k, selection=selection)
