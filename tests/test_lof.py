@@ -163,6 +163,23 @@ def test_host_search_is_a_stable_sort_in_threads(monkeypatch, dtype):
     np.testing.assert_array_equal(got_d[:, 0], want_d)
 
 
+def test_host_search_sorts_near_ties_exactly():
+    # distances a few units in the last place apart: equal in the 32-bit keys' truncated part
+    rng = np.random.default_rng(10)
+    near = np.float32(1.5) + np.arange(12, dtype=np.float32) * np.spacing(np.float32(1.5))
+    rows = rng.uniform(2, 3, size=(400, 40)).astype(np.float32)
+    for row in rows[:300]:
+        cols = rng.choice(40, size=12, replace=False)
+        row[cols] = rng.permutation(near)  # a group straddling the k-th place, out of index order
+    rows[300:350, :5] = near[rng.integers(0, 3, size=(50, 5))]  # exact and near ties inside the first k
+    rows[350:, :6] = np.linspace(0.5, 1.0, 6)  # the k-th place: a tie in the first k + 1, a nearer one after them
+    rows[350:, [20, 21, 30]] = near[[1, 1, 0]]
+    want_d, want_i = stable_nearest(rows, 7)
+    got_d, got_i = lof_module._nearest_host(rows, k=7)
+    np.testing.assert_array_equal(got_i, want_i)
+    np.testing.assert_array_equal(got_d, want_d)
+
+
 def test_distances_per_coordinate_equal_the_reduction_to_the_last_bit():
     pts = jnp.asarray(np.random.default_rng(9).normal(size=(4, 60, 3)) * [3.0, 1.0, 20.0], jnp.float32)
 

@@ -17,6 +17,7 @@ give a finite score.  The scores match ``sklearn.neighbors.LocalOutlierFactor``
 from __future__ import annotations
 
 import os
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import Literal
@@ -88,33 +89,62 @@ def _resolve(selection: Selection) -> str:
     return selection
 
 
+def _sorted_keys(block: np.ndarray, column: np.ndarray) -> np.ndarray:
+    """Each row's entries as 64-bit keys (float32 bits above the column index), sorted."""
+    keys = np.empty(block.shape + (2,), np.uint32)
+    low, high = (0, 1) if sys.byteorder == "little" else (1, 0)
+    keys[..., low] = column
+    keys[..., high] = block.view(np.uint32)
+    keys = keys.view(np.uint64)[..., 0]
+    keys.sort(axis=-1)
+    return keys
+
+
 def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
     """``(distances, indices)`` of each row's k smallest entries, smallest first, ties to the
     lower index (as ``lax.top_k`` orders them), on the host.
 
     The entries must be non-negative or ``+inf`` (distances).  In float32
-    their bits then order as their values, so one 64-bit key per entry, the
-    bits above the column index, sorts by distance and then by index, and the
-    first k keys of each sorted row hold the answer, distances included.
+    their bits then order as their values, so a key made of the bits above
+    the column index sorts by distance and then by index.  Rows of at most 256
+    entries first sort 32-bit keys (the distance's top 24 bits above an 8-bit
+    index: half the bytes of a 64-bit key); where that truncation can have
+    changed the answer (two of the first k + 1 with equal truncated but
+    unequal distances, or a truncated tie across the k-th place) the row is
+    sorted again with exact 64-bit keys (distance bits above a 32-bit index).
     NumPy's sort of integers is vectorised (AVX-512 / AVX2); the rows are
     split over `HOST_THREADS`.  Other dtypes take a stable argsort.
     """
     dist = np.asarray(dist)
+    shape = dist.shape[:-1] + (k,)
     rows = np.ascontiguousarray(dist).reshape(-1, dist.shape[-1])
+    m = rows.shape[-1]
     if rows.dtype != np.float32:
         idx = np.argsort(rows, axis=-1, kind="stable")[:, :k]
-        return (np.take_along_axis(rows, idx, -1).reshape(dist.shape[:-1] + (k,)),
-                idx.astype(np.int32).reshape(dist.shape[:-1] + (k,)))
-    out = np.empty((rows.shape[0], k), np.uint64)
-    column = np.arange(rows.shape[-1], dtype=np.uint32)
+        return np.take_along_axis(rows, idx, -1).reshape(shape), idx.astype(np.int32).reshape(shape)
+    out_d = np.empty((rows.shape[0], k), np.float32)
+    out_i = np.empty((rows.shape[0], k), np.int32)
+    column = np.arange(m, dtype=np.uint32)
+
+    def exact(lo: int, hi: int, which=slice(None)) -> None:
+        head = _sorted_keys(rows[lo:hi][which], column)[:, :k]
+        out_i[lo:hi][which] = head & np.uint64(0xFFFFFFFF)
+        out_d[lo:hi][which] = (head >> np.uint64(32)).astype(np.uint32).view(np.float32)
 
     def search(lo: int, hi: int) -> None:
-        keys = np.empty((hi - lo, rows.shape[-1], 2), np.uint32)  # little-endian: bits << 32 | index
-        keys[..., 0] = column
-        keys[..., 1] = rows[lo:hi].view(np.uint32)
-        keys = keys.view(np.uint64)[..., 0]
+        if m > 256 or k >= m:
+            return exact(lo, hi)
+        block = rows[lo:hi]
+        keys = (block.view(np.uint32) & np.uint32(0xFFFFFF00)) | column
         keys.sort(axis=-1)
-        out[lo:hi] = keys[:, :k]
+        head = keys[:, : k + 1]
+        idx = (head & np.uint32(0xFF)).astype(np.intp)
+        values = np.take_along_axis(block, idx, -1)
+        same = (head[:, 1:] >> 8) == (head[:, :-1] >> 8)  # equal truncated distances, side by side
+        unsure = np.any(same[:, : k - 1] & (values[:, 1:k] != values[:, : k - 1]), axis=-1) | same[:, k - 1]
+        out_i[lo:hi], out_d[lo:hi] = idx[:, :k], values[:, :k]
+        if unsure.any():
+            exact(lo, hi, np.flatnonzero(unsure))
 
     pieces = HOST_THREADS if rows.shape[0] >= _HOST_MIN_ROWS else 1
     if pieces == 1:
@@ -125,9 +155,7 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
             _pool = ThreadPoolExecutor(HOST_THREADS, thread_name_prefix="lof-search")
         bounds = np.linspace(0, rows.shape[0], pieces + 1).astype(int)
         list(_pool.map(search, bounds[:-1], bounds[1:]))
-    shape = dist.shape[:-1] + (k,)
-    return (out >> np.uint64(32)).astype(np.uint32).view(np.float32).reshape(shape), \
-        (out & np.uint64(0xFFFFFFFF)).astype(np.int32).reshape(shape)
+    return out_d.reshape(shape), out_i.reshape(shape)
 
 
 def _nearest(dist, k, selection):
