@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from motsfusion_jax.core import SE2
+from motsfusion_jax.core import SE2, lof_inlier_mask
 from motsfusion_jax.host.sequence import Depth, Sequence
 from motsfusion_jax.scenes import Box3D, FlowModel, SensorConfig, SimulatedDetector, generate
 from motsfusion_jax.scenes.render import CAMERA_HEIGHT
 from motsfusion_jax.scenes.scene import Scene
 from motsfusion_jax.scenes.synth import CAR_DIMS, SYNTH_CALIB
 from motsfusion_jax.tracking import TrackletConfig, build_tracklets
-from motsfusion_jax.tracking.fusion import FusionConfig, fuse
+from motsfusion_jax.tracking.fusion import LOF_CHUNK, FusionConfig, fuse, pad_point_sets, padded_pairs
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)
@@ -122,3 +122,20 @@ def test_an_unknown_point_weighting_is_refused(fused):
     _, seq, tracklets, _ = fused
     with pytest.raises(ValueError, match="unknown point weighting 'lidar'"):
         fuse(seq, tracklets, FusionConfig(point_weighting="lidar"))
+
+
+def test_the_chunked_filter_on_its_worker_scores_each_set_as_alone():
+    # more sets than two chunks, some too small to be scored, in an arbitrary order
+    rng = np.random.default_rng(4)
+    config = FusionConfig()
+    sizes = rng.choice([40, 101, 150, 200], size=2 * LOF_CHUNK + 9)
+    pairs = [(None, 0, p, p + rng.normal(0, 0.05, p.shape)) for p in (rng.normal(0, 1, (n, 3)) for n in sizes)]
+    src, dst, inliers = padded_pairs(pairs, config)
+    assert len(src) % 256 == 0
+    want_src, want_dst, valid = pad_point_sets([(a, b) for _, _, a, b in pairs], len(pairs), config.max_points)
+    want = np.asarray(lof_inlier_mask(want_src, want_dst, valid, k=config.lof_neighbours, min_points=config.lof_min_points,
+                                      min_inliers=config.lof_min_inliers))
+    np.testing.assert_array_equal(inliers[: len(pairs)], want)
+    assert not inliers[len(pairs):].any()
+    small = sizes <= config.lof_min_points
+    assert small.any() and (inliers[: len(pairs)][small].sum(1) == sizes[small]).all()  # small sets keep all

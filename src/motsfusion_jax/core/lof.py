@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import Literal
@@ -50,6 +51,16 @@ Selection = Literal["auto", "host", "top_k"]
 HOST_THREADS = max(1, min(8, os.cpu_count() or 1))
 _HOST_MIN_ROWS = 4096  # below this, one thread
 _pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _search_pool() -> ThreadPoolExecutor:
+    """The host search's threads, started on first use (by whichever thread calls first)."""
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(HOST_THREADS, thread_name_prefix="lof-search")
+        return _pool
 
 
 def local_outlier_factor(
@@ -150,11 +161,8 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
     if pieces == 1:
         search(0, rows.shape[0])
     else:
-        global _pool
-        if _pool is None:
-            _pool = ThreadPoolExecutor(HOST_THREADS, thread_name_prefix="lof-search")
         bounds = np.linspace(0, rows.shape[0], pieces + 1).astype(int)
-        list(_pool.map(search, bounds[:-1], bounds[1:]))
+        list(_search_pool().map(search, bounds[:-1], bounds[1:]))
     return out_d.reshape(shape), out_i.reshape(shape)
 
 

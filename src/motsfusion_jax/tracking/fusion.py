@@ -11,12 +11,15 @@ into one object-centric reconstruction (the paper's Fig. 2).
 
 The host side only gathers: correspondences are found with NumPy on pixel
 index sets; the LOF filter runs in fixed-size chunks of pairs (so it compiles
-once); the pairs are padded to a multiple of `PAIR_BUCKET` so sequences of
+once), each scored on a worker thread as soon as it is full while the host
+gathers the next pairs; the pairs are padded to a multiple of `PAIR_BUCKET` so sequences of
 similar length reuse one compiled fit.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,7 +168,13 @@ def correspondences(seq: Sequence, t: int, mask_t: str | np.ndarray, mask_u: str
 
 
 def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) -> list[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
-    """Every frame pair of every tracklet: ``(tracklet, pair index, world points at t, at t+1)``.
+    """Every frame pair of every tracklet: ``(tracklet, pair index, world points at t, at t+1)``; see `iter_pair_points`."""
+    return list(iter_pair_points(seq, tracklets, config))
+
+
+def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig
+                     ) -> Iterator[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
+    """Every frame pair of every tracklet, one at a time: ``(tracklet, pair index, world points at t, at t+1)``.
 
     The correspondences of `correspondences` whose pixels have a depth in both
     frames, at most ``max_points`` of them sampled (seeded per tracklet and frame).
@@ -184,7 +193,6 @@ def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) 
     todo.sort(key=lambda e: (e[0], e[1]))
     frames = _FrameCache(seq)
     decoded: dict[int, tuple[int, np.ndarray]] = {}  # tracklet id -> (mask index, its pixels): each mask decoded once
-    pairs = []
     for t, _, tr, i in todo:
         u = t + 1
         last = decoded.get(tr.id)
@@ -196,8 +204,7 @@ def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) 
         if keep.size > m:
             rng = np.random.default_rng([config.seed, tr.id, t])
             keep = np.sort(rng.choice(keep, size=m, replace=False))
-        pairs.append((tr, i, _world_points(seq, t, a[keep])[0], _world_points(seq, u, b[keep])[0]))
-    return pairs
+        yield tr, i, _world_points(seq, t, a[keep])[0], _world_points(seq, u, b[keep])[0]
 
 
 def pad_point_sets(point_pairs: list[tuple[np.ndarray, np.ndarray]], rows: int, max_points: int
@@ -211,6 +218,56 @@ def pad_point_sets(point_pairs: list[tuple[np.ndarray, np.ndarray]], rows: int, 
     return src, dst, valid
 
 
+class _LofChunks:
+    """The LOF filter over point sets that arrive one by one, in chunks of `LOF_CHUNK` sets.
+
+    A full chunk is scored on a worker thread while the caller gathers the
+    next pairs (XLA and NumPy's sort release the GIL).  Only the sets with
+    more than ``lof_min_points`` correspondences are scored (the others keep
+    all); each set's result depends on that set alone, not on its chunk.
+    """
+
+    def __init__(self, config: FusionConfig, worker: ThreadPoolExecutor):
+        self.config, self.worker, self.waiting, self.running = config, worker, [], []
+
+    def add(self, row: int, points_t: np.ndarray, points_u: np.ndarray) -> None:
+        if len(points_t) > self.config.lof_min_points:
+            self.waiting.append((row, points_t, points_u))
+            if len(self.waiting) == LOF_CHUNK:
+                self._dispatch()
+
+    def _dispatch(self) -> None:
+        c = self.config
+        src, dst, valid = pad_point_sets([(a, b) for _, a, b in self.waiting], LOF_CHUNK, c.max_points)  # one compilation
+        job = self.worker.submit(lambda: np.asarray(lof_inlier_mask(
+            src, dst, valid, k=c.lof_neighbours, min_points=c.lof_min_points, min_inliers=c.lof_min_inliers)))
+        self.running.append(([row for row, _, _ in self.waiting], job))
+        self.waiting = []
+
+    def apply(self, inliers: np.ndarray) -> None:
+        """Write every scored set's inliers into ``inliers`` (rows as added)."""
+        if self.waiting:
+            self._dispatch()
+        for rows, job in self.running:
+            inliers[rows] = job.result()[: len(rows)]
+        self.running = []
+
+
+def _gather_and_filter(pairs: Iterable, config: FusionConfig) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
+    """``(pairs, src, dst, inliers)``: the pairs as a list, padded as `padded_pairs` says, LOF-filtered as they come."""
+    with ThreadPoolExecutor(1, thread_name_prefix="lof") as worker:
+        chunks = _LofChunks(config, worker)
+        kept = []
+        for pair in pairs:
+            chunks.add(len(kept), pair[2], pair[3])
+            kept.append(pair)
+        padded = max(PAIR_BUCKET, -(-len(kept) // PAIR_BUCKET) * PAIR_BUCKET)
+        src, dst, valid = pad_point_sets([(pa, pb) for _, _, pa, pb in kept], padded, config.max_points)
+        inliers = valid.copy()
+        chunks.apply(inliers)
+    return kept, src, dst, inliers
+
+
 def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pairs' points padded for the batched calls, and which of them the LOF filter kept: ``(src, dst, inliers)``.
 
@@ -218,18 +275,7 @@ def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, n
     filter scores only the sets with more than ``lof_min_points``
     correspondences (the others keep all), in chunks of `LOF_CHUNK`.
     """
-    padded = max(PAIR_BUCKET, -(-len(pairs) // PAIR_BUCKET) * PAIR_BUCKET)
-    src, dst, valid = pad_point_sets([(pa, pb) for _, _, pa, pb in pairs], padded, config.max_points)
-    inliers = valid.copy()
-    big = np.flatnonzero(valid.sum(axis=1) > config.lof_min_points)
-    for start in range(0, big.size, LOF_CHUNK):
-        rows = big[start : start + LOF_CHUNK]
-        chunk = np.zeros(LOF_CHUNK, int)
-        chunk[: rows.size] = rows  # a fixed chunk size: one compilation
-        scored = np.asarray(lof_inlier_mask(src[chunk], dst[chunk], valid[chunk], k=config.lof_neighbours,
-                                            min_points=config.lof_min_points, min_inliers=config.lof_min_inliers))
-        inliers[rows] = scored[: rows.size]
-    return src, dst, inliers
+    return _gather_and_filter(pairs, config)[1:]
 
 
 def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
@@ -241,9 +287,8 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
     """
     config = config or FusionConfig()
     m = config.max_points
-    pairs = pair_points(seq, tracklets, config)
+    pairs, src, dst, inliers = _gather_and_filter(iter_pair_points(seq, tracklets, config), config)
     n_pairs = len(pairs)
-    src, dst, inliers = padded_pairs(pairs, config)
     padded = len(src)
     info = point_information(seq, pairs, src, dst, inliers, config)
     names = ("xi", "rms", "residual_norm", "reduced_chi2", "num_points", "covariance", "valid")
