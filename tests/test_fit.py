@@ -300,11 +300,12 @@ def test_points_with_a_bad_information_matrix_are_not_used():
     src, dst, valid = pad(pairs)
     clean = fit_se2(src, dst, valid, information=info)
     dirty_src, dirty_valid, dirty_info = src.copy(), valid.copy(), info.copy()
-    dirty_valid[0, 30:33] = True
-    dirty_src[0, 30:33] = [[9.0, 40.0], [1.0, 20.0], [2.0, 25.0]]
+    dirty_valid[0, 30:34] = True
+    dirty_src[0, 30:34] = [[9.0, 40.0], [1.0, 20.0], [2.0, 25.0], [3.0, 30.0]]
     dirty_info[0, 30] = np.nan
     dirty_info[0, 31] = [[1.0, 2.0], [2.0, 1.0]]  # indefinite
     dirty_info[0, 32] = -np.eye(2)
+    dirty_info[0, 33] = [[1.0, 2.0], [0.0, 1.0]]  # determinant 1, but its symmetric part is singular
     dirty = fit_se2(dirty_src, dst, dirty_valid, information=dirty_info)
     assert int(dirty.num_points[0]) == 30
     np.testing.assert_allclose(np.asarray(dirty.xi), np.asarray(clean.xi), atol=1e-12)

@@ -433,9 +433,10 @@ def _fit_se2_flat(src, dst, valid, weights, information, *, robust, robust_scale
     valid = valid & finite_rows(src) & finite_rows(dst) & jnp.isfinite(weights) & (weights > 0)
     info = None
     if information is not None:
-        valid = valid & _positive_definite2(information)
-        # (xx, xz, zz), the identity at invalid points
+        # the symmetric part is what the fit uses: that is the matrix that must be positive definite
         sym = 0.5 * (information + jnp.swapaxes(information, -1, -2))
+        valid = valid & _positive_definite2(sym)
+        # (xx, xz, zz), the identity at invalid points
         info = tuple(jnp.where(valid, sym[..., i, j], float(i == j)) for i, j in ((0, 0), (0, 1), (1, 1)))
     w = jnp.where(valid, weights, 0.0)
     # coordinate-major (x, z) tuples, zero at invalid points so nothing non-finite flows on
@@ -457,7 +458,7 @@ def _fit_se2_flat(src, dst, valid, weights, information, *, robust, robust_scale
 
 
 def _positive_definite2(a):
-    """True where each 2x2 matrix is finite and positive definite (the caller symmetrises it)."""
+    """True where each symmetric 2x2 matrix is finite and positive definite."""
     finite = jnp.all(jnp.isfinite(a), axis=(-2, -1))
     a = jnp.where(finite[..., None, None], a, 0.0)
     det = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
