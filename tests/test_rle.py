@@ -5,8 +5,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from pycocotools import mask as mask_utils
 
-from motsfusion_jax.host.rle import RleError, check_rle, decode_rle, encode_mask, mask_area, pixels_to_rle, rle_area, rle_box, rle_counts, rle_pixels
+from motsfusion_jax.host.rle import RleError, check_rle, decode_rle, encode_mask, mask_area, pixels_to_rle, rle_box, rle_counts, rle_object, rle_pixels
 
 
 @given(st.integers(1, 30), st.integers(1, 30), st.data())
@@ -18,7 +19,7 @@ def test_pixel_indices_round_trip_with_pycocotools(h, w, data):
     assert pixels_to_rle(pixels, h, w) == counts
     np.testing.assert_array_equal(decode_rle(counts, h, w), mask)
     check_rle(counts, h, w)
-    assert sum(rle_counts(counts)) == h * w and rle_area(counts, h, w) == mask_area(counts) == mask.sum()
+    assert sum(rle_counts(counts)) == h * w and mask_utils.area(rle_object(counts, h, w)) == mask_area(counts) == mask.sum()
 
 
 def test_box_and_errors():

@@ -84,10 +84,6 @@ def decode_rle(counts: str, height: int, width: int) -> np.ndarray:
     return mask_utils.decode(rle_object(counts, height, width)).astype(bool)
 
 
-def rle_area(counts: str, height: int, width: int) -> int:
-    return int(mask_utils.area(rle_object(counts, height, width)))
-
-
 def mask_area(counts: str) -> int:
     """Pixel count of a mask from its run lengths alone (no image size, nothing decoded to pixels)."""
     return int(_decode_counts(counts)[1::2].sum())
