@@ -98,15 +98,20 @@ def test_filter_falls_back_when_too_few_points_survive():
     np.testing.assert_array_equal(keep, valid)
 
 
+def stable_nearest(rows, k):
+    """Each row's k smallest entries and their indices, ties to the lower index (what lax.top_k does)."""
+    idx = np.argsort(rows, axis=-1, kind="stable")[:, :k]
+    return np.take_along_axis(rows, idx, -1), idx
+
+
 def stable_lof(points, k=20):
     """Brute-force LOF whose ties go to the lower index (what lax.top_k does)."""
     n = len(points)
     k = min(k, n - 1)
     d = np.linalg.norm(points[:, None] - points[None], axis=-1)
     np.fill_diagonal(d, np.inf)
-    nbrs = np.argsort(d, axis=1, kind="stable")[:, :k]
-    kdist = np.take_along_axis(d, nbrs[:, -1:], 1)[:, 0]
-    reach = np.maximum(kdist[nbrs], np.take_along_axis(d, nbrs, 1))
+    near, nbrs = stable_nearest(d, k)
+    reach = np.maximum(near[:, -1][nbrs], near)
     lrd = 1.0 / (reach.mean(1) + 1e-10)
     return lrd[nbrs].mean(1) / lrd
 
@@ -141,11 +146,6 @@ def test_the_two_selections_agree_to_the_last_bit_in_float32():
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(np.asarray(lof_inlier_mask(pts, pts[:, ::-1], valid, min_points=20, selection="host")),
                                   np.asarray(lof_inlier_mask(pts, pts[:, ::-1], valid, min_points=20, selection="top_k")))
-
-
-def stable_nearest(rows, k):
-    idx = np.argsort(rows, axis=-1, kind="stable")[:, :k]
-    return np.take_along_axis(rows, idx, -1), idx
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])

@@ -87,6 +87,14 @@ def _identity(seq, tr):
     return int(gt.obj_ids[int(np.argmax(overlaps))])
 
 
+def _by_object(seq, tracklets):
+    """The tracklets of each ground-truth object (instance number within its class)."""
+    found = {}
+    for tr in tracklets:
+        found.setdefault(_identity(seq, tr) % 1000, []).append(tr)
+    return found
+
+
 def test_extrapolation_repeats_the_object_centric_step():
     step = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, np.pi / 2]])
     centres, turns = extrapolate(step, np.array([[2.0, 3.0], [0.0, 0.0]]), steps=4)
@@ -100,7 +108,7 @@ def test_extrapolation_repeats_the_object_centric_step():
 
 def test_occluded_then_reappearing_car_is_merged(passing):
     seq, tracklets, motions = passing
-    car = [tr for tr in tracklets if _identity(seq, tr) % 1000 == 1]
+    car = _by_object(seq, tracklets)[1]
     assert len(car) == 4  # the detector's misses and the wall each break stage 1
     merge = merge_tracklets(tracklets, motions)
     assert len({merge.track_of[tr.id] for tr in car}) == 1
@@ -109,9 +117,7 @@ def test_occluded_then_reappearing_car_is_merged(passing):
 
 def test_two_cars_crossing_behind_a_wall_keep_their_own_tracks(crossing):
     seq, tracklets, motions = crossing
-    by_object = {}
-    for tr in tracklets:
-        by_object.setdefault(_identity(seq, tr) % 1000, []).append(tr)
+    by_object = _by_object(seq, tracklets)
     assert set(by_object) == {1, 2} and len(by_object[1]) >= 2 and len(by_object[2]) >= 2  # the wall broke both
     merge = merge_tracklets(tracklets, motions)
     ones = {merge.track_of[tr.id] for tr in by_object[1]}
@@ -129,13 +135,11 @@ def test_whitened_fits_with_the_chi2_test_merge_and_separate_the_same(passing, c
     whitened, chi2 = FusionConfig(point_weighting="stereo"), MergeConfig(residual_measure="chi2")
     seq, tracklets, _ = passing
     merge = merge_tracklets(tracklets, fuse(seq, tracklets, whitened), chi2)
-    car = [tr for tr in tracklets if _identity(seq, tr) % 1000 == 1]
+    car = _by_object(seq, tracklets)[1]
     assert len({merge.track_of[tr.id] for tr in car}) == 1 and all(link.kind == "both" for link in merge.links)
     seq, tracklets, _ = crossing
     merge = merge_tracklets(tracklets, fuse(seq, tracklets, whitened), chi2)
-    tracks = {}
-    for tr in tracklets:
-        tracks.setdefault(_identity(seq, tr) % 1000, set()).add(merge.track_of[tr.id])
+    tracks = {obj: {merge.track_of[tr.id] for tr in trs} for obj, trs in _by_object(seq, tracklets).items()}
     assert len(tracks[1]) == 1 and len(tracks[2]) == 1 and tracks[1] != tracks[2]
 
 
@@ -193,7 +197,7 @@ def test_online_mode_never_reads_a_future_frame():
 def test_online_merges_the_reappearing_car(passing):
     seq, tracklets, motions = passing
     merge, recovered = track_online(seq, tracklets, motions)
-    car = [tr for tr in tracklets if _identity(seq, tr) % 1000 == 1]
+    car = _by_object(seq, tracklets)[1]
     assert len({merge.track_of[tr.id] for tr in car}) == 1
     # forward filling of the current frame only: the miss at frame 20 comes after enough detections
     # to trust the track; the misses at 3-4 come after only three, and the hidden frames are refused
