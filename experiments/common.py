@@ -22,6 +22,8 @@ from tqdm import tqdm
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TRAINING = ("0000", "0001", "0003", "0004", "0005", "0009", "0011", "0012", "0015", "0017", "0019", "0020")
+#: leave-sequences-out folds: four of three sequences, each training sequence in exactly one
+FOLDS = tuple(TRAINING[k::4] for k in range(4))
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -156,3 +158,25 @@ def save_json(path: Path, data) -> None:
 def timed(label: str):
     start = time.perf_counter()
     return lambda: print(f"{label}: {time.perf_counter() - start:.0f} s", flush=True)
+
+
+def best_setting(per_sequence: dict, seqs, settings, metric_of) -> object:
+    """The setting whose pooled result over ``seqs`` has the best HOTA + sMOTSA.
+
+    ``per_sequence[seq][setting]`` is a class's raw TrackEval result
+    (`evaluation.mots.sequence_metrics`); ``metric_of(setting)`` gives the
+    key into it.  Ties go to the setting listed first."""
+    from motsfusion_jax.evaluation.mots import combined
+
+    def objective(setting):
+        m = combined({s: per_sequence[s][metric_of(setting)] for s in seqs})
+        return m["HOTA"] + m["sMOTSA"]
+
+    return max(settings, key=objective)
+
+
+def held_out(per_sequence: dict, picks: list, metric_of) -> dict:
+    """Each sequence scored with the setting picked without its fold, pooled over all folds."""
+    from motsfusion_jax.evaluation.mots import combined
+
+    return combined({s: per_sequence[s][metric_of(pick)] for fold, pick in zip(FOLDS, picks) for s in fold})

@@ -185,12 +185,16 @@ def _truncated(seq, n):
 
 
 def test_online_mode_never_reads_a_future_frame():
+    """What the online mode reports for frame t depends on frames up to t + its confirmation delay alone."""
+    from motsfusion_jax.tracking import load_config
+
+    delay = max(load_config(None)["confirmation"].online_delay(c) for c in (1, 2))
     street = _exact(synth_street(seed=0, num_frames=30))
     full = track_sequence(street, "online")
     for cut in (14, 22):
         part = track_sequence(_truncated(street, cut), "online")
-        before = [(r.frame, r.track_id, r.rle) for r in full.tracks.records if r.frame < cut]
-        assert [(r.frame, r.track_id, r.rle) for r in part.tracks.records] == before
+        before = [(r.frame, r.track_id, r.rle) for r in full.tracks.records if r.frame < cut - delay]
+        assert [(r.frame, r.track_id, r.rle) for r in part.tracks.records if r.frame < cut - delay] == before
     assert full.merge.links  # the street has occlusions: the online tracker did merge
 
 

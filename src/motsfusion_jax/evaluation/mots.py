@@ -11,6 +11,7 @@ HOTA and Identity.
 
 from __future__ import annotations
 
+import functools
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -114,6 +115,7 @@ def relabelled(data: dict) -> dict:
     return data
 
 
+@functools.lru_cache(maxsize=1)
 def _metrics():
     from trackeval.metrics import CLEAR, HOTA, Identity
 
@@ -147,6 +149,35 @@ def sequence_lengths(gt_root: Path, names: list[str] | None, seqmap: Path | None
     return out
 
 
+def selected(frames: list[_Frame], keep: list[np.ndarray]) -> list[_Frame]:
+    """The frames with only the result entries ``keep[t]`` marks (a bool per entry of frame ``t``).
+
+    The ground truth and the remaining entries' IoUs are unchanged, so scoring a
+    subset of a result (an output policy, say) needs no second `load_sequence`.
+    """
+    out = []
+    for f, k in zip(frames, keep):
+        k = np.asarray(k, bool)
+        out.append(_Frame(f.gt_ids, f.gt_classes, f.gt_masks, f.ignore, f.tr_ids[k], f.tr_classes[k],
+                          [m for m, keep_it in zip(f.tr_masks, k) if keep_it], f.similarity[:, k]))
+    return out
+
+
+def sequence_metrics(frames: list[_Frame], class_id: int) -> dict:
+    """TrackEval's raw per-sequence results (HOTA, CLEAR, Identity) of one class, to combine with `combined`."""
+    data = preprocess(frames, class_id)
+    return {m: metric.eval_sequence(data) for m, metric in _metrics().items()}
+
+
+def combined(per_sequence: dict[str, dict]) -> dict:
+    """The reported numbers of one class over sequences (``{seq: sequence_metrics(...)}``), as TrackEval combines them."""
+    return _report(_combine(per_sequence))
+
+
+def _combine(per_sequence: dict[str, dict]) -> dict:
+    return {m: metric.combine_sequences({s: r[m] for s, r in per_sequence.items()}) for m, metric in _metrics().items()}
+
+
 def evaluate_mots(gt_root: str | Path, results_dir: str | Path, *, sequences: list[str] | None = None, seqmap: str | Path | None = None) -> dict:
     """Score every sequence; returns ``{"per_class": ..., "overall": ..., "per_sequence": ...}``.
 
@@ -158,18 +189,13 @@ def evaluate_mots(gt_root: str | Path, results_dir: str | Path, *, sequences: li
     lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None)
     if not lengths:
         raise FormatError(gt_root / "instances_txt", "no ground-truth sequences found")
-    metrics = _metrics()
     per_seq_raw = defaultdict(dict)
     for name, n in lengths.items():
         frames = load_sequence(gt_root / "instances_txt" / f"{name}.txt", results_dir / f"{name}.txt", n)
         for cid, cname in CLASS_NAMES.items():
-            data = preprocess(frames, cid)
-            per_seq_raw[cname][name] = {m: metric.eval_sequence(data) for m, metric in metrics.items()}
-    per_class_raw = {
-        cname: {m: metric.combine_sequences({s: r[m] for s, r in seqs.items()}) for m, metric in metrics.items()}
-        for cname, seqs in per_seq_raw.items()
-    }
-    overall_raw = {m: metric.combine_classes_det_averaged({c: r[m] for c, r in per_class_raw.items()}) for m, metric in metrics.items()}
+            per_seq_raw[cname][name] = sequence_metrics(frames, cid)
+    per_class_raw = {cname: _combine(seqs) for cname, seqs in per_seq_raw.items()}
+    overall_raw = {m: metric.combine_classes_det_averaged({c: r[m] for c, r in per_class_raw.items()}) for m, metric in _metrics().items()}
     return {
         "sequences": lengths,
         "per_class": {c: _report(r) for c, r in per_class_raw.items()},

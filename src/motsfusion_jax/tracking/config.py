@@ -29,11 +29,13 @@ class TrackletConfig:
 
 
 def _sections() -> dict[str, type]:
+    from .confirmation import ConfirmationConfig
     from .fusion import FusionConfig
     from .merging import MergeConfig
     from .recovery import RecoveryConfig
 
-    return {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig}
+    return {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig,
+            "confirmation": ConfirmationConfig}
 
 
 def defaults_toml() -> str:
@@ -52,8 +54,9 @@ def defaults_toml() -> str:
 def load_config(path: str | Path | None) -> dict[str, object]:
     """The stage configurations: defaults, overridden by the tables of a TOML file.
 
-    ``[tracklets]``, ``[fusion]``, ``[merging]`` and ``[recovery]`` set the
-    fields of `TrackletConfig`, `FusionConfig`, `MergeConfig` and `RecoveryConfig`.  Unknown tables or keys and
+    ``[tracklets]``, ``[fusion]``, ``[merging]``, ``[recovery]`` and ``[confirmation]``
+    set the fields of `TrackletConfig`, `FusionConfig`, `MergeConfig`, `RecoveryConfig`
+    and `ConfirmationConfig`.  Unknown tables or keys and
     values of the wrong type are FormatErrors naming the file and the key.
     """
     sections = _sections()
@@ -80,5 +83,8 @@ def load_config(path: str | Path | None) -> dict[str, object]:
                 continue
             if isinstance(default, bool) or not isinstance(value, (int, float)) or (isinstance(default, int) and not isinstance(value, int)):
                 raise FormatError(path, f"[{section}] {key} must be a {type(default).__name__}, got {value!r}")
-        configs[section] = dataclasses.replace(configs[section], **values)
+        try:
+            configs[section] = dataclasses.replace(configs[section], **values)
+        except ValueError as err:
+            raise FormatError(path, f"[{section}] {err}") from None
     return configs

@@ -8,6 +8,9 @@ Modes (METHOD.md "Modes", the paper's Table I):
 - ``full``: + missing-detection recovery (stage 5);
 - ``online``: forward-only merging and filling of the current frame.
 
+Every mode reports only the tracks its output policy confirms (`confirmation`:
+enough detections with a high enough mean score; online with a stated delay).
+
 MOT (box) results are the same tracks' boxes without the recovered entries
 (KITTI boxes are amodal; the paper does no recovery in MOT mode).
 """
@@ -21,6 +24,7 @@ import numpy as np
 
 from ..host.sequence import Sequence, Tracks
 from .config import load_config
+from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
 from .fusion import TrackletMotion, fuse
 from .merging import MergeResult, merge_tracklets
 from .online import track_online
@@ -42,7 +46,9 @@ class TrackingResult:
     recovered: list[Tracklet]
     merge: MergeResult | None
     motions: dict[int, TrackletMotion] | None
-    track_ids: dict[int, int]  # tracklet id (recovered ones included) -> track id in `tracks`
+    track_ids: dict[int, int]  # tracklet id (recovered ones included) -> track id (reported or not)
+    evidence: dict[int, TrackEvidence]  # track id -> its detections, what the output policy judged
+    unconfirmed: Tracks  # every track, before the output policy
     seconds: dict[str, float] = field(default_factory=dict)  # per stage
 
     def box_tracks(self) -> Tracks:
@@ -106,21 +112,26 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     everything = tracklets + recovered
     track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None
     ids: dict = {}
-    tracks = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids)
-    lap("output")
+    unconfirmed = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids)
     track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
-    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, seconds)
+    evidence = track_evidence(everything, track_ids)
+    tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online")
+    lap("output")
+    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds)
 
 
 def details(result: TrackingResult, seq: Sequence) -> dict:
     """What a person or `motsfusion-jax plot` wants beside the result file: per track its
-    frames, recovered frames and 3D centres, the merges, the camera path and the timings."""
+    frames, recovered frames and 3D centres, its detections' scores and whether the output
+    policy reported it, the merges, the camera path and the timings."""
     tracks: dict[int, dict] = {}
+    reported = {r.track_id for r in result.tracks.records}
     for tr in result.tracklets + result.recovered:
         tid = result.track_ids.get(tr.id)
         if tid is None:
             continue
-        entry = tracks.setdefault(tid, {"class_id": tr.class_id, "frames": [], "recovered_frames": [], "tracklets": [], "centres": []})
+        entry = tracks.setdefault(tid, {"class_id": tr.class_id, "reported": tid in reported, "frames": [], "recovered_frames": [],
+                                        "tracklets": [], "centres": []})
         (entry["recovered_frames"] if tr.recovered else entry["frames"]).extend(int(f) for f in tr.frames)
         entry["tracklets"].append({"id": tr.id, "start": tr.start, "end": tr.end, "recovered": tr.recovered})
         mo = result.motions.get(tr.id) if result.motions else None
@@ -130,7 +141,8 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
             for f, c in zip(mo.frames, mo.centres):
                 if np.all(np.isfinite(c)):
                     entry["centres"].append([int(f), float(c[0]), float(c[1]), float(c[2])])
-    for entry in tracks.values():
+    for tid, entry in tracks.items():
+        entry["scores"] = [float(v) for v in result.evidence[tid].scores]  # of the detections, in frame order
         entry["frames"].sort()
         entry["recovered_frames"].sort()
         entry["centres"].sort()

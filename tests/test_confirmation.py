@@ -1,0 +1,106 @@
+"""The output policy: which tracks are reported, offline on the whole track, online with its delay."""
+
+import json
+
+import numpy as np
+import pytest
+
+from motsfusion_jax.host.errors import FormatError
+from motsfusion_jax.tracking import ConfirmationConfig, TrackEvidence, load_config, reported
+from motsfusion_jax.tracking.confirmation import track_evidence
+from motsfusion_jax.tracking.tracklets import Tracklet
+
+CAR, PED = 1, 2
+
+
+def _evidence():
+    return {
+        1: TrackEvidence(CAR, np.array([0, 1, 2, 3, 4]), np.full(5, 0.95)),  # a real car
+        2: TrackEvidence(CAR, np.array([7]), np.array([0.99])),  # a one-frame blob
+        3: TrackEvidence(CAR, np.array([2, 3, 4, 5]), np.array([0.5, 0.6, 0.5, 0.6])),  # long but weakly scored
+        4: TrackEvidence(PED, np.array([3, 4]), np.array([0.97, 0.97])),
+    }
+
+
+def _entries(evidence):
+    frames = np.concatenate([ev.frames for ev in evidence.values()])
+    ids = np.concatenate([np.full(ev.detections, tid) for tid, ev in evidence.items()])
+    return frames, ids
+
+
+def test_policy_off_reports_everything():
+    frames, ids = _entries(_evidence())
+    assert reported(frames, ids, _evidence(), ConfirmationConfig()).all()
+    assert reported(frames, ids, _evidence(), ConfirmationConfig(), online=True).all()
+
+
+def test_offline_policy_judges_whole_tracks_per_class():
+    evidence = _evidence()
+    frames, ids = _entries(evidence)
+    config = ConfirmationConfig(car_min_detections=3, car_min_mean_score=0.7)
+    keep = reported(frames, ids, evidence, config)
+    assert set(ids[keep]) == {1, 4}  # the blob is too short, track 3 too weakly scored; pedestrians untouched
+    assert keep[ids == 1].all()  # a reported track is reported whole
+    keep = reported(frames, ids, evidence, ConfirmationConfig(car_min_detections=3, pedestrian_min_detections=3))
+    assert set(ids[keep]) == {1, 3}
+
+
+def test_online_policy_waits_its_delay_and_never_looks_further():
+    evidence = {1: TrackEvidence(CAR, np.array([5, 6, 7, 8, 20]), np.full(5, 0.9)),
+                2: TrackEvidence(CAR, np.array([10, 12, 14]), np.full(3, 0.9))}
+    config = ConfirmationConfig(car_min_detections=3)
+    assert config.online_delay(CAR) == 2
+    frames = np.array([5, 6, 7, 8, 20, 10, 12, 14])
+    ids = np.array([1, 1, 1, 1, 1, 2, 2, 2])
+    keep = reported(frames, ids, evidence, config, online=True)
+    # consecutive detections: reported from the first frame once frame 7 has been seen
+    assert keep[:5].all()
+    # detections every other frame: at frame 10 + 2 only two are known; frame 12 + 2 confirms it
+    assert keep[5:].tolist() == [False, True, True]
+    # the same entries judged offline: the whole track counts
+    assert reported(frames, ids, evidence, config).all()
+
+
+def test_online_mean_score_counts_only_known_detections():
+    ev = TrackEvidence(CAR, np.array([0, 1, 2, 3]), np.array([0.9, 0.9, 0.1, 0.1]))
+    n, mean = ev.known_at(np.array([-1, 0, 1, 3]))
+    assert n.tolist() == [0, 1, 2, 4]
+    np.testing.assert_allclose(mean, [0.0, 0.9, 0.9, 0.5])
+
+
+def test_evidence_ignores_recovered_entries():
+    real = Tracklet(1, CAR, frames=[3, 4], scores=[0.8, 0.6])
+    later = Tracklet(2, CAR, frames=[8], scores=[1.0])
+    filled = Tracklet(3, CAR, frames=[5, 6, 7], scores=[1.0, 1.0, 1.0], recovered=True)
+    ev = track_evidence([later, real, filled], {1: 7, 2: 7, 3: 7})[7]
+    assert ev.frames.tolist() == [3, 4, 8] and ev.detections == 3
+    assert ev.mean_score == pytest.approx(0.8)
+
+
+def test_config_rejects_a_policy_without_detections(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[confirmation]\ncar_min_detections = 0\n")
+    with pytest.raises(FormatError, match=r"bad.toml.*\[confirmation\] car_min_detections must be at least 1"):
+        load_config(path)
+    path.write_text("[confirmation]\npedestrian_min_mean_score = 0.5\n")
+    assert load_config(path)["confirmation"].pedestrian_min_mean_score == 0.5
+
+
+def test_track_reports_only_confirmed_tracks_and_says_so_in_details(tmp_path):
+    """End to end on a short street: the policy drops tracks from the result file, details name them."""
+    from motsfusion_jax.front.cli import main
+    from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
+
+    write_sequence(synth_street(seed=0, num_frames=24), SensorConfig(), tmp_path / "data", progress=False)
+    strict = tmp_path / "strict.toml"
+    strict.write_text("[confirmation]\ncar_min_detections = 6\npedestrian_min_detections = 6\n"
+                      "car_min_mean_score = 0.8\npedestrian_min_mean_score = 0.8\n")
+    for name, extra in (("all", []), ("strict", ["--config", str(strict)])):
+        assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(tmp_path / name), "--mode", "nofill", *extra]) == 0
+    ids = {name: {int(line.split()[1]) for line in (tmp_path / name / "synth.txt").read_text().splitlines()} for name in ("all", "strict")}
+    details = json.loads((tmp_path / "strict" / "details" / "synth.json").read_text())["tracks"]
+    kept = {int(t) for t, d in details.items() if d["reported"]}
+    assert ids["strict"] == kept and kept < ids["all"]
+    for t, d in details.items():
+        confirmed = len(d["frames"]) >= 6 and np.mean(d["scores"]) >= 0.8
+        assert d["reported"] == confirmed, t
