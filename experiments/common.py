@@ -22,6 +22,8 @@ from tqdm import tqdm
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TRAINING = ("0000", "0001", "0003", "0004", "0005", "0009", "0011", "0012", "0015", "0017", "0019", "0020")
+#: the output policy off: every track reported, as in the paper's tables (tune.py measures the policy)
+POLICY_OFF = {"car_min_detections": 1, "pedestrian_min_detections": 1, "car_min_mean_score": 0.0, "pedestrian_min_mean_score": 0.0}
 #: leave-sequences-out folds: four of three sequences, each training sequence in exactly one
 FOLDS = tuple(TRAINING[k::4] for k in range(4))
 
@@ -77,7 +79,8 @@ def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, 
     cache: dict = {}  # variants with equal stage-1 and fusion settings share those stages
     timings = {}
     for tag, mode, config in variants:
-        configs = {k: dataclasses.replace(v, **(config or {}).get(k, {})) for k, v in load_config(None).items()}
+        overrides = {"confirmation": POLICY_OFF, **(config or {})}
+        configs = {k: dataclasses.replace(v, **overrides.get(k, {})) for k, v in load_config(None).items()}
         result = track_sequence(seq_obj, mode, configs, cache=cache)
         write_result(Path(results) / tag, result, seq_obj, Path(results) / f"{tag}-boxes")
         timings[tag] = {"frames": seq_obj.num_frames, **result.seconds}
@@ -87,6 +90,9 @@ def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, 
 def track(args, data: Path, seqs: list[str], variants, tag: str, resume: bool | None = None) -> dict:
     """Every variant ``(name, mode, config overrides)`` (or plain mode) on every sequence, one worker
     process per sequence; results in WORK/results/TAG/NAME/; returns per-variant timings.
+
+    Every track is reported (``POLICY_OFF``) unless a variant's overrides set ``confirmation``:
+    the paper's tables have no output policy.
 
     ``resume`` (default ``args.resume``) keeps the sequences whose result files are all there."""
     variants = [(v, v, None) if isinstance(v, str) else v for v in variants]

@@ -137,24 +137,25 @@ def main(argv=None) -> int:
         for cls in CLASSES[source]:
             for peer in PEERS:
                 names = [setting_name(peer, o) for o in settings(peer)]
-                spf = sum(t[names[0]] for t in timing.values()) / frames
+                ms = 1e3 * sum(t[names[0]] for t in timing.values()) / frames
                 default = combined({s: grid[s][(names[0], cls)] for s in seqs})
                 picks = [common.best_setting(grid, [s for s in seqs if s not in fold], names, lambda n: (n, cls))
                          for fold in common.FOLDS]
                 tuned = common.held_out(grid, picks, lambda n: (n, cls))
                 report[source].setdefault(cls, {})[peer] = {"defaults": default, "tuned_held_out": tuned, "picks": picks,
-                                                            "seconds_per_frame": spf}
-                rows.append([source, cls, f"{peer.removesuffix('Tracker')} (defaults)"] + [default[k] for k in COLUMNS] + [spf])
-                rows.append([source, cls, f"{peer.removesuffix('Tracker')} (tuned on other folds)"] + [tuned[k] for k in COLUMNS] + [spf])
+                                                            "ms_per_frame": ms}
+                rows.append([source, cls, f"{peer.removesuffix('Tracker')} (defaults)"] + [default[k] for k in COLUMNS] + [ms])
+                rows.append([source, cls, f"{peer.removesuffix('Tracker')} (tuned on other folds)"] + [tuned[k] for k in COLUMNS] + [ms])
             for mode in ("nofill", "full", "online"):
                 m = ours[source]["held_out"][cls][mode]
                 rows.append([source, cls, f"this project, {mode} (policy chosen on other folds)"] + [m[k] for k in COLUMNS] + ["-"])
     notes = [f"KITTI replay of the twelve training sequences, stereo depth; the peers see the same detections as the project.",
              f"Command: `{common.command_line()}`.",
              "Held-out: a fold's setting (peers) or output policy (this project) is chosen on the other nine sequences. "
-             "Seconds per frame: the peers' update calls (this project's are in method_ablation.md)."]
+             "ms/frame: the peers' update calls with their default settings, both classes (this project's seconds per frame are in method_ablation.md). "
+             "IDS is TrackEval's CLEAR count (MOTChallenge definition), which also counts a switch across a gap."]
     common.write_table(args.out / "peers.md", "Peer trackers on the same detections (KITTI replay)",
-                       ["detections", "class", "tracker", *COLUMNS, "s/frame"], rows, notes)
+                       ["detections", "class", "tracker", *COLUMNS, "ms/frame"], rows, notes)
     common.save_json(args.out / "peers.json", report)
     return 0
 

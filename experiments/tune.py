@@ -30,7 +30,7 @@ import common
 MODES = ("nofill", "full", "online")
 SELECT_MODE = "full"  # the default mode: the policy is chosen for it and used by every mode
 FOLDS = common.FOLDS
-OFF = {"car_min_detections": 1, "pedestrian_min_detections": 1, "car_min_mean_score": 0.0, "pedestrian_min_mean_score": 0.0}
+OFF = common.POLICY_OFF
 MIN_DETECTIONS = (1, 2, 3, 4, 6)
 # mean-score floors in each source's own units (simulated: probabilities; PointRCNN: logits)
 MIN_MEAN_SCORE = {"simulated": (0.0, 0.6, 0.7, 0.8, 0.9), "pointrcnn": (0.0, 2.0, 4.0, 6.0, 8.0)}
@@ -113,8 +113,9 @@ def main(argv=None) -> int:
                 report[source]["held_out"].setdefault(cls, {})[mode] = m_held
                 report[source]["unconfirmed"].setdefault(cls, {})[mode] = m_off
                 report[source]["in_sample_default"].setdefault(cls, {})[mode] = combined({s: grid[s][(mode, cls, *default)] for s in seqs})
-                rows.append([source, cls, mode, "all confirmed (policy off)"] + [m_off[k] for k in COLUMNS])
+                rows.append([source, cls, mode, "every track reported (policy off)"] + [m_off[k] for k in COLUMNS])
                 rows.append([source, cls, mode, "policy chosen without the sequence"] + [m_held[k] for k in COLUMNS])
+                print(" | ".join(str(v) for v in rows[-2]), "\n" + " | ".join(str(v) for v in rows[-1]), flush=True)
                 for k, (fold, pick) in enumerate(zip(FOLDS, picks)):
                     m_fold = combined({s: grid[s][(mode, cls, *pick)] for s in fold})
                     report[source]["per_fold"].setdefault(cls, {}).setdefault(mode, []).append(m_fold)

@@ -86,8 +86,25 @@ def test_config_rejects_a_policy_without_detections(tmp_path):
     assert load_config(path)["confirmation"].pedestrian_min_mean_score == 0.5
 
 
-def test_track_reports_only_confirmed_tracks_and_says_so_in_details(tmp_path):
-    """End to end on a short street: the policy drops tracks from the result file, details name them."""
+def _load_experiment(name):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "experiments"
+    sys.path.insert(0, str(folder))  # the scripts import their `common`
+    spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_would(tmp_path, monkeypatch):
+    """End to end on a short street: the policy drops tracks from the result file, details name them,
+    and the tuning experiment's score of that policy (applied to the unconfirmed result) is the score
+    of the result `track` writes with it."""
+    from motsfusion_jax.evaluation import evaluate_mots
+    from motsfusion_jax.evaluation.mots import combined
     from motsfusion_jax.front.cli import main
     from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
 
@@ -95,12 +112,37 @@ def test_track_reports_only_confirmed_tracks_and_says_so_in_details(tmp_path):
     strict = tmp_path / "strict.toml"
     strict.write_text("[confirmation]\ncar_min_detections = 6\npedestrian_min_detections = 6\n"
                       "car_min_mean_score = 0.8\npedestrian_min_mean_score = 0.8\n")
-    for name, extra in (("all", []), ("strict", ["--config", str(strict)])):
-        assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(tmp_path / name), "--mode", "nofill", *extra]) == 0
-    ids = {name: {int(line.split()[1]) for line in (tmp_path / name / "synth.txt").read_text().splitlines()} for name in ("all", "strict")}
-    details = json.loads((tmp_path / "strict" / "details" / "synth.json").read_text())["tracks"]
+    runs = {"off": tmp_path / "off" / "nofill", "strict": tmp_path / "strict"}
+    for name, extra in (("off", []), ("strict", ["--config", str(strict)])):
+        assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(runs[name]), "--mode", "nofill", *extra]) == 0
+    ids = {name: {int(line.split()[1]) for line in (out / "synth.txt").read_text().splitlines()} for name, out in runs.items()}
+    details = json.loads((runs["strict"] / "details" / "synth.json").read_text())["tracks"]
     kept = {int(t) for t, d in details.items() if d["reported"]}
-    assert ids["strict"] == kept and kept < ids["all"]
+    assert ids["strict"] == kept and kept < ids["off"]
     for t, d in details.items():
         confirmed = len(d["frames"]) >= 6 and np.mean(d["scores"]) >= 0.8
         assert d["reported"] == confirmed, t
+
+    tune = _load_experiment("tune")
+    monkeypatch.setattr(tune, "MODES", ("nofill",))
+    monkeypatch.setattr(tune, "MIN_DETECTIONS", (1, 6))
+    monkeypatch.setattr(tune, "MIN_MEAN_SCORE", {"simulated": (0.0, 0.8)})
+    _, raw = tune._score_sequence(str(tmp_path / "data"), str(tmp_path / "off"), "synth", "simulated")
+    scores = {name: evaluate_mots(tmp_path / "data", out)["per_class"] for name, out in runs.items()}
+    for cls in ("car", "pedestrian"):
+        assert combined({"synth": raw[("nofill", cls, 6, 0.8)]}) == scores["strict"][cls]
+        assert combined({"synth": raw[("nofill", cls, 1, 0.0)]}) == scores["off"][cls]
+    assert scores["strict"]["car"]["FP"] < scores["off"]["car"]["FP"]
+
+
+def test_folds_hold_each_training_sequence_out_exactly_once(monkeypatch):
+    common = _load_experiment("common")
+    flat = [s for fold in common.FOLDS for s in fold]
+    assert sorted(flat) == sorted(common.TRAINING) and len(flat) == len(set(flat)) == 12
+    # a held-out score uses, for each sequence, the setting picked without that sequence's fold
+    import motsfusion_jax.evaluation.mots as mots
+
+    monkeypatch.setattr(mots, "combined", lambda per_sequence: dict(per_sequence))
+    per_sequence = {s: {k: (s, k) for k in range(4)} for s in common.TRAINING}
+    pooled = common.held_out(per_sequence, [0, 1, 2, 3], lambda k: k)
+    assert all(pooled[s] == (s, k) for k, fold in enumerate(common.FOLDS) for s in fold)
