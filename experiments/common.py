@@ -141,12 +141,14 @@ def seconds_per_frame(timings: dict, mode: str) -> float:
     return total / frames
 
 
-def write_table(path: Path, title: str, header: list[str], rows: list[list], notes: list[str]) -> None:
+def write_table(path: Path, title: str, header: list[str], rows: list[list], notes: list[str], extra: list[str] = ()) -> None:
+    """A markdown page: title, notes, the table, then ``extra`` lines (further sections)."""
     from motsfusion_jax.host.textfile import write_text_atomic
 
     fmt = lambda v: f"{v:.2f}" if isinstance(v, float) else str(v)
     lines = [f"# {title}", ""] + notes + ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
+    lines += list(extra)
     write_text_atomic(path, "\n".join(lines) + "\n")
     print("\n".join(lines))
 

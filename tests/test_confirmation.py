@@ -68,6 +68,30 @@ def test_online_mean_score_counts_only_known_detections():
     np.testing.assert_allclose(mean, [0.0, 0.9, 0.9, 0.5])
 
 
+def test_fills_need_the_stricter_evidence():
+    """A track detected at 0-3 and 10-11, filled at 4-9 (between) and 12-14 (after)."""
+    ev = {1: TrackEvidence(CAR, np.array([0, 1, 2, 3, 10, 11]), np.full(6, 0.9))}
+    frames = np.arange(15)
+    ids = np.ones(15, int)
+    filled = ~np.isin(frames, ev[1].frames)
+    assert reported(frames, ids, ev, ConfirmationConfig(), recovered=filled).all()
+    keep = reported(frames, ids, ev, ConfirmationConfig(car_max_fill_gap=2), recovered=filled)
+    # nearest detection at most 2 frames away: 4, 5 (after 3), 8, 9 (before 10), 12, 13 (after 11)
+    assert frames[keep & filled].tolist() == [4, 5, 8, 9, 12, 13] and keep[~filled].all()
+    keep = reported(frames, ids, ev, ConfirmationConfig(car_max_fill_gap=2), online=True, recovered=filled)
+    assert frames[keep & filled].tolist() == [4, 5, 12, 13]  # online: only the detections so far count
+    keep = reported(frames, ids, ev, ConfirmationConfig(car_min_detections_to_fill=7), recovered=filled)
+    assert keep.tolist() == (~filled).tolist()  # six detections: no fill, every detection
+    # the pipeline hands its fills over: a track stays, its fills go
+    from motsfusion_jax.host.sequence import TrackRecord, Tracks
+    from motsfusion_jax.tracking import confirmed_tracks
+
+    records = tuple(TrackRecord(int(f), 1, CAR, 0.9, (0, 0, 1, 1), "", (375, 1242)) for f in frames)
+    kept = confirmed_tracks(Tracks("s", 15, records), ev, ConfirmationConfig(car_min_detections_to_fill=7),
+                            recovered={(int(f), 1) for f in frames[filled]})
+    assert [r.frame for r in kept.records] == [0, 1, 2, 3, 10, 11]
+
+
 def test_evidence_ignores_recovered_entries():
     real = Tracklet(1, CAR, frames=[3, 4], scores=[0.8, 0.6])
     later = Tracklet(2, CAR, frames=[8], scores=[1.0])
@@ -99,7 +123,7 @@ def _load_experiment(name):
     return module
 
 
-def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_would(tmp_path, monkeypatch):
+def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_would(tmp_path):
     """End to end on a short street: the policy drops tracks from the result file, details name them,
     and the tuning experiment's score of that policy (applied to the unconfirmed result) is the score
     of the result `track` writes with it."""
@@ -124,14 +148,13 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
         assert d["reported"] == confirmed, t
 
     tune = _load_experiment("tune")
-    monkeypatch.setattr(tune, "MODES", ("nofill",))
-    monkeypatch.setattr(tune, "MIN_DETECTIONS", (1, 6))
-    monkeypatch.setattr(tune, "MIN_MEAN_SCORE", {"simulated": (0.0, 0.8)})
-    _, raw = tune._score_sequence(str(tmp_path / "data"), str(tmp_path / "off"), "synth", "simulated")
+    off, six = (1, 0.0, 1, tune.NO_LIMIT), (6, 0.8, 1, tune.NO_LIMIT)
+    wanted = {("nofill", cls): [off, six] for cls in ("car", "pedestrian")}
+    _, raw = tune._score_sequence(str(tmp_path / "data"), str(tmp_path / "off"), "synth", wanted)
     scores = {name: evaluate_mots(tmp_path / "data", out)["per_class"] for name, out in runs.items()}
     for cls in ("car", "pedestrian"):
-        assert combined({"synth": raw[("nofill", cls, 6, 0.8)]}) == scores["strict"][cls]
-        assert combined({"synth": raw[("nofill", cls, 1, 0.0)]}) == scores["off"][cls]
+        assert combined({"synth": raw[("nofill", cls, six)]}) == scores["strict"][cls]
+        assert combined({"synth": raw[("nofill", cls, off)]}) == scores["off"][cls]
     assert scores["strict"]["car"]["FP"] < scores["off"]["car"]["FP"]
 
 

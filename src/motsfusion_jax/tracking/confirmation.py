@@ -16,6 +16,12 @@ shortest wait after which a track detected in consecutive frames is reported
 from its first frame on: the online mode reports frame ``t`` once frame
 ``t + min_detections - 1`` has been seen.
 
+Recovered entries (stage 5's fills) are reported under stricter evidence:
+the track needs ``min_detections_to_fill`` detections, and a fill at most
+``max_fill_gap`` frames from the track's nearest detection (online: its last
+one so far) is kept.  A fill far from any measurement, or on a track the
+detector barely saw, is more often wrong than right.
+
 The thresholds were chosen by cross-validation over the training sequences
 (``experiments/tune.py``; docs/tracking.md gives the held-out figures).  Recovered
 entries never count as evidence: they are made from the track itself.
@@ -30,6 +36,9 @@ import numpy as np
 from ..host.formats.mots import CAR, PEDESTRIAN
 from ..host.sequence import Tracks
 
+#: ``max_fill_gap`` without a limit (recovery's own reach, ``RecoveryConfig``, bounds the fills)
+NO_GAP_LIMIT = 1_000_000
+
 
 @dataclass(frozen=True)
 class ConfirmationConfig:
@@ -39,9 +48,14 @@ class ConfirmationConfig:
     pedestrian_min_detections: int = 1
     car_min_mean_score: float = 0.0
     pedestrian_min_mean_score: float = 0.0
+    car_min_detections_to_fill: int = 1  # recovered entries need this many detections in their track
+    pedestrian_min_detections_to_fill: int = 1
+    car_max_fill_gap: int = NO_GAP_LIMIT  # frames from a recovered entry to the track's nearest detection
+    pedestrian_max_fill_gap: int = NO_GAP_LIMIT
 
     def __post_init__(self):
-        for name in ("car_min_detections", "pedestrian_min_detections"):
+        for name in ("car_min_detections", "pedestrian_min_detections", "car_min_detections_to_fill",
+                     "pedestrian_min_detections_to_fill", "car_max_fill_gap", "pedestrian_max_fill_gap"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
 
@@ -50,6 +64,12 @@ class ConfirmationConfig:
 
     def min_mean_score(self, class_id: int) -> float:
         return {CAR: self.car_min_mean_score, PEDESTRIAN: self.pedestrian_min_mean_score}[class_id]
+
+    def min_detections_to_fill(self, class_id: int) -> int:
+        return {CAR: self.car_min_detections_to_fill, PEDESTRIAN: self.pedestrian_min_detections_to_fill}[class_id]
+
+    def max_fill_gap(self, class_id: int) -> int:
+        return {CAR: self.car_max_fill_gap, PEDESTRIAN: self.pedestrian_max_fill_gap}[class_id]
 
     def online_delay(self, class_id: int) -> int:
         """Frames the online mode waits before it reports a frame of this class."""
@@ -71,6 +91,17 @@ class TrackEvidence:
     @property
     def mean_score(self) -> float:
         return float(self.scores.mean()) if len(self.scores) else 0.0
+
+    def gap_to_detection(self, frames: np.ndarray, online: bool = False) -> np.ndarray:
+        """Frames from each of ``frames`` to the nearest detection (``online``: the last one at or before it)."""
+        if not len(self.frames):
+            return np.full(len(frames), NO_GAP_LIMIT + 1)
+        i = np.searchsorted(self.frames, frames, side="right")
+        before = np.where(i > 0, frames - self.frames[np.maximum(i - 1, 0)], NO_GAP_LIMIT + 1)
+        if online:
+            return before
+        after = np.where(i < len(self.frames), self.frames[np.minimum(i, len(self.frames) - 1)] - frames, NO_GAP_LIMIT + 1)
+        return np.minimum(before, after)
 
     def known_at(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Detections and their mean score counting only the detections up to each of ``frames``."""
@@ -102,28 +133,37 @@ def track_evidence(tracklets, track_ids: dict[int, int]) -> dict[int, TrackEvide
 
 
 def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, TrackEvidence], config: ConfirmationConfig,
-             online: bool = False) -> np.ndarray:
+             online: bool = False, recovered: np.ndarray | None = None) -> np.ndarray:
     """Which result entries ``(frames[i], track_ids[i])`` the policy reports (a bool per entry).
 
-    Offline, a track is reported whole or not at all; ``online``, entry ``i``
-    is judged on the track's detections up to ``frames[i]`` plus the class's delay.
+    Offline, a track's detected entries are reported all or none; ``online``,
+    entry ``i`` is judged on the track's detections up to ``frames[i]`` plus
+    the class's delay.  ``recovered`` marks stage 5's fills, which also need
+    the fill thresholds.
     """
     frames, track_ids = np.asarray(frames, int), np.asarray(track_ids, int)
+    recovered = np.zeros(len(frames), bool) if recovered is None else np.asarray(recovered, bool)
     keep = np.zeros(len(frames), bool)
     for tid in np.unique(track_ids):
         at = np.flatnonzero(track_ids == tid)
         ev = evidence[int(tid)]
-        need, floor = config.min_detections(ev.class_id), config.min_mean_score(ev.class_id)
+        cls = ev.class_id
         if online:
-            n, mean = ev.known_at(frames[at] + config.online_delay(ev.class_id))
-            keep[at] = (n >= need) & (mean >= floor)
+            n, mean = ev.known_at(frames[at] + config.online_delay(cls))
         else:
-            keep[at] = ev.detections >= need and ev.mean_score >= floor
+            n, mean = np.full(len(at), ev.detections), np.full(len(at), ev.mean_score)
+        keep[at] = (n >= config.min_detections(cls)) & (mean >= config.min_mean_score(cls))
+        fill = recovered[at]
+        if fill.any():
+            gap = ev.gap_to_detection(frames[at][fill], online)
+            keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill(cls)) & (gap <= config.max_fill_gap(cls))
     return keep
 
 
-def confirmed_tracks(tracks: Tracks, evidence: dict[int, TrackEvidence], config: ConfirmationConfig, online: bool = False) -> Tracks:
-    """``tracks`` with only the entries the policy reports."""
+def confirmed_tracks(tracks: Tracks, evidence: dict[int, TrackEvidence], config: ConfirmationConfig, online: bool = False,
+                     recovered: set[tuple[int, int]] = frozenset()) -> Tracks:
+    """``tracks`` with only the entries the policy reports; ``recovered`` holds the (frame, track id) of the fills."""
     records = tracks.records
-    keep = reported(np.array([r.frame for r in records], int), np.array([r.track_id for r in records], int), evidence, config, online)
+    keep = reported(np.array([r.frame for r in records], int), np.array([r.track_id for r in records], int), evidence, config,
+                    online, np.array([(r.frame, r.track_id) in recovered for r in records], bool))
     return Tracks(tracks.sequence, tracks.num_frames, tuple(r for r, k in zip(records, keep) if k))

@@ -53,9 +53,14 @@ class TrackingResult:
 
     def box_tracks(self) -> Tracks:
         """The tracks without recovered entries: what MOT (box) mode reports."""
-        recovered = {(f, self.track_ids[tr.id]) for tr in self.recovered for f in tr.frames}
+        recovered = fill_entries(self.recovered, self.track_ids)
         kept = tuple(r for r in self.tracks.records if (r.frame, r.track_id) not in recovered)
         return Tracks(self.tracks.sequence, self.tracks.num_frames, kept)
+
+
+def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> set[tuple[int, int]]:
+    """The (frame, track id) of every recovered entry."""
+    return {(f, track_ids[tr.id]) for tr in recovered for f in tr.frames}
 
 
 def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
@@ -115,7 +120,8 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     unconfirmed = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids)
     track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
     evidence = track_evidence(everything, track_ids)
-    tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online")
+    tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online",
+                              recovered=fill_entries(recovered, track_ids))
     lap("output")
     return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds)
 
