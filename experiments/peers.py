@@ -117,9 +117,6 @@ def main(argv=None) -> int:
     except ImportError:
         sys.exit("the peers need the `trackers` package: pip install -e '.[peers]'")
     tune_json = args.out / "tune.json"
-    if not tune_json.is_file():
-        sys.exit(f"{tune_json} is missing: run python experiments/tune.py --out {args.out} first (the project's rows)")
-    ours = json.loads(tune_json.read_text())
     common.check_root(args.kitti_root, seqs)
     report = {"command": common.command_line(), "folds": [list(f) for f in common.FOLDS]}
     rows = []
@@ -133,6 +130,9 @@ def main(argv=None) -> int:
                 seq, raw, seconds = job.result()
                 grid[seq], timing[seq] = raw, seconds
         frames = sum(t["frames"] for t in timing.values())
+        if not tune_json.is_file():
+            sys.exit(f"{tune_json} is missing: run python experiments/tune.py --out {args.out} (the project's rows)")
+        ours = json.loads(tune_json.read_text())
         report[source] = {}
         for cls in CLASSES[source]:
             for peer in PEERS:

@@ -18,6 +18,7 @@ from motsfusion_jax.scenes import Box3D, FlowModel, SensorConfig, SimulatedDetec
 from motsfusion_jax.scenes.render import CAMERA_HEIGHT
 from motsfusion_jax.scenes.scene import Scene
 from motsfusion_jax.scenes.synth import CAR_DIMS, SYNTH_CALIB
+from motsfusion_jax.tracking.pipeline import fill_entries
 from motsfusion_jax.tracking import (MergeConfig, TrackletConfig, build_tracklets, fuse, merge_tracklets, recover,
                                      track_online, track_sequence)
 
@@ -171,7 +172,9 @@ def test_full_mode_result_has_one_track_for_the_car(passing):
     ids = {r.track_id for r in result.tracks.records}
     assert len(ids) == 1
     assert {f for tr in result.recovered for f in tr.frames} >= set(MISSED)
-    assert len(result.box_tracks().records) == len(result.tracks.records) - sum(len(tr.frames) for tr in result.recovered)
+    fills = fill_entries(result.recovered, result.track_ids)
+    reported_fills = [r for r in result.tracks.records if (r.frame, r.track_id) in fills]
+    assert reported_fills and len(result.box_tracks().records) == len(result.tracks.records) - len(reported_fills)
 
 
 def _truncated(seq, n):

@@ -159,7 +159,9 @@ def _cmd_track(args: argparse.Namespace) -> int:
         stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
         links = len(result.merge.links) if result.merge else 0
         filled = sum(len(tr.frames) for tr in result.recovered)
-        print(f"{name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered), "
+        dropped = len(result.unconfirmed.track_ids()) - len(result.tracks.track_ids())
+        print(f"{name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered, "
+              f"{dropped} unconfirmed tracks not reported), "
               f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {target}")
     return 0
 

@@ -133,14 +133,18 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
     cam = np.array(details["camera"])
     ax.plot(cam[:, 0], cam[:, 2], "k-", lw=2, label="camera")
     ax.plot(cam[:1, 0], cam[:1, 2], "k^", ms=8)
-    recovered_label = merge_label = False
+    recovered_label = merge_label = unreported_label = False
     centre_at = {}
     for tid, t in details["tracks"].items():
         c = np.array(t["centres"]).reshape(-1, 4)
         if len(c) == 0:
             continue
-        colour = np.array(track_colour(int(tid))[::-1]) / 255
         c = c[np.argsort(c[:, 0])]
+        if not t.get("reported", True):  # dropped by the output policy: faint, so a person sees what was left out
+            ax.plot(c[:, 1], c[:, 3], ".", color="0.6", ms=2, label=None if unreported_label else "not reported (unconfirmed)")
+            unreported_label = True
+            continue
+        colour = np.array(track_colour(int(tid))[::-1]) / 255
         real = ~np.isin(c[:, 0], t["recovered_frames"])
         ax.plot(c[real, 1], c[real, 3], ".-", color=colour, ms=3, lw=1)
         if (~real).any():
@@ -158,7 +162,8 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
-    ax.set_title(title or f"{details['sequence']}: {len(details['tracks'])} tracks, {len(details['links'])} merges ({details['mode']})")
+    reported = sum(t.get("reported", True) for t in details["tracks"].values())
+    ax.set_title(title or f"{details['sequence']}: {reported} tracks, {len(details['links'])} merges ({details['mode']})")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120, bbox_inches="tight")
     plt.close(fig)
