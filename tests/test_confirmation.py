@@ -1,5 +1,6 @@
 """The output policy: which tracks are reported, offline on the whole track, online with its delay."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -7,10 +8,18 @@ import pytest
 
 from motsfusion_jax.host.errors import FormatError
 from motsfusion_jax.tracking import ConfirmationConfig, TrackEvidence, load_config, reported
-from motsfusion_jax.tracking.confirmation import track_evidence
+from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT, track_evidence
 from motsfusion_jax.tracking.tracklets import Tracklet
 
 CAR, PED = 1, 2
+OFF = ConfirmationConfig(car_min_detections=1, pedestrian_min_detections=1, car_min_mean_score=0.0, pedestrian_min_mean_score=0.0,
+                         car_min_detections_to_fill=1, pedestrian_min_detections_to_fill=1,
+                         car_max_fill_gap=NO_GAP_LIMIT, pedestrian_max_fill_gap=NO_GAP_LIMIT)
+
+
+def policy(**thresholds) -> ConfirmationConfig:
+    """The policy off, but for ``thresholds``."""
+    return dataclasses.replace(OFF, **thresholds)
 
 
 def _evidence():
@@ -30,25 +39,25 @@ def _entries(evidence):
 
 def test_policy_off_reports_everything():
     frames, ids = _entries(_evidence())
-    assert reported(frames, ids, _evidence(), ConfirmationConfig()).all()
-    assert reported(frames, ids, _evidence(), ConfirmationConfig(), online=True).all()
+    assert reported(frames, ids, _evidence(), policy()).all()
+    assert reported(frames, ids, _evidence(), policy(), online=True).all()
 
 
 def test_offline_policy_judges_whole_tracks_per_class():
     evidence = _evidence()
     frames, ids = _entries(evidence)
-    config = ConfirmationConfig(car_min_detections=3, car_min_mean_score=0.7)
+    config = policy(car_min_detections=3, car_min_mean_score=0.7)
     keep = reported(frames, ids, evidence, config)
     assert set(ids[keep]) == {1, 4}  # the blob is too short, track 3 too weakly scored; pedestrians untouched
     assert keep[ids == 1].all()  # a reported track is reported whole
-    keep = reported(frames, ids, evidence, ConfirmationConfig(car_min_detections=3, pedestrian_min_detections=3))
+    keep = reported(frames, ids, evidence, policy(car_min_detections=3, pedestrian_min_detections=3))
     assert set(ids[keep]) == {1, 3}
 
 
 def test_online_policy_waits_its_delay_and_never_looks_further():
     evidence = {1: TrackEvidence(CAR, np.array([5, 6, 7, 8, 20]), np.full(5, 0.9)),
                 2: TrackEvidence(CAR, np.array([10, 12, 14]), np.full(3, 0.9))}
-    config = ConfirmationConfig(car_min_detections=3)
+    config = policy(car_min_detections=3)
     assert config.online_delay(CAR) == 2
     frames = np.array([5, 6, 7, 8, 20, 10, 12, 14])
     ids = np.array([1, 1, 1, 1, 1, 2, 2, 2])
@@ -74,20 +83,20 @@ def test_fills_need_the_stricter_evidence():
     frames = np.arange(15)
     ids = np.ones(15, int)
     filled = ~np.isin(frames, ev[1].frames)
-    assert reported(frames, ids, ev, ConfirmationConfig(), recovered=filled).all()
-    keep = reported(frames, ids, ev, ConfirmationConfig(car_max_fill_gap=2), recovered=filled)
+    assert reported(frames, ids, ev, policy(), recovered=filled).all()
+    keep = reported(frames, ids, ev, policy(car_max_fill_gap=2), recovered=filled)
     # nearest detection at most 2 frames away: 4, 5 (after 3), 8, 9 (before 10), 12, 13 (after 11)
     assert frames[keep & filled].tolist() == [4, 5, 8, 9, 12, 13] and keep[~filled].all()
-    keep = reported(frames, ids, ev, ConfirmationConfig(car_max_fill_gap=2), online=True, recovered=filled)
+    keep = reported(frames, ids, ev, policy(car_max_fill_gap=2), online=True, recovered=filled)
     assert frames[keep & filled].tolist() == [4, 5, 12, 13]  # online: only the detections so far count
-    keep = reported(frames, ids, ev, ConfirmationConfig(car_min_detections_to_fill=7), recovered=filled)
+    keep = reported(frames, ids, ev, policy(car_min_detections_to_fill=7), recovered=filled)
     assert keep.tolist() == (~filled).tolist()  # six detections: no fill, every detection
     # the pipeline hands its fills over: a track stays, its fills go
     from motsfusion_jax.host.sequence import TrackRecord, Tracks
     from motsfusion_jax.tracking import confirmed_tracks
 
     records = tuple(TrackRecord(int(f), 1, CAR, 0.9, (0, 0, 1, 1), "", (375, 1242)) for f in frames)
-    kept = confirmed_tracks(Tracks("s", 15, records), ev, ConfirmationConfig(car_min_detections_to_fill=7),
+    kept = confirmed_tracks(Tracks("s", 15, records), ev, policy(car_min_detections_to_fill=7),
                             recovered={(int(f), 1) for f in frames[filled]})
     assert [r.frame for r in kept.records] == [0, 1, 2, 3, 10, 11]
 
@@ -136,8 +145,11 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
     strict = tmp_path / "strict.toml"
     strict.write_text("[confirmation]\ncar_min_detections = 6\npedestrian_min_detections = 6\n"
                       "car_min_mean_score = 0.8\npedestrian_min_mean_score = 0.8\n")
+    off = tmp_path / "off.toml"
+    off.write_text("[confirmation]\ncar_min_detections = 1\npedestrian_min_detections = 1\ncar_min_mean_score = 0.0\n"
+                   "pedestrian_min_mean_score = 0.0\ncar_max_fill_gap = 1000000\npedestrian_max_fill_gap = 1000000\n")
     runs = {"off": tmp_path / "off" / "nofill", "strict": tmp_path / "strict"}
-    for name, extra in (("off", []), ("strict", ["--config", str(strict)])):
+    for name, extra in (("off", ["--config", str(off)]), ("strict", ["--config", str(strict)])):
         assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(runs[name]), "--mode", "nofill", *extra]) == 0
     ids = {name: {int(line.split()[1]) for line in (out / "synth.txt").read_text().splitlines()} for name, out in runs.items()}
     details = json.loads((runs["strict"] / "details" / "synth.json").read_text())["tracks"]
@@ -169,3 +181,14 @@ def test_folds_hold_each_training_sequence_out_exactly_once(monkeypatch):
     per_sequence = {s: {k: (s, k) for k in range(4)} for s in common.TRAINING}
     pooled = common.held_out(per_sequence, [0, 1, 2, 3], lambda k: k)
     assert all(pooled[s] == (s, k) for k, fold in enumerate(common.FOLDS) for s in fold)
+
+
+def test_defaults_are_the_cross_validated_choice():
+    """The shipped policy is what experiments/tune.py chose on all twelve training sequences (simulated detections)."""
+    from pathlib import Path
+
+    chosen = json.loads((Path(__file__).resolve().parents[1] / "experiments" / "results" / "tune.json").read_text())
+    config = ConfirmationConfig()
+    for cls, picks in chosen["simulated"]["chosen"].items():
+        fields = chosen["setting"]
+        assert [getattr(config, f"{cls}_{name}") for name in fields] == picks["all_twelve"], cls

@@ -44,14 +44,16 @@ NO_GAP_LIMIT = 1_000_000
 class ConfirmationConfig:
     """Output policy: which tracks are reported (chosen by cross-validation, docs/tracking.md)."""
 
-    car_min_detections: int = 1
-    pedestrian_min_detections: int = 1
-    car_min_mean_score: float = 0.0
+    # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
+    # 1 / 0.0 / 1 / NO_GAP_LIMIT reports every track and every fill.
+    car_min_detections: int = 3
+    pedestrian_min_detections: int = 3
+    car_min_mean_score: float = 0.9  # in the detector's score units
     pedestrian_min_mean_score: float = 0.0
     car_min_detections_to_fill: int = 1  # recovered entries need this many detections in their track
     pedestrian_min_detections_to_fill: int = 1
-    car_max_fill_gap: int = NO_GAP_LIMIT  # frames from a recovered entry to the track's nearest detection
-    pedestrian_max_fill_gap: int = NO_GAP_LIMIT
+    car_max_fill_gap: int = 2  # frames from a recovered entry to the track's nearest detection
+    pedestrian_max_fill_gap: int = 2
 
     def __post_init__(self):
         for name in ("car_min_detections", "pedestrian_min_detections", "car_min_detections_to_fill",
