@@ -41,6 +41,18 @@ def parser(description: str) -> argparse.ArgumentParser:
     return p
 
 
+def fold_arguments(description: str, script: str, argv=None):
+    """The arguments of a script that uses `FOLDS` (``--sources`` added): its ``args`` and sequences,
+    which must be the twelve training sequences."""
+    p = parser(description)
+    p.add_argument("--sources", default="simulated,pointrcnn", help="detection sources (default simulated,pointrcnn)")
+    args = p.parse_args(argv)
+    seqs = args.seqs.split(",")
+    if sorted(seqs) != sorted(TRAINING):
+        sys.exit(f"{script} uses the folds of the twelve training sequences; --seqs cannot be changed")
+    return args, seqs
+
+
 def check_root(root: Path, seqs: list[str]) -> None:
     missing = [s for s in seqs if not (root / "poses" / f"{s}.txt").is_file()]
     if missing:

@@ -106,12 +106,7 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
 def main(argv=None) -> int:
     from motsfusion_jax.evaluation.mots import combined
 
-    p = common.parser(__doc__.split("\n\n")[0])
-    p.add_argument("--sources", default="simulated,pointrcnn", help="detection sources (default simulated,pointrcnn)")
-    args = p.parse_args(argv)
-    seqs = args.seqs.split(",")
-    if sorted(seqs) != sorted(common.TRAINING):
-        sys.exit("peers.py uses the folds of the twelve training sequences; --seqs cannot be changed")
+    args, seqs = common.fold_arguments(__doc__.split("\n\n")[0], "peers.py", argv)
     try:
         import trackers  # noqa: F401
     except ImportError:

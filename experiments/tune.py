@@ -116,12 +116,7 @@ def describe(setting: tuple) -> str:
 def main(argv=None) -> int:
     from motsfusion_jax.evaluation.mots import combined
 
-    p = common.parser(__doc__.split("\n\n")[0])
-    p.add_argument("--sources", default="simulated,pointrcnn", help="detection sources (default simulated,pointrcnn)")
-    args = p.parse_args(argv)
-    seqs = args.seqs.split(",")
-    if sorted(seqs) != sorted(common.TRAINING):
-        sys.exit("tune.py splits the twelve training sequences into its folds; --seqs cannot be changed")
+    args, seqs = common.fold_arguments(__doc__.split("\n\n")[0], "tune.py", argv)
     common.check_root(args.kitti_root, seqs)
     report = {"command": common.command_line(), "folds": [list(f) for f in FOLDS], "select_mode": SELECT_MODE,
               "setting": list(FIELDS)}
