@@ -13,7 +13,7 @@ from ..host.formats.mots import CAR, PEDESTRIAN
 
 @dataclass(frozen=True)
 class TrackletConfig:
-    """Stage 1, 2D tracklets (METHOD.md; released values for TrackR-CNN scores)."""
+    """Stage 1, 2D tracklets (the paper, Sec. III "2D Tracklet Generation"; released values for TrackR-CNN scores)."""
 
     car_score_threshold: float = 0.0
     pedestrian_score_threshold: float = 0.9289

@@ -1,4 +1,4 @@
-"""Stage 3: dynamic 3D object fusion (MOTSFusion, METHOD.md stage 3).
+"""Stage 3: dynamic 3D object fusion (MOTSFusion paper, Sec. III "Dynamic 3D Object Fusion"; docs/tracking.md).
 
 For every tracklet and every pair of consecutive frames in it:
 correspondences from the optical flow inside the two masks, world points

@@ -1,4 +1,4 @@
-"""Stage 4: 3D tracklet merging (MOTSFusion, METHOD.md stage 4) and its online variant.
+"""Stage 4: 3D tracklet merging (MOTSFusion paper, Sec. III "3D Tracklet Merging"; docs/tracking.md) and its online variant.
 
 Each tracklet's motion near its ends is summarised from its Trusted Motion
 Regions (TMR): the contiguous run of fitted transforms nearest that end whose

@@ -1,4 +1,4 @@
-"""The online variant of stages 4 and 5 (MOTSFusion, METHOD.md "Online version").
+"""The online variant of stages 4 and 5 (MOTSFusion paper, Sec. III "Online Version"; docs/tracking.md).
 
 Frame by frame: every tracklet that starts at frame t is matched against the
 active tracks (those whose last tracklet ended before t, at most ``max_gap``

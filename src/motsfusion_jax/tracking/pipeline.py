@@ -1,6 +1,6 @@
 """One sequence through the tracker, in any of its modes, with per-stage timings.
 
-Modes (METHOD.md "Modes", the paper's Table I):
+Modes (the paper's Table I; docs/tracking.md):
 
 - ``oracle``: detections associated to the ground truth (the upper bound);
 - ``2d``: stage-1 tracklets only;

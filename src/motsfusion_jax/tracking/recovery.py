@@ -1,4 +1,4 @@
-"""Stage 5: missing-detection recovery (MOTSFusion, METHOD.md stage 5; MOTS mode only).
+"""Stage 5: missing-detection recovery (MOTSFusion paper, Sec. III "Missing Detection Recovery"; MOTS mode only).
 
 For every frame between two merged tracklets, and frame by frame beyond both
 ends of every track, the object is predicted from its extrapolated 3D motion:

@@ -1,4 +1,4 @@
-"""Stage 1: short 2D tracklets from flow-warped masks (MOTSFusion, METHOD.md stage 1).
+"""Stage 1: short 2D tracklets from flow-warped masks (MOTSFusion paper, Sec. III "2D Tracklet Generation"; docs/tracking.md).
 
 For each class separately: drop detections under the class score threshold
 and masks of ``min_mask_area`` pixels or fewer; warp every active tracklet's
