@@ -34,6 +34,9 @@ import numpy as np
 from motsfusion_jax.host.baseline import baseline_fit
 from motsfusion_jax.host.textfile import write_text_atomic
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from outputs import add_output_options, output_path  # noqa: E402
+
 CAR_LW = (3.8840, 1.6286)  # KITTI mean car length, width (m)
 PED_LW = (1.0, 1.0)
 MAX_POINTS = 200
@@ -146,8 +149,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline-norm", choices=["l2", "spectral"], default="l2",
                         help="l2: the norm of all residuals (default); spectral: what np.linalg.norm(r, 2) computes in the released code")
-    parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "fit_speed.json")
+    add_output_options(parser, "fit_speed")
     args = parser.parse_args(argv)
+    args.out = output_path(args, "fit_speed")
 
     pairs = args.pairs or (1000 if args.quick else 5000)
     n_base = args.baseline_pairs or (100 if args.quick else 200)

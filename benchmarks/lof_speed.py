@@ -7,7 +7,7 @@ points), and times `core.lof_inlier_mask` on chunks of `fusion.LOF_CHUNK` sets
 with ``selection="top_k"`` and ``selection="host"``, interleaved in one
 process, median of several runs; and checks that both keep the same points.
 
-    python benchmarks/lof_speed.py [--frames 40] [--repeats 9] [--out benchmarks/results/lof_speed.json]
+    python benchmarks/lof_speed.py [--frames 40] [--repeats 9] [--out FILE | --update-results]
 """
 
 from __future__ import annotations
@@ -27,6 +27,9 @@ from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import generate, synth_street
 from motsfusion_jax.tracking import FusionConfig, build_tracklets
 from motsfusion_jax.tracking.fusion import LOF_CHUNK, pad_point_sets, pair_points
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from outputs import add_output_options, output_path  # noqa: E402
 
 SELECTIONS = ("top_k", "host")
 
@@ -48,8 +51,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=40, help="street frames to gather sets from (default 40)")
     p.add_argument("--repeats", type=int, default=9)
-    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "lof_speed.json")
+    add_output_options(p, "lof_speed")
     args = p.parse_args(argv)
+    args.out = output_path(args, "lof_speed")
 
     config = FusionConfig()
     src, dst, valid = street_sets(args.frames, config)

@@ -33,6 +33,9 @@ from motsfusion_jax.scenes.replay import parse_frame_range
 from motsfusion_jax.host.formats.kitti import read_poses
 from motsfusion_jax.tracking import load_config, track_sequence
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from outputs import add_output_options, output_path  # noqa: E402
+
 STAGE1_BUDGET_MS = 5.0
 STAGES_3_5_BUDGET_MS = 10.0
 
@@ -65,8 +68,9 @@ def main(argv=None) -> int:
     parser.add_argument("--frames", default="0:100", help="frame range A:B of the replay (default 0:100)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-baseline", action="store_true", help="skip the scipy run")
-    parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "pipeline_speed.json")
+    add_output_options(parser, "pipeline_speed")
     args = parser.parse_args(argv)
+    args.out = output_path(args, "pipeline_speed")
 
     if (args.kitti_root / "poses" / f"{args.seq}.txt").is_file():
         frames = parse_frame_range(args.frames, len(read_poses(args.kitti_root / "poses" / f"{args.seq}.txt")))

@@ -6,7 +6,7 @@ runs in one process: the exact rendering (ray casting, z-buffer, instance map)
 and the exact forward and backward optical flow (the budget: 0.25 s), and, for
 information, each sensor model on top.
 
-    python benchmarks/render_speed.py [--repeats 15] [--out benchmarks/results/render_speed.json]
+    python benchmarks/render_speed.py [--repeats 15] [--out FILE | --update-results]
 """
 
 from __future__ import annotations
@@ -23,6 +23,9 @@ from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import DepthModel, SensorConfig, synth_street
 from motsfusion_jax.scenes.generate import SceneSource
 from motsfusion_jax.scenes.render import render_frame, scene_flow
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from outputs import add_output_options, output_path  # noqa: E402
 
 BUDGET_S = 0.25
 
@@ -41,8 +44,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--objects", type=int, default=20)
-    parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "render_speed.json")
+    add_output_options(parser, "render_speed")
     args = parser.parse_args(argv)
+    args.out = output_path(args, "render_speed")
 
     scene = synth_street(seed=0, num_frames=60)
     t = 30

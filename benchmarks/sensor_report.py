@@ -21,6 +21,9 @@ from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import DepthModel, generate, replay_kitti, synth_street
 from motsfusion_jax.scenes.sensors import depth_error
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from outputs import add_output_options, output_path  # noqa: E402
+
 
 def measure(scene, frames: int) -> dict:
     seq, source = generate(scene)
@@ -58,8 +61,9 @@ def main(argv=None) -> int:
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--kitti-root", type=Path, default=Path("../shared/kitti"))
     parser.add_argument("--seq", default="0001")
-    parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results") / "sensor_report.json")
+    add_output_options(parser, "sensor_report")
     args = parser.parse_args(argv)
+    args.out = output_path(args, "sensor_report")
     report = {"synth (seed 0)": measure(synth_street(seed=0, num_frames=args.frames), args.frames)}
     if (args.kitti_root / "poses" / f"{args.seq}.txt").is_file():
         report[f"KITTI replay {args.seq}"] = measure(replay_kitti(args.kitti_root, args.seq, frames=(0, args.frames)), args.frames)

@@ -28,13 +28,34 @@ POLICY_OFF = {"car_min_detections": 1, "pedestrian_min_detections": 1, "car_min_
 FOLDS = tuple(TRAINING[k::4] for k in range(4))
 
 
+WORK = Path("/tmp/motsfusion-experiments")
+
+
+class _Parser(argparse.ArgumentParser):
+    """Resolves ``--out``: a scratch folder under ``--work`` unless ``--update-results`` asks for the committed tables."""
+
+    def parse_args(self, args=None, namespace=None):
+        parsed = super().parse_args(args, namespace)
+        if parsed.out is None:
+            parsed.out = RESULTS if parsed.update_results else getattr(parsed, "work", WORK) / "tables"
+        return parsed
+
+
+def output_parser(description: str) -> argparse.ArgumentParser:
+    """A parser with ``--out`` and ``--update-results`` only (for scripts that render nothing)."""
+    p = _Parser(description=description)
+    p.add_argument("--out", type=Path, help=f"tables and figures (default {WORK}/tables, a scratch folder)")
+    p.add_argument("--update-results", action="store_true",
+                   help="write the tables and figures to experiments/results, the committed ones the READMEs cite")
+    return p
+
+
 def parser(description: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=description)
+    p = output_parser(description)
     p.add_argument("--kitti-root", type=Path, default=HERE.parent.parent / "shared" / "kitti", help="KITTI folder (default ../shared/kitti)")
     p.add_argument("--seqs", default=",".join(TRAINING), help="comma-separated sequences (default: every training sequence)")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
-    p.add_argument("--work", type=Path, default=Path("/tmp/motsfusion-experiments"), help="rendered inputs and result files")
-    p.add_argument("--out", type=Path, default=RESULTS, help="tables and figures (default experiments/results)")
+    p.add_argument("--work", type=Path, default=WORK, help=f"rendered inputs and result files (default {WORK})")
     p.add_argument("--resume", action="store_true",
                    help="do not re-track a sequence whose result files for every variant are already under "
                         "WORK/results (from an earlier run of the same tracker code; no timings for those)")

@@ -19,14 +19,12 @@ equivariant: turning every target set about its centre, with its covariances,
 turns both fitted motions by the same angle, so a zero true turn loses no
 generality.)  Writes ``experiments/results/far_fit_probe.md``.
 
-    python experiments/far_fit_probe.py [--min-depth 25] [--frames 100]
+    python experiments/far_fit_probe.py [--min-depth 25] [--frames 100] [--out DIR | --update-results]
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -36,10 +34,9 @@ BINS = ((25.0, 40.0), (40.0, 60.0), (60.0, np.inf))
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = common.output_parser(__doc__.split("\n\n")[0])
     p.add_argument("--min-depth", type=float, default=BINS[0][0], help="metres from the camera (default 25)")
     p.add_argument("--frames", type=int, default=100)
-    p.add_argument("--out", type=Path, default=common.RESULTS)
     args = p.parse_args(argv)
 
     from motsfusion_jax.core import fit_se2

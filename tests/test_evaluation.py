@@ -119,6 +119,28 @@ def test_a_switch_across_a_gap_counts_as_an_mots_id_switch(tmp_path):
     assert r["per_class"]["car"]["IDS"] == 1
 
 
+def test_a_gap_is_bridged_only_when_the_same_result_id_holds_both_sides(tmp_path):
+    from motsfusion_jax.evaluation.merges import bridged_gaps
+    from motsfusion_jax.evaluation.mots import load_sequence
+
+    # car 1001 hidden in frame 1, car 1002 hidden in frames 1-2, pedestrian 2003 hidden in frame 1
+    gt = [((0, 1001, 1), _square(0, 0)), ((2, 1001, 1), _square(0, 0)),
+          ((0, 1002, 1), _square(5, 6)), ((3, 1002, 1), _square(5, 6)),
+          ((0, 2003, 2), _square(0, 7, 3)), ((2, 2003, 2), _square(0, 7, 3))]
+    results = [((0, 1, 1), _square(0, 0)), ((2, 1, 1), _square(0, 0)),  # the same id across the gap
+               ((0, 2, 1), _square(5, 6)), ((3, 3, 1), _square(5, 6)),  # a new id after it
+               ((0, 4, 2), _square(0, 7, 3))]  # the pedestrian is not found after its gap
+    write_mots_txt(tmp_path / "gt.txt", [MotsRecord(*g, H, W, m) for g, m in gt])
+    write_mots_txt(tmp_path / "res.txt", [MotsRecord(*r, H, W, m) for r, m in results])
+    frames = load_sequence(tmp_path / "gt.txt", tmp_path / "res.txt", 4)
+    gaps = [{"track": 1, "last_visible": 0, "reappears": 2, "length": 1},
+            {"track": 2, "last_visible": 0, "reappears": 3, "length": 2},
+            {"track": 3, "last_visible": 0, "reappears": 2, "length": 1}]
+    assert bridged_gaps(frames, gaps) == {"gaps": 3, "detected_both_sides": 2, "bridged": 1}
+    assert bridged_gaps(frames, gaps, class_id=1) == {"gaps": 2, "detected_both_sides": 2, "bridged": 1}
+    assert bridged_gaps(frames, gaps, class_id=2) == {"gaps": 1, "detected_both_sides": 0, "bridged": 0}
+
+
 def test_eval_command_prints_and_writes_json(scored, tmp_path):
     root, trackers = scored
     out = tmp_path / "m.json"
@@ -132,7 +154,7 @@ def test_eval_command_prints_and_writes_json(scored, tmp_path):
         assert isinstance(data["per_class"][cls]["IDS"], int)
     missing = subprocess.run([sys.executable, "-m", "motsfusion_jax", "eval", "--gt", str(root), "--results", str(tmp_path / "none")],
                              capture_output=True, text=True)
-    assert missing.returncode == 2 and "missing: no results for this sequence" in missing.stderr
+    assert missing.returncode == 2 and "missing: no result file for 1 of 1 sequence(s): synth.txt" in missing.stderr
 
 
 # ----------------------------------------------------------------- boxes (MOT)

@@ -125,7 +125,7 @@ def test_validator_accepts_a_good_folder_and_pinpoints_problems(tmp_path):
     gt = root / "instances_txt" / "0007.txt"
     gt.write_text(gt.read_text().replace(" 10 16 ", " 10 17 ", 1))
     problems = [str(p) for p in validate([root]).problems]
-    assert any("label_02/0007.txt: labels reach frame 5, but" in p for p in problems)
+    assert any("label_02/0007.txt:4: labels reach frame 5, but" in p for p in problems)  # the first label past the poses
     assert any(p.endswith("000009.png: frame 9 is outside the sequence (frames 0..2)") for p in problems)
     assert any("instances_txt/0007.txt:1: mask size 10x17 differs from the sequence's image size 10x16" in p for p in problems)
 

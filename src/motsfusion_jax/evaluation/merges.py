@@ -6,6 +6,8 @@ the same identity, *wrong* when both have identities and they differ, and
 *unjudged* when one has none (a false-positive tracklet).  A full-occlusion gap
 of an object (`scenes.write.occlusion_gaps`) is *bridged* when its last
 detection before the gap and its first after it lie in the same result track.
+`bridged_gaps` judges any result file the same way (a peer tracker's too), from
+the masks it reports.
 """
 
 from __future__ import annotations
@@ -65,7 +67,19 @@ def merge_report(seq: Sequence, tracklets, links, track_of: dict[int, int], gaps
     seen: dict[int, dict[int, int]] = {}  # object -> frame -> track
     for (tid, f), oid in ids.items():
         seen.setdefault(oid, {})[f] = track_of.get(tid, tid)
-    bridged = undetected = 0
+    gap_counts = _judge_gaps(seen, gaps)
+    judged, bridged, missed = gap_counts["detected_both_sides"], gap_counts["bridged"], gap_counts["missed"]
+    return {
+        "links": len(links), "correct_links": correct, "wrong_links": wrong, "unjudged_links": unjudged,
+        "gaps": len(gaps), "gaps_detected_both_sides": judged, "gaps_bridged": bridged,
+        "bridged_fraction": bridged / judged if judged else float("nan"),
+        "wrong": wrong_links, "missed_gaps": missed,
+    }
+
+
+def _judge_gaps(seen: dict[int, dict[int, int]], gaps: list[dict]) -> dict:
+    """``seen[object][frame]`` = the result track holding that object's detection in that frame."""
+    bridged = judged = 0
     missed = []
     for gap in gaps:
         oid = next((o for o in seen if o % 1000 == gap["track"]), None)
@@ -73,16 +87,36 @@ def merge_report(seq: Sequence, tracklets, links, track_of: dict[int, int], gaps
         before = [f for f in frames if f <= gap["last_visible"]]
         after = [f for f in frames if f >= gap["reappears"]]
         if not before or not after:
-            undetected += 1
             continue
+        judged += 1
         if frames[max(before)] == frames[min(after)]:
             bridged += 1
         else:
             missed.append(gap)
-    judged = len(gaps) - undetected
-    return {
-        "links": len(links), "correct_links": correct, "wrong_links": wrong, "unjudged_links": unjudged,
-        "gaps": len(gaps), "gaps_detected_both_sides": judged, "gaps_bridged": bridged,
-        "bridged_fraction": bridged / judged if judged else float("nan"),
-        "wrong": wrong_links, "missed_gaps": missed,
-    }
+    return {"gaps": len(gaps), "detected_both_sides": judged, "bridged": bridged, "missed": missed}
+
+
+def bridged_gaps(frames, gaps: list[dict], class_id: int | None = None, min_iou: float = 0.5) -> dict:
+    """Occlusion gaps a result bridges, judged on its reported masks.
+
+    ``frames`` is `evaluation.mots.load_sequence`'s (or `selected`'s) output; a
+    ground-truth object is held by the result entry whose mask IoU with it is
+    >= ``min_iou`` (at most one: result masks do not overlap).  ``class_id``
+    keeps the gaps of one class (object ids are ``class * 1000 + track``).
+    Returns counts of gaps, gaps detected right before and after (judged),
+    and bridged ones (the same result id on both sides).
+    """
+    seen: dict[int, dict[int, int]] = {}
+    for t, f in enumerate(frames):
+        if not len(f.gt_ids) or not len(f.tr_ids):
+            continue
+        rows, cols = np.nonzero(np.asarray(f.similarity) >= min_iou)
+        for r, c in zip(rows, cols):
+            seen.setdefault(int(f.gt_ids[r]), {})[t] = int(f.tr_ids[c])
+    if class_id is not None:
+        objects = {int(o) for f in frames for o, c in zip(f.gt_ids, f.gt_classes) if c == class_id}
+        tracks = {o % 1000 for o in objects}
+        gaps = [g for g in gaps if g["track"] in tracks]
+        seen = {o: v for o, v in seen.items() if o in objects}
+    counts = _judge_gaps(seen, gaps)
+    return {k: counts[k] for k in ("gaps", "detected_both_sides", "bridged")}

@@ -27,7 +27,7 @@ from scipy.optimize import linear_sum_assignment
 from ..host.errors import FormatError
 from ..host.formats.kitti import TrackingLabel, read_tracking_labels, write_tracking_labels
 from ..host.sequence import Tracks
-from .mots import CLASS_NAMES, relabelled, sequence_lengths
+from .mots import CLASS_NAMES, check_results_present, relabelled, sequence_lengths
 
 _EPS = np.finfo("float").eps
 KITTI_CLASS_IDS = {"car": 1, "van": 2, "truck": 3, "pedestrian": 4, "person": 5, "person_sitting": 5, "cyclist": 6, "tram": 7, "misc": 8}
@@ -139,8 +139,9 @@ def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: l
     if sequences is None and seqmap is None:
         sequences = sorted(p.stem for p in (gt_root / "label_02").glob("*.txt"))
     lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None)
+    check_results_present(results_dir, lengths)
     hota, clear = HOTA(), CLEAR({"THRESHOLD": 0.5, "PRINT_CONFIG": False})
-    per_class = {}
+    per_class, combined, kitti_ids = {}, {}, {}
     for cls in CLASS_NAMES.values():
         seq_hota, seq_clear, ids = {}, {}, [0, 0]
         for name, n in lengths.items():
@@ -155,11 +156,20 @@ def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: l
             ids[0] += k
             ids[1] += m
         h, c = hota.combine_sequences(seq_hota), clear.combine_sequences(seq_clear)
-        gt_count = max(1, c["CLR_TP"] + c["CLR_FN"])
-        per_class[cls] = {
-            "HOTA": float(100 * np.mean(h["HOTA"])), "DetA": float(100 * np.mean(h["DetA"])), "AssA": float(100 * np.mean(h["AssA"])),
-            "MOTA": float(100 * (1 - (c["CLR_FN"] + c["CLR_FP"] + ids[0]) / gt_count)), "MOTA*": float(100 * c["MOTA"]),
-            "MOTP": float(100 * c["MOTP"]), "IDS": ids[0], "IDS*": int(c["IDSW"]),
-            "TP": int(c["CLR_TP"]), "FP": int(c["CLR_FP"]), "FN": int(c["CLR_FN"]),
-        }
-    return {"sequences": lengths, "per_class": per_class}
+        combined[cls], kitti_ids[cls] = (h, c), ids[0]
+        per_class[cls] = _box_numbers(h, c, ids[0])
+    # both classes pooled, detection-averaged as TrackEval's cls_comb_det_av (and the MOTS overall row)
+    h = hota.combine_classes_det_averaged({cls: hc[0] for cls, hc in combined.items()})
+    c = clear.combine_classes_det_averaged({cls: hc[1] for cls, hc in combined.items()})
+    overall = _box_numbers(h, c, sum(kitti_ids.values()))
+    return {"sequences": lengths, "per_class": per_class, "overall": overall}
+
+
+def _box_numbers(h: dict, c: dict, kitti_ids: int) -> dict:
+    gt_count = max(1, c["CLR_TP"] + c["CLR_FN"])
+    return {
+        "HOTA": float(100 * np.mean(h["HOTA"])), "DetA": float(100 * np.mean(h["DetA"])), "AssA": float(100 * np.mean(h["AssA"])),
+        "MOTA": float(100 * (1 - (c["CLR_FN"] + c["CLR_FP"] + kitti_ids) / gt_count)), "MOTA*": float(100 * c["MOTA"]),
+        "MOTP": float(100 * c["MOTP"]), "IDS": int(kitti_ids), "IDS*": int(c["IDSW"]),
+        "TP": int(c["CLR_TP"]), "FP": int(c["CLR_FP"]), "FN": int(c["CLR_FN"]),
+    }

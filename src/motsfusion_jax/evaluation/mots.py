@@ -49,13 +49,26 @@ def _group(records: list[MotsRecord], num_frames: int) -> list[list[MotsRecord]]
     return frames
 
 
+def check_results_present(results_dir: Path, names) -> None:
+    """FormatError naming every sequence whose result file is missing (not just the first)."""
+    missing = [f"{name}.txt" for name in names if not (Path(results_dir) / f"{name}.txt").is_file()]
+    if missing:
+        raise FormatError(results_dir, f"missing: no result file for {len(missing)} of {len(list(names))} sequence(s): "
+                                       + ", ".join(missing))
+
+
 def load_sequence(gt_file: Path, results_file: Path, num_frames: int) -> list[_Frame]:
-    """Ground truth and results of one sequence, frame by frame, with mask IoUs."""
-    gt = _group(read_mots_txt(gt_file, ground_truth=True, num_frames=num_frames), num_frames)
+    """Ground truth and results of one sequence, frame by frame, with mask IoUs.
+
+    Result masks must have the ground truth's image size (FormatError naming the line otherwise)."""
+    gt_records = read_mots_txt(gt_file, ground_truth=True, num_frames=num_frames)
+    gt = _group(gt_records, num_frames)
     if not results_file.is_file():
         raise FormatError(results_file, "missing: no results for this sequence")
+    image_size = (gt_records[0].height, gt_records[0].width) if gt_records else None
     # MOTS results must not overlap (TrackEval refuses them too)
-    results = _group(read_mots_txt(results_file, ground_truth=False, num_frames=num_frames, check_overlap=True), num_frames)
+    results = _group(read_mots_txt(results_file, ground_truth=False, num_frames=num_frames, check_overlap=True,
+                                   image_size=image_size), num_frames)
     frames = []
     for g, r in zip(gt, results):
         objects = [x for x in g if x.class_id != IGNORE_CLASS]
@@ -189,6 +202,7 @@ def evaluate_mots(gt_root: str | Path, results_dir: str | Path, *, sequences: li
     lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None)
     if not lengths:
         raise FormatError(gt_root / "instances_txt", "no ground-truth sequences found")
+    check_results_present(results_dir, lengths)
     per_seq_raw = defaultdict(dict)
     for name, n in lengths.items():
         frames = load_sequence(gt_root / "instances_txt" / f"{name}.txt", results_dir / f"{name}.txt", n)

@@ -103,58 +103,115 @@ def _sequences_to_track(root: Path, seqmap: Path | None) -> list[str]:
 
     if seqmap is not None:
         return [entry.name for entry in read_seqmap(seqmap)]
-    return [name for name in sequence_names(root) if (root / "poses" / f"{name}.txt").is_file()]
+    return sequence_names(root)
+
+
+def _output_folder_problem(path: Path | None, flag: str) -> str | None:
+    """Why ``path`` cannot take result files, checked before any work."""
+    from ..host.sequence import path_problem
+
+    if path is None:
+        return None
+    problem = path_problem(path, "folder")
+    if problem:
+        return f"{flag} {path} is {problem}"
+    parent = next((p for p in path.parents if p.exists()), Path("."))
+    if not path.exists() and not parent.is_dir():
+        return f"{flag} {path}: {parent} is not a folder"
+    return None
 
 
 def write_result(out: Path, result, seq, boxes_out: Path | None = None) -> None:
-    """The KITTI MOTS file, its details JSON (for `plot`), and optionally the boxes (MOT mode: no recovered entries)."""
+    """The details JSON (for `plot`), optionally the boxes (MOT mode: no recovered entries), and the KITTI
+    MOTS file, each written atomically.  The MOTS file comes last: its presence marks the sequence finished
+    (`--resume` skips exactly those)."""
     import json
 
     from ..evaluation.mot import write_tracking_results
     from ..host.textfile import write_text_atomic
     from ..tracking.pipeline import details
 
-    result.tracks.write_mots(out / f"{seq.name}.txt")
     write_text_atomic(out / "details" / f"{seq.name}.json", json.dumps(details(result, seq)) + "\n")
     if boxes_out:
         write_tracking_results(boxes_out / f"{seq.name}.txt", result.box_tracks())
+    result.tracks.write_mots(out / f"{seq.name}.txt")
+
+
+def _finished(args, name: str) -> bool:
+    """A sequence is finished when its result file is there and, with --boxes-out, its boxes too."""
+    return (args.out / f"{name}.txt").is_file() and (args.out / "details" / f"{name}.json").is_file() and (
+        args.boxes_out is None or (args.boxes_out / f"{name}.txt").is_file())
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
     """Track every sequence of a sequence folder and write KITTI MOTS result files."""
     from ..host.errors import FormatError
-    from ..host.sequence import Sequence
-    from ..host.validate import validate_sequences
-    from ..tracking import load_config, track_sequence
+    from ..host.validate import check_mode_inputs, validate_sequences
 
+    for path, flag in ((args.out, "--out"), (args.boxes_out, "--boxes-out")):
+        problem = _output_folder_problem(path, flag)
+        if problem:
+            print(f"motsfusion-jax track: {problem}", file=sys.stderr)
+            return 2
+    if not args.seq_root.is_dir():
+        what = "does not exist" if not args.seq_root.exists() else "is not a folder"
+        print(f"motsfusion-jax track: --seq-root {args.seq_root} {what}", file=sys.stderr)
+        return 2
     try:
-        configs = load_config(args.config)
         names = _sequences_to_track(args.seq_root, args.seqmap)
     except FormatError as err:
         print(f"motsfusion-jax track: {err}", file=sys.stderr)
         return 2
     if not names:
-        print(f"motsfusion-jax track: no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt)", file=sys.stderr)
+        print(f"motsfusion-jax track: no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt, see docs/data.md)",
+              file=sys.stderr)
         return 2
     report = validate_sequences(args.seq_root, names)
-    if not report.ok:
-        for problem in report.problems:
+    problems, notes = list(report.problems), []
+    for name in names:
+        missing, said = check_mode_inputs(args.seq_root, name, args.mode)
+        problems += missing
+        notes += said
+    if problems:
+        for problem in problems:
             print(problem, file=sys.stderr)
-        print(f"motsfusion-jax track: {len(report.problems)} problem(s) in the input, nothing tracked "
+        print(f"motsfusion-jax track: {len(problems)} problem(s) in the input of {len(names)} sequence(s), nothing tracked "
               f"(motsfusion-jax validate {args.seq_root} checks every file)", file=sys.stderr)
         return 2
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    try:
+        from ..tracking import load_config
+        configs = load_config(args.config)
+    except FormatError as err:
+        print(f"motsfusion-jax track: {err}", file=sys.stderr)
+        return 2
+    return _track_all(args, names, configs)
+
+
+def _track_all(args, names: list[str], configs) -> int:
+    from ..host.errors import FormatError
+    from ..host.sequence import Sequence
+    from ..tracking import track_sequence
+
+    args.progress = {"total": names, "finished": [], "current": None}
     for name in names:
         target = args.out / f"{name}.txt"
-        if args.resume and target.is_file():
+        if args.resume and _finished(args, name):
             print(f"{name}: {target} exists, skipped (--resume)")
+            args.progress["finished"].append(name)
             continue
+        args.progress["current"] = name
         try:
             seq = Sequence.load(args.seq_root, name)
             result = track_sequence(seq, args.mode, configs, progress=True)
         except (FormatError, ValueError) as err:
             print(f"motsfusion-jax track: {err}", file=sys.stderr)
+            _say_what_is_done(args, "stopped")
             return 2
         write_result(args.out, result, seq, args.boxes_out)
+        args.progress["finished"].append(name)
+        args.progress["current"] = None
         seconds = sum(result.seconds.values())
         stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
         links = len(result.merge.links) if result.merge else 0
@@ -164,6 +221,22 @@ def _cmd_track(args: argparse.Namespace) -> int:
               f"{dropped} unconfirmed tracks not reported), "
               f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {target}")
     return 0
+
+
+def _say_what_is_done(args, how: str) -> None:
+    """One line: which sequences are finished, which are not, and how to go on."""
+    state = getattr(args, "progress", None)
+    if not state:
+        print(f"motsfusion-jax {args.command}: {how} before any result was written", file=sys.stderr)
+        return
+    done = state["finished"]
+    left = [n for n in state["total"] if n not in done]
+    if not left:
+        return
+    current = f" (nothing of {state['current']} was written)" if state["current"] else ""
+    print(f"motsfusion-jax {args.command}: {how}; {len(done)} of {len(state['total'])} sequence(s) finished"
+          f"{' (' + ', '.join(done) + ')' if done else ''}, not finished: {', '.join(left)}{current}; "
+          f"run the same command with --resume to go on", file=sys.stderr)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -187,7 +260,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print(f"{len(result['sequences'])} sequence(s), {sum(result['sequences'].values())} frames: {args.results}")
     if args.boxes:
         print(f"{'class':<12}" + "".join(f"{k:>8}" for k in REPORTED_BOXES))
-        for name, r in result["per_class"].items():
+        for name, r in [*result["per_class"].items(), ("overall", result["overall"])]:
             print(f"{name:<12}" + "".join(f"{r[k]:>8.2f}" if isinstance(r[k], float) else f"{r[k]:>8d}" for k in REPORTED_BOXES))
     else:
         print(summary_table(result))
@@ -216,12 +289,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    """Pictures of a result folder: overlays (PNG, MP4), bird's-eye tracks, and optionally reconstructions."""
+    """Pictures of a result folder: overlays (PNG, a video), bird's-eye tracks, and optionally reconstructions."""
     from ..host.errors import FormatError
     from . import plots
 
     try:
-        written = plots.plot_results(args.seq_root, args.results, args.out, args.seq, video=not args.no_video)
+        written = plots.plot_results(args.seq_root, args.results, args.out, args.seq, video=not args.no_video,
+                                     say=lambda line: print(line, file=sys.stderr))
         if args.reconstruct:
             written += plots.reconstructions(args.seq_root, args.results, args.out, args.seq, args.reconstruct)
     except (FormatError, ValueError) as err:
@@ -240,6 +314,19 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _at_least(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (argparse's own message and exit status 2 otherwise)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+    return parse
+
+
 def _add_sensor_options(parser: argparse.ArgumentParser, detections: list[str]) -> None:
     parser.add_argument("--depth", choices=["stereo", "lidar", "mono", "none"], default="stereo", help="depth sensor model (default stereo)")
     parser.add_argument("--detections", choices=detections, default="simulated", help="detection source (default simulated)")
@@ -254,7 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    info = sub.add_parser("info", help="show versions and the JAX devices in use")
+    info = sub.add_parser("info", help="show versions and the JAX devices in use",
+                          description="Print the versions of the packages the tracker runs on, JAX's backend and its devices.")
     info.set_defaults(func=_cmd_info)
     validate = sub.add_parser(
         "validate",
@@ -262,13 +350,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Check files or whole sequence folders (format by extension and folder, see docs/data.md). "
         "Prints one FILE:LINE: message line per problem; exits 0 when all are valid, 2 otherwise.",
     )
-    validate.add_argument("paths", nargs="+", metavar="PATH")
+    validate.add_argument("paths", nargs="+", metavar="PATH",
+                          help="a file (its format follows from its name and folder) or a folder of sequences")
     validate.add_argument("-v", "--verbose", action="store_true", help="name each sequence as it is checked")
     validate.set_defaults(func=_cmd_validate)
 
     synth = sub.add_parser("synth", help="render the built-in synthetic street into a sequence folder",
                            description="Render the procedural street (no data files; seeded, byte-identical for a seed).")
-    synth.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
+    synth.add_argument("--frames", type=_at_least(2), default=100, help="number of frames, at least 2 (default 100)")
     synth.add_argument("--name", default="synth", help="sequence name (default synth)")
     _add_sensor_options(synth, ["simulated"])
     synth.set_defaults(func=_cmd_synth)
@@ -282,7 +371,9 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(func=_cmd_replay)
 
     track = sub.add_parser("track", help="track the sequences of a sequence folder, writing KITTI MOTS results",
-                           description="Track every sequence found in --seq-root (or those of --seqmap); writes RESULTS_DIR/SEQ.txt.")
+                           description="Track every sequence found in --seq-root (or those of --seqmap), after checking every input the mode needs; "
+                           "writes OUT/SEQ.txt (KITTI MOTS) and OUT/details/SEQ.json (tracks, merges, recovered frames: what plot draws). "
+                           "The result file is written last: --resume skips exactly the sequences that have one.")
     track.add_argument("--seq-root", type=Path, required=True, help="sequence folder (docs/data.md layout)")
     track.add_argument("--out", type=Path, required=True, help="results folder: one KITTI MOTS file per sequence")
     track.add_argument("--mode", choices=MODES, default="full",
@@ -308,23 +399,26 @@ def build_parser() -> argparse.ArgumentParser:
                           description="Generates the synthetic street (seed 0), tracks it as oracle / 2D / no fill / full / online, "
                           "prints the paper's table and writes results, metrics and pictures.")
     demo.add_argument("--out", type=Path, default=Path("motsfusion-demo"), help="output folder (default ./motsfusion-demo)")
-    demo.add_argument("--frames", type=int, default=100, help="frames of the street (default 100)")
+    demo.add_argument("--frames", type=_at_least(2), default=100, help="frames of the street, at least 2 (default 100)")
     demo.add_argument("--seed", type=int, default=0, help="scene and sensor seed (default 0)")
     demo.add_argument("--no-pictures", action="store_true", help="skip the pictures")
     demo.set_defaults(func=_cmd_demo)
 
-    plot = sub.add_parser("plot", help="draw overlays, bird's-eye tracks and reconstructions for a result folder")
+    plot = sub.add_parser("plot", help="draw overlays, bird's-eye tracks and reconstructions for a result folder",
+                          description="Draw a result folder of track: per-frame mask overlays (PNG and a video), the bird's-eye "
+                          "view of the tracks (needs details/SEQ.json), and optionally the longest tracklets' reconstructions.")
     plot.add_argument("--seq-root", type=Path, required=True, help="the sequence folder that was tracked")
     plot.add_argument("--results", type=Path, required=True, help="result folder (SEQ.txt and details/SEQ.json from track)")
-    plot.add_argument("--out", type=Path, required=True, help="folder for the PNG / MP4 files")
+    plot.add_argument("--out", type=Path, required=True, help="folder for the pictures and the video")
     plot.add_argument("--seq", action="append", help="only this sequence (repeatable)")
     plot.add_argument("--reconstruct", type=int, metavar="N", default=0,
                       help="also draw the N longest tracklets' dynamic reconstructions (re-runs stages 1 and 3)")
-    plot.add_argument("--no-video", action="store_true", help="no MP4")
+    plot.add_argument("--no-video", action="store_true", help="no video (H.264 MP4 where OpenCV can encode it, else VP8 WebM)")
     plot.set_defaults(func=_cmd_plot)
 
-    config = sub.add_parser("config", help="show the configuration defaults (TOML)")
-    config.add_argument("--print", action="store_true", required=True, help="print every threshold with its default")
+    config = sub.add_parser("config", help="show the configuration defaults (TOML)",
+                            description="Print every threshold with its default, as a TOML file that track --config accepts.")
+    config.add_argument("--print", action="store_true", help="print the defaults (what the bare command does too)")
     config.set_defaults(func=_cmd_config)
     return parser
 
@@ -335,7 +429,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not hasattr(args, "func"):
         parser.print_help(sys.stderr)
         return 2
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        # every file is written atomically, so what is there is whole; say what is not
+        if args.command == "track":
+            _say_what_is_done(args, "interrupted")
+        elif args.command in ("replay", "synth", "demo"):
+            print(f"motsfusion-jax {args.command}: interrupted; {args.out} is incomplete (validate and track refuse it): "
+                  f"run the command again", file=sys.stderr)
+        else:
+            print(f"motsfusion-jax {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

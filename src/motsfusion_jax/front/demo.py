@@ -12,6 +12,7 @@ leaves only whole files.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -76,6 +77,7 @@ def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True)
     write_text_atomic(out / "table.md", "\n".join(lines) + "\n")
     write_text_atomic(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     if pictures:
+        print(f"drawing the pictures of the full mode into {out / 'pictures'} ...", file=sys.stderr, flush=True)
         pics = out / "pictures"
         full = results["full"]
         plots.overlays(seq, out / "results" / "full", pics)
@@ -83,6 +85,7 @@ def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True)
         plots.birds_eye(details, pics / f"birds_eye_{seq.name}.png")
         longest = max((mo for mo in full.motions.values() if mo.valid.sum() >= 5), key=lambda mo: mo.valid.sum(), default=None)
         if longest is not None:
-            plots.reconstruction(longest, pics / f"reconstruction_{seq.name}_{longest.tracklet_id}.png",
-                                 f"tracklet {longest.tracklet_id}: dynamic 3D reconstruction")
+            track = full.track_ids.get(longest.tracklet_id)
+            plots.reconstruction(longest, pics / f"reconstruction_{seq.name}_track{track}_{longest.tracklet_id}.png",
+                                 f"track {track} (tracklet {longest.tracklet_id}): dynamic 3D reconstruction")
     return metrics

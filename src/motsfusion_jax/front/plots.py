@@ -84,7 +84,7 @@ def _load(results: Path, seq_name: str):
 
 
 def overlays(seq: Sequence, results: Path, out: Path, frames: list[int] | None = None, video: bool = True) -> list[Path]:
-    """PNG overlays of chosen frames (default: six spread over the sequence), a contact sheet, and an MP4 of all frames."""
+    """PNG overlays of chosen frames (default: six spread over the sequence), a contact sheet, and a video of all frames (`write_video`)."""
     records, details, recovered = _load(results, seq.name)
     by_frame: dict[int, list] = {}
     for r in records:
@@ -111,15 +111,40 @@ def overlays(seq: Sequence, results: Path, out: Path, frames: list[int] | None =
         cv2.imwrite(str(path), sheet)
         written.append(path)
     if video:
-        path = out / f"overlay_{seq.name}.mp4"
-        h, w = seq.image_size
-        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (w, h))
-        if writer.isOpened():
-            for f in range(seq.num_frames):
-                writer.write(overlay(seq, f, by_frame.get(f, []), recovered))
-            writer.release()
+        from tqdm import tqdm
+
+        frames_iter = (overlay(seq, f, by_frame.get(f, []), recovered)
+                       for f in tqdm(range(seq.num_frames), desc=f"video of {seq.name}", unit="frame", leave=False))
+        path = write_video(out / f"overlay_{seq.name}", frames_iter, seq.image_size)
+        if path is not None:
             written.append(path)
     return written
+
+
+#: Video codecs in order of preference: H.264 in MP4 where the platform's OpenCV has an encoder for it (pip's
+#: wheels do not), else VP8 in WebM (both play in browsers; MPEG-4 part 2, OpenCV's usual ``mp4v``, does not).
+VIDEO_CODECS = (("avc1", ".mp4"), ("VP80", ".webm"))
+
+
+def write_video(stem: Path, frames, size: tuple[int, int], fps: int = 10) -> Path | None:
+    """Write BGR ``frames`` (an iterable) to ``stem`` + the extension of the first codec OpenCV can encode;
+    the path, or None when none can.  Written under a temporary name and renamed when complete."""
+    h, w = size
+    for fourcc, ext in VIDEO_CODECS:
+        path = stem.with_name(stem.name + ext)
+        tmp = path.with_name(f".{path.stem}.part{ext}")
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
+        if writer.isOpened():
+            try:
+                for image in frames:
+                    writer.write(image)
+            finally:
+                writer.release()
+            tmp.replace(path)
+            return path
+        writer.release()
+        tmp.unlink(missing_ok=True)
+    return None
 
 
 def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
@@ -157,9 +182,17 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
         if a and b:
             ax.plot([a[0], b[0]], [a[1], b[1]], "--", color="red", lw=1.5, label=None if merge_label else "3D merge")
             merge_label = True
+    # clip to where the camera and the reported tracks are (a stray centre must not shrink everything else)
+    xs = [cam[:, 0]] + [np.array(t["centres"]).reshape(-1, 4)[:, 1] for t in details["tracks"].values() if t.get("reported", True)]
+    zs = [cam[:, 2]] + [np.array(t["centres"]).reshape(-1, 4)[:, 3] for t in details["tracks"].values() if t.get("reported", True)]
+    xs, zs = np.concatenate(xs), np.concatenate(zs)
+    (x0, x1), (z0, z1) = np.percentile(xs, [1, 99]), np.percentile(zs, [1, 99])
+    pad = 0.05 * max(x1 - x0, z1 - z0, 10.0)
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(z0 - pad, z1 + pad)
     ax.set_xlabel("x (m, world = first camera)")
     ax.set_ylabel("z (m, forward)")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     reported = sum(t.get("reported", True) for t in details["tracks"].values())
@@ -201,29 +234,56 @@ def reconstruction(motion, out: Path, title: str = "") -> Path:
     return out
 
 
-def plot_results(seq_root: Path, results: Path, out: Path, seq_names: list[str] | None = None, video: bool = True) -> list[Path]:
-    """Every picture for every sequence of a result folder."""
+def plot_results(seq_root: Path, results: Path, out: Path, seq_names: list[str] | None = None, video: bool = True,
+                 say=print) -> list[Path]:
+    """Every picture for every sequence of a result folder; ``say`` gets one line for each picture that
+    could not be drawn, and why.  FormatError when there is nothing to draw."""
+    from ..host.errors import FormatError
+
     names = seq_names or sorted(p.stem for p in results.glob("*.txt"))
+    if not names:
+        raise FormatError(results, "no result files (SEQ.txt) here: nothing to draw (motsfusion-jax track writes them)")
+    missing = [n for n in names if not (results / f"{n}.txt").is_file()]
+    if missing:
+        raise FormatError(results, f"no result file for {', '.join(missing)}")
     written = []
     for name in names:
         seq = Sequence.load(seq_root, name)
         written += overlays(seq, results, out, video=video)
+        if video and not any(p.name.startswith(f"overlay_{name}.") for p in written):
+            say(f"{name}: no video: this OpenCV build encodes none of {', '.join(c for c, _ in VIDEO_CODECS)}")
         _, details, _ = _load(results, name)
         if details:
             written.append(birds_eye(details, out / f"birds_eye_{name}.png"))
+        else:
+            say(f"{name}: no bird's-eye view: {results / 'details' / (name + '.json')} is missing (track writes it beside the result)")
     return written
 
 
 def reconstructions(seq_root: Path, results: Path, out: Path, seq_names: list[str] | None, count: int) -> list[Path]:
-    """The ``count`` longest tracklets' reconstructions per sequence (stages 1 and 3 are re-run with the defaults)."""
+    """The ``count`` longest tracklets' reconstructions per sequence (stages 1 and 3 are re-run with the defaults).
+
+    Titles name the result's track id (as on the overlays and the bird's-eye view) and its tracklets,
+    where ``details/SEQ.json`` has the same tracklet."""
+    from tqdm import tqdm
+
     from ..tracking import build_tracklets, fuse
 
     names = seq_names or sorted(p.stem for p in results.glob("*.txt"))
     written = []
     for name in names:
         seq = Sequence.load(seq_root, name)
-        tracklets = sorted(build_tracklets(seq), key=lambda tr: -len(tr.frames))[:count]
-        for mo in fuse(seq, tracklets).values():
-            written.append(reconstruction(mo, out / f"reconstruction_{name}_{mo.tracklet_id}.png",
-                                          f"{name}, tracklet {mo.tracklet_id}: dynamic 3D reconstruction"))
+        _, details, _ = _load(results, name)
+        owner = {}
+        for tid, t in (details or {}).get("tracks", {}).items():
+            for tr in t["tracklets"]:
+                owner[(tr["id"], tr["start"], tr["end"])] = (int(tid), [x["id"] for x in t["tracklets"] if not x["recovered"]])
+        tracklets = sorted(build_tracklets(seq, progress=True), key=lambda tr: -len(tr.frames))[:count]
+        for mo in tqdm(fuse(seq, tracklets).values(), desc=f"reconstructions of {name}", unit="tracklet", leave=False):
+            tr = next(t for t in tracklets if t.id == mo.tracklet_id)
+            track = owner.get((tr.id, tr.start, tr.end))
+            title = (f"{name}, track {track[0]} (tracklets {', '.join(map(str, track[1]))}; this one {tr.id}): dynamic 3D reconstruction"
+                     if track else f"{name}, tracklet {tr.id} (not in this result's tracks): dynamic 3D reconstruction")
+            stem = f"reconstruction_{name}_track{track[0]}_{tr.id}" if track else f"reconstruction_{name}_{tr.id}"
+            written.append(reconstruction(mo, out / f"{stem}.png", title))
     return written

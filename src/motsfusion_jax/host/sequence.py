@@ -274,6 +274,49 @@ class _ArraySource:
 _FRAME_FILE = re.compile(r"^(\d{6})\.(png|flo|npy|npz)$")
 
 
+def path_problem(path: Path, want: str = "file") -> str | None:
+    """What is wrong with ``path`` standing where a regular ``want`` ("file" or "folder") should be;
+    None when it is one, or when nothing is there at all (absence is the caller's to judge)."""
+    import errno
+    import os
+
+    path = Path(path)
+    if not os.path.lexists(path):
+        return None
+    try:
+        path.stat()
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            return "a symbolic link loop"
+        if err.errno == errno.ENOENT:
+            return f"a dangling symbolic link (to {os.readlink(path)})"
+        return f"cannot be read: {err.strerror or err}"
+    if want == "file" and not path.is_file():
+        return "a folder, where a file should be" if path.is_dir() else "not a regular file"
+    if want == "folder" and not path.is_dir():
+        return "a file, where a folder should be"
+    if not os.access(path, os.R_OK | (os.X_OK if want == "folder" else 0)):
+        return "not readable (permissions)"
+    return None
+
+
+#: Frames each per-frame input must cover when present, ``(first, last - num_frames)``: flow from t to t+1,
+#: backward flow from t to t-1, depth every frame (from ``depth/`` where it has the frame, else ``disparity/``).
+FRAME_COVERAGE = {"flow": (0, -1), "flow_backward": (1, 0), "depth": (0, 0)}
+
+
+def frame_ranges(frames: list[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    out, start = [], None
+    for k, f in enumerate(frames):
+        if start is None:
+            start = f
+        if k + 1 == len(frames) or frames[k + 1] != f + 1:
+            out.append(f"{start}" if start == f else f"{start}-{f}")
+            start = None
+    return ", ".join(out)
+
+
 class SequenceFolder:
     """Paths of one sequence inside a sequence root (see docs/data.md)."""
 
@@ -291,19 +334,47 @@ class SequenceFolder:
         self.disparity = self.root / "disparity" / name
 
     def require(self, path: Path) -> Path:
+        problem = path_problem(path)
+        if problem:
+            raise FormatError(path, problem)
         if not path.is_file():
             raise FormatError(path, f"missing: sequence {self.name} needs this file (see docs/data.md)")
         return path
 
     @staticmethod
     def frame_files(folder: Path) -> dict[int, Path]:
-        """Frame index -> file for the ``FFFFFF.ext`` files of a per-frame folder."""
+        """Frame index -> file for the ``FFFFFF.ext`` files of a per-frame folder (empty when it is absent).
+
+        FormatError when the folder is not one, or two files claim one frame
+        (``000005.flo`` and ``000005.png``): which one is meant is not ours to guess."""
+        problem = path_problem(folder, "folder")
+        if problem:
+            raise FormatError(folder, problem)
         out: dict[int, Path] = {}
         if folder.is_dir():
             for p in sorted(folder.iterdir()):
                 m = _FRAME_FILE.match(p.name)
                 if m:
-                    out.setdefault(int(m.group(1)), p)
+                    frame = int(m.group(1))
+                    if frame in out:
+                        raise FormatError(p, f"frame {frame} has two files, {out[frame].name} and {p.name}: keep one")
+                    out[frame] = p
+        return out
+
+    def input_folders(self, kind: str) -> list[Path]:
+        """The folders a per-frame input (`FRAME_COVERAGE`) is read from."""
+        return [self.depth, self.disparity] if kind == "depth" else [getattr(self, kind)]
+
+    def missing_frames(self, num_frames: int) -> dict[str, list[int]]:
+        """Per present per-frame input (`FRAME_COVERAGE`), the frames it has no file for."""
+        out = {}
+        for kind, (first, last) in FRAME_COVERAGE.items():
+            folders = [f for f in self.input_folders(kind) if f.is_dir()]
+            if folders:
+                have = set().union(*(self.frame_files(f) for f in folders))
+                missing = [t for t in range(first, num_frames + last) if t not in have]
+                if missing:
+                    out[kind] = missing
         return out
 
     def infer_image_size(self) -> tuple[int, int]:
@@ -316,7 +387,11 @@ class SequenceFolder:
         """
         candidates = []
         for folder in (self.flow, self.depth, self.disparity, self.gt_png):
-            pngs = [p for p in self.frame_files(folder).values() if p.suffix == ".png"]
+            try:
+                files = self.frame_files(folder)
+            except FormatError:
+                continue  # reported by whoever reads the folder
+            pngs = [p for p in files.values() if p.suffix == ".png"]
             if pngs:
                 size = _png_size(pngs[0])
                 if size:

@@ -9,14 +9,18 @@ from pathlib import Path
 from .errors import FormatError
 
 
+#: Integers in any column must fit a signed 32-bit value (ids, classes, frames, sizes all do).
+INT_LIMIT = 2**31
+
+
 def read_text(path: str | Path) -> str:
-    """The file's text; FormatError if unreadable or not UTF-8."""
+    """The file's text, without a leading UTF-8 byte-order mark; FormatError if unreadable or not UTF-8."""
     try:
         data = Path(path).read_bytes()
     except OSError as err:
         raise FormatError(path, f"cannot read the file: {err.strerror or err}") from None
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as err:
         raise FormatError(path, f"not UTF-8 text (byte {err.start})") from None
 
@@ -46,7 +50,7 @@ class Line:
             raise self.error(f"expected {wanted} columns for {what}, got {n}")
         return n
 
-    def int(self, index: int, name: str, *, minimum: int | None = None) -> int:
+    def int(self, index: int, name: str, *, minimum: int | None = None, maximum: int | None = None) -> int:
         text = self.fields[index]
         try:
             value = int(text)
@@ -54,6 +58,10 @@ class Line:
             raise self.error(f"column {index + 1} ({name}) must be an integer, got {text!r}") from None
         if minimum is not None and value < minimum:
             raise self.error(f"column {index + 1} ({name}) must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise self.error(f"column {index + 1} ({name}) must be <= {maximum}, got {value}")
+        if not -INT_LIMIT <= value < INT_LIMIT:
+            raise self.error(f"column {index + 1} ({name}) is out of range: {value} (integers here fit in 32 bits)")
         return value
 
     def float(self, index: int, name: str, *, finite: bool = True) -> float:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .errors import FormatError
 from .formats import dense, kitti, mots
-from .sequence import SequenceFolder
+from .sequence import FRAME_COVERAGE, SequenceFolder, frame_ranges, path_problem
 
 SEQUENCE_PARTS = ("calib", "poses", "label_02", "instances_txt", "detections", "instances", "flow", "depth", "disparity")
 _TEXT_SUFFIXES = {".txt", ""}
@@ -127,7 +127,7 @@ def check_file(path: Path, *, kind: str | None = None, num_frames: int | None = 
     }
     result = _guard(problems, readers[kind])
     if result is not None and image_size is not None and kind in ("flo", "depth_array", "flow_png", "depth_png", "disparity_png"):
-        shape = result[0].shape[:2]
+        shape = (result[0] if isinstance(result, tuple) else result).shape[:2]
         if tuple(shape) != tuple(image_size):
             problems.append(Problem(str(path), None, f"image is {shape[0]}x{shape[1]}, the sequence's is {image_size[0]}x{image_size[1]}"))
     return problems
@@ -154,10 +154,36 @@ def sequence_names(root: Path) -> list[str]:
     return sorted(names)
 
 
+def _present(path: Path, problems: list[Problem], covered: set[Path], want: str = "file") -> bool:
+    """Whether a regular ``want`` is at ``path``; anything else standing there is a problem."""
+    problem = path_problem(path, want)
+    if problem:
+        covered.add(path)
+        problems.append(Problem(str(path), None, problem))
+        return False
+    return path.is_file() if want == "file" else path.is_dir()
+
+
+def _first_line_from(path: Path, frame: int) -> int | None:
+    """The line of the first record (frame in the first column) at or past ``frame``."""
+    from .textfile import lines
+
+    for number, fields in lines(path):
+        try:
+            if int(fields[0]) >= frame:
+                return number
+        except (ValueError, IndexError):
+            continue
+    return None
+
+
 def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "all") -> list[Problem]:
     layout = SequenceFolder(root, name)
     problems: list[Problem] = []
     calib = poses = None
+    for path, what in ((layout.calib, "its calibration (P2, P3)"), (layout.poses, "its camera poses (one per frame)")):
+        if not _present(path, problems, covered) and not any(p.path == str(path) for p in problems):
+            problems.append(Problem(str(path), None, f"missing: sequence {name} needs {what} (see docs/data.md)"))
     if layout.calib.is_file():
         covered.add(layout.calib)
         calib = _guard(problems, lambda: kitti.read_calibration(layout.calib))
@@ -167,24 +193,30 @@ def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "al
     num_frames = None if poses is None else len(poses)
     image_size = layout.infer_image_size()
 
-    if layout.labels.is_file():
+    if _present(layout.labels, problems, covered):
         covered.add(layout.labels)
         labels = _guard(problems, lambda: kitti.read_tracking_labels(layout.labels))
         if labels and num_frames is not None:
             last = max(l.frame for l in labels)
             if last >= num_frames:
-                problems.append(Problem(str(layout.labels), None, f"labels reach frame {last}, but {layout.poses} has {num_frames} poses (one per frame)"))
+                problems.append(Problem(str(layout.labels), _first_line_from(layout.labels, num_frames),
+                                        f"labels reach frame {last}, but {layout.poses} has {num_frames} poses (one per frame)"))
     for path, kind in ((layout.gt_txt, "mots_gt"), (layout.detections, "detections")):
-        if path.is_file():
+        if _present(path, problems, covered):
             covered.add(path)
             problems += check_file(path, kind=kind, num_frames=num_frames, image_size=image_size)
-    for folder, kind in ((layout.flow, "flow"), (layout.flow_backward, "flow"), (layout.depth, "depth"), (layout.disparity, "disparity"), (layout.gt_png, "instances")):
-        if not folder.is_dir():
+    for folder in (layout.flow, layout.flow_backward, layout.depth, layout.disparity, layout.gt_png):
+        if not _present(folder, problems, covered, "folder"):
             continue
-        named = set(SequenceFolder.frame_files(folder).values())
+        listed = _guard(problems, lambda: SequenceFolder.frame_files(folder))
+        named = set((listed or {}).values())
         deep_left = None if frames == "all" else 1
-        for path in sorted(p for p in folder.iterdir() if p.is_file()):
+        for path in sorted(folder.iterdir()):
+            if not _present(path, problems, covered):
+                continue
             covered.add(path)
+            if listed is None:
+                continue  # two files for one frame: reported above
             if path not in named:
                 problems.append(Problem(str(path), None, "per-frame files must be named FFFFFF.png / .flo / .npy / .npz (6-digit frame)"))
                 continue
@@ -197,17 +229,51 @@ def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "al
                     continue
                 deep_left -= 1
             problems += check_file(path, num_frames=num_frames, image_size=image_size, calib=calib)
-    for path in sorted(root.glob(f"detections/pointrcnn/*/{name}.txt")):
-        covered.add(path)
-        problems += check_file(path, kind="pointrcnn", num_frames=num_frames)
+    if num_frames is not None:
+        missing = _guard(problems, lambda: layout.missing_frames(num_frames)) or {}
+        for kind, absent in missing.items():
+            first, last = FRAME_COVERAGE[kind]
+            folders = " or ".join(str(f) for f in layout.input_folders(kind) if f.is_dir())
+            problems.append(Problem(folders, None, f"no file for frame(s) {frame_ranges(absent)} ({kind} covers frames "
+                                    f"{first}..{num_frames - 1 + last} of the {num_frames} poses)"))
+    pointrcnn = root / "detections" / "pointrcnn"
+    for path in sorted(pointrcnn.glob(f"*/{name}.txt")) if pointrcnn.is_dir() else []:
+        if _present(path, problems, covered):
+            covered.add(path)
+            problems += check_file(path, kind="pointrcnn", num_frames=num_frames)
     return problems
 
 
+def _check_seqmap(path: Path, root: Path | None, problems: list[Problem]) -> None:
+    """A seqmap in full, and, beside sequences, its names and frame counts against theirs."""
+    entries = _guard(problems, lambda: kitti.read_seqmap(path))
+    if not entries:
+        if entries is not None:
+            problems.append(Problem(str(path), None, "the seqmap lists no sequence"))
+        return
+    if root is None:
+        return
+    from .textfile import lines
+
+    known = set(sequence_names(root))
+    for (number, _), entry in zip(lines(path), entries):
+        if entry.name not in known:
+            problems.append(Problem(str(path), number, f"sequence {entry.name} is not in {root}"))
+            continue
+        poses = SequenceFolder(root, entry.name).poses
+        if poses.is_file():
+            n = _guard([], lambda: len(kitti.read_poses(poses)))
+            if n is not None and entry.end >= n:
+                problems.append(Problem(str(path), number, f"sequence {entry.name} ends at frame {entry.end}, "
+                                        f"but {poses} has {n} poses (frames 0..{n - 1})"))
+
+
 def _walk(folder: Path) -> Iterator[Path]:
+    """Data files under ``folder`` (by extension; seqmaps by name), and anything broken standing among them."""
     for path in sorted(folder.rglob("*")):
-        if path.is_file() and path.suffix.lower() in _KNOWN_SUFFIXES | {""} and not path.name.startswith("."):
-            if path.suffix == "" and "seqmap" not in path.name:
-                continue
+        if path.name.startswith(".") or (path.is_dir() and not path.is_symlink() and "seqmap" not in path.name):
+            continue
+        if "seqmap" in path.name or path.suffix.lower() in _KNOWN_SUFFIXES:
             yield path
 
 
@@ -225,29 +291,94 @@ def validate_sequences(root: str | Path, names: Iterable[str]) -> Report:
 
 
 def validate(paths: Iterable[str | Path], progress: Callable[[Path], None] | None = None) -> Report:
-    """Check every given file, and every file under every given folder."""
+    """Check every given file, and every file under every given folder.
+
+    A folder that holds neither sequences nor data files is a problem (there
+    is nothing to call valid), and so is anything that cannot be read."""
     problems: list[Problem] = []
     checked = 0
     for raw in paths:
         path = Path(raw)
-        if not path.exists():
-            problems.append(Problem(str(path), None, "no such file or folder"))
-            continue
-        if path.is_file():
-            problems += check_file(path)
-            checked += 1
-            continue
-        covered: set[Path] = set()
-        if is_sequence_root(path):
-            for name in sequence_names(path):
-                if progress:
-                    progress(path / name)
-                problems += _check_sequence(path, name, covered)
-        for file in _walk(path):
-            kind = None if file in covered else file_kind(file)
-            if kind is None:
-                continue  # already checked, or a README or picture beside the data
-            covered.add(file)
-            problems += check_file(file, kind=kind)
-        checked += len(covered)
+        try:
+            found, count = _validate_one(path, progress)
+        except OSError as err:  # an unreadable folder met while walking, say
+            found, count = [Problem(str(err.filename or path), None, f"cannot be read: {err.strerror or err}")], 0
+        problems += found
+        checked += count
     return Report(problems, checked)
+
+
+def _validate_one(path: Path, progress) -> tuple[list[Problem], int]:
+    problem = path_problem(path, "folder" if path.is_dir() else "file")
+    if problem:
+        return [Problem(str(path), None, problem)], 0
+    if not path.exists():
+        return [Problem(str(path), None, "no such file or folder")], 0
+    if path.is_file():
+        if "seqmap" in path.name:
+            found: list[Problem] = []
+            _check_seqmap(path, path.parent if is_sequence_root(path.parent) else None, found)
+            return found, 1
+        return check_file(path), 1
+    problems: list[Problem] = []
+    covered: set[Path] = set()
+    root = is_sequence_root(path)
+    if root:
+        for name in sequence_names(path):
+            if progress:
+                progress(path / name)
+            problems += _check_sequence(path, name, covered)
+    for file in _walk(path):
+        if file in covered:
+            continue
+        covered.add(file)
+        broken = path_problem(file)
+        if broken:
+            problems.append(Problem(str(file), None, broken))
+        elif file.is_dir():
+            problems.append(Problem(str(file), None, "a folder, where a seqmap file should be"))
+        elif "seqmap" in file.name:
+            _check_seqmap(file, file.parent if is_sequence_root(file.parent) else None, problems)
+        elif file_kind(file) is not None:
+            problems += check_file(file, kind=file_kind(file))
+        else:
+            covered.discard(file)  # a README or picture beside the data
+    if not covered and not problems:
+        problems.append(Problem(str(path), None, "no sequences and no data files here (see docs/data.md for the layout)"))
+    return problems, len(covered)
+
+
+#: What each tracking mode reads (docs/tracking.md); the rest is optional.
+MODE_NEEDS = {
+    "oracle": ("ground truth",),
+    "2d": ("detections",),
+    "nofill": ("detections", "depth", "flow"),
+    "full": ("detections", "depth", "flow"),
+    "online": ("detections", "depth", "flow"),
+}
+
+
+def check_mode_inputs(root: str | Path, name: str, mode: str) -> tuple[list[Problem], list[str]]:
+    """The inputs ``mode`` needs that sequence ``name`` lacks (problems), and what it will do without an
+    optional one (notes, one line each)."""
+    layout = SequenceFolder(Path(root), name)
+    present = {
+        "detections": layout.detections.is_file(),
+        "ground truth": layout.gt_txt.is_file() or layout.gt_png.is_dir(),
+        "depth": layout.depth.is_dir() or layout.disparity.is_dir(),
+        "flow": layout.flow.is_dir(),
+    }
+    where = {
+        "detections": str(layout.detections),
+        "ground truth": f"{layout.gt_txt} (or {layout.gt_png}/)",
+        "depth": f"{layout.depth}/ or {layout.disparity}/",
+        "flow": f"{layout.flow}/ (fusion follows points from frame to frame by it)",
+    }
+    problems = [Problem(where[need], None, f"missing: mode {mode} needs the sequence's {need}")
+                for need in MODE_NEEDS[mode] if not present[need]]
+    notes = []
+    if mode == "2d" and not present["flow"]:
+        notes.append(f"{name}: no {layout.flow}/: stage 1 compares masks without warping them by the optical flow")
+    if mode in ("oracle", "2d") and not present["depth"]:
+        notes.append(f"{name}: no depth: mode {mode} does not use it")
+    return problems, notes

@@ -12,16 +12,45 @@ associates detections to the ground truth (the upper bound); `to_tracks`
 makes non-overlapping masks and renumbered ids, as MOTS result files require.
 """
 
-from .config import TrackletConfig, load_config
-from .confirmation import ConfirmationConfig, TrackEvidence, confirmed_tracks, reported, track_evidence
-from .fusion import FusionConfig, TrackletMotion, fuse
-from .merging import MergeConfig, MergeResult, merge_tracklets
-from .online import track_online
-from .oracle import oracle_tracklets
-from .output import to_tracks
-from .pipeline import MODES, TrackingResult, track_sequence
-from .recovery import Prediction, ReconstructionSegmenter, RecoveryConfig, Segmenter, recover
-from .tracklets import Tracklet, build_tracklets
+import importlib
+
+# where each public name lives; imported on first use, so that reading the configuration
+# (`motsfusion-jax config`, `track`'s argument checks) does not pay for importing JAX
+_HOME = {
+    "TrackletConfig": "config",
+    "load_config": "config",
+    "ConfirmationConfig": "confirmation",
+    "TrackEvidence": "confirmation",
+    "confirmed_tracks": "confirmation",
+    "reported": "confirmation",
+    "track_evidence": "confirmation",
+    "FusionConfig": "config",
+    "TrackletMotion": "fusion",
+    "fuse": "fusion",
+    "MergeConfig": "config",
+    "MergeResult": "merging",
+    "merge_tracklets": "merging",
+    "track_online": "online",
+    "oracle_tracklets": "oracle",
+    "to_tracks": "output",
+    "MODES": "pipeline",
+    "TrackingResult": "pipeline",
+    "track_sequence": "pipeline",
+    "Prediction": "recovery",
+    "ReconstructionSegmenter": "recovery",
+    "RecoveryConfig": "config",
+    "Segmenter": "recovery",
+    "recover": "recovery",
+    "Tracklet": "tracklets",
+    "build_tracklets": "tracklets",
+}
+
+
+def __getattr__(name: str):
+    if name in _HOME:
+        return getattr(importlib.import_module(f".{_HOME[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ConfirmationConfig",

@@ -6,9 +6,13 @@ import dataclasses
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..host.errors import FormatError
 from ..host.formats.mots import CAR, PEDESTRIAN
+
+if TYPE_CHECKING:
+    from .tracklets import Tracklet
 
 
 @dataclass(frozen=True)
@@ -28,11 +32,83 @@ class TrackletConfig:
         return {CAR: self.car_iou_threshold, PEDESTRIAN: self.pedestrian_iou_threshold}[class_id]
 
 
+@dataclass(frozen=True)
+class FusionConfig:
+    """Stage 3, dynamic 3D object fusion (released values)."""
+
+    max_points: int = 200
+    lof_neighbours: int = 20
+    lof_min_points: int = 100
+    lof_min_inliers: int = 10
+    robust: str = "none"  # none (the paper: plain least squares), huber or cauchy
+    point_weighting: str = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
+    # stereo covariances (better turns of far objects, but measured no better for merging: docs/tracking.md)
+    point_noise: float = 0.05  # metres (each axis) added to a point's stereo std: flow and mask-edge error
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class MergeConfig:
+    """Stage 4, 3D tracklet merging (threshold tuned on the KITTI replay, see experiments/README.md)."""
+
+    residual_threshold: float = 1.0  # TMR transforms have a residual under this (released: 1.6 on the norm)
+    residual_measure: str = "rms"  # rms (metres per point) or norm (released: sqrt of the sum of squares), both
+    # under residual_threshold; or chi2, the fit's reduced chi-square under chi2_threshold (for whitened fits)
+    chi2_threshold: float = 1.0
+    max_turn: float = 0.15  # radians per frame: a fit turning faster is not trusted (few, noisy points)
+    turn_weight: float = 1.0  # scales the extrapolated turn rate (0: straight-line extrapolation)
+    tmr_min_length: int = 2  # at least this many contiguous trusted transforms
+    max_gap: int = 20  # N: candidates start at most this many frames after a tracklet ends
+    car_threshold: float = 3.0  # merge cars when the average Mahalanobis distance is under this
+    pedestrian_threshold: float = 0.7  # and pedestrians (they turn and stop: their extrapolation is weaker)
+    process_noise: float = 0.3  # metres per extrapolated frame added (in quadrature) to the stereo std
+    centre_noise: float = 0.5  # metres added (in quadrature) to every centre's stereo std: a partly seen object's centre
+    independent_points: int = 20  # the centre's stereo covariance is a point's x (pi/2) / min(points, this); 1: the paper's
+    reconstruction_frames: int = 10  # an end's centre comes from the fused points of this many frames
+    end_centre: str = "clearest"  # median of the fused points (the paper's centre); extent: the middle of their extent;
+    # clearest: the median centre of the frame with the largest mask, moved to the end
+    link_rule: str = "nearest"  # nearest (soonest consistent successor first) or hungarian (least total distance)
+
+    def threshold(self, class_id: int) -> float:
+        return self.car_threshold if class_id == 1 else self.pedestrian_threshold
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Stage 5, missing-detection recovery (released values)."""
+
+    weight_interpolated: float = 0.5
+    weight_flow: float = 0.4
+    weight_projected: float = 0.1
+    heading_min_motion: float = 0.7  # metres per frame: slower objects take their heading from PCA
+    check_factor: float = 1.8
+    check_max: float = 4.0  # metres
+    check_end: float = 3.0  # metres, at track ends
+    min_spread: float = 0.3  # metres: floor of the measured spread the check scales
+    min_aspect_change: float = 0.5  # the box's aspect ratio against the last real box's
+    max_aspect_change: float = 2.5
+    margin_x: int = 20  # pixels the box keeps from the left and right borders at track ends
+    margin_y: int = 10  # and from the top and bottom
+    max_extension: int = 20  # frames filled at most beyond a track's end (or before its start)
+    depth_tolerance: float = 1.0  # metres; plus relative_tolerance x depth
+    relative_tolerance: float = 0.05
+    min_visible: float = 0.5  # fraction of the projected object that must be visible
+    min_mask_area: int = 10
+    min_track_length: int = 5  # only tracks with this many detected frames are filled (one-frame false positives are not)
+    min_tracklet_length: int = 3  # and only tracks with a 2D tracklet of at least this many frames
+
+    def extends(self, tracklet: Tracklet) -> bool:
+        """Whether a track is extended beyond this, its first or last, tracklet."""
+        return tracklet.end - tracklet.start + 1 >= self.min_tracklet_length
+
+    def fills(self, tracklets: list[Tracklet]) -> bool:
+        """Whether a track made of these (detected) tracklets is filled at all."""
+        return (sum(len(tr.frames) for tr in tracklets) >= self.min_track_length
+                and max((tr.end - tr.start + 1 for tr in tracklets), default=0) >= self.min_tracklet_length)
+
+
 def _sections() -> dict[str, type]:
     from .confirmation import ConfirmationConfig
-    from .fusion import FusionConfig
-    from .merging import MergeConfig
-    from .recovery import RecoveryConfig
 
     return {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig,
             "confirmation": ConfirmationConfig}

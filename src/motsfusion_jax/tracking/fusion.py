@@ -28,25 +28,11 @@ from ..core import SE2, fit_se2, lof_inlier_mask, stereo_position_covariance
 from ..host.baseline import baseline_fit_pairs
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
+from .config import FusionConfig
 from .tracklets import Tracklet, flow_targets
 
 PAIR_BUCKET = 256  # pairs are padded to a multiple of this: one compilation serves many sequences
 LOF_CHUNK = 64  # pairs scored by LOF per call (memory: chunk x points^2)
-
-
-@dataclass(frozen=True)
-class FusionConfig:
-    """Stage 3, dynamic 3D object fusion (released values)."""
-
-    max_points: int = 200
-    lof_neighbours: int = 20
-    lof_min_points: int = 100
-    lof_min_inliers: int = 10
-    robust: str = "none"  # none (the paper: plain least squares), huber or cauchy
-    point_weighting: str = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
-    # stereo covariances (better turns of far objects, but measured no better for merging: docs/tracking.md)
-    point_noise: float = 0.05  # metres (each axis) added to a point's stereo std: flow and mask-edge error
-    seed: int = 0
 
 
 @dataclass(eq=False)
@@ -279,15 +265,22 @@ def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, n
 
 
 def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
-         fit_backend: str = "batched") -> dict[int, TrackletMotion]:
+         fit_backend: str = "batched", progress: bool = False) -> dict[int, TrackletMotion]:
     """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs.
 
     ``fit_backend="scipy"`` fits pair by pair with the released scipy loop
     (`host.baseline`), the baseline the batched call is measured against.
+    ``progress`` shows a bar over the frame pairs as their points are gathered.
     """
     config = config or FusionConfig()
     m = config.max_points
-    pairs, src, dst, inliers = _gather_and_filter(iter_pair_points(seq, tracklets, config), config)
+    pairs_iter = iter_pair_points(seq, tracklets, config)
+    if progress:
+        from tqdm import tqdm
+
+        total = sum(max(len(tr.frames) - 1, 0) for tr in tracklets)
+        pairs_iter = tqdm(pairs_iter, total=total, desc=f"fusion {seq.name}", unit="pair", leave=False)
+    pairs, src, dst, inliers = _gather_and_filter(pairs_iter, config)
     n_pairs = len(pairs)
     padded = len(src)
     info = point_information(seq, pairs, src, dst, inliers, config)

@@ -32,37 +32,12 @@ from scipy.optimize import linear_sum_assignment
 
 from ..core import extrapolate, mahalanobis, recentre
 from .fusion import TrackletMotion
+from .config import MergeConfig
 from ..host.rle import mask_area
 from .tracklets import Tracklet
 
 BATCH_BUCKET = 64  # batches are padded to multiples of this: few compilations
 ENTRY_BUCKET = 1024
-
-
-@dataclass(frozen=True)
-class MergeConfig:
-    """Stage 4, 3D tracklet merging (threshold tuned on the KITTI replay, see experiments/README.md)."""
-
-    residual_threshold: float = 1.0  # TMR transforms have a residual under this (released: 1.6 on the norm)
-    residual_measure: str = "rms"  # rms (metres per point) or norm (released: sqrt of the sum of squares), both
-    # under residual_threshold; or chi2, the fit's reduced chi-square under chi2_threshold (for whitened fits)
-    chi2_threshold: float = 1.0
-    max_turn: float = 0.15  # radians per frame: a fit turning faster is not trusted (few, noisy points)
-    turn_weight: float = 1.0  # scales the extrapolated turn rate (0: straight-line extrapolation)
-    tmr_min_length: int = 2  # at least this many contiguous trusted transforms
-    max_gap: int = 20  # N: candidates start at most this many frames after a tracklet ends
-    car_threshold: float = 3.0  # merge cars when the average Mahalanobis distance is under this
-    pedestrian_threshold: float = 0.7  # and pedestrians (they turn and stop: their extrapolation is weaker)
-    process_noise: float = 0.3  # metres per extrapolated frame added (in quadrature) to the stereo std
-    centre_noise: float = 0.5  # metres added (in quadrature) to every centre's stereo std: a partly seen object's centre
-    independent_points: int = 20  # the centre's stereo covariance is a point's x (pi/2) / min(points, this); 1: the paper's
-    reconstruction_frames: int = 10  # an end's centre comes from the fused points of this many frames
-    end_centre: str = "clearest"  # median of the fused points (the paper's centre); extent: the middle of their extent;
-    # clearest: the median centre of the frame with the largest mask, moved to the end
-    link_rule: str = "nearest"  # nearest (soonest consistent successor first) or hungarian (least total distance)
-
-    def threshold(self, class_id: int) -> float:
-        return self.car_threshold if class_id == 1 else self.pedestrian_threshold
 
 
 @dataclass

@@ -101,7 +101,8 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     if mode in ("nofill", "full", "online"):
         key = ("fusion", seq.name, configs["tracklets"], configs["fusion"], fit_backend)
         if key not in cache:
-            cache[key] = (fuse(seq, tracklets, configs["fusion"], fit_backend=fit_backend), time.perf_counter() - clock)
+            cache[key] = (fuse(seq, tracklets, configs["fusion"], fit_backend=fit_backend, progress=progress),
+                          time.perf_counter() - clock)
         motions, seconds["fusion"] = cache[key]
         clock = time.perf_counter()
         if mode == "online":
@@ -112,7 +113,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
             merge = merge_tracklets(tracklets, motions, configs["merging"])
             lap("merging")
             if mode == "full":
-                recovered = recover(seq, tracklets, merge, configs["recovery"], segmenter)
+                recovered = recover(seq, tracklets, merge, configs["recovery"], segmenter, progress=progress)
                 lap("recovery")
     everything = tracklets + recovered
     track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None

@@ -46,44 +46,11 @@ import numpy as np
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
 from .fusion import _world_points
+from .config import RecoveryConfig
 from .merging import EndMotion, MergeResult
 from .tracklets import Tracklet
 
 CLASS_DIMS = {1: (1.5261, 1.6286, 3.8840), 2: (1.8, 1.0, 1.0)}  # (h, w, l) metres, KITTI averages; 1 car, 2 pedestrian
-
-
-@dataclass(frozen=True)
-class RecoveryConfig:
-    """Stage 5, missing-detection recovery (released values)."""
-
-    weight_interpolated: float = 0.5
-    weight_flow: float = 0.4
-    weight_projected: float = 0.1
-    heading_min_motion: float = 0.7  # metres per frame: slower objects take their heading from PCA
-    check_factor: float = 1.8
-    check_max: float = 4.0  # metres
-    check_end: float = 3.0  # metres, at track ends
-    min_spread: float = 0.3  # metres: floor of the measured spread the check scales
-    min_aspect_change: float = 0.5  # the box's aspect ratio against the last real box's
-    max_aspect_change: float = 2.5
-    margin_x: int = 20  # pixels the box keeps from the left and right borders at track ends
-    margin_y: int = 10  # and from the top and bottom
-    max_extension: int = 20  # frames filled at most beyond a track's end (or before its start)
-    depth_tolerance: float = 1.0  # metres; plus relative_tolerance x depth
-    relative_tolerance: float = 0.05
-    min_visible: float = 0.5  # fraction of the projected object that must be visible
-    min_mask_area: int = 10
-    min_track_length: int = 5  # only tracks with this many detected frames are filled (one-frame false positives are not)
-    min_tracklet_length: int = 3  # and only tracks with a 2D tracklet of at least this many frames
-
-    def extends(self, tracklet: Tracklet) -> bool:
-        """Whether a track is extended beyond this, its first or last, tracklet."""
-        return tracklet.end - tracklet.start + 1 >= self.min_tracklet_length
-
-    def fills(self, tracklets: list[Tracklet]) -> bool:
-        """Whether a track made of these (detected) tracklets is filled at all."""
-        return (sum(len(tr.frames) for tr in tracklets) >= self.min_track_length
-                and max((tr.end - tr.start + 1 for tr in tracklets), default=0) >= self.min_tracklet_length)
 
 
 @dataclass
@@ -416,14 +383,21 @@ def _as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
 
 
 def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config: RecoveryConfig | None = None,
-            segmenter: Segmenter | None = None) -> list[Tracklet]:
-    """Offline stage 5: recovered detections as new tracklets (``recovered=True``), added to ``merge.track_of``."""
+            segmenter: Segmenter | None = None, progress: bool = False) -> list[Tracklet]:
+    """Offline stage 5: recovered detections as new tracklets (``recovered=True``), added to ``merge.track_of``.
+
+    ``progress`` shows a bar over the tracks."""
     rec = Recoverer(seq, tracklets, merge, config, segmenter)
     by_id = rec.by_id
     h, w = seq.image_size
     next_id = max((tr.id for tr in tracklets), default=0) + 1
     out = []
-    for chain in merge.chains():
+    chains = merge.chains()
+    if progress:
+        from tqdm import tqdm
+
+        chains = tqdm(chains, desc=f"recovery {seq.name}", unit="track", leave=False)
+    for chain in chains:
         if not rec.config.fills([by_id[t] for t in chain]):
             continue
         entries = []

@@ -29,6 +29,13 @@ FLO_MAGIC = 202021.25
 FLO_UNKNOWN = 1e9
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _MAX_SIDE = 1 << 15
+#: The most pixels a per-frame file may hold (KITTI's have 0.47 M); checked from headers before decoding.
+MAX_PIXELS = 1 << 24
+
+
+def _check_image_size(path, height: int, width: int, what: str) -> None:
+    if not (0 < width < _MAX_SIDE and 0 < height < _MAX_SIDE) or height * width > MAX_PIXELS:
+        raise FormatError(path, f"implausible {what} size {height}x{width} (at most {MAX_PIXELS} pixels; KITTI's are 375x1242)")
 
 
 def _read_bytes(path) -> bytes:
@@ -63,6 +70,11 @@ def _check_png_chunks(path, data: bytes) -> None:
             raise FormatError(path, f"corrupt PNG: CRC mismatch in chunk {kind!r}")
         if first and kind != b"IHDR":
             raise FormatError(path, "corrupt PNG: first chunk is not IHDR")
+        if first:
+            if length < 8:
+                raise FormatError(path, "corrupt PNG: IHDR chunk too short")
+            width, height = struct.unpack(">II", data[pos + 8 : pos + 16])
+            _check_image_size(path, height, width, "PNG")
         first = False
         if kind == b"IEND":
             return
@@ -100,8 +112,7 @@ def read_flo(path) -> tuple[np.ndarray, np.ndarray]:
     magic, width, height = struct.unpack("<fii", data[:12])
     if magic != np.float32(FLO_MAGIC):
         raise FormatError(path, f"not a .flo file (magic {magic!r}, expected {FLO_MAGIC})")
-    if not (0 < width < _MAX_SIDE and 0 < height < _MAX_SIDE):
-        raise FormatError(path, f"implausible .flo size {width}x{height}")
+    _check_image_size(path, height, width, ".flo")
     expected = 12 + width * height * 8
     if len(data) != expected:
         raise FormatError(path, f"truncated or padded .flo: {len(data)} bytes, a {width}x{height} flow has {expected}")
@@ -208,6 +219,7 @@ def read_depth(path, *, focal: float | None = None, baseline: float | None = Non
         return read_depth_png(path)
     if suffix in (".npy", ".npz"):
         data = _read_bytes(path)
+        _check_array_header(path, suffix, data)
         try:
             loaded = np.load(io.BytesIO(data), allow_pickle=False)
         except Exception as err:  # numpy raises many types for broken files
@@ -224,6 +236,47 @@ def read_depth(path, *, focal: float | None = None, baseline: float | None = Non
                 raise FormatError(path, f"broken array in .npz ({type(err).__name__}: {err})") from None
             return _depth_from_array(path, depth, valid)
     raise FormatError(path, f"unknown depth format {suffix!r} (expected .png, .npy or .npz)")
+
+
+_NPY_MAGIC, _ZIP_MAGIC = b"\x93NUMPY", b"PK\x03\x04"
+
+
+def _npy_shape(path, stream) -> tuple:
+    try:
+        version = np.lib.format.read_magic(stream)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, _ = read_header(stream)
+    except Exception as err:  # numpy raises ValueError, OSError, SyntaxError ... for broken headers
+        raise FormatError(path, f"broken .npy header ({type(err).__name__}: {err})") from None
+    return shape
+
+
+def _check_array_header(path, suffix: str, data: bytes) -> None:
+    """The right container for the extension, and every array's size from its header, before anything is decompressed."""
+    import zipfile
+
+    if suffix == ".npy":
+        if not data.startswith(_NPY_MAGIC):
+            what = "a .npz archive" if data.startswith(_ZIP_MAGIC) else "not a .npy file"
+            raise FormatError(path, f"{what} under a .npy name (.npy files start with \\x93NUMPY)")
+        shapes = [_npy_shape(path, io.BytesIO(data))]
+    else:
+        if not data.startswith(_ZIP_MAGIC):
+            what = "a .npy array" if data.startswith(_NPY_MAGIC) else "not a .npz archive"
+            raise FormatError(path, f"{what} under a .npz name (.npz files are zip archives)")
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                shapes = []
+                for info in archive.infolist():
+                    with archive.open(info) as member:
+                        shapes.append(_npy_shape(f"{path} ({info.filename})", member))
+        except (zipfile.BadZipFile, OSError, EOFError, NotImplementedError) as err:
+            raise FormatError(path, f"not a readable .npz archive ({type(err).__name__}: {err})") from None
+    for shape in shapes:
+        if len(shape) == 2:
+            _check_image_size(path, shape[0], shape[1], "depth array")
+        elif int(np.prod(shape, dtype=np.float64)) > MAX_PIXELS:
+            raise FormatError(path, f"implausible array of shape {shape}")
 
 
 def write_depth_npy(path, depth: np.ndarray, valid: np.ndarray | None = None) -> None:

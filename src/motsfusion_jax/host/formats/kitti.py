@@ -222,13 +222,18 @@ class SeqmapEntry:
         return self.end + 1
 
 
+#: The most frames a seqmap may claim for one sequence (KITTI's longest has 1059); larger is a broken file.
+MAX_FRAMES = 100_000
+
+
 def read_seqmap(path: str | Path) -> list[SeqmapEntry]:
+    """``SEQ empty START END`` lines (END the last frame); names unique, START <= END < `MAX_FRAMES`."""
     out, seen = [], set()
     for number, fields in lines(path):
         line = Line(path, number, fields)
         line.expect_columns(4, what="a seqmap line (SEQ empty START END)")
-        start = line.int(2, "start", minimum=0)
-        end = line.int(3, "end", minimum=0)
+        start = line.int(2, "start", minimum=0, maximum=MAX_FRAMES - 1)
+        end = line.int(3, "end", minimum=0, maximum=MAX_FRAMES - 1)
         if end < start:
             raise line.error(f"end frame {end} is before start frame {start}")
         name = fields[0]

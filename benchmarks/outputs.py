@@ -1,0 +1,26 @@
+"""Where a benchmark writes its JSON: a scratch folder, unless asked to update the committed results.
+
+Running a benchmark as the README shows leaves the checkout clean; the
+figures the README cites are rewritten only with ``--update-results``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SCRATCH = Path(tempfile.gettempdir()) / "motsfusion-benchmarks"
+
+
+def add_output_options(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("--out", type=Path, help=f"JSON file to write (default {SCRATCH / (name + '.json')})")
+    parser.add_argument("--update-results", action="store_true",
+                        help=f"write benchmarks/results/{name}.json, the committed figures the README cites")
+
+
+def output_path(args: argparse.Namespace, name: str) -> Path:
+    if args.out is not None:
+        return args.out
+    return (RESULTS if args.update_results else SCRATCH) / f"{name}.json"

@@ -1,0 +1,329 @@
+"""What a new user meets with broken, partial or ambiguous input: a clean message naming the file, never a traceback.
+
+A corruption set over every file kind of a sequence folder (docs/data.md): each
+corrupted copy is rejected by `validate` with a problem that names the file (or
+accepted with the same content, for a byte-order mark), and `track` refuses
+the same folders before any work.
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from motsfusion_jax.front.cli import main
+from motsfusion_jax.host.validate import validate
+
+FRAMES = 4
+KINDS = {
+    "calib": "calib/synth.txt",
+    "poses": "poses/synth.txt",
+    "labels": "label_02/synth.txt",
+    "ground truth": "instances_txt/synth.txt",
+    "detections": "detections/synth.txt",
+    "flow": "flow/synth/000001.png",
+    "backward flow": "flow_backward/synth/000002.png",
+    "disparity": "disparity/synth/000001.png",
+    "seqmap": "evaluate_mots.seqmap.train",
+}
+TEXT_KINDS = ("calib", "poses", "labels", "ground truth", "detections", "seqmap")
+
+
+@pytest.fixture(scope="module")
+def street(tmp_path_factory) -> Path:
+    from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
+
+    root = tmp_path_factory.mktemp("street")
+    write_sequence(synth_street(num_frames=FRAMES), SensorConfig(), root, progress=False)
+    return root
+
+
+def _copy(street: Path, tmp_path: Path) -> Path:
+    root = tmp_path / "root"
+    shutil.copytree(street, root, symlinks=True)
+    return root
+
+
+def _garbage(p: Path):
+    p.write_bytes(bytes(range(256)) * 2)
+
+
+def _truncate(p: Path):
+    """Cut in the middle; a text file just before a space, so that its last line loses columns."""
+    data = p.read_bytes()
+    cut = len(data) // 2
+    if p.suffix != ".png":
+        cut = data.rindex(b" ", 0, cut)
+    p.write_bytes(data[:cut])
+
+
+def _as_folder(p: Path):
+    p.unlink()
+    p.mkdir()
+
+
+def _dangling(p: Path):
+    p.unlink()
+    p.symlink_to(p.parent / "nowhere")
+
+
+def _loop(p: Path):
+    p.unlink()
+    p.symlink_to(p)
+
+
+def _empty(p: Path):
+    p.write_bytes(b"")
+
+
+CORRUPTIONS = {"garbage": _garbage, "truncated": _truncate, "a folder": _as_folder, "dangling link": _dangling,
+               "link loop": _loop, "empty": _empty}
+# an empty labels, ground-truth or detections file is a sequence without objects: valid
+ACCEPTED = {("labels", "empty"), ("ground truth", "empty"), ("detections", "empty")}
+
+
+@pytest.mark.parametrize("corruption", CORRUPTIONS)
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_corrupted_file_is_a_problem_naming_it(street, tmp_path, kind, corruption):
+    root = _copy(street, tmp_path)
+    target = root / KINDS[kind]
+    CORRUPTIONS[corruption](target)
+    report = validate([root])  # never raises
+    if (kind, corruption) in ACCEPTED:
+        assert report.ok, [str(p) for p in report.problems]
+        return
+    assert not report.ok
+    assert any(str(target) in str(p) or str(target.parent) in str(p) for p in report.problems), [str(p) for p in report.problems]
+
+
+@pytest.mark.parametrize("kind", TEXT_KINDS)
+def test_a_byte_order_mark_is_accepted(street, tmp_path, kind):
+    root = _copy(street, tmp_path)
+    target = root / KINDS[kind]
+    target.write_bytes(b"\xef\xbb\xbf" + target.read_bytes())
+    report = validate([root])
+    assert report.ok, [str(p) for p in report.problems]
+
+
+def test_a_missing_calibration_or_poses_file_is_named(street, tmp_path):
+    root = _copy(street, tmp_path)
+    (root / "calib" / "synth.txt").unlink()
+    (root / "poses" / "synth.txt").unlink()
+    problems = [str(p) for p in validate([root]).problems]
+    assert any("calib/synth.txt: missing: sequence synth needs its calibration" in p for p in problems), problems
+    assert any("poses/synth.txt: missing: sequence synth needs its camera poses" in p for p in problems), problems
+
+
+def test_a_file_where_a_per_frame_folder_should_be(street, tmp_path):
+    root = _copy(street, tmp_path)
+    shutil.rmtree(root / "flow" / "synth")
+    (root / "flow" / "synth").write_text("not a folder\n")
+    problems = [str(p) for p in validate([root]).problems]
+    assert any(p.endswith("flow/synth: a file, where a folder should be") for p in problems), problems
+
+
+@pytest.mark.parametrize("line, message", [
+    ("synth empty 000000", "expected 4 columns"),
+    ("synth empty 000000 nan", "must be an integer, got 'nan'"),
+    ("synth empty 000003 000001", "end frame 1 is before start frame 3"),
+    ("synth empty -00001 000003", "must be >= 0"),
+    ("synth empty 000000 999999999", "must be <= 99999"),
+    ("synth empty 000000 000003\nsynth empty 000000 000003", "listed twice"),
+    ("other empty 000000 000003", "sequence other is not in"),
+    ("synth empty 000000 000009", "ends at frame 9, but"),
+])
+def test_seqmaps_are_checked_against_the_sequences(street, tmp_path, line, message):
+    root = _copy(street, tmp_path)
+    (root / "evaluate_mots.seqmap.train").write_text(line + "\n")
+    problems = [str(p) for p in validate([root]).problems]
+    assert any("evaluate_mots.seqmap.train:" in p and message in p for p in problems), problems
+
+
+def test_an_empty_or_missing_folder_is_not_valid(tmp_path):
+    (tmp_path / "empty").mkdir()
+    assert [str(p) for p in validate([tmp_path / "empty"]).problems] == [
+        f"{tmp_path / 'empty'}: no sequences and no data files here (see docs/data.md for the layout)"]
+    assert not validate([tmp_path / "absent"]).ok
+
+
+def test_two_files_for_one_frame_are_named_both(street, tmp_path):
+    from motsfusion_jax.host.formats import read_flow, write_flo
+
+    root = _copy(street, tmp_path)
+    png = root / "flow" / "synth" / "000001.png"
+    uv, valid = read_flow(png)
+    write_flo(png.with_suffix(".flo"), uv, valid)
+    problems = [str(p) for p in validate([root]).problems]
+    assert any("frame 1 has two files, 000001.flo and 000001.png: keep one" in p for p in problems), problems
+
+
+def test_npy_content_under_an_npz_name_and_oversized_arrays_are_refused_from_the_header(tmp_path, monkeypatch):
+    from motsfusion_jax.host import FormatError
+    from motsfusion_jax.host.formats import read_depth, write_depth_npy
+
+    write_depth_npy(tmp_path / "a.npy", np.ones((3, 4), np.float32))
+    os.replace(tmp_path / "a.npy", tmp_path / "a.npz")
+    with pytest.raises(FormatError, match=r"a\.npz: a \.npy array under a \.npz name"):
+        read_depth(tmp_path / "a.npz")
+    big = tmp_path / "big.npz"
+    np.savez_compressed(big, depth=np.zeros((6000, 6000), np.float32))  # 140 KB on disk, 144 MB decompressed
+    monkeypatch.setattr(np, "load", lambda *a, **k: pytest.fail("decompressed before its size was checked"))
+    with pytest.raises(FormatError, match=r"big\.npz: implausible depth array size 6000x6000"):
+        read_depth(big)
+
+
+def test_a_huge_integer_is_a_problem_not_an_overflow(street, tmp_path, capsys):
+    root = _copy(street, tmp_path)
+    dets = root / "detections" / "synth.txt"
+    lines = dets.read_text().splitlines()
+    fields = lines[0].split()
+    fields[6] = "99999999999999999999"  # the class column
+    dets.write_text("\n".join([" ".join(fields)] + lines[1:]) + "\n")
+    assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "res"), "--mode", "2d"]) == 2
+    assert "detections/synth.txt:1: column 7 (class_id) is out of range" in capsys.readouterr().err
+    assert not (tmp_path / "res").exists()
+
+
+def test_eval_refuses_result_masks_of_another_size_and_names_every_missing_result(street, tmp_path, capsys):
+    root = _copy(street, tmp_path)
+    gt = (root / "instances_txt" / "synth.txt").read_text().splitlines()
+    first = gt[0].split()
+    first[2], first[3] = "1", str(int(first[3]) + 1)  # class 1, one row taller
+    first[1] = "7"
+    res = tmp_path / "res"
+    res.mkdir()
+    (res / "synth.txt").write_text(" ".join(first[:5]) + " " + "".join(first[5:]) + "\n")
+    assert main(["eval", "--gt", str(root), "--results", str(res)]) == 2
+    assert "res/synth.txt:1: mask size" in capsys.readouterr().err
+    (root / "instances_txt" / "other.txt").write_text((root / "instances_txt" / "synth.txt").read_text())
+    assert main(["eval", "--gt", str(root), "--results", str(tmp_path / "none")]) == 2
+    assert "no result file for 2 of 2 sequence(s): other.txt, synth.txt" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------- track agrees with validate, before any work
+
+
+def _track(root: Path, out: Path, *extra: str) -> int:
+    return main(["track", "--seq-root", str(root), "--out", str(out), "--mode", "2d", *extra])
+
+
+def test_track_checks_its_output_paths_and_every_listed_sequence_first(street, tmp_path, capsys):
+    root = _copy(street, tmp_path)
+    taken = tmp_path / "a-file"
+    taken.write_text("")
+    assert _track(root, taken) == 2
+    assert f"--out {taken} is a file, where a folder should be" in capsys.readouterr().err
+    seqmap = tmp_path / "two.seqmap"
+    seqmap.write_text("synth empty 000000 000003\nmissing empty 000000 000003\n")
+    assert _track(root, tmp_path / "res", "--seqmap", str(seqmap)) == 2
+    err = capsys.readouterr().err
+    assert "calib/missing.txt: missing: sequence missing needs its calibration" in err and "nothing tracked" in err
+    assert not (tmp_path / "res").exists()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda root: (root / "flow" / "synth" / "000001.png").unlink(), "flow/synth: no file for frame(s) 1"),
+    (lambda root: shutil.rmtree(root / "poses"), "poses/synth.txt: missing: sequence synth needs its camera poses"),
+    (lambda root: (root / "detections" / "synth.txt").unlink(), "detections/synth.txt: missing: mode 2d needs the sequence's detections"),
+])
+def test_track_and_validate_both_refuse_a_sequence_lacking_inputs(street, tmp_path, capsys, damage, message):
+    root = _copy(street, tmp_path)
+    damage(root)
+    assert _track(root, tmp_path / "res") == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "res").exists()
+    if "mode 2d" not in message:  # validate does not know the mode
+        assert any(message in str(p) for p in validate([root]).problems)
+
+
+def test_an_interrupted_render_is_refused(street, tmp_path, capsys):
+    root = _copy(street, tmp_path)
+    for part in ("detections", "instances_txt", "label_02"):
+        shutil.rmtree(root / part)
+    for t in (2, 3):
+        (root / "disparity" / "synth" / f"{t:06d}.png").unlink()
+    assert not validate([root]).ok
+    assert _track(root, tmp_path / "res") == 2
+    assert "no file for frame(s) 2-3" in capsys.readouterr().err
+
+
+def test_an_interrupt_between_a_sequences_files_leaves_it_unfinished_for_resume(street, tmp_path, capsys, monkeypatch):
+    import motsfusion_jax.evaluation.mot as mot
+
+    root = _copy(street, tmp_path)
+    out, boxes = tmp_path / "res", tmp_path / "boxes"
+    real = mot.write_tracking_results
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mot, "write_tracking_results", interrupted)
+    assert _track(root, out, "--boxes-out", str(boxes)) == 130
+    err = capsys.readouterr().err
+    assert "interrupted; 0 of 1 sequence(s) finished, not finished: synth (nothing of synth was written)" in err
+    assert "--resume" in err and "Traceback" not in err
+    assert not (out / "synth.txt").exists()  # the details were written, but the result (the mark of completion) was not
+    monkeypatch.setattr(mot, "write_tracking_results", real)
+    assert _track(root, out, "--boxes-out", str(boxes), "--resume") == 0
+    assert "skipped" not in capsys.readouterr().out
+    assert (out / "synth.txt").is_file() and (boxes / "synth.txt").is_file() and (out / "details" / "synth.json").is_file()
+    assert _track(root, out, "--boxes-out", str(boxes), "--resume") == 0
+    assert "skipped (--resume)" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------- arguments and start-up
+
+
+@pytest.mark.parametrize("argv", [["synth", "--frames", "0", "--out", "x"], ["demo", "--frames", "1"]])
+def test_argument_errors_are_argparse_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    assert "argument --frames: must be at least 2" in capsys.readouterr().err
+
+
+def test_configuration_and_validation_do_not_import_jax(street):
+    code = ("import sys; from motsfusion_jax.front.cli import main; "
+            f"assert main(['config']) == 0; assert main(['validate', {str(street)!r}]) == 0; "
+            "assert 'jax' not in sys.modules, 'jax was imported'")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "[tracklets]" in done.stdout
+
+
+# ------------------------------------------------------------- pictures
+
+
+def test_plot_says_what_it_could_not_draw(street, tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["plot", "--seq-root", str(street), "--results", str(tmp_path / "empty"), "--out", str(tmp_path / "p")]) == 2
+    assert "no result files (SEQ.txt) here: nothing to draw" in capsys.readouterr().err
+    results = tmp_path / "res"
+    results.mkdir()
+    shutil.copy(street / "instances_txt" / "synth.txt", results / "synth.txt")  # a result without details/
+    assert main(["plot", "--seq-root", str(street), "--results", str(results), "--out", str(tmp_path / "p"), "--no-video"]) == 0
+    assert "synth: no bird's-eye view:" in capsys.readouterr().err
+    assert main(["plot", "--seq-root", str(street), "--results", str(results), "--out", str(tmp_path / "p"), "--seq", "other"]) == 2
+    assert "no result file for other" in capsys.readouterr().err
+
+
+def test_the_video_is_one_browsers_play_and_it_decodes(tmp_path):
+    import cv2
+
+    from motsfusion_jax.front.plots import write_video
+
+    frames = [np.full((48, 64, 3), 40 * k, np.uint8) for k in range(5)]
+    path = write_video(tmp_path / "clip", iter(frames), (48, 64))
+    assert path is not None and path.suffix in (".mp4", ".webm") and path.is_file()
+    assert not list(tmp_path.glob(".*part*"))  # renamed when complete
+    capture = cv2.VideoCapture(str(path))
+    decoded = 0
+    while capture.read()[0]:
+        decoded += 1
+    assert decoded == len(frames)
+    fourcc = int(capture.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode("ascii", "replace").lower()
+    assert fourcc not in ("mp4v", "fmp4")  # MPEG-4 part 2 does not play in browsers
