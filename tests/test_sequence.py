@@ -145,3 +145,30 @@ def test_every_shared_kitti_file_validates_cleanly():
     report = validate([KITTI])
     assert report.ok, [str(p) for p in report.problems[:5]]
     assert report.files_checked == 12 * 6  # calib, poses, labels, three PointRCNN classes
+
+
+def test_reading_ahead_gives_the_same_frames_in_a_bounded_window_and_raises_each_frames_error():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from motsfusion_jax.host.sequence import _Ahead
+
+    asked = []
+
+    def read(t):
+        asked.append(t)
+        if t == 7:
+            raise FormatError(f"{t:06d}.png", "broken")
+        return t * 10
+
+    with ThreadPoolExecutor(2) as pool:
+        ahead = _Ahead(read, pool, num_frames=30)
+        for t in range(7):
+            assert ahead(t) == 10 * t
+            assert len(ahead.futures) <= ahead.AHEAD + ahead.KEEP + 1
+        with pytest.raises(FormatError, match="000007.png: broken"):
+            ahead(7)
+        assert ahead(8) == 80  # a broken frame does not stop the others
+        for t in (25, 3, 20, 1):  # random access: still bounded
+            assert ahead(t) == 10 * t
+            assert len(ahead.futures) <= ahead.AHEAD + ahead.KEEP + 1
+    assert set(asked) >= set(range(9)) and max(asked) < 30

@@ -432,6 +432,57 @@ def _first_mask_size(path: Path) -> tuple[int, int] | None:
     return None
 
 
+_POOLS: dict[int, object] = {}
+
+
+def _decoder_pool():
+    """The threads every folder sequence of this process decodes its per-frame files in (OpenCV's PNG
+    decoder and NumPy's conversions release the GIL, so decoding overlaps the tracker's own work).
+    One pool per process id: a forked worker must not inherit a pool whose threads it does not have."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    pid = os.getpid()
+    if pid not in _POOLS:
+        _POOLS.clear()
+        _POOLS[pid] = ThreadPoolExecutor(max_workers=2, thread_name_prefix="decode")
+    return _POOLS[pid]
+
+
+class _Ahead:
+    """One per-frame input read through a window: when frames are asked for in order, the next
+    ``AHEAD`` are decoded in the background; at most ``AHEAD + KEEP`` decoded frames are held, so
+    memory does not grow with the sequence.  Any read's FormatError is raised to the caller that
+    asks for that frame, as a plain read would."""
+
+    AHEAD, KEEP = 3, 4
+
+    def __init__(self, read, pool, num_frames: int):
+        self.read, self.pool, self.num_frames = read, pool, num_frames
+        self.futures: OrderedDict = OrderedDict()
+        self.last: int | None = None
+
+    def _submit(self, t: int):
+        future = self.futures.get(t)
+        if future is None:
+            future = self.futures[t] = self.pool.submit(self.read, t)
+        return future
+
+    def __call__(self, t: int):
+        future = self._submit(t)
+        self.futures.move_to_end(t)
+        if self.last is not None and t == self.last + 1:
+            for k in range(t + 1, min(t + 1 + self.AHEAD, self.num_frames)):
+                self._submit(k)
+        self.last = t
+        while len(self.futures) > self.AHEAD + self.KEEP:  # least recently asked first, never t or what is ahead of it
+            victim = next((k for k in self.futures if not t <= k <= t + self.AHEAD), None)
+            if victim is None:
+                break
+            self.futures.pop(victim).cancel()
+        return future.result()
+
+
 class _FolderSource:
     def __init__(self, layout: SequenceFolder, calib: Calibration, image_size, num_frames: int):
         self.layout, self.calib, self.image_size, self.num_frames = layout, calib, image_size, num_frames
@@ -440,10 +491,11 @@ class _FolderSource:
         self._depth = layout.frame_files(layout.depth)
         self._disparity = layout.frame_files(layout.disparity)
         self._gt_png = layout.frame_files(layout.gt_png)
-        # per-instance caches: the tracker asks for frames t and t+1 repeatedly
-        self.flow_forward = functools.lru_cache(maxsize=4)(self._flow_forward)
-        self.flow_backward = functools.lru_cache(maxsize=4)(self._flow_backward)
-        self.depth = functools.lru_cache(maxsize=4)(self._depth_frame)
+        # decoded in threads ahead of a reader going frame by frame (the stages do), a bounded window of frames
+        self._pool = _decoder_pool()
+        self.flow_forward = _Ahead(self._flow_forward, self._pool, num_frames)
+        self.flow_backward = _Ahead(self._flow_backward, self._pool, num_frames)
+        self.depth = _Ahead(self._depth_frame, self._pool, num_frames)
 
     @functools.cached_property
     def _detections_by_frame(self) -> dict[int, list[DetectionRecord]]:

@@ -136,8 +136,11 @@ def read_kitti_flow_png(path) -> tuple[np.ndarray, np.ndarray]:
     """KITTI 16-bit flow PNG: ``(flow (h, w, 2) float32, valid (h, w) bool)``."""
     bgr = read_png(path, channels=3, dtype=np.uint16)
     valid = bgr[..., 0] > 0
-    flow = (np.stack([bgr[..., 2], bgr[..., 1]], axis=-1).astype(np.float32) - 32768.0) / 64.0
-    return np.where(valid[..., None], flow, 0.0).astype(np.float32), valid
+    flow = bgr[..., 2:0:-1].astype(np.float32)  # (R, G) = (u, v), in place from here (a third of the time of temporaries)
+    flow -= 32768.0
+    flow *= 1.0 / 64.0  # exact: a power of two
+    flow[~valid] = 0.0
+    return flow, valid
 
 
 def write_kitti_flow_png(path, flow: np.ndarray, valid: np.ndarray | None = None) -> None:
