@@ -34,9 +34,10 @@ SELECT_MODE = "full"  # the default mode: the policy is chosen for it and used b
 FOLDS = common.FOLDS
 OFF = common.POLICY_OFF
 NO_LIMIT = 1_000_000  # confirmation.NO_GAP_LIMIT, without importing JAX here
-MIN_DETECTIONS = (1, 2, 3, 4, 6)
-# mean-score floors in each source's own units (simulated: probabilities; PointRCNN: logits)
-MIN_MEAN_SCORE = {"simulated": (0.0, 0.6, 0.7, 0.8, 0.9), "pointrcnn": (0.0, 2.0, 4.0, 6.0, 8.0)}
+# per source; both write probabilities (the replay writes PointRCNN's sigmoid, docs/scenes.md), and PointRCNN's
+# many persistent false positives want longer and more confident tracks than the simulated detector's
+MIN_DETECTIONS = {"simulated": (1, 2, 3, 4, 6), "pointrcnn": (1, 2, 3, 4, 6, 8, 10)}
+MIN_MEAN_SCORE = {"simulated": (0.0, 0.6, 0.7, 0.8, 0.9), "pointrcnn": (0.0, 0.6, 0.7, 0.8, 0.9, 0.95)}
 MIN_DETECTIONS_TO_FILL = (1, 5, 10, 20)
 MAX_FILL_GAP = (NO_LIMIT, 10, 5, 2)
 CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car",)}
@@ -46,7 +47,7 @@ FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fil
 
 def base_settings(source: str) -> list[tuple]:
     """The first pass: detections and mean score, fills unrestricted (the first entry: the policy off)."""
-    return [(need, floor, 1, NO_LIMIT) for need, floor in itertools.product(MIN_DETECTIONS, MIN_MEAN_SCORE[source])]
+    return [(need, floor, 1, NO_LIMIT) for need, floor in itertools.product(MIN_DETECTIONS[source], MIN_MEAN_SCORE[source])]
 
 
 def fill_settings(base: tuple) -> list[tuple]:
@@ -65,33 +66,48 @@ def policy(cls: str, setting: tuple):
     return ConfirmationConfig(**{**OFF, **{f"{cls}_{name}": value for name, value in zip(FIELDS, setting)}})
 
 
-def _score_sequence(data: str, results: str, seq: str, wanted: dict) -> tuple[str, dict]:
-    """Raw TrackEval results on one sequence of every ``wanted[(mode, class)]`` setting."""
+def policy_results(data: str, results: str, seq: str, mode: str):
+    """One mode's unconfirmed result on one sequence, and a function giving it under a class's policy setting.
+
+    ``apply(cls, setting)`` returns the loaded frames with only the entries the
+    policy reports, exactly as `track_sequence` would have written them."""
     import numpy as np
 
-    from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, selected, sequence_metrics
+    from motsfusion_jax.evaluation.mots import load_sequence, selected
     from motsfusion_jax.host.formats.kitti import read_poses
     from motsfusion_jax.tracking import TrackEvidence, reported
 
     n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
+    frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / mode / f"{seq}.txt", n)
+    tracks = json.loads((Path(results) / mode / "details" / f"{seq}.json").read_text())["tracks"]
+    evidence = {int(tid): TrackEvidence(t["class_id"], np.asarray(t["frames"], int), np.asarray(t["scores"], float))
+                for tid, t in tracks.items()}
+    fills = {(f, int(tid)) for tid, t in tracks.items() for f in t["recovered_frames"]}
+    at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
+    ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
+    recovered = np.array([(int(t), int(i)) in fills for t, i in zip(at, ids)], bool)
+    splits = np.cumsum([len(f.tr_ids) for f in frames])[:-1]
+
+    def apply(cls: str, setting: tuple):
+        keep = reported(at, ids, evidence, policy(cls, setting), online=mode == "online", recovered=recovered)
+        return selected(frames, np.split(keep, splits))
+
+    return frames, apply
+
+
+def _score_sequence(data: str, results: str, seq: str, wanted: dict) -> tuple[str, dict]:
+    """Raw TrackEval results on one sequence of every ``wanted[(mode, class)]`` setting."""
+    from motsfusion_jax.evaluation.mots import CLASS_NAMES, sequence_metrics
+
     class_ids = {name: cid for cid, name in CLASS_NAMES.items()}
     out: dict = {}
     for mode in sorted({mode for mode, _ in wanted}):
-        frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / mode / f"{seq}.txt", n)
-        tracks = json.loads((Path(results) / mode / "details" / f"{seq}.json").read_text())["tracks"]
-        evidence = {int(tid): TrackEvidence(t["class_id"], np.asarray(t["frames"], int), np.asarray(t["scores"], float))
-                    for tid, t in tracks.items()}
-        fills = {(f, int(tid)) for tid, t in tracks.items() for f in t["recovered_frames"]}
-        at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
-        ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
-        recovered = np.array([(int(t), int(i)) in fills for t, i in zip(at, ids)], bool)
-        splits = np.cumsum([len(f.tr_ids) for f in frames])[:-1]
+        _, apply = policy_results(data, results, seq, mode)
         for (m, cls), settings in wanted.items():
             if m != mode:
                 continue
             for setting in settings:
-                keep = reported(at, ids, evidence, policy(cls, setting), online=mode == "online", recovered=recovered)
-                out[(mode, cls, setting)] = sequence_metrics(selected(frames, np.split(keep, splits)), class_ids[cls])
+                out[(mode, cls, setting)] = sequence_metrics(apply(cls, setting), class_ids[cls])
     return seq, out
 
 

@@ -192,3 +192,16 @@ def test_defaults_are_the_cross_validated_choice():
     for cls, picks in chosen["simulated"]["chosen"].items():
         fields = chosen["setting"]
         assert [getattr(config, f"{cls}_{name}") for name in fields] == picks["all_twelve"], cls
+
+
+def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
+    """configs/pointrcnn.toml holds what experiments/tune.py chose on all twelve sequences for PointRCNN's cars."""
+    from pathlib import Path
+
+    from motsfusion_jax.tracking import load_config
+
+    root = Path(__file__).resolve().parents[1]
+    chosen = json.loads((root / "experiments" / "results" / "tune.json").read_text())
+    config = load_config(root / "configs" / "pointrcnn.toml")["confirmation"]
+    for cls, picks in chosen["pointrcnn"]["chosen"].items():
+        assert [getattr(config, f"{cls}_{name}") for name in chosen["setting"]] == picks["all_twelve"], cls
