@@ -2,4 +2,5 @@ import sys
 
 from .front.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned worker process imports this module as its main
+    sys.exit(main())

@@ -7,6 +7,7 @@ Each subcommand lives in a function ``_cmd_<name>(args) -> int`` registered in
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 from collections.abc import Sequence
@@ -189,37 +190,98 @@ def _cmd_track(args: argparse.Namespace) -> int:
     return _track_all(args, names, configs)
 
 
-def _track_all(args, names: list[str], configs) -> int:
-    from ..host.errors import FormatError
+def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool) -> str:
+    """Track one sequence, write its files (the result last) and return the summary line.
+
+    Module-level so that `track --workers` can run it in worker processes."""
     from ..host.sequence import Sequence
     from ..tracking import track_sequence
 
-    args.progress = {"total": names, "finished": [], "current": None}
+    seq = Sequence.load(seq_root, name)
+    result = track_sequence(seq, mode, configs, progress=progress)
+    write_result(out, result, seq, boxes_out)
+    seconds = sum(result.seconds.values())
+    stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
+    links = len(result.merge.links) if result.merge else 0
+    filled = sum(len(tr.frames) for tr in result.recovered)
+    dropped = len(result.unconfirmed.track_ids()) - len(result.tracks.track_ids())
+    return (f"{name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered, "
+            f"{dropped} unconfirmed tracks not reported), "
+            f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {out / (name + '.txt')}")
+
+
+def _track_all(args, names: list[str], configs) -> int:
+    from ..host.errors import FormatError
+
+    args.progress = {"total": names, "finished": [], "current": []}
+    todo = []
     for name in names:
-        target = args.out / f"{name}.txt"
         if args.resume and _finished(args, name):
-            print(f"{name}: {target} exists, skipped (--resume)")
+            print(f"{name}: {args.out / (name + '.txt')} exists, skipped (--resume)")
             args.progress["finished"].append(name)
-            continue
-        args.progress["current"] = name
-        try:
-            seq = Sequence.load(args.seq_root, name)
-            result = track_sequence(seq, args.mode, configs, progress=True)
-        except (FormatError, ValueError) as err:
-            print(f"motsfusion-jax track: {err}", file=sys.stderr)
-            _say_what_is_done(args, "stopped")
-            return 2
-        write_result(args.out, result, seq, args.boxes_out)
-        args.progress["finished"].append(name)
-        args.progress["current"] = None
-        seconds = sum(result.seconds.values())
-        stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
-        links = len(result.merge.links) if result.merge else 0
-        filled = sum(len(tr.frames) for tr in result.recovered)
-        dropped = len(result.unconfirmed.track_ids()) - len(result.tracks.track_ids())
-        print(f"{name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered, "
-              f"{dropped} unconfirmed tracks not reported), "
-              f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {target}")
+        else:
+            todo.append(name)
+    workers = min(args.workers or os.cpu_count() or 1, len(todo)) if todo else 1
+    if workers <= 1:
+        for name in todo:
+            args.progress["current"] = [name]
+            try:
+                line = track_one(args.seq_root, name, args.mode, configs, args.out, args.boxes_out, True)
+            except (FormatError, ValueError) as err:
+                print(f"motsfusion-jax track: {err}", file=sys.stderr)
+                _say_what_is_done(args, "stopped")
+                return 2
+            args.progress["finished"].append(name)
+            args.progress["current"] = []
+            print(line)
+        return 0
+    return _track_in_workers(args, todo, configs, workers)
+
+
+def _track_in_workers(args, todo: list[str], configs, workers: int) -> int:
+    """``todo`` over ``workers`` processes (spawned: a fresh interpreter each, sharing JAX's persistent
+    compilation cache); one progress bar over sequences; each result written by its worker, atomically."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    from tqdm import tqdm
+
+    from ..host.errors import FormatError
+
+    print(f"tracking {len(todo)} sequence(s) in {workers} worker processes", file=sys.stderr)
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    jobs = {pool.submit(track_one, args.seq_root, name, args.mode, configs, args.out, args.boxes_out, False): name
+            for name in todo}
+    args.progress["current"] = list(todo)
+    failed = None
+    try:
+        with tqdm(total=len(todo), desc="sequences", unit="seq") as bar:
+            pending = set(jobs)
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for job in done:
+                    name = jobs[job]
+                    args.progress["current"].remove(name)
+                    try:
+                        line = job.result()
+                    except (FormatError, ValueError) as err:
+                        failed = failed or err
+                        continue
+                    args.progress["finished"].append(name)
+                    bar.write(line)
+                    bar.update()
+                if failed is not None:
+                    for job in pending:
+                        job.cancel()
+                    pending = {job for job in pending if not job.cancelled()}
+    except KeyboardInterrupt:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+    if failed is not None:
+        print(f"motsfusion-jax track: {failed}", file=sys.stderr)
+        _say_what_is_done(args, "stopped")
+        return 2
     return 0
 
 
@@ -233,7 +295,7 @@ def _say_what_is_done(args, how: str) -> None:
     left = [n for n in state["total"] if n not in done]
     if not left:
         return
-    current = f" (nothing of {state['current']} was written)" if state["current"] else ""
+    current = f" (nothing of {', '.join(state['current'])} was written)" if state["current"] else ""
     print(f"motsfusion-jax {args.command}: {how}; {len(done)} of {len(state['total'])} sequence(s) finished"
           f"{' (' + ', '.join(done) + ')' if done else ''}, not finished: {', '.join(left)}{current}; "
           f"run the same command with --resume to go on", file=sys.stderr)
@@ -383,6 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--seqmap", type=Path, help="track only the sequences of this seqmap")
     track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes (MOT mode: without recovered entries) as KITTI tracking results here")
     track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
+    track.add_argument("--workers", type=_at_least(1), default=None,
+                       help="sequences tracked in parallel worker processes (default: one per CPU core, at most one per "
+                       "sequence); results are identical whatever the number")
     track.set_defaults(func=_cmd_track)
 
     evaluate = sub.add_parser("eval", help="score KITTI MOTS results (HOTA, sMOTSA, MOTSA, IDS, ...)",
