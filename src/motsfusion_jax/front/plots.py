@@ -194,7 +194,7 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
     ax.set_ylabel("z (m, forward)")
     ax.set_aspect("equal", adjustable="box")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)  # beside the tracks, never over them
     reported = sum(t.get("reported", True) for t in details["tracks"].values())
     ax.set_title(title or f"{details['sequence']}: {reported} tracks, {len(details['links'])} merges ({details['mode']})")
     out.parent.mkdir(parents=True, exist_ok=True)
