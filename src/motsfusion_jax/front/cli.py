@@ -41,7 +41,13 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     """Check files or sequence folders; one ``FILE:LINE: message`` line per problem."""
     from ..host.validate import validate
 
-    report = validate(args.paths, progress=(lambda p: print(f"checking {p}", file=sys.stderr)) if args.verbose else None)
+    if args.verbose:
+        report = validate(args.paths, progress=lambda p: print(f"checking {p}", file=sys.stderr))
+    else:
+        from tqdm import tqdm
+
+        with tqdm(desc="validating", unit="seq", leave=False) as bar:  # a bar over the sequences as they are checked
+            report = validate(args.paths, progress=lambda p: (bar.set_postfix_str(p.name), bar.update()))
     for problem in report.problems:
         print(problem)
     status = "valid" if report.ok else f"{len(report.problems)} problem(s)"

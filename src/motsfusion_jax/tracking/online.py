@@ -55,8 +55,10 @@ def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tra
 
 def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
                  recovery: RecoveryConfig | None = None, segmenter: Segmenter | None = None, fill: bool = True,
-                 fusion_config: FusionConfig | None = None) -> tuple[MergeResult, list[Tracklet]]:
-    """Online merging (and filling of the current frame): the merge result and the recovered tracklets."""
+                 fusion_config: FusionConfig | None = None, progress: bool = False) -> tuple[MergeResult, list[Tracklet]]:
+    """Online merging (and filling of the current frame): the merge result and the recovered tracklets.
+
+    ``progress`` shows a bar over the frames."""
     config = config or MergeConfig()
     ends = online_ends(seq, tracklets, motions, config, fusion_config)
     tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension))
@@ -68,7 +70,12 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
         by_start.setdefault(tr.start, []).append(tr)
     active: dict[int, _Track] = {}
     h, w = seq.image_size
-    for t in range(seq.num_frames):
+    frames = range(seq.num_frames)
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc=f"online merging {seq.name}", unit="frame", leave=False)
+    for t in frames:
         new = sorted(by_start.get(t, []), key=lambda tr: tr.id)
         waiting = [tk for tk in active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
         pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new

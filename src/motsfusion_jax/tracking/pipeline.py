@@ -107,7 +107,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
         clock = time.perf_counter()
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], segmenter,
-                                            fill=True, fusion_config=configs["fusion"])
+                                            fill=True, fusion_config=configs["fusion"], progress=progress)
             lap("merging+recovery")
         else:
             merge = merge_tracklets(tracklets, motions, configs["merging"])
