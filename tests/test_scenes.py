@@ -260,3 +260,27 @@ def test_poses_are_camera_to_world():
         if len(w) >= 10 and np.ptp(np.array(w), axis=0).max() <= 0.6 and np.ptp(np.array(camera[k]), axis=0).max() >= 3.0
     ]
     assert len(static) >= 5, static
+
+
+def test_an_interrupted_render_leaves_the_previous_sequence_whole(tmp_path, monkeypatch):
+    import motsfusion_jax.scenes.write as write
+
+    root = tmp_path / "root"
+    write.write_sequence(synth_street(seed=1, num_frames=3), SensorConfig(seed=1), root, progress=False)
+    before = {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(write, "write_tracking_labels", interrupted)  # the render's last text file
+    with pytest.raises(KeyboardInterrupt):
+        write.write_sequence(synth_street(seed=2, num_frames=4), SensorConfig(seed=2, depth=DepthModel(kind="lidar")), root,
+                             progress=False)
+    after = {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file() and ".rendering-" not in str(p)}
+    assert after == before  # nothing of the new render is in place
+    assert validate([root]).ok
+    monkeypatch.undo()
+    write.write_sequence(synth_street(seed=2, num_frames=4), SensorConfig(seed=2, depth=DepthModel(kind="lidar")), root,
+                         progress=False)
+    assert not (root / "disparity" / "synth").exists() and len(list((root / "depth" / "synth").iterdir())) == 4
+    assert not list(root.glob(".rendering-*")) and validate([root]).ok

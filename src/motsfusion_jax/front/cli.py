@@ -506,9 +506,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         # every file is written atomically, so what is there is whole; say what is not
         if args.command == "track":
             _say_what_is_done(args, "interrupted")
-        elif args.command in ("replay", "synth", "demo"):
-            print(f"motsfusion-jax {args.command}: interrupted; {args.out} is incomplete (validate and track refuse it): "
-                  f"run the command again", file=sys.stderr)
+        elif args.command in ("replay", "synth"):
+            print(f"motsfusion-jax {args.command}: interrupted; nothing of this sequence was moved into {args.out} (an earlier "
+                  f"render of it is unchanged; the partial one is in {args.out}/.rendering-*, removed by the next run)",
+                  file=sys.stderr)
+        elif args.command == "demo":
+            print(f"motsfusion-jax demo: interrupted; what {args.out} holds is whole but not every file is there: "
+                  f"run the demo again", file=sys.stderr)
         else:
             print(f"motsfusion-jax {args.command}: interrupted", file=sys.stderr)
         return 130

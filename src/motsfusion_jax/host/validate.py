@@ -271,7 +271,9 @@ def _check_seqmap(path: Path, root: Path | None, problems: list[Problem]) -> Non
 def _walk(folder: Path) -> Iterator[Path]:
     """Data files under ``folder`` (by extension; seqmaps by name), and anything broken standing among them."""
     for path in sorted(folder.rglob("*")):
-        if path.name.startswith(".") or (path.is_dir() and not path.is_symlink() and "seqmap" not in path.name):
+        if any(part.startswith(".") for part in path.relative_to(folder).parts):
+            continue  # hidden: an interrupted render's staging folder, editor files
+        if path.is_dir() and not path.is_symlink() and "seqmap" not in path.name:
             continue
         if "seqmap" in path.name or path.suffix.lower() in _KNOWN_SUFFIXES:
             yield path

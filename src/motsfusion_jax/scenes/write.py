@@ -10,6 +10,8 @@ already there) and ``generator/SEQ.json`` (settings and measured statistics).
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from collections import defaultdict
 from dataclasses import asdict
 from pathlib import Path
@@ -44,9 +46,43 @@ def occlusion_gaps(visible: dict[int, list[int]], in_view: dict[int, list[int]],
     return gaps
 
 
+#: Per-frame folders a sequence may have; a new render of a sequence replaces all of them.
+_FRAME_PARTS = ("flow", "flow_backward", "depth", "disparity")
+
+
 def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti_root: Path | None = None, progress: bool = True) -> dict:
-    """Render ``scene`` into the sequence folder ``out``; returns the measured statistics."""
+    """Render ``scene`` into the sequence folder ``out``; returns the measured statistics.
+
+    The sequence is rendered into a hidden folder inside ``out`` (``.rendering-NAME``) and
+    moved into place when complete, its ``generator/NAME.json`` last (the mark of a finished
+    render): an interrupted render leaves the previous sequence of that name (or none) and the
+    hidden folder, never a part-written sequence.  A new render replaces every part of the old one.
+    """
     out = Path(out)
+    staging = out / f".rendering-{scene.name}"
+    if staging.exists():
+        shutil.rmtree(staging)
+    stats = _render(scene, config, staging, kitti_root, progress)
+    _move_into_place(staging, out, scene.name)
+    _merge_seqmap(out / SEQMAP_NAME, SeqmapEntry(scene.name, 0, scene.num_frames - 1))
+    return stats
+
+
+def _move_into_place(staging: Path, out: Path, name: str) -> None:
+    for part in _FRAME_PARTS:  # parts of an older render that this one does not have (another depth model)
+        if (out / part / name).exists() and not (staging / part / name).exists():
+            shutil.rmtree(out / part / name)
+    entries = sorted((p for part in staging.iterdir() for p in part.iterdir()), key=lambda p: p.parent.name == "generator")
+    for src in entries:
+        dest = out / src.parent.name / src.name
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        if dest.is_dir() and not dest.is_symlink():
+            shutil.rmtree(dest)
+        os.replace(src, dest)
+    shutil.rmtree(staging)
+
+
+def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | None, progress: bool) -> dict:
     name = scene.name
     source = SceneSource(scene, config, kitti_root)
     calib = scene.calib
@@ -98,7 +134,6 @@ def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti
     write_detections_txt(out / "detections" / f"{name}.txt", detections)
     write_mots_txt(out / "instances_txt" / f"{name}.txt", gt)
     write_tracking_labels(out / "label_02" / f"{name}.txt", labels)
-    _merge_seqmap(out / SEQMAP_NAME, SeqmapEntry(name, 0, scene.num_frames - 1))
 
     gaps = occlusion_gaps(visible, in_view)
     stats = {
