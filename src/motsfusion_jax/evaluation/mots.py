@@ -51,9 +51,10 @@ def _group(records: list[MotsRecord], num_frames: int) -> list[list[MotsRecord]]
 
 def check_results_present(results_dir: Path, names) -> None:
     """FormatError naming every sequence whose result file is missing (not just the first)."""
+    names = list(names)
     missing = [f"{name}.txt" for name in names if not (Path(results_dir) / f"{name}.txt").is_file()]
     if missing:
-        raise FormatError(results_dir, f"missing: no result file for {len(missing)} of {len(list(names))} sequence(s): "
+        raise FormatError(results_dir, f"missing: no result file for {len(missing)} of {len(names)} sequence(s): "
                                        + ", ".join(missing))
 
 

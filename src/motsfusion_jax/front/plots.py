@@ -183,9 +183,9 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
             ax.plot([a[0], b[0]], [a[1], b[1]], "--", color="red", lw=1.5, label=None if merge_label else "3D merge")
             merge_label = True
     # clip to where the camera and the reported tracks are (a stray centre must not shrink everything else)
-    xs = [cam[:, 0]] + [np.array(t["centres"]).reshape(-1, 4)[:, 1] for t in details["tracks"].values() if t.get("reported", True)]
-    zs = [cam[:, 2]] + [np.array(t["centres"]).reshape(-1, 4)[:, 3] for t in details["tracks"].values() if t.get("reported", True)]
-    xs, zs = np.concatenate(xs), np.concatenate(zs)
+    shown = [np.array(t["centres"]).reshape(-1, 4) for t in details["tracks"].values() if t.get("reported", True)]
+    xs = np.concatenate([cam[:, 0]] + [c[:, 1] for c in shown])
+    zs = np.concatenate([cam[:, 2]] + [c[:, 3] for c in shown])
     (x0, x1), (z0, z1) = np.percentile(xs, [1, 99]), np.percentile(zs, [1, 99])
     pad = 0.05 * max(x1 - x0, z1 - z0, 10.0)
     ax.set_xlim(x0 - pad, x1 + pad)

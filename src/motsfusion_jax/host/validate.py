@@ -10,6 +10,7 @@ against the sequence's image size, frame indices inside the sequence.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -177,20 +178,25 @@ def _first_line_from(path: Path, frame: int) -> int | None:
     return None
 
 
-def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "all") -> list[Problem]:
+def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "all",
+                    lengths: dict[str, int | None] | None = None) -> list[Problem]:
+    """The problems of one sequence; ``lengths[name]`` gets its frame count (None without valid poses)."""
     layout = SequenceFolder(root, name)
     problems: list[Problem] = []
-    calib = poses = None
-    for path, what in ((layout.calib, "its calibration (P2, P3)"), (layout.poses, "its camera poses (one per frame)")):
-        if not _present(path, problems, covered) and not any(p.path == str(path) for p in problems):
+
+    def required(path: Path, what: str, read):
+        if _present(path, problems, covered):
+            covered.add(path)
+            return _guard(problems, lambda: read(path))
+        if not os.path.lexists(path):  # something broken standing there is already a problem
             problems.append(Problem(str(path), None, f"missing: sequence {name} needs {what} (see docs/data.md)"))
-    if layout.calib.is_file():
-        covered.add(layout.calib)
-        calib = _guard(problems, lambda: kitti.read_calibration(layout.calib))
-    if layout.poses.is_file():
-        covered.add(layout.poses)
-        poses = _guard(problems, lambda: kitti.read_poses(layout.poses))
+        return None
+
+    calib = required(layout.calib, "its calibration (P2, P3)", kitti.read_calibration)
+    poses = required(layout.poses, "its camera poses (one per frame)", kitti.read_poses)
     num_frames = None if poses is None else len(poses)
+    if lengths is not None:
+        lengths[name] = num_frames
     image_size = layout.infer_image_size()
 
     if _present(layout.labels, problems, covered):
@@ -244,8 +250,9 @@ def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "al
     return problems
 
 
-def _check_seqmap(path: Path, root: Path | None, problems: list[Problem]) -> None:
-    """A seqmap in full, and, beside sequences, its names and frame counts against theirs."""
+def _check_seqmap(path: Path, root: Path | None, problems: list[Problem], lengths: dict[str, int | None] | None = None) -> None:
+    """A seqmap in full, and, beside sequences, its names and frame counts against theirs (``lengths``:
+    those `_check_sequence` found, else read from the poses here)."""
     entries = _guard(problems, lambda: kitti.read_seqmap(path))
     if not entries:
         if entries is not None:
@@ -261,11 +268,13 @@ def _check_seqmap(path: Path, root: Path | None, problems: list[Problem]) -> Non
             problems.append(Problem(str(path), number, f"sequence {entry.name} is not in {root}"))
             continue
         poses = SequenceFolder(root, entry.name).poses
-        if poses.is_file():
-            n = _guard([], lambda: len(kitti.read_poses(poses)))
-            if n is not None and entry.end >= n:
-                problems.append(Problem(str(path), number, f"sequence {entry.name} ends at frame {entry.end}, "
-                                        f"but {poses} has {n} poses (frames 0..{n - 1})"))
+        if lengths is not None and entry.name in lengths:
+            n = lengths[entry.name]
+        else:
+            n = _guard([], lambda: len(kitti.read_poses(poses))) if poses.is_file() else None
+        if n is not None and entry.end >= n:
+            problems.append(Problem(str(path), number, f"sequence {entry.name} ends at frame {entry.end}, "
+                                    f"but {poses} has {n} poses (frames 0..{n - 1})"))
 
 
 def _walk(folder: Path) -> Iterator[Path]:
@@ -324,12 +333,12 @@ def _validate_one(path: Path, progress) -> tuple[list[Problem], int]:
         return check_file(path), 1
     problems: list[Problem] = []
     covered: set[Path] = set()
-    root = is_sequence_root(path)
-    if root:
+    lengths: dict[str, int | None] = {}  # of the sequences checked here, for the seqmaps beside them
+    if is_sequence_root(path):
         for name in sequence_names(path):
             if progress:
                 progress(path / name)
-            problems += _check_sequence(path, name, covered)
+            problems += _check_sequence(path, name, covered, lengths=lengths)
     for file in _walk(path):
         if file in covered:
             continue
@@ -340,9 +349,10 @@ def _validate_one(path: Path, progress) -> tuple[list[Problem], int]:
         elif file.is_dir():
             problems.append(Problem(str(file), None, "a folder, where a seqmap file should be"))
         elif "seqmap" in file.name:
-            _check_seqmap(file, file.parent if is_sequence_root(file.parent) else None, problems)
-        elif file_kind(file) is not None:
-            problems += check_file(file, kind=file_kind(file))
+            _check_seqmap(file, file.parent if is_sequence_root(file.parent) else None, problems,
+                          lengths if file.parent == path else None)
+        elif (kind := file_kind(file)) is not None:
+            problems += check_file(file, kind=kind)
         else:
             covered.discard(file)  # a README or picture beside the data
     if not covered and not problems:
