@@ -3,13 +3,21 @@
 Generates realistic frame pairs (car- and pedestrian-sized bird's-eye point
 clouds 5-60 m from a camera that itself is up to 200 m from the world origin,
 KITTI-like motions, 0.1 m noise, 10 % gross outliers along the viewing ray,
-20-200 points) and times, in one process:
+20-200 points) and, for each objective the fit offers, times in one process:
 
-  (a) baseline: one ``scipy.optimize.minimize`` (BFGS) per pair from zero on the
-      unsquared norm of the residuals, as the authors' released code does,
-      on a random subset of pairs;
+  (a) baseline: one ``scipy.optimize.minimize`` (BFGS) per pair from zero on
+      that objective, on a random subset of pairs.  For the plain objective
+      this is the authors' released code (the unsquared norm of the residuals);
   (b) the batched jit-compiled ``fit_se2`` on all pairs, after warm-up,
       median of several runs (inputs already on the device).
+
+The objectives, and what does the work in ``fit_se2``:
+
+  plain           the closed-form weighted Procrustes motion, vmapped
+  whitened        optimistix Gauss-Newton per pair (vmapped), stereo-like
+                  information matrices (ray std growing with distance squared)
+  huber           4 reweighting rounds of the closed form
+  whitened+huber  4 reweighting rounds of the whitened Gauss-Newton solve
 
 Errors are against the true motion: the translation error is the distance
 between the true and the estimated new position of the object centre, the
@@ -67,13 +75,14 @@ def _visible_outline_points(rng, centre, heading, length, width, camera, n):
 
 
 def make_pairs(num_pairs: int, seed: int):
-    """Padded source / destination points, validity, the true motions and object centres."""
+    """Padded source / destination points, validity, the true motions, object centres and camera positions."""
     rng = np.random.default_rng(seed)
     src = np.zeros((num_pairs, MAX_POINTS, 2))
     dst = np.zeros_like(src)
     valid = np.zeros((num_pairs, MAX_POINTS), bool)
     true_pose = np.zeros((num_pairs, 3))  # (x, z, theta): p -> R p + t
     centres = np.zeros((num_pairs, 2))
+    cameras = np.zeros((num_pairs, 2))
     for b in range(num_pairs):
         camera = np.array([rng.uniform(-30, 30), rng.uniform(0, 200)])  # ego far from the origin
         is_car = rng.uniform() < 0.7
@@ -105,7 +114,8 @@ def make_pairs(num_pairs: int, seed: int):
         src[b, :n], dst[b, :n], valid[b, :n] = p, q, True
         true_pose[b] = (t[0], t[1], d_theta)
         centres[b] = centre
-    return src, dst, valid, true_pose, centres
+        cameras[b] = camera
+    return src, dst, valid, true_pose, centres, cameras
 
 
 # ------------------------------------------------------------------ baseline
@@ -140,6 +150,50 @@ def time_batched(fn, repeats):
     return float(np.median(times)), times
 
 
+OBJECTIVES = {
+    "plain": dict(),
+    "whitened": dict(information=True),
+    "huber": dict(robust="huber"),
+    "whitened+huber": dict(information=True, robust="huber"),
+}
+ROBUST_SCALE = 0.3  # fit_se2's default
+
+
+def information_matrices(src, dst, valid, cameras):
+    """Stereo-like information matrices of each residual: across-ray std 0.1 m, along-ray
+    0.1 m x (range / 10 m)^2, for both points of a residual (their covariances add)."""
+    ray = src - cameras[:, None, :]
+    rng_m = np.linalg.norm(ray, axis=-1, keepdims=True)
+    u = ray / np.maximum(rng_m, 1e-9)
+    along = 0.1 * (rng_m[..., 0] / 10.0) ** 2
+    across = 0.1
+    cov = 2 * (across**2 * np.eye(2) + (along**2 - across**2)[..., None, None] * u[..., :, None] * u[..., None, :])
+    info = np.linalg.inv(cov)
+    info[~valid] = np.eye(2)
+    return info
+
+
+def scipy_fit(src, dst, info=None, robust=None, scale=ROBUST_SCALE):
+    """One pair on the objective fit_se2 minimises, by scipy.optimize.minimize (BFGS) from zero."""
+    import scipy.optimize
+
+    from motsfusion_jax.host.baseline import pose_matrix
+
+    homog = np.column_stack([src, np.ones(len(src))])
+    whiten = None if info is None else np.linalg.cholesky(info).transpose(0, 2, 1)
+
+    def objective(pose):
+        r = homog @ pose_matrix(pose).T - dst
+        if whiten is not None:
+            r = np.einsum("nij,nj->ni", whiten, r)
+        d = np.sqrt(np.sum(r * r, axis=1))
+        if robust == "huber":
+            return np.sum(np.where(d <= scale, 0.5 * d * d, scale * (d - 0.5 * scale)))
+        return 0.5 * np.sum(d * d)
+
+    return scipy.optimize.minimize(objective, np.zeros(3)).x
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="1000 pairs, 100 baseline pairs")
@@ -148,7 +202,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=7, help="timed runs of each batched call (median)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline-norm", choices=["l2", "spectral"], default="l2",
-                        help="l2: the norm of all residuals (default); spectral: what np.linalg.norm(r, 2) computes in the released code")
+                        help="plain baseline: l2, the norm of all residuals (default); spectral: what np.linalg.norm(r, 2) computes in the released code")
     add_output_options(parser, "fit_speed")
     args = parser.parse_args(argv)
     args.out = output_path(args, "fit_speed")
@@ -164,76 +218,83 @@ def main(argv=None) -> int:
     from motsfusion_jax.core import fit_se2
 
     print(f"generating {pairs} pairs (seed {args.seed}) ...", flush=True)
-    src, dst, valid, true_pose, centres = make_pairs(pairs, args.seed)
+    src, dst, valid, true_pose, centres, cameras = make_pairs(pairs, args.seed)
+    info = information_matrices(src, dst, valid, cameras)
     subset = np.sort(np.random.default_rng(args.seed + 1).choice(pairs, size=n_base, replace=False))
-
-    print(f"baseline: scipy.optimize.minimize on {n_base} pairs ...", flush=True)
-    norm_ord = None if args.baseline_norm == "l2" else 2
-    base_pose = np.zeros((n_base, 3))
-    start = time.perf_counter()
-    for k, b in enumerate(subset):
-        n = valid[b].sum()
-        base_pose[k] = baseline_fit(src[b, :n], dst[b, :n], norm_ord)
-    baseline_s = time.perf_counter() - start
-    baseline_us = baseline_s / n_base * 1e6
-
     device_inputs = [jnp.asarray(a.astype(np.float32)) for a in (src, dst)] + [jnp.asarray(valid)]
-    variants = {
-        "optimistix": dict(solver="optimistix"),
-        "fused": dict(solver="fused"),
-        "optimistix+zero-init": dict(solver="optimistix", init="zero", max_steps=100),
-        "optimistix+huber": dict(solver="optimistix", robust="huber"),
-    }
+    device_info = jnp.asarray(info.astype(np.float32))
+    norm_ord = None if args.baseline_norm == "l2" else 2
+
     results = {}
-    for name, options in variants.items():
-        print(f"batched: fit_se2({', '.join(f'{k}={v!r}' for k, v in options.items())}) on {pairs} pairs ...", flush=True)
+    for name, spec in OBJECTIVES.items():
+        robust = spec.get("robust")
+        with_info = spec.get("information", False)
+        print(f"{name}: scipy.optimize.minimize on {n_base} pairs ...", flush=True)
+        base_pose = np.zeros((n_base, 3))
+        start = time.perf_counter()
+        for k, b in enumerate(subset):
+            n = valid[b].sum()
+            if name == "plain":
+                base_pose[k] = baseline_fit(src[b, :n], dst[b, :n], norm_ord)  # the released code
+            else:
+                base_pose[k] = scipy_fit(src[b, :n], dst[b, :n], info[b, :n] if with_info else None, robust)
+        baseline_us = (time.perf_counter() - start) / n_base * 1e6
+
+        options = dict(robust=robust, **({"information": device_info} if with_info else {}))
+        print(f"{name}: fit_se2 on {pairs} pairs ...", flush=True)
         call = lambda: fit_se2(*device_inputs, **options)
         median_s, times = time_batched(call, args.repeats)
         fit = call()
         pose = np.asarray(fit.transform.pose, dtype=np.float64)
         trans, rot = motion_errors(pose, true_pose, centres)
+        base_trans, base_rot = motion_errors(base_pose, true_pose[subset], centres[subset])
+        us = median_s / pairs * 1e6
         results[name] = dict(
-            us_per_pair=median_s / pairs * 1e6,
+            us_per_pair=us,
             run_seconds=times,
+            baseline_us_per_pair=baseline_us,
+            speedup=baseline_us / us,
             converged_fraction=float(np.mean(np.asarray(fit.converged))),
             median_trans_err_m_all=float(np.median(trans)),
             median_rot_err_rad_all=float(np.median(rot)),
             median_trans_err_m_subset=float(np.median(trans[subset])),
             median_rot_err_rad_subset=float(np.median(rot[subset])),
+            baseline_median_trans_err_m=float(np.median(base_trans)),
+            baseline_median_rot_err_rad=float(np.median(base_rot)),
+            # how far the batched fit moves the object centre from where scipy's optimum of the same objective moves it
+            median_centre_difference_to_baseline_m=float(np.median(motion_errors(pose[subset], base_pose, centres[subset])[0])),
         )
 
-    base_trans, base_rot = motion_errors(base_pose, true_pose[subset], centres[subset])
-    main_variant = results["optimistix"]
+    plain = results["plain"]
     report = dict(
         pairs=pairs,
         points_per_pair_max=MAX_POINTS,
         baseline_pairs=n_base,
         baseline_norm=args.baseline_norm,
-        baseline_us_per_pair=baseline_us,
-        batched_us_per_pair=main_variant["us_per_pair"],
-        speedup=baseline_us / main_variant["us_per_pair"],
-        baseline_median_trans_err_m=float(np.median(base_trans)),
-        batched_median_trans_err_m=main_variant["median_trans_err_m_subset"],
-        baseline_median_rot_err_rad=float(np.median(base_rot)),
-        batched_median_rot_err_rad=main_variant["median_rot_err_rad_subset"],
+        baseline_us_per_pair=plain["baseline_us_per_pair"],
+        batched_us_per_pair=plain["us_per_pair"],
+        speedup=plain["speedup"],
+        baseline_median_trans_err_m=plain["baseline_median_trans_err_m"],
+        batched_median_trans_err_m=plain["median_trans_err_m_subset"],
+        baseline_median_rot_err_rad=plain["baseline_median_rot_err_rad"],
+        batched_median_rot_err_rad=plain["median_rot_err_rad_subset"],
         batched_dtype="float32",
         repeats=args.repeats,
         seed=args.seed,
-        variants=results,
+        objectives=results,
         device=f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
         jax_version=jax.__version__,
         python=platform.python_version(),
         command="python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:])),
     )
 
-    rows = [("scipy per pair (baseline)", baseline_us, 1.0, report["baseline_median_trans_err_m"], report["baseline_median_rot_err_rad"], "-")]
-    for name, r in results.items():
-        rows.append((f"fit_se2 {name}", r["us_per_pair"], baseline_us / r["us_per_pair"], r["median_trans_err_m_subset"], r["median_rot_err_rad_subset"], f"{r['converged_fraction']:.3f}"))
     print()
     print(f"{pairs} pairs, <= {MAX_POINTS} points, device {report['device']}; errors on the {n_base} baseline pairs")
-    print(f"{'method':<30} {'us/pair':>10} {'speed-up':>10} {'trans err m':>12} {'rot err rad':>12} {'converged':>10}")
-    for name, us, sp, te, re, conv in rows:
-        print(f"{name:<30} {us:>10.2f} {sp:>10.0f} {te:>12.4f} {re:>12.5f} {conv:>10}")
+    print(f"{'objective':<16} {'scipy us':>10} {'fit_se2 us':>11} {'speed-up':>9} {'scipy err m/rad':>16} {'fit_se2 err m/rad':>18} {'converged':>9}")
+    for name, r in results.items():
+        print(f"{name:<16} {r['baseline_us_per_pair']:>10.0f} {r['us_per_pair']:>11.2f} {r['speedup']:>9.0f} "
+              f"{r['baseline_median_trans_err_m']:>8.4f}/{r['baseline_median_rot_err_rad']:.4f} "
+              f"{r['median_trans_err_m_subset']:>9.4f}/{r['median_rot_err_rad_subset']:.4f} {r['converged_fraction']:>9.3f}")
     write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
     print(f"\nwrote {args.out}")
     return 0

@@ -24,7 +24,7 @@ def load_benchmark():
 
 def test_generated_pairs_have_the_promised_shape():
     bench = load_benchmark()
-    src, dst, valid, pose, centres = bench.make_pairs(30, seed=3)
+    src, dst, valid, pose, centres, cameras = bench.make_pairs(30, seed=3)
     counts = valid.sum(1)
     assert src.shape == (30, bench.MAX_POINTS, 2) and dst.shape == src.shape
     assert counts.min() >= 20 and counts.max() <= 200
@@ -56,6 +56,11 @@ def test_benchmark_writes_its_report(tmp_path):
     assert report["speedup"] == report["baseline_us_per_pair"] / report["batched_us_per_pair"]
     # same least-squares optimum on the same pairs
     assert abs(report["batched_median_trans_err_m"] - report["baseline_median_trans_err_m"]) < 1e-3
+    # and for every objective, scipy on that objective reaches what fit_se2 finds
+    assert set(report["objectives"]) == {"plain", "whitened", "huber", "whitened+huber"}
+    for name, row in report["objectives"].items():
+        assert row["speedup"] == row["baseline_us_per_pair"] / row["us_per_pair"]
+        assert row["median_centre_difference_to_baseline_m"] < 0.02, (name, row)
 
 
 def test_whitened_baseline_reaches_the_batched_information_fit():

@@ -51,15 +51,14 @@ def test_recovers_a_known_motion_exactly_in_float64(x, z, theta, n, seed):
     assert int(fit.num_points[0]) == n
 
 
-@pytest.mark.parametrize("solver", ["optimistix", "fused"])
-def test_padded_batch_equals_each_pair_alone(solver):
+def test_padded_batch_equals_each_pair_alone():
     rng = np.random.default_rng(1)
     motions = [np.array([0.8, -0.3, 0.05]), np.array([-1.2, 1.5, -0.12]), np.array([0.0, 0.0, 0.0]), np.array([0.1, 0.9, 0.3])]
     pairs = [make_pair(rng, n, xi, noise=0.1) for n, xi in zip((3, 17, PAD, 25), motions)]
     src, dst, valid = pad(pairs)
-    batch = fit_se2(src, dst, valid, solver=solver)
+    batch = fit_se2(src, dst, valid)
     for i, (s, d) in enumerate(pairs):
-        alone = fit_se2(s[None], d[None], solver=solver)
+        alone = fit_se2(s[None], d[None])
         for field in ("xi", "rms", "residual_norm", "covariance"):
             np.testing.assert_allclose(
                 np.asarray(getattr(batch, field)[i]), np.asarray(getattr(alone, field)[0]), rtol=1e-7, atol=1e-10
@@ -70,15 +69,34 @@ def test_padded_batch_equals_each_pair_alone(solver):
         np.testing.assert_allclose(float(batch.rms[i]), np.sqrt(np.mean(np.sum((moved - d) ** 2, 1))), rtol=1e-9)
 
 
-@pytest.mark.parametrize("options", [dict(solver="fused"), dict(init="zero", max_steps=200), dict(solver="fused", init="zero", max_steps=200)])
-def test_solvers_and_starts_reach_the_same_optimum(options):
+def test_whitened_starts_reach_the_same_optimum():
     rng = np.random.default_rng(2)
-    pairs = [make_pair(rng, 30, rng.normal(size=3) * [1, 1, 0.1], noise=0.2) for _ in range(6)]
+    pairs, info = ray_noise_pairs(rng, 6, 30, np.array([0.6, -0.3, 0.08]))
     src, dst, valid = pad(pairs)
-    a = fit_se2(src, dst, valid)
-    b = fit_se2(src, dst, valid, **options)
+    a = fit_se2(src, dst, valid, information=info)
+    b = fit_se2(src, dst, valid, information=info, init="zero", max_steps=200)
     np.testing.assert_allclose(np.asarray(a.xi), np.asarray(b.xi), atol=1e-8)
-    assert np.all(np.asarray(b.converged))
+    assert np.all(np.asarray(a.converged)) and np.all(np.asarray(b.converged))
+
+
+def test_a_whitened_pair_alone_equals_that_pair_in_a_batch_of_1000_in_float32():
+    # each pair runs its own Gauss-Newton test: its neighbours in the batch cannot change it
+    rng = np.random.default_rng(21)
+    pairs, info = ray_noise_pairs(rng, 8, 30, np.array([0.6, -0.3, 0.04]))
+    src, dst, valid = (a.astype(np.float32) if a.dtype != bool else a for a in pad(pairs))
+    info = info.astype(np.float32)
+    many = 1000
+    big = lambda a: np.concatenate([a, np.repeat(a[1:], -(-many // (len(a) - 1)), axis=0)[: many - len(a)]])
+    hard = dst.copy()
+    hard[1:] += rng.normal(scale=1.0, size=hard[1:].shape).astype(np.float32)  # neighbours that take more steps
+    with_hard = fit_se2(big(src), big(hard), big(valid), information=big(info))
+    with_easy = fit_se2(big(src), big(dst), big(valid), information=big(info))
+    alone = fit_se2(src[:1], dst[:1], valid[:1], information=info[:1])
+    assert with_hard.xi.shape == (many, 3) and with_hard.xi.dtype == jnp.float32
+    # the same batch shape: bit for bit whatever the neighbours
+    np.testing.assert_array_equal(np.asarray(with_hard.xi[0]), np.asarray(with_easy.xi[0]))
+    # alone: the sums over points round differently in another shape; float32 rounding of 30 m coordinates
+    np.testing.assert_allclose(np.asarray(with_hard.xi[0]), np.asarray(alone.xi[0]), rtol=0, atol=30 * 4 * np.finfo(np.float32).eps)
 
 
 def test_pairs_with_fewer_than_three_points_return_identity_and_no_nan():
@@ -173,16 +191,33 @@ def central_difference(f, x, idx, eps=1e-5):
     return (f(up) - f(down)) / (2 * eps)
 
 
-@pytest.mark.parametrize("solver", ["optimistix", "fused"])
-def test_gradients_match_finite_differences(solver):
+OBJECTIVES = ["plain", "whitened", "huber"]  # the whitened robust fit is the same pieces composed
+
+
+def objective_options(objective, shape):
+    """fit_se2 keywords of one objective; the information matrices are fixed ray-like ones."""
+    options = {}
+    if "whitened" in objective:
+        rng = np.random.default_rng(99)
+        a = rng.normal(size=shape + (2, 2)) * 0.5
+        options["information"] = np.einsum("...ij,...kj->...ik", a, a) + 0.5 * np.eye(2)
+    for loss in ("huber", "cauchy"):
+        if loss in objective:
+            options["robust"] = loss
+    return options
+
+
+@pytest.mark.parametrize("objective", OBJECTIVES)
+def test_gradients_match_finite_differences(objective):
     rng = np.random.default_rng(9)
     pairs = [make_pair(rng, n, rng.normal(size=3) * [1, 1, 0.1], noise=0.15) for n in (25, 12)]
     src, dst, valid = pad(pairs)
     weights = rng.uniform(0.5, 2.0, size=valid.shape)
     probe = np.array([[0.3, -1.0, 2.0], [1.0, 0.5, -0.7]])  # a scalar from each pair's xi
+    options = objective_options(objective, valid.shape)
 
     def scalar(s, d, w):
-        return jnp.sum(fit_se2(s, d, valid, w, solver=solver).xi * probe)
+        return jnp.sum(fit_se2(s, d, valid, w, **options).xi * probe)
 
     grads = jax.grad(scalar, argnums=(0, 1, 2))(jnp.asarray(src), jnp.asarray(dst), jnp.asarray(weights))
     for arg, (value, grad) in enumerate(zip((src, dst, weights), grads)):
@@ -195,6 +230,25 @@ def test_gradients_match_finite_differences(solver):
         # padding contributes nothing
         if arg < 2:
             np.testing.assert_array_equal(grad[1, 12:], 0.0)
+
+
+@pytest.mark.parametrize("objective", OBJECTIVES)
+def test_float32_gradients_agree_with_float64(objective):
+    rng = np.random.default_rng(19)
+    pairs = [make_pair(rng, n, rng.normal(size=3) * [1, 1, 0.1], noise=0.15, centre=(-8.0, 40.0)) for n in (PAD, 30)]
+    src, dst, valid = pad(pairs)
+    probe = np.array([[0.3, -1.0, 2.0], [1.0, 0.5, -0.7]])
+    options = objective_options(objective, valid.shape)
+
+    def grads(dtype):
+        cast = lambda a: jnp.asarray(a, dtype)
+        opts = {k: cast(v) if isinstance(v, np.ndarray) else v for k, v in options.items()}
+        f = lambda s, d: jnp.sum(fit_se2(s, d, valid, **opts).xi * probe)
+        return [np.asarray(g, np.float64) for g in jax.grad(f, argnums=(0, 1))(cast(src), cast(dst))]
+
+    for g32, g64 in zip(grads(jnp.float32), grads(jnp.float64)):
+        assert np.all(np.isfinite(g32))
+        np.testing.assert_allclose(g32, g64, rtol=1e-5, atol=1e-5 * np.max(np.abs(g64)))
 
 
 def test_works_under_jit_and_vmap():
@@ -226,7 +280,6 @@ def test_batch_shape_is_kept():
         (dict(points_src=np.zeros((2, 5, 2), complex), points_dst=np.zeros((2, 5, 2))), r"^points_src must be a real numeric array"),
         (dict(points_src=np.zeros((2, 5, 2), bool), points_dst=np.zeros((2, 5, 2))), r"^points_src must be a real numeric array"),
         (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), robust="tukey"), r"^robust must be"),
-        (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), solver="lbfgs"), r"^solver must be"),
         (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), init="random"), r"^init must be"),
         (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), information=np.zeros((2, 5, 2))), r"^information must have shape \(\.\.\., 2, 2\)"),
         (dict(points_src=np.zeros((2, 5, 2)), points_dst=np.zeros((2, 5, 2)), information=np.zeros((2, 4, 2, 2))), r"^information must have shape \(2, 5, 2, 2\)"),

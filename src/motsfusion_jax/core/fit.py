@@ -6,20 +6,25 @@ For each pair b, find ``xi_b`` in se(2) minimising
 
 over the valid points i (MOTSFusion stage 3, step 4), or, given a 2x2
 information matrix per point, the whitened ``sum_i w_bi r_bi^T Lambda_bi r_bi``
-of the same residuals.  All pairs are one
-least-squares problem with a block-diagonal Jacobian, solved by optimistix's
-Gauss-Newton with `BlockDiagonal3Solver` (one 3x3 solve per pair and step),
-or by an equivalent hand-fused Gauss-Newton loop (``solver="fused"``).
+of the same residuals.  What does the work depends on the objective:
+
+* plain (the paper's fit): the exact minimiser in closed form, the weighted 2D
+  Procrustes solution, vmapped over the pairs and differentiated by plain
+  autodiff.  No iteration is needed: it *is* the least-squares optimum.
+* whitened (``information``): no closed form exists.  optimistix's
+  Gauss-Newton solves each pair on its own (``jax.vmap`` over a per-pair
+  ``optx.least_squares``, so each pair stops on its own convergence test and
+  its result does not depend on the rest of its batch), started from the
+  relaxed closed form and differentiated with optimistix's implicit adjoint.
+* robust (``robust="huber"`` / ``"cauchy"``): iteratively reweighted rounds in
+  a ``lax.fori_loop``, each round the plain closed form or the whitened
+  Gauss-Newton solve with the new weights.
 
 Numerics: each pair is expressed about the weighted centroid ``c`` of its
 source points before fitting, which decouples rotation from translation
 (points may be 60 m from the world origin while the object is 4 m long).  The
 result is mapped back exactly with the adjoint of the translation by ``c``,
 which is linear, so the covariance maps back exactly too.
-
-Differentiation uses the implicit function theorem (optimistix's implicit
-adjoint, with the same block solver), so gradients of ``xi`` with respect to
-the points and the weights cost one extra block solve.
 """
 
 from __future__ import annotations
@@ -30,19 +35,18 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from .block_solver import BlockDiagonal3Solver, add_damping, block_columns, damped_normal_matrix
 from .checks import bool_array, finite_rows, real_array
-from .linalg3 import backward_substitute_transposed, cholesky_small, forward_substitute, inv_spd3, solve_spd3, spd_pivots_ok
+from .linalg3 import add_damping, backward_substitute_transposed, cholesky_small, forward_substitute, inv_spd3, solve_spd3, spd_pivots_ok
 from .se2 import SE2
 
 #: A pair needs at least this many valid points to be fitted.
 MIN_POINTS = 3
 
 RobustLoss = Literal["huber", "cauchy"] | None
-Solver = Literal["optimistix", "fused"]
 Init = Literal["closed_form", "zero"]
 
 
@@ -94,7 +98,6 @@ def fit_se2(
     max_steps: int = 20,
     rtol: float | None = None,
     atol: float | None = None,
-    solver: Solver = "optimistix",
     init: Init = "closed_form",
 ) -> Se2Fit:
     """Fit the bird's-eye rigid motion of every pair in one jit-compiled call.
@@ -114,20 +117,21 @@ def fit_se2(
             turn of a distant object.  Points whose matrix is not finite and
             positive definite are invalid.
         robust: ``None`` for plain least squares (the paper), or ``"huber"`` /
-            ``"cauchy"`` for iteratively reweighted least squares.
+            ``"cauchy"`` for iteratively reweighted least squares
+            (``robust_iterations`` rounds; differentiated through every round).
         robust_scale: scale of the robust loss, metres of point distance
             (with ``information``: standard deviations, the Mahalanobis length).
         robust_iterations: reweighting rounds after the initial plain fit.
-        max_steps: Gauss-Newton step limit for each solve.
+        max_steps: Gauss-Newton step limit for each whitened solve.
         rtol, atol: Gauss-Newton termination tolerances on xi (metres and
             radians) and on the per-point residual scale (metres); default
             1e-5 in float32 (its rounding floor for metre-scale
-            coordinates is a few 1e-6) and 1e-11 in float64.
-        solver: ``"optimistix"`` (GaussNewton with a block-diagonal linear
-            solver) or ``"fused"`` (the same steps in a hand-written loop).
-        init: Gauss-Newton start: ``"closed_form"``, the exact weighted
-            least-squares motion (each solve then ends after a step or two),
-            or ``"zero"``, the identity, where the released code starts.
+            coordinates is a few 1e-6) and 1e-11 in float64.  They are
+            traced: changing them does not compile again.
+        init: Gauss-Newton start of the whitened solves: ``"closed_form"``,
+            the relaxed minimiser projected onto a rotation (each solve then
+            ends after a few steps), or ``"zero"``, the identity, where the
+            released code starts.  The plain fit needs no start.
 
     Returns:
         An `Se2Fit` with the pairs' batch shape.  Pairs with fewer than 3 valid
@@ -162,8 +166,6 @@ def fit_se2(
             )
     if robust not in (None, "huber", "cauchy"):
         raise ValueError(f"robust must be None, 'huber' or 'cauchy', got {robust!r}")
-    if solver not in ("optimistix", "fused"):
-        raise ValueError(f"solver must be 'optimistix' or 'fused', got {solver!r}")
     if init not in ("closed_form", "zero"):
         raise ValueError(f"init must be 'closed_form' or 'zero', got {init!r}")
     if not robust_scale > 0:
@@ -181,13 +183,12 @@ def fit_se2(
         valid.reshape(-1, n_points),
         flat(weights, (n_points,)),
         None if information is None else flat(information, (n_points, 2, 2)),
+        jnp.asarray(robust_scale, dtype),
+        jnp.asarray(rtol, dtype),
+        jnp.asarray(atol, dtype),
         robust=robust,
-        robust_scale=float(robust_scale),
         robust_iterations=int(robust_iterations) if robust else 0,
         max_steps=int(max_steps),
-        rtol=float(rtol),
-        atol=float(atol),
-        solver=solver,
         init=init,
     )
     return jax.tree_util.tree_map(lambda a: a.reshape(batch_shape + a.shape[1:]), result)
@@ -212,52 +213,61 @@ def fit_se2(
 #
 # Without information matrices, about the weighted centroid G is diagonal,
 # diag(W, W, S, S) with S = sum w |a|^2, and h = (W b_mean, alpha, beta) with
-# alpha = sum w a.b and beta = sum w (a x b): the moments are then formed
-# directly, and the closed-form start below is the exact minimiser.
+# alpha = sum w a.b and beta = sum w (a x b): the objective is
+# const + W |t - b_mean|^2 - 2 (alpha cos(theta) + beta sin(theta)), minimised
+# exactly by theta = atan2(beta, alpha) and t = b_mean (2D Procrustes).
+#
+# Every residual function below works on one pair or on a batch of them
+# (leading dimensions), so the same code serves the per-pair solves and the
+# batched summary.
 
 
 class _Moments(eqx.Module):
     """Sufficient statistics of each pair's weighted residuals, isotropic points."""
 
-    centre: Float[Array, "pairs 2"]  # weighted centroid of the source points
-    sqrt_total: Float[Array, "pairs"]  # sqrt(W)
-    dst_mean: Float[Array, "pairs 2"]  # weighted mean of b = dst - centre
-    sqrt_spread: Float[Array, "pairs"]  # sqrt(S)
-    alpha: Float[Array, "pairs"]
-    beta: Float[Array, "pairs"]
+    centre: Float[Array, "*pairs 2"]  # weighted centroid of the source points
+    sqrt_total: Float[Array, "*pairs"]  # sqrt(W)
+    dst_mean: Float[Array, "*pairs 2"]  # weighted mean of b = dst - centre
+    sqrt_spread: Float[Array, "*pairs"]  # sqrt(S)
+    alpha: Float[Array, "*pairs"]
+    beta: Float[Array, "*pairs"]
 
     def residuals(self, xi_c):
+        """The compressed residuals divided by sqrt(W): metres whatever the number of points."""
         T = SE2.exp(xi_c)
         scale = self.sqrt_spread * self.sqrt_total
         safe_scale = jnp.where(scale > 0, scale, 1.0)
         spread = self.sqrt_spread**2
         rot_c = (spread * jnp.cos(T.theta) - self.alpha) / safe_scale
         rot_s = (spread * jnp.sin(T.theta) - self.beta) / safe_scale
-        trans = jnp.where(self.sqrt_total[:, None] > 0, T.translation - self.dst_mean, 0.0)
-        return jnp.concatenate([trans, rot_c[:, None], rot_s[:, None]], axis=-1)
+        trans = jnp.where(self.sqrt_total[..., None] > 0, T.translation - self.dst_mean, 0.0)
+        return jnp.concatenate([trans, rot_c[..., None], rot_s[..., None]], axis=-1)
 
-    def start(self):
-        """The exact minimiser: ``theta = atan2(beta, alpha)``, ``t = b_mean`` (see `_closed_form`)."""
-        return jnp.arctan2(self.beta, self.alpha), self.dst_mean
+    def minimiser(self):
+        """The exact weighted least-squares motion about the centre (differentiable; the identity without points)."""
+        has = self.alpha**2 + self.beta**2 > 0
+        theta = jnp.arctan2(jnp.where(has, self.beta, 0.0), jnp.where(has, self.alpha, 1.0))
+        return SE2(theta, self.dst_mean).log()
 
 
 class _InformationMoments(eqx.Module):
     """The same with a 2x2 information matrix per point: the general 4x4 form."""
 
-    centre: Float[Array, "pairs 2"]  # the centre the pair is expressed about
-    sqrt_total: Float[Array, "pairs"]  # sqrt(W), W = sum of w times half the information's trace
-    factor: Float[Array, "pairs 4 4"]  # U, upper triangular, U^T U = G / W
-    target: Float[Array, "pairs 4"]  # U^-T h / W
-    relaxed: Float[Array, "pairs 4"]  # G^-1 h: the minimiser over u without cos^2 + sin^2 = 1
+    centre: Float[Array, "*pairs 2"]  # the centre the pair is expressed about
+    sqrt_total: Float[Array, "*pairs"]  # sqrt(W), W = sum of w times half the information's trace
+    factor: Float[Array, "*pairs 4 4"]  # U, upper triangular, U^T U = G / W
+    target: Float[Array, "*pairs 4"]  # U^-T h / W
+    relaxed: Float[Array, "*pairs 4"]  # G^-1 h: the minimiser over u without cos^2 + sin^2 = 1
 
     def residuals(self, xi_c):
         T = SE2.exp(xi_c)
-        u = jnp.concatenate([T.translation, jnp.cos(T.theta)[:, None], jnp.sin(T.theta)[:, None]], -1)
-        return jnp.einsum("bij,bj->bi", self.factor, u) - self.target
+        u = jnp.concatenate([T.translation, jnp.cos(T.theta)[..., None], jnp.sin(T.theta)[..., None]], -1)
+        return jnp.einsum("...ij,...j->...i", self.factor, u) - self.target
 
     def start(self):
-        """The relaxed minimiser projected onto the unit circle (see `_closed_form`)."""
-        return jnp.arctan2(self.relaxed[:, 3], self.relaxed[:, 2]), self.relaxed[:, :2]
+        """The relaxed minimiser projected onto the unit circle: the Gauss-Newton start."""
+        theta = jnp.arctan2(self.relaxed[..., 3], self.relaxed[..., 2])
+        return jax.lax.stop_gradient(SE2(theta, self.relaxed[..., :2]).log())
 
 
 def _moments(src, dst, w) -> _Moments:
@@ -323,17 +333,6 @@ def _squared_distances(xi, src, dst, info=None):
     return lxx * ex * ex + 2 * lxz * ex * ez + lzz * ez * ez
 
 
-def _residuals(xi_c, m: _Moments | _InformationMoments):
-    """Compressed residuals of all pairs, shape (pairs, 4); xi_c is about each pair's centre.
-
-    Divided by sqrt(W), so they are in metres whatever the number of points
-    (their squares sum to the weighted mean squared distance, up to a
-    constant); that keeps the Gauss-Newton tolerances meaningful.  The steps
-    do not change under this constant scaling.
-    """
-    return m.residuals(xi_c)
-
-
 def _robust_weights(dist, robust, scale):
     if robust == "huber":
         return jnp.where(dist <= scale, 1.0, scale / jnp.maximum(dist, scale))
@@ -350,86 +349,40 @@ def _translation_adjoint(offset: Float[Array, "pairs 2"]) -> Float[Array, "pairs
     return SE2(jnp.zeros_like(offset[:, 0]), offset).adjoint()
 
 
-def _solve_optimistix(xi0, m, *, max_steps, rtol, atol):
-    block = BlockDiagonal3Solver()
-    gn = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=block)
-    sol = optx.least_squares(
-        _residuals,
-        gn,
-        xi0,
-        args=m,
-        max_steps=max_steps,
-        throw=False,
-        adjoint=optx.ImplicitAdjoint(linear_solver=block),
-    )
-    return sol.value
+def _gauss_newton(m: _InformationMoments, init, max_steps, rtol, atol):
+    """Each pair's whitened least-squares motion about its centre, one optimistix solve per pair.
 
-
-def _gauss_newton_step(xi, m):
-    r, lin = jax.linearize(lambda y: _residuals(y, m), xi)
-    blocks = block_columns(lin, xi.shape[0], xi.dtype)
-    g = jnp.einsum("bmi,bm->bi", blocks, r)
-    return solve_spd3(damped_normal_matrix(blocks), g)
-
-
-def _newton_step(xi, m):
-    """Per-pair Newton step ``H^-1 g`` of ``0.5 |r|^2`` with the exact 3x3 Hessians."""
-    grad = jax.grad(lambda y: 0.5 * jnp.sum(_residuals(y, m) ** 2))
-    g, hvp = jax.linearize(grad, xi)
-    hessian = block_columns(hvp, xi.shape[0], xi.dtype)  # (pairs, 3, 3), symmetric
-    return solve_spd3(add_damping(hessian), g)
-
-
-def _solve_fused(xi0, m, *, max_steps, rtol, atol):
-    def cond(state):
-        step, _, done = state
-        return (step < max_steps) & ~done
-
-    def body(state):
-        step, xi, _ = state
-        delta = _gauss_newton_step(xi, m)
-        new = xi - delta
-        done = jnp.max(jnp.abs(delta)) <= atol + rtol * jnp.max(jnp.abs(new))
-        return step + 1, new, done
-
-    _, xi, _ = jax.lax.while_loop(cond, body, (0, xi0, jnp.array(False)))
-    # Implicit differentiation: at the minimiser the gradient g vanishes, so a
-    # Newton step from the detached solution leaves the value unchanged while
-    # its derivative with respect to the data is -H^-1 dg, the implicit-
-    # function derivative with the exact Hessian H.
-    fixed = jax.lax.stop_gradient(xi)
-    return fixed - _newton_step(fixed, m)
-
-
-def _closed_form(m: _Moments | _InformationMoments):
-    """The Gauss-Newton start: the minimiser over u = (t, cos, sin) without the unit-circle constraint, projected.
-
-    Without information matrices this is the exact weighted least-squares
-    motion about the centroid (2D Procrustes): the objective is ``const +
-    W |t - b_mean|^2 - 2 (alpha cos(theta) + beta sin(theta))``, minimised by
-    ``theta = atan2(beta, alpha)`` and ``t = b_mean``.  Plain Gauss-Newton
-    from zero converges only linearly on large-residual pairs (rate about
-    1 - |(alpha, beta)| / S on the rotation), which outliers make common.
+    ``jax.vmap`` over a per-pair ``optx.least_squares``: each pair runs its
+    own termination test (a finished pair is held while others go on), so its
+    result does not depend on the other pairs of the batch.
     """
-    theta, t = m.start()
-    return jax.lax.stop_gradient(SE2(theta, t).log())
+    # The iterates' 3x3 normal equations are solved by Cholesky (the converged
+    # value does not depend on their rounding); the implicit adjoint keeps
+    # optimistix's default solver, QR on the Jacobian, for accurate gradients.
+    solver = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
+
+    def one(moments, xi0):
+        residuals = lambda xi, mo: mo.residuals(xi)
+        sol = optx.least_squares(residuals, solver, xi0, args=moments, max_steps=max_steps, throw=False)
+        return sol.value
+
+    xi0 = m.start() if init == "closed_form" else jnp.zeros_like(m.relaxed[..., :3])
+    return jax.vmap(one)(m, xi0)
 
 
-def _solve_weighted(src, dst, w, info, solve, init):
+def _solve_weighted(src, dst, w, info, init, max_steps, rtol, atol):
     """One weighted least-squares solve; returns (world xi, centred xi, moments)."""
-    m = _moments(src, dst, w) if info is None else _information_moments(src, dst, w, info)
-    xi0 = _closed_form(m) if init == "closed_form" else jnp.zeros(w.shape[:1] + (3,), w.dtype)
-    xi_c = solve(xi0, m)
+    if info is None:
+        m = _moments(src, dst, w)
+        xi_c = m.minimiser()
+    else:
+        m = _information_moments(src, dst, w, info)
+        xi_c = _gauss_newton(m, init, max_steps, rtol, atol)
     return jnp.einsum("bij,bj->bi", _translation_adjoint(m.centre), xi_c), xi_c, m
 
 
-@partial(
-    jax.jit,
-    static_argnames=(
-        "robust", "robust_scale", "robust_iterations", "max_steps", "rtol", "atol", "solver", "init",
-    ),
-)
-def _fit_se2_flat(src, dst, valid, weights, information, *, robust, robust_scale, robust_iterations, max_steps, rtol, atol, solver, init):
+@partial(jax.jit, static_argnames=("robust", "robust_iterations", "max_steps", "init"))
+def _fit_se2_flat(src, dst, valid, weights, information, robust_scale, rtol, atol, *, robust, robust_iterations, max_steps, init):
     valid = valid & finite_rows(src) & finite_rows(dst) & jnp.isfinite(weights) & (weights > 0)
     info = None
     if information is not None:
@@ -442,17 +395,17 @@ def _fit_se2_flat(src, dst, valid, weights, information, *, robust, robust_scale
     # coordinate-major (x, z) tuples, zero at invalid points so nothing non-finite flows on
     src = tuple(jnp.where(valid, src[..., k], 0.0) for k in range(2))
     dst = tuple(jnp.where(valid, dst[..., k], 0.0) for k in range(2))
+    solve = lambda weights_: _solve_weighted(src, dst, weights_, info, init, max_steps, rtol, atol)
 
-    solve = _solve_optimistix if solver == "optimistix" else _solve_fused
-    solve = partial(solve, max_steps=max_steps, rtol=rtol, atol=atol)
-
-    xi, xi_c, m = _solve_weighted(src, dst, w, info, solve, init)
+    xi, xi_c, m = solve(w)
     w_eff = w
-    for _ in range(robust_iterations):
-        # The weights are held constant under differentiation (IRLS fixed point).
-        dist = jnp.sqrt(jax.lax.stop_gradient(_squared_distances(xi, src, dst, info)))
-        w_eff = w * _robust_weights(dist, robust, robust_scale)
-        xi, xi_c, m = _solve_weighted(src, dst, w_eff, info, solve, init)
+    if robust_iterations:
+        # Reweighting rounds in a loop; gradients flow through every round, so
+        # they are the derivative of the returned motion itself.
+        reweight = lambda xi_: w * _robust_weights(_safe_sqrt(_squared_distances(xi_, src, dst, info)), robust, robust_scale)
+        xi_prev = jax.lax.fori_loop(0, robust_iterations - 1, lambda _, x: solve(reweight(x))[0], xi)
+        w_eff = reweight(xi_prev)
+        xi, xi_c, m = solve(w_eff)
 
     return _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol)
 
@@ -474,11 +427,12 @@ def _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol):
     weighted_ss = jnp.sum(w_eff * whitened, axis=-1)
     residual_norm = _safe_sqrt(jnp.sum(sq, axis=-1))
 
-    r, lin = jax.linearize(lambda y: _residuals(y, m), xi_c)
-    blocks = block_columns(lin, xi_c.shape[0], xi_c.dtype)
-    gram = jnp.einsum("bmi,bmj->bij", blocks, blocks)  # J^T W J / W of the full residual
-    normal = add_damping(gram)
-    step = solve_spd3(normal, jnp.einsum("bmi,bm->bi", blocks, r))
+    # each pair's 4x3 Jacobian of the compressed residuals at the solution
+    r, lin = jax.linearize(m.residuals, xi_c)
+    unit = jnp.eye(3, dtype=xi_c.dtype)
+    jac = jnp.stack([lin(jnp.broadcast_to(unit[k], xi_c.shape)) for k in range(3)], axis=-1)  # (pairs, 4, 3)
+    gram = jnp.einsum("bmi,bmj->bij", jac, jac)  # J^T W J / W of the full residual
+    step = solve_spd3(add_damping(gram), jnp.einsum("bmi,bm->bi", jac, r))
 
     # sigma^2 (J^T W J)^-1 = (weighted_ss / dof) (W gram)^-1, undamped where well posed
     well_posed = spd_pivots_ok(gram)

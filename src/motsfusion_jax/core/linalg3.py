@@ -101,3 +101,18 @@ def backward_substitute_transposed(l: Float[Array, "*batch n n"], y: Float[Array
             v = v - l[..., k, i] * x[k]
         x[i] = v / l[..., i, i]
     return jnp.stack(x, -1)
+
+
+# Relative Levenberg damping of a 3x3 normal matrix, in units of the dtype's
+# machine epsilon.  It keeps empty blocks (pairs without points: an all-zero
+# Jacobian) and rank-deficient ones finite, with a zero step, while changing
+# well-posed solves only at rounding level (1e-6 in float32, 2e-15 in float64).
+_DAMPING_EPS = 10.0
+
+
+def add_damping(sym: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
+    """``sym + lambda I`` per matrix, lambda relative to the matrix's scale."""
+    scale = jnp.abs(jnp.trace(sym, axis1=-2, axis2=-1)) / 3.0
+    info = jnp.finfo(sym.dtype)
+    lam = _DAMPING_EPS * info.eps * scale + 1e3 * info.tiny
+    return sym + lam[..., None, None] * jnp.eye(3, dtype=sym.dtype)
