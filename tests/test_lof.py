@@ -135,7 +135,7 @@ def test_tied_distances_take_the_lower_index_with_either_selection():
         np.testing.assert_allclose(np.asarray(local_outlier_factor(pts, valid, selection=selection))[0], want, rtol=1e-9)
 
 
-def test_the_two_selections_agree_to_the_last_bit_in_float32():
+def test_the_two_selections_find_the_same_neighbours_and_scores_in_float32():
     rng = np.random.default_rng(7)
     sets = [np.round(rng.normal(size=(n, 3)) * 4) / 4 for n in (1, 2, 21, 40, 48)]  # a coarse grid: ties
     pts, valid = padded(sets, 3)
@@ -180,15 +180,40 @@ def test_host_search_sorts_near_ties_exactly():
     np.testing.assert_array_equal(got_d, want_d)
 
 
-def test_distances_per_coordinate_equal_the_reduction_to_the_last_bit():
+def test_distances_per_coordinate_equal_the_plain_reduction():
     pts = jnp.asarray(np.random.default_rng(9).normal(size=(4, 60, 3)) * [3.0, 1.0, 20.0], jnp.float32)
+    diff = np.asarray(pts, np.float64)[:, :, None] - np.asarray(pts, np.float64)[:, None]
+    want = np.sum(diff * diff, axis=-1)
+    got = np.asarray(jax.jit(lof_module._squared_distances)(pts))
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-4)
+    # and the neighbour sets they give are those of the exact distances
+    exact = np.where(np.eye(60, dtype=bool), np.inf, want)
+    np.testing.assert_array_equal(np.sort(np.argsort(np.where(np.eye(60, dtype=bool), np.inf, got), -1)[..., :20], -1),
+                                  np.sort(np.argsort(exact, -1)[..., :20], -1))
 
-    @jax.jit
-    def reduction(p):  # what the filter computed before, compiled as inside it
-        diff = p[:, :, None] - p[:, None]
-        return jnp.sum(diff * diff, axis=-1)
 
-    np.testing.assert_array_equal(np.asarray(jax.jit(lof_module._squared_distances)(pts)), np.asarray(reduction(pts)))
+@pytest.mark.parametrize("selection", ["host", "top_k"])
+def test_scores_are_differentiable_with_either_selection(selection):
+    rng = np.random.default_rng(12)
+    sets = [rng.normal(size=(n, 3)) for n in (30, 12, 1)]
+    pts, valid = padded(sets, 3)
+    pts[0, 4] = pts[0, 3]  # a duplicated point: distance 0
+    scored = valid.copy()
+    scored[2] = False  # a one-point set has an infinite score: left out of the sum
+
+    def f(p):
+        return jnp.sum(jnp.where(scored, local_outlier_factor(p, valid, k=5, selection=selection), 0.0))
+
+    grad = np.asarray(jax.grad(f)(jnp.asarray(pts)))
+    assert np.all(np.isfinite(grad)) and np.any(grad[0] != 0)
+    np.testing.assert_array_equal(grad[~valid], 0.0)
+    # the neighbour sets are constants: the derivative is that of the scores with those neighbours
+    eps, idx = 1e-6, (1, 3, 0)
+    up, down = pts.copy(), pts.copy()
+    up[idx] += eps
+    down[idx] -= eps
+    fd = (float(f(jnp.asarray(up))) - float(f(jnp.asarray(down)))) / (2 * eps)
+    assert grad[idx] == pytest.approx(fd, rel=1e-4, abs=1e-7)
 
 
 def test_bad_input():

@@ -42,9 +42,13 @@ _REACH_EPS = 1e-10  # scikit-learn's guard against a zero mean reachability
 #: How every point's k nearest neighbours are found: ``"top_k"`` (XLA's
 #: ``lax.top_k``, everything on the device), ``"host"`` (NumPy's SIMD sort on
 #: the host through ``jax.pure_callback``, split over threads: faster on a
-#: CPU, a round trip from a GPU), or ``"auto"`` (host on a CPU backend, top_k
-#: elsewhere).  Both give the same neighbours in the same order (nearest
-#: first, ties to the lower index), so the same scores to the last bit.
+#: CPU, a round trip from a GPU), or ``"auto"`` (host where the points live
+#: on a CPU, top_k on any other device).  Both give the same neighbours in
+#: the same order (nearest first, ties to the lower index).
+#:
+#: Under differentiation the neighbour sets are constants (which points are
+#: neighbours does not change for an infinitesimal move); the scores are
+#: differentiated through the distances to those neighbours.
 Selection = Literal["auto", "host", "top_k"]
 
 #: Host threads for the neighbour search (NumPy's sort releases the GIL).
@@ -89,14 +93,23 @@ def local_outlier_factor(
     valid = bool_array("valid", valid, points.shape[:-1])
     if not (isinstance(k, int) and k >= 1):
         raise ValueError(f"k must be a positive integer, got {k!r}")
-    return _lof(points, valid, k=min(k, max(points.shape[-2] - 1, 1)), selection=_resolve(selection))
+    return _lof(points, valid, k=min(k, max(points.shape[-2] - 1, 1)), selection=_resolve(selection, points))
 
 
-def _resolve(selection: Selection) -> str:
+def _platform(array) -> str:
+    """The platform of the device an array lives on (the default backend for host and traced arrays)."""
+    try:
+        devices = array.devices()
+    except (AttributeError, jax.errors.ConcretizationTypeError):
+        return jax.default_backend()
+    return next(iter(devices)).platform if devices else jax.default_backend()
+
+
+def _resolve(selection: Selection, array=None) -> str:
     if selection not in ("auto", "host", "top_k"):
         raise ValueError(f"selection must be 'auto', 'host' or 'top_k', got {selection!r}")
     if selection == "auto":
-        return "host" if jax.default_backend() == "cpu" else "top_k"
+        return "host" if _platform(array) == "cpu" else "top_k"
     return selection
 
 
@@ -167,13 +180,19 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _nearest(dist, k, selection):
-    """``(distances, indices)`` of every point's k nearest, nearest first."""
+    """``(distances, indices)`` of every point's k nearest, nearest first.
+
+    The indices are found on the distances without their derivatives; the
+    distances returned are gathered from ``dist``, so they carry them.
+    """
+    fixed = jax.lax.stop_gradient(dist)
     if selection == "top_k":
-        neg_d, idx = jax.lax.top_k(-dist, k)
-        return -neg_d, idx
-    # XLA's CPU top_k takes several times as long as NumPy's sort on these 200-element rows
-    shapes = (jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), dist.dtype), jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), jnp.int32))
-    return jax.pure_callback(partial(_nearest_host, k=k), shapes, dist, vmap_method="expand_dims")
+        idx = jax.lax.top_k(-fixed, k)[1]
+    else:
+        # XLA's CPU top_k takes several times as long as NumPy's sort on these 200-element rows
+        shapes = (jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), dist.dtype), jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), jnp.int32))
+        idx = jax.pure_callback(partial(_nearest_host, k=k), shapes, fixed, vmap_method="expand_dims")[1]
+    return jnp.take_along_axis(dist, idx, axis=-1), idx
 
 
 def _squared_distances(points):
@@ -212,8 +231,10 @@ def _lof(points, valid, *, k, selection):
     n_valid = jnp.sum(valid, axis=-1)
     k_eff = jnp.minimum(k, n_valid - 1)  # (sets,)
 
-    dist = jnp.sqrt(_squared_distances(safe))
+    sq = _squared_distances(safe)
     pair_ok = valid[..., :, None] & valid[..., None, :] & ~jnp.eye(m, dtype=bool)
+    positive = pair_ok & (sq > 0)  # no sqrt at 0: its derivative is infinite (duplicates are at distance 0)
+    dist = jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
     dist = jnp.where(pair_ok, dist, jnp.inf)
 
     knn_dist, idx = _nearest(dist, k, selection)  # (sets, m, k), nearest first
@@ -268,7 +289,7 @@ def lof_inlier_mask(
     valid = bool_array("valid", valid, points_t.shape[:-1])
     k = min(k, max(points_t.shape[-2] - 1, 1))
     return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers,
-                            selection=_resolve(selection))
+                            selection=_resolve(selection, points_t))
 
 
 @partial(jax.jit, static_argnames=("k", "min_points", "min_inliers", "selection"))
