@@ -39,3 +39,31 @@ def test_tracking_in_worker_processes_writes_the_same_files(tmp_path):
     for name in ("a", "b"):
         assert (outs[1] / f"{name}.txt").read_bytes() == (outs[2] / f"{name}.txt").read_bytes()
         assert (outs[2] / "details" / f"{name}.json").is_file()
+
+
+def _compile_something(env_extra, tmp_path):
+    """A fresh process that compiles one small program, with these environment settings."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "MOTSFUSION_CACHE", "XDG_CACHE_HOME")}
+    env.update(env_extra)
+    code = ("import numpy as np\nfrom motsfusion_jax.core import cache_folder, recentre\n"
+            "recentre(np.zeros((3, 3), np.float32), np.ones((3, 2), np.float32)).block_until_ready()\n"
+            "print(cache_folder())\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+def test_persistent_compilation_cache_folder_follows_the_environment(tmp_path):
+    ours, theirs, home = tmp_path / "ours", tmp_path / "theirs", tmp_path / "xdg"
+    assert _compile_something({"MOTSFUSION_CACHE": str(ours)}, tmp_path) == str(ours)
+    assert any(ours.iterdir())  # the program was written for the next process
+    jax_own = {"JAX_COMPILATION_CACHE_DIR": str(theirs), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    assert _compile_something({"MOTSFUSION_CACHE": str(ours), **jax_own}, tmp_path) == str(theirs)
+    assert any(theirs.iterdir())  # JAX's own settings win
+    assert _compile_something({"XDG_CACHE_HOME": str(home)}, tmp_path) == str(home / "motsfusion-jax" / "jax")
+    assert any((home / "motsfusion-jax" / "jax").iterdir())
+    off = tmp_path / "off"
+    assert _compile_something({"MOTSFUSION_CACHE": "", "XDG_CACHE_HOME": str(off)}, tmp_path) == "None"
+    assert not off.exists()

@@ -83,3 +83,27 @@ def test_track_cli_runs_the_3d_modes(tmp_path, mode):
                            "--mode", mode, "--boxes-out", str(tmp_path / "boxes")], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "merges" in done.stdout and (tmp_path / "res" / "synth.txt").is_file() and (tmp_path / "boxes" / "synth.txt").is_file()
+
+
+def test_track_motion_model_by_name_by_file_and_refused(tmp_path, capsys):
+    root = tmp_path / "root"
+    write_sequence(synth_street(seed=3, num_frames=12), SensorConfig(seed=3), root, progress=False)
+    assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "bad"), "--mode", "nofill", "--motion-model", "kalman"]) == 2
+    err = capsys.readouterr().err
+    assert "--motion-model: unknown motion model 'kalman' (known: constant-turn, stationary" in err
+    assert not (tmp_path / "bad").exists()
+    # a user's own model from a Python file: here the stationary one, so its results equal the named one's
+    own = tmp_path / "my_model.py"
+    own.write_text("from motsfusion_jax.core.motion_model import Stationary\n\n"
+                   "def motion_model(config):\n    return Stationary(config.process_noise)\n")
+    for label, model in (("named", "stationary"), ("file", str(own)), ("default", None)):
+        extra = [] if model is None else ["--motion-model", model]
+        assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / label), "--mode", "nofill"] + extra) == 0
+    read = lambda label: json.loads((tmp_path / label / "details" / "synth.json").read_text())["links"]
+    assert read("named") == read("file")
+    assert {link["kind"] for link in read("named")} <= {"stationary"}
+    assert read("default") != read("named")
+    broken = tmp_path / "broken.py"
+    broken.write_text("x = 1\n")
+    assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "b2"), "--motion-model", str(broken)]) == 2
+    assert "defines no function motion_model(config)" in capsys.readouterr().err

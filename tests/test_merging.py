@@ -130,6 +130,68 @@ def test_two_cars_crossing_behind_a_wall_keep_their_own_tracks(crossing):
     assert wrong and all(c.distance > MergeConfig().car_threshold for c in wrong)
 
 
+def test_a_stationary_motion_model_loses_the_merges_that_need_motion(crossing):
+    from motsfusion_jax.core.motion_model import ConstantTurn, Stationary
+
+    seq, tracklets, motions = crossing
+    by_object = _by_object(seq, tracklets)
+    tracks = lambda merge: {obj: {merge.track_of[tr.id] for tr in trs} for obj, trs in by_object.items()}
+    # the same small process noise for both models: only the prediction of the motion differs
+    moving = merge_tracklets(tracklets, motions, model=ConstantTurn(0.05, 1.0))
+    still = merge_tracklets(tracklets, motions, model=Stationary(0.05))
+    assert isinstance(still.model, Stationary) and all(c.kind == "stationary" for c in still.candidates)
+    assert {k: len(v) for k, v in tracks(moving).items()} == {1: 1, 2: 1}
+    # car 2, 20 m away, drives 0.8 m per frame behind the wall: not where a stationary model keeps it
+    assert len(tracks(still)[2]) == 2
+    pair = tuple(tr.id for tr in by_object[2])
+    d_moving = {(c.earlier, c.later): c.distance for c in moving.candidates}
+    d_still = {(c.earlier, c.later): c.distance for c in still.candidates}
+    assert d_moving[pair] < MergeConfig().car_threshold < d_still[pair]
+    # the config names the same models
+    named = merge_tracklets(tracklets, motions, MergeConfig(motion_model="stationary", process_noise=0.05))
+    assert [(c.earlier, c.later, c.distance) for c in named.candidates] == [(c.earlier, c.later, c.distance) for c in still.candidates]
+    with pytest.raises(ValueError, match=r"unknown motion model 'constant-velocity' \(known: constant-turn, stationary;"):
+        merge_tracklets(tracklets, motions, MergeConfig(motion_model="constant-velocity"))
+
+
+def test_candidate_distances_are_differentiable_in_the_model_parameters(passing):
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from motsfusion_jax.core.motion_model import ConstantTurn, candidate_distances
+    from motsfusion_jax.tracking.merging import end_states, extrapolation_steps, tracklet_ends
+
+    seq, tracklets, motions = passing
+    config = MergeConfig()
+    ends = tracklet_ends(tracklets, motions, config)
+    order = sorted(ends.values(), key=lambda e: e.end.frame)
+    pairs = [(a, b) for a in order for b in order if 1 <= b.start.frame - a.end.frame <= config.max_gap]
+    assert len(pairs) >= 3
+    earlier = end_states([a.end for a, _ in pairs], len(pairs))
+    later = end_states([b.start for _, b in pairs], len(pairs))
+    gaps = np.array([b.start.frame - a.end.frame for a, b in pairs])
+    steps = extrapolation_steps(config)
+
+    def total(noise, turn):
+        return jnp.sum(candidate_distances(ConstantTurn(noise, turn), earlier, later, gaps, steps)[0])
+
+    grad = jax.grad(total, argnums=(0, 1))(jnp.float32(0.3), jnp.float32(1.0))
+    assert all(np.isfinite(float(g)) for g in grad) and float(grad[0]) < 0  # more noise, smaller distances
+    for k, x in enumerate((0.3, 1.0)):
+        eps = 1e-3
+        up = [0.3, 1.0]
+        down = [0.3, 1.0]
+        up[k] += eps
+        down[k] -= eps
+        fd = (float(total(*map(jnp.float32, up))) - float(total(*map(jnp.float32, down)))) / (2 * eps)
+        assert float(grad[k]) == pytest.approx(fd, rel=2e-2, abs=2e-3)
+    # equinox's filtered gradient reaches the module's fields
+    g_model = eqx.filter_grad(lambda m: jnp.sum(candidate_distances(m, earlier, later, gaps, steps)[0]))(
+        ConstantTurn(jnp.float32(0.3), jnp.float32(1.0)))
+    assert float(g_model.process_noise) == pytest.approx(float(grad[0]), rel=1e-5)
+
+
 def test_whitened_fits_with_the_chi2_test_merge_and_separate_the_same(passing, crossing):
     from motsfusion_jax.tracking import FusionConfig
 

@@ -4,7 +4,11 @@ Nothing here does I/O or Python loops over pairs; the host layer gathers work
 into padded arrays and makes one call per stage and sequence.
 """
 
-from .camera import (
+from .compilation import bucket, cache_folder, enable_compilation_cache
+
+enable_compilation_cache()
+
+from .camera import (  # noqa: E402  (the cache is configured before anything compiles)
     PIXEL_VARIANCE,
     back_project,
     project,
@@ -24,6 +28,9 @@ __all__ = [
     "Se2Fit",
     "apply_object_centric",
     "back_project",
+    "bucket",
+    "cache_folder",
+    "enable_compilation_cache",
     "extrapolate",
     "fit_se2",
     "local_outlier_factor",

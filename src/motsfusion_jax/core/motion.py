@@ -25,7 +25,6 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .se2 import _rotate
 
 
 @partial(jax.jit, static_argnames=("steps", "backward"))
@@ -36,17 +35,12 @@ def extrapolate(
 
     Returns ``(centres, turns)``: ``centres[..., k, :]`` is the centre after k
     steps (``k = 0`` is ``centre`` itself) and ``turns[..., k]`` the object's
-    rotation since step 0 (``k theta``, negated backward).
+    rotation since step 0 (``k theta``, negated backward).  The path of
+    `motion_model.ConstantTurn`.
     """
-    sign = -1.0 if backward else 1.0
-    k = jnp.arange(1, steps + 1, dtype=xi_hat.dtype)
-    turn = sign * k * xi_hat[..., None, 2]  # (*b, steps)
-    d = jnp.broadcast_to(xi_hat[..., None, :2], turn.shape + (2,))
-    moves = sign * _rotate(jnp.cos(turn), jnp.sin(turn), d)
-    centres = centre[..., None, :] + jnp.cumsum(moves, axis=-2)
-    centres = jnp.concatenate([centre[..., None, :], centres], axis=-2)
-    turns = jnp.concatenate([jnp.zeros_like(turn[..., :1]), turn], axis=-1)
-    return centres, turns
+    from .motion_model import constant_turn_path
+
+    return constant_turn_path(xi_hat, centre, jnp.arange(steps + 1), backward)
 
 
 @jax.jit

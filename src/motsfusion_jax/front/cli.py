@@ -34,6 +34,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print(f"float64        {'enabled' if jax.config.jax_enable_x64 else 'off (set JAX_ENABLE_X64=1 to allow it)'}")
     for device in jax.devices():
         print(f"device         {device.platform}:{device.id} {device.device_kind}")
+    from ..core import cache_folder
+
+    folder = cache_folder()
+    print(f"compile cache  {folder if folder else 'off (MOTSFUSION_CACHE is empty)'}")
     return 0
 
 
@@ -193,6 +197,17 @@ def _cmd_track(args: argparse.Namespace) -> int:
     except FormatError as err:
         print(f"motsfusion-jax track: {err}", file=sys.stderr)
         return 2
+    if args.motion_model is not None:
+        import dataclasses
+
+        from ..tracking.merging import motion_model
+
+        configs["merging"] = dataclasses.replace(configs["merging"], motion_model=args.motion_model)
+        try:
+            motion_model(configs["merging"])  # a typo or a broken file is found before any work
+        except ValueError as err:
+            print(f"motsfusion-jax track: --motion-model: {err}", file=sys.stderr)
+            return 2
     return _track_all(args, names, configs)
 
 
@@ -449,6 +464,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "full: + missing-detection recovery (default); online: forward-only merging and filling")
     track.add_argument("--config", type=Path, help="TOML file overriding thresholds (motsfusion-jax config --print shows them)")
     track.add_argument("--seqmap", type=Path, help="track only the sequences of this seqmap")
+    track.add_argument("--motion-model", metavar="NAME|FILE",
+                       help="how merging and recovery predict an object's motion: constant-turn (the paper, default), "
+                       "stationary, or a Python file defining motion_model(config) (docs/core.md)")
     track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes (MOT mode: without recovered entries) as KITTI tracking results here")
     track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
     track.add_argument("--workers", type=_at_least(1), default=None,

@@ -68,6 +68,8 @@ class MergeConfig:
     end_centre: str = "clearest"  # median of the fused points (the paper's centre); extent: the middle of their extent;
     # clearest: the median centre of the frame with the largest mask, moved to the end
     link_rule: str = "nearest"  # nearest (soonest consistent successor first) or hungarian (least total distance)
+    motion_model: str = "constant-turn"  # how ends are summarised and predicted: constant-turn (the paper), stationary,
+    # or a Python file whose motion_model(config) returns one (docs/core.md, "The motion-model seam")
 
     def threshold(self, class_id: int) -> float:
         return self.car_threshold if class_id == 1 else self.pedestrian_threshold

@@ -12,8 +12,8 @@ into one object-centric reconstruction (the paper's Fig. 2).
 The host side only gathers: correspondences are found with NumPy on pixel
 index sets; the LOF filter runs in fixed-size chunks of pairs (so it compiles
 once), each scored on a worker thread as soon as it is full while the host
-gathers the next pairs; the pairs are padded to a multiple of `PAIR_BUCKET` so sequences of
-similar length reuse one compiled fit.
+gathers the next pairs; the pairs are padded to a power of two (`core.bucket`) so a few
+compiled fits serve sequences of every length.
 """
 
 from __future__ import annotations
@@ -24,14 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import SE2, fit_se2, lof_inlier_mask, stereo_position_covariance
+from ..core import SE2, bucket, fit_se2, lof_inlier_mask, stereo_position_covariance
 from ..host.baseline import baseline_fit_pairs
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import FusionConfig
 from .tracklets import Tracklet, flow_targets
 
-PAIR_BUCKET = 256  # pairs are padded to a multiple of this: one compilation serves many sequences
+PAIR_BUCKET = 256  # pairs are padded to a power of two, at least this: a few compilations serve every sequence
 LOF_CHUNK = 64  # pairs scored by LOF per call (memory: chunk x points^2)
 
 
@@ -247,7 +247,7 @@ def _gather_and_filter(pairs: Iterable, config: FusionConfig) -> tuple[list, np.
         for pair in pairs:
             chunks.add(len(kept), pair[2], pair[3])
             kept.append(pair)
-        padded = max(PAIR_BUCKET, -(-len(kept) // PAIR_BUCKET) * PAIR_BUCKET)
+        padded = bucket(len(kept), PAIR_BUCKET)
         src, dst, valid = pad_point_sets([(pa, pb) for _, _, pa, pb in kept], padded, config.max_points)
         inliers = valid.copy()
         chunks.apply(inliers)
@@ -257,7 +257,7 @@ def _gather_and_filter(pairs: Iterable, config: FusionConfig) -> tuple[list, np.
 def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pairs' points padded for the batched calls, and which of them the LOF filter kept: ``(src, dst, inliers)``.
 
-    Padded to a multiple of `PAIR_BUCKET` pairs and ``max_points`` points; the
+    Padded to `core.bucket` pairs (at least `PAIR_BUCKET`) and ``max_points`` points; the
     filter scores only the sets with more than ``lof_min_points``
     correspondences (the others keep all), in chunks of `LOF_CHUNK`.
     """
@@ -356,7 +356,7 @@ def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray) ->
     n = len(frames)
     if n == 0:
         return np.zeros((0, 3, 3))
-    padded = -(-n // PAIR_BUCKET) * PAIR_BUCKET
+    padded = bucket(n, PAIR_BUCKET)
     c = np.zeros((padded, 3))
     c[:, 2] = 10.0  # harmless padding in front of the camera
     poses = np.tile(np.eye(4), (padded, 1, 1))

@@ -4,40 +4,41 @@ Each tracklet's motion near its ends is summarised from its Trusted Motion
 Regions (TMR): the contiguous run of fitted transforms nearest that end whose
 residual is under a threshold, at least ``tmr_min_length`` of them.  Each
 transform of the run is made object-centric at the centre of its first frame
-(`core.recentre`) and the median step is extrapolated, always re-centred on
-the current predicted centre (`core.extrapolate`).
+(`core.recentre`), and the motion model (`core.motion_model`, the paper's
+constant-turn model by default, ``MergeConfig.motion_model``) summarises the
+run and predicts the end's centre and covariance frames ahead or back.
 
 Two tracklets A (ending at a) and B (starting at b, a < b <= a + N) are
-compared over the frames a .. b: A extrapolated forward, B backward, the
+compared over the frames a .. b: A predicted forward, B backward, the
 Mahalanobis distance of the two predicted bird's-eye positions averaged over
-those frames.  The covariance of a prediction k steps from a measured centre is
-that centre's stereo covariance plus ``(k * process_noise)^2 I``.  Without a
-TMR on one side only the other is extrapolated and compared at the measured
-end of the one without; without either, both are taken as stationary.  Links
-are chosen by one Hungarian assignment over the candidates under the
-threshold, so a tracklet has at most one successor and one predecessor and
-merged tracks never overlap in time.
+those frames (`core.motion_model.candidate_distances`).  Without a TMR on one
+side only the other is predicted and compared at the measured end of the one
+without; without either, both are taken as stationary.  Links are chosen
+one-to-one among the candidates under the threshold (`choose_links`), so a
+tracklet has at most one successor and one predecessor and merged tracks
+never overlap in time.
 
-All TMR steps of a sequence are re-centred in one call, all tracklets are
-extrapolated in one call per direction, and all candidates' distances come
-from one call.
+All TMR steps of a sequence are re-centred in one call and summarised in
+one, all ends are predicted in one call per direction, and all candidates'
+distances come from one call.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..core import extrapolate, mahalanobis, recentre
+from ..core import bucket, recentre
+from ..core.motion_model import MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
 from .fusion import TrackletMotion
 from .config import MergeConfig
 from ..host.rle import mask_area
 from .tracklets import Tracklet
 
-BATCH_BUCKET = 64  # batches are padded to multiples of this: few compilations
-ENTRY_BUCKET = 1024
+BATCH_BUCKET = 64  # batches are padded to a power of two, at least this: few compilations
 
 
 @dataclass
@@ -48,7 +49,7 @@ class EndMotion:
     centre: np.ndarray  # (2,) bird's-eye (x, z) world centre there
     height: float  # world y of the centre there
     covariance: np.ndarray  # (2, 2) its stereo covariance in (x, z)
-    step: np.ndarray | None  # (3,) median object-centric step (d_x, d_z, theta), None without a TMR
+    step: np.ndarray | None  # (3,) the motion model's summary of the TMR (constant turn: the median step), None without a TMR
     tmr: tuple[int, int] | None  # first and last pair index of the TMR
     spread: float  # median bird's-eye distance of the points to the centre (metres)
     points: np.ndarray  # (n, 3) the fused points near this end, in this frame (world coordinates)
@@ -77,6 +78,7 @@ class MergeResult:
     ends: dict[int, TrackletEnds]
     track_of: dict[int, int] = field(default_factory=dict)  # tracklet id -> id of its track's first tracklet
     extrapolations: dict = field(default_factory=dict)  # `extrapolate_ends` output, reused by recovery
+    model: MotionModel | None = None  # the motion model that predicted them
 
     def chains(self) -> list[list[int]]:
         """The merged tracks as lists of tracklet ids in time order."""
@@ -168,9 +170,11 @@ def _trusted_run(ok: np.ndarray, at_end: bool, min_length: int) -> tuple[int, in
     return (min(run), max(run))
 
 
-def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig) -> dict[int, TrackletEnds]:
-    """Both ends of every tracklet with a 3D centre; TMR steps re-centred in one batched call."""
-    runs = []  # (tracklet id, which end, pair indices)
+def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
+                  model: MotionModel | None = None) -> dict[int, TrackletEnds]:
+    """Both ends of every tracklet with a 3D centre; TMR steps re-centred in one call and summarised by the model in one."""
+    model = motion_model(config) if model is None else model
+    runs = []  # (tracklet id, which end, first row, last row + 1)
     xi_rows, centre_rows = [], []
     ends = {}
     for tr in tracklets:
@@ -204,20 +208,81 @@ def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
         ends[tr.id] = TrackletEnds(tr.id, tr.class_id, sides["start"], sides["end"])
     if xi_rows:
         n = len(xi_rows)
-        padded = -(-n // BATCH_BUCKET) * BATCH_BUCKET
-        xi = np.zeros((padded, 3))
-        centres = np.zeros((padded, 3))
+        padded = bucket(n, BATCH_BUCKET)
+        xi = np.zeros((padded, 3), np.float32)
+        centres = np.zeros((padded, 3), np.float32)
         xi[:n], centres[:n] = xi_rows, centre_rows
         hat = np.asarray(recentre(xi, centres))[:n]
-        for tid, name, a, b in runs:
-            step = np.median(hat[a:b], axis=0)
-            step[2] *= config.turn_weight
-            getattr(ends[tid], name).step = step
+        rows = bucket(len(runs), BATCH_BUCKET)
+        length = bucket(max(b - a for _, _, a, b in runs), 8)
+        steps = np.zeros((rows, length, 3), np.float32)
+        valid = np.zeros((rows, length), bool)
+        centre = np.zeros((rows, 2), np.float32)
+        cov = np.tile(np.eye(2, dtype=np.float32), (rows, 1, 1))
+        for r, (tid, name, a, b) in enumerate(runs):
+            steps[r, : b - a], valid[r, : b - a] = hat[a:b], True
+            side = getattr(ends[tid], name)
+            centre[r], cov[r] = side.centre, side.covariance
+        state = summarise_ends(model, steps, valid, centre, cov)
+        summary, moving = np.asarray(state.step, np.float64), np.asarray(state.moving)
+        for r, (tid, name, _, _) in enumerate(runs):
+            if moving[r]:
+                getattr(ends[tid], name).step = summary[r]
     return ends
 
 
-def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
-    """Every end with a TMR extrapolated away from its tracklet, one call per direction.
+def motion_model(config: MergeConfig) -> MotionModel:
+    """The motion model ``config.motion_model`` names, with the config's parameters.
+
+    A name of `core.motion_model.MOTION_MODELS` (``constant-turn``, the
+    paper's, or ``stationary``), or the path of a Python file whose
+    ``motion_model(config)`` returns a `core.motion_model.MotionModel`.
+    """
+    from ..core.motion_model import MOTION_MODELS
+
+    name = config.motion_model
+    if name in MOTION_MODELS:
+        return MOTION_MODELS[name](config)
+    if name.endswith(".py"):
+        return _model_from_file(name, config)
+    raise ValueError(f"unknown motion model {name!r} (known: {', '.join(MOTION_MODELS)}; or a .py file defining motion_model(config))")
+
+
+def _model_from_file(path: str, config: MergeConfig) -> MotionModel:
+    import importlib.util
+
+    from ..core.motion_model import MotionModel as Protocol_
+
+    file = Path(path)
+    if not file.is_file():
+        raise ValueError(f"motion model file {path} does not exist")
+    spec = importlib.util.spec_from_file_location(f"motsfusion_motion_model_{abs(hash(file.resolve()))}", file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    factory = getattr(module, "motion_model", None)
+    if not callable(factory):
+        raise ValueError(f"{path} defines no function motion_model(config) returning the motion model")
+    model = factory(config)
+    if not isinstance(model, Protocol_):
+        raise ValueError(f"{path}: motion_model(config) returned {type(model).__name__}, which has no summarise and predict")
+    return model
+
+
+def end_states(sides: list[EndMotion], rows: int) -> MotionState:
+    """The padded `MotionState` arrays of some ends (``rows`` at least ``len(sides)``)."""
+    centre = np.zeros((rows, 2), np.float32)
+    cov = np.tile(np.eye(2, dtype=np.float32), (rows, 1, 1))
+    step = np.zeros((rows, 3), np.float32)
+    moving = np.zeros(rows, bool)
+    for r, side in enumerate(sides):
+        centre[r], cov[r] = side.centre, side.covariance
+        if side.step is not None:
+            step[r], moving[r] = side.step, True
+    return MotionState(centre, cov, step, moving)
+
+
+def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int, model: MotionModel) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
+    """Every end with a TMR predicted away from its tracklet by the model, one call per direction.
 
     Keys ``(tracklet id, "end")`` (forward) and ``(tracklet id, "start")``
     (backward); values ``(centres (steps + 1, 2), turns (steps + 1,))``.
@@ -226,25 +291,20 @@ def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int) -> dict[tuple[in
     out = {}
     if not keys:
         return out
-    padded = -(-len(keys) // BATCH_BUCKET) * BATCH_BUCKET
+    padded = bucket(len(keys), BATCH_BUCKET)
     for name, backward in (("end", False), ("start", True)):
         sel = [k for k in keys if k[1] == name]
         if not sel:
             continue
-        steps_in = np.zeros((padded, 3))
-        centre_in = np.zeros((padded, 2))
-        for row, (tid, _) in enumerate(sel):
-            side = getattr(ends[tid], name)
-            steps_in[row], centre_in[row] = side.step, side.centre
-        centres, turns = extrapolate(steps_in, centre_in, steps=steps, backward=backward)
-        centres, turns = np.asarray(centres), np.asarray(turns)
+        pred = predict_ends(model, end_states([getattr(ends[tid], name) for tid, _ in sel], padded), steps, backward)
+        centres, turns = np.asarray(pred.centres, np.float64), np.asarray(pred.turns, np.float64)
         for row, key in enumerate(sel):
             out[key] = (centres[row], turns[row])
     return out
 
 
 def _steps_bucket(gap: int) -> int:
-    return max(8, -(-gap // 8) * 8)
+    return bucket(gap, 8)
 
 
 def extrapolation_steps(config: MergeConfig, extra: int = 0) -> int:
@@ -252,59 +312,30 @@ def extrapolation_steps(config: MergeConfig, extra: int = 0) -> int:
     return _steps_bucket(max(config.max_gap, extra) + 8)
 
 
-def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: MergeConfig, tracks: dict,
-                     one_sided_later: bool = False) -> list[Link]:
-    """Average Mahalanobis distance of every (earlier, later) pair, in one batched call.
+KINDS = ("both", "earlier", "later", "stationary")
 
-    ``tracks`` holds the ends' extrapolations (`extrapolate_ends`).
-    ``one_sided_later`` treats every later tracklet as having no motion (the
-    online variant: the later tracklet has only its first frame so far).
-    Pairs further apart than the extrapolations reach get an infinite distance.
+
+def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: MergeConfig, steps: int,
+                     one_sided_later: bool = False, model: MotionModel | None = None) -> list[Link]:
+    """Average Mahalanobis distance of every (earlier, later) pair, in one call (`core.motion_model.candidate_distances`).
+
+    ``steps``: how far the ends are predicted (`extrapolation_steps`); pairs
+    further apart get an infinite distance.  ``one_sided_later`` treats every
+    later tracklet as having no motion (the online variant: the later
+    tracklet has only its first frame so far).
     """
     if not pairs:
         return []
-    gaps = [b.start.frame - a.end.frame for a, b in pairs]
-    rows_a, cov_a, rows_b, cov_b, owner = [], [], [], [], []
-    kinds = []
-    q = config.process_noise ** 2 * np.eye(2)
-    for c, ((a, b), g) in enumerate(zip(pairs, gaps)):
-        fa = tracks.get((a.tracklet_id, "end"))
-        if g < 1 or (fa is not None and g >= len(fa[0])):
-            kinds.append("out of reach")
-            continue
-        fb = None if one_sided_later else tracks.get((b.tracklet_id, "start"))
-        if fb is not None and g >= len(fb[0]):
-            kinds.append("out of reach")
-            continue
-        if fa is not None and fb is not None:
-            kinds.append("both")
-            for j in range(g + 1):
-                rows_a.append(fa[0][j]); cov_a.append(a.end.covariance + j * j * q)
-                rows_b.append(fb[0][g - j]); cov_b.append(b.start.covariance + (g - j) ** 2 * q)
-                owner.append(c)
-        elif fa is not None:
-            kinds.append("earlier")
-            rows_a.append(fa[0][g]); cov_a.append(a.end.covariance + g * g * q)
-            rows_b.append(b.start.centre); cov_b.append(b.start.covariance); owner.append(c)
-        elif fb is not None:
-            kinds.append("later")
-            rows_a.append(a.end.centre); cov_a.append(a.end.covariance)
-            rows_b.append(fb[0][g]); cov_b.append(b.start.covariance + g * g * q); owner.append(c)
-        else:
-            kinds.append("stationary")
-            rows_a.append(a.end.centre); cov_a.append(a.end.covariance + g * g * q)
-            rows_b.append(b.start.centre); cov_b.append(b.start.covariance); owner.append(c)
-    n = len(owner)
-    padded = -(-n // ENTRY_BUCKET) * ENTRY_BUCKET
-    arrays = [np.zeros((padded, 2)), np.tile(np.eye(2), (padded, 1, 1)), np.zeros((padded, 2)), np.tile(np.eye(2), (padded, 1, 1))]
-    for arr, rows in zip(arrays, (rows_a, cov_a, rows_b, cov_b)):
-        arr[:n] = rows
-    dist = np.asarray(mahalanobis(*arrays))[:n] if n else np.zeros(0)
-    owner = np.asarray(owner, dtype=int)
-    count = np.bincount(owner, minlength=len(pairs))
-    total = np.bincount(owner, weights=dist, minlength=len(pairs))
-    mean = np.where(count > 0, total / np.maximum(count, 1), np.inf)
-    return [Link(a.tracklet_id, b.tracklet_id, float(d), k) for (a, b), d, k in zip(pairs, mean, kinds)]
+    model = motion_model(config) if model is None else model
+    rows = bucket(len(pairs), BATCH_BUCKET)
+    gaps = np.zeros(rows, np.int32)
+    gaps[: len(pairs)] = [b.start.frame - a.end.frame for a, b in pairs]
+    earlier = end_states([a.end for a, _ in pairs], rows)
+    later = end_states([b.start for _, b in pairs], rows)
+    dist, kind = candidate_distances(model, earlier, later, gaps, steps, later_moves=not one_sided_later)
+    dist, kind = np.asarray(dist)[: len(pairs)], np.asarray(kind)[: len(pairs)]
+    return [Link(a.tracklet_id, b.tracklet_id, float(d), KINDS[k] if np.isfinite(d) else "out of reach")
+            for (a, b), d, k in zip(pairs, dist, kind)]
 
 
 def choose_links(candidates: list[Link], threshold, gaps: dict[tuple[int, int], int] | None = None,
@@ -362,10 +393,14 @@ def _track_of(tracklets: list[Tracklet], links: list[Link]) -> dict[int, int]:
     return out
 
 
-def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None) -> MergeResult:
-    """Offline stage 4: link tracklets whose extrapolated 3D motions agree."""
+def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
+                    model: MotionModel | None = None) -> MergeResult:
+    """Offline stage 4: link tracklets whose predicted 3D motions agree.
+
+    ``model`` replaces the motion model ``config.motion_model`` names."""
     config = config or MergeConfig()
-    ends = tracklet_ends(tracklets, motions, config)
+    model = motion_model(config) if model is None else model
+    ends = tracklet_ends(tracklets, motions, config, model)
     by_id = {tr.id: tr for tr in tracklets}
     pairs = []
     for a in ends.values():
@@ -376,9 +411,10 @@ def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion
             if b.start.frame <= a.end.frame:
                 continue
             pairs.append((a, b))
-    tracks = extrapolate_ends(ends, extrapolation_steps(config))
-    candidates = score_candidates(pairs, config, tracks)
+    steps = extrapolation_steps(config)
+    tracks = extrapolate_ends(ends, steps, model)
+    candidates = score_candidates(pairs, config, steps, model=model)
     gaps = {(a.tracklet_id, b.tracklet_id): by_id[b.tracklet_id].start - by_id[a.tracklet_id].end for a, b in pairs}
     class_of = {tr.id: tr.class_id for tr in tracklets}
     links = choose_links(candidates, lambda c: config.threshold(class_of[c.earlier]), gaps, config.link_rule)
-    return MergeResult(links, candidates, ends, _track_of(tracklets, links), tracks)
+    return MergeResult(links, candidates, ends, _track_of(tracklets, links), tracks, model)

@@ -24,7 +24,7 @@ from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
 from .merging import (EndMotion, Link, MergeConfig, MergeResult, choose_links, end_covariance, extrapolate_ends,
-                      extrapolation_steps, score_candidates, tracklet_ends)
+                      extrapolation_steps, motion_model, score_candidates, tracklet_ends)
 from .recovery import Recoverer, RecoveryConfig, Segmenter, _as_tracklet
 from .tracklets import Tracklet
 
@@ -40,9 +40,9 @@ class _Track:
 
 
 def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
-                fusion_config: FusionConfig | None = None):
+                fusion_config: FusionConfig | None = None, model=None):
     """Tracklet ends as an online tracker knows them: the start side from the first frame only."""
-    ends = tracklet_ends(tracklets, motions, config)
+    ends = tracklet_ends(tracklets, motions, config, model)
     first = first_frame_centres(seq, tracklets, fusion_config)
     start = {tr.id: tr.start for tr in tracklets}
     for tid, e in ends.items():
@@ -55,14 +55,15 @@ def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tra
 
 def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
                  recovery: RecoveryConfig | None = None, segmenter: Segmenter | None = None, fill: bool = True,
-                 fusion_config: FusionConfig | None = None, progress: bool = False) -> tuple[MergeResult, list[Tracklet]]:
+                 fusion_config: FusionConfig | None = None, progress: bool = False, model=None) -> tuple[MergeResult, list[Tracklet]]:
     """Online merging (and filling of the current frame): the merge result and the recovered tracklets.
 
-    ``progress`` shows a bar over the frames."""
+    ``progress`` shows a bar over the frames; ``model`` replaces the motion model ``config.motion_model`` names."""
     config = config or MergeConfig()
-    ends = online_ends(seq, tracklets, motions, config, fusion_config)
-    tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension))
-    merge = MergeResult([], [], ends, {}, tracks_x)
+    model = motion_model(config) if model is None else model
+    ends = online_ends(seq, tracklets, motions, config, fusion_config, model)
+    tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension), model)
+    merge = MergeResult([], [], ends, {}, tracks_x, model)
     rec = Recoverer(seq, tracklets, merge, recovery, segmenter)
     by_id = {tr.id: tr for tr in tracklets}
     by_start: dict[int, list[Tracklet]] = {}
@@ -80,7 +81,7 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
         waiting = [tk for tk in active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
         pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new
                  if tk.last.class_id == b.class_id and tk.last.id in ends and b.id in ends]
-        scored = score_candidates(pairs, config, tracks_x, one_sided_later=True)
+        scored = score_candidates(pairs, config, extrapolation_steps(config), one_sided_later=True, model=model)
         merge.candidates += scored
         links = choose_links(scored, lambda c: config.threshold(ends[c.earlier].class_id),
                              {(c.earlier, c.later): t - by_id[c.earlier].end for c in scored}, config.link_rule)
