@@ -39,10 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from motsfusion_jax.host.baseline import baseline_fit
 from motsfusion_jax.host.textfile import write_text_atomic
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline import baseline_fit  # noqa: E402
 from outputs import add_output_options, output_path  # noqa: E402
 
 CAR_LW = (3.8840, 1.6286)  # KITTI mean car length, width (m)
@@ -177,7 +177,7 @@ def scipy_fit(src, dst, info=None, robust=None, scale=ROBUST_SCALE):
     """One pair on the objective fit_se2 minimises, by scipy.optimize.minimize (BFGS) from zero."""
     import scipy.optimize
 
-    from motsfusion_jax.host.baseline import pose_matrix
+    from baseline import pose_matrix
 
     homog = np.column_stack([src, np.ones(len(src))])
     whiten = None if info is None else np.linalg.cholesky(info).transpose(0, 2, 1)

@@ -7,7 +7,7 @@ simulated detections; the synthetic street when ../shared/kitti is absent):
 - stage 3 fusion, stage 4 merging, stage 5 recovery with the batched se(2) fit
   (budget: fusion + merging + recovery 10 ms per frame);
 - the same run with the released per-pair scipy fit in place of the batched
-  call (``fit_backend="scipy"``), side by side, and how far the two runs'
+  call (``fit=baseline.scipy_fit``), side by side, and how far the two runs'
   tracking results differ.
 
 Medians of ``--repeats`` runs after one warm-up run (compilation excluded and
@@ -34,6 +34,7 @@ from motsfusion_jax.host.formats.kitti import read_poses
 from motsfusion_jax.tracking import load_config, track_sequence
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline import scipy_fit  # noqa: E402
 from outputs import add_output_options, output_path  # noqa: E402
 
 STAGE1_BUDGET_MS = 5.0
@@ -84,9 +85,9 @@ def main(argv=None) -> int:
     detections = float(np.mean([len(seq.detections(t)) for t in range(seq.num_frames)]))
     configs = load_config(None)
 
-    def run(fit_backend="batched"):
+    def run(fit=None):
         cache: dict = {}
-        return track_sequence(seq, "full", configs, cache=cache, fit_backend=fit_backend)
+        return track_sequence(seq, "full", configs, cache=cache, fit=fit)
 
     start = time.perf_counter()
     warm = run()
@@ -110,7 +111,7 @@ def main(argv=None) -> int:
           f"stage 1 {per_stage['tracklets']:.2f} (budget {STAGE1_BUDGET_MS:.0f})")
     if not args.no_baseline:
         print("the same with the released per-pair scipy fit ...", flush=True)
-        base = run("scipy")
+        base = run(scipy_fit)
         base_stage = {k: 1e3 * v / seq.num_frames for k, v in base.seconds.items()}
         base_3_5 = sum(base_stage[k] for k in ("fusion", "merging", "recovery"))
         report["scipy_baseline_ms_per_frame"] = base_stage

@@ -104,7 +104,7 @@ def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simu
 def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, dict]:
     import dataclasses
 
-    from motsfusion_jax.front.cli import write_result
+    from motsfusion_jax.tracking.pipeline import write_result
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.tracking import load_config, track_sequence
 

@@ -6,13 +6,15 @@ numbers are consistent (the batched fit reaches the baseline's optimum).
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from motsfusion_jax.host.baseline import pose_matrix
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from baseline import pose_matrix  # noqa: E402  (benchmarks/baseline.py, the released per-pair fit)
 
 
 def load_benchmark():
@@ -65,7 +67,7 @@ def test_benchmark_writes_its_report(tmp_path):
 
 def test_whitened_baseline_reaches_the_batched_information_fit():
     from motsfusion_jax.core import fit_se2
-    from motsfusion_jax.host.baseline import baseline_fit_pairs
+    from baseline import baseline_fit_pairs
 
     rng = np.random.default_rng(1)
     n = 40

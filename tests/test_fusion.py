@@ -118,10 +118,10 @@ def test_stereo_weighted_fits_move_the_box_too(fused):
     assert np.all(plain[tracklets[0].id].reduced_chi2 < 0.05 ** 2 * 2)  # plain: squared metres
 
 
-def test_an_unknown_point_weighting_is_refused(fused):
-    _, seq, tracklets, _ = fused
-    with pytest.raises(ValueError, match="unknown point weighting 'lidar'"):
-        fuse(seq, tracklets, FusionConfig(point_weighting="lidar"))
+def test_an_unknown_point_weighting_is_refused():
+    # refused when the configuration is built, before any work
+    with pytest.raises(ValueError, match="point_weighting must be one of 'none', 'stereo', got 'lidar'"):
+        FusionConfig(point_weighting="lidar")
 
 
 def test_the_chunked_filter_on_its_worker_scores_each_set_as_alone():

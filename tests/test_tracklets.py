@@ -157,11 +157,21 @@ def test_config_file(tmp_path):
 
     for text, message in [("[tracklets]\ncar_iou = 1\n", "has no setting 'car_iou'"), ("[segmentation]\n", "unknown section"),
                           ("[merging]\nlink_rule = 3\n", "must be a string"), ("[merging]\ncar_threshold = 'x'\n", "must be a float"),
-                          ("[tracklets]\nmin_mask_area = 2.5\n", "must be a int"), ("[tracklets\n", "not valid TOML")]:
+                          ("[tracklets]\nmin_mask_area = 2.5\n", "must be a int"), ("[tracklets\n", "not valid TOML"),
+                          ("[merging]\nlink_rule = 'nearst'\n",
+                           r"\[merging\] link_rule must be one of 'nearest', 'hungarian', 'closest', got 'nearst'"),
+                          ("[fusion]\nrobust = 'tukey'\n", r"\[fusion\] robust must be one of 'none', 'huber', 'cauchy'")]:
         bad = tmp_path / "bad.toml"
         bad.write_text(text)
         with pytest.raises(FormatError, match=message):
             load_config(bad)
+    # the same check when a configuration is built in Python
+    from motsfusion_jax.tracking import FusionConfig, MergeConfig
+
+    with pytest.raises(ValueError, match="point_weighting must be one of 'none', 'stereo', got 'lidar'"):
+        FusionConfig(point_weighting="lidar")
+    with pytest.raises(ValueError, match="end_centre must be one of"):
+        MergeConfig(end_centre="mean")
 
 
 def test_pixel_set_iou_equals_pycocotools_mask_iou():

@@ -49,8 +49,8 @@ def _back_project(uv, depth, K):
 
 
 def transform_points(
-    T_b_a: Float[Array, "*batch 4 4"], points_a: Float[Array, "*batch *extra 3"]
-) -> Float[Array, "*batch *extra 3"]:
+    T_b_a: Float[Array, "*batch 4 4"], points_a: Float[Array, "... 3"]
+) -> Float[Array, "... 3"]:
     """Map points from frame a to frame b with a 4x4 matrix (eq. 2 for ``T_world_cam``).
 
     The matrix's batch dimensions align with the leading dimensions of

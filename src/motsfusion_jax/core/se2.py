@@ -139,7 +139,7 @@ class SE2(eqx.Module):
             _rotate(c, s, other.translation) + self.translation,
         )
 
-    def apply(self, points: Float[Array, "*batch *extra dim"]) -> Float[Array, "*batch *extra dim"]:
+    def apply(self, points: Float[Array, "... dim"]) -> Float[Array, "... dim"]:
         """Move points; ``dim`` is 2 for bird's-eye (x, z) or 3 for (x, y, z).
 
         The transform's batch dimensions align with the *leading* dimensions of
@@ -222,8 +222,8 @@ def uncentre(
 def apply_object_centric(
     xi_hat: Float[Array, "*batch 3"],
     centre: Float[Array, "*batch d"],
-    points: Float[Array, "*batch *extra dim"],
-) -> Float[Array, "*batch *extra dim"]:
+    points: Float[Array, "... dim"],
+) -> Float[Array, "... dim"]:
     """Move points by an object-centric motion: rotate about ``centre``, then shift."""
     c = _bev(centre)
     theta = xi_hat[..., 2]

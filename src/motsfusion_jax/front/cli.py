@@ -132,22 +132,6 @@ def _output_folder_problem(path: Path | None, flag: str) -> str | None:
     return None
 
 
-def write_result(out: Path, result, seq, boxes_out: Path | None = None) -> None:
-    """The details JSON (for `plot`), optionally the boxes (MOT mode: no recovered entries), and the KITTI
-    MOTS file, each written atomically.  The MOTS file comes last: its presence marks the sequence finished
-    (`--resume` skips exactly those)."""
-    import json
-
-    from ..evaluation.mot import write_tracking_results
-    from ..host.textfile import write_text_atomic
-    from ..tracking.pipeline import details
-
-    write_text_atomic(out / "details" / f"{seq.name}.json", json.dumps(details(result, seq)) + "\n")
-    if boxes_out:
-        write_tracking_results(boxes_out / f"{seq.name}.txt", result.box_tracks())
-    result.tracks.write_mots(out / f"{seq.name}.txt")
-
-
 def _finished(args, name: str) -> bool:
     """A sequence is finished when its result file is there and, with --boxes-out, its boxes too."""
     return (args.out / f"{name}.txt").is_file() and (args.out / "details" / f"{name}.json").is_file() and (
@@ -216,7 +200,7 @@ def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_ou
 
     Module-level so that `track --workers` can run it in worker processes."""
     from ..host.sequence import Sequence
-    from ..tracking import track_sequence
+    from ..tracking.pipeline import track_sequence, write_result
 
     seq = Sequence.load(seq_root, name)
     result = track_sequence(seq, mode, configs, progress=progress)

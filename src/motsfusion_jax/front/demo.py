@@ -45,7 +45,7 @@ def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True)
     from ..host.textfile import write_text_atomic
     from ..scenes import SensorConfig, synth_street, write_sequence
     from ..tracking import load_config, track_sequence
-    from .cli import write_result
+    from ..tracking.pipeline import write_result
     from . import plots
 
     out = Path(out)

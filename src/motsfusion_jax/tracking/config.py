@@ -6,13 +6,28 @@ import dataclasses
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal, get_args, get_origin, get_type_hints
 
 from ..host.errors import FormatError
 from ..host.formats.mots import CAR, PEDESTRIAN
 
 if TYPE_CHECKING:
     from .tracklets import Tracklet
+
+
+def check_choices(config) -> None:
+    """Raise ValueError naming the field and the allowed values where a `Literal` setting has another value."""
+    for name, hint in get_type_hints(type(config)).items():
+        if get_origin(hint) is Literal and getattr(config, name) not in get_args(hint):
+            allowed = ", ".join(repr(a) for a in get_args(hint))
+            raise ValueError(f"{name} must be one of {allowed}, got {getattr(config, name)!r}")
+
+
+class _Choices:
+    """Checks the `Literal` settings when a configuration is built (from Python or from TOML)."""
+
+    def __post_init__(self):
+        check_choices(self)
 
 
 @dataclass(frozen=True)
@@ -33,26 +48,26 @@ class TrackletConfig:
 
 
 @dataclass(frozen=True)
-class FusionConfig:
+class FusionConfig(_Choices):
     """Stage 3, dynamic 3D object fusion (released values)."""
 
     max_points: int = 200
     lof_neighbours: int = 20
     lof_min_points: int = 100
     lof_min_inliers: int = 10
-    robust: str = "none"  # none (the paper: plain least squares), huber or cauchy
-    point_weighting: str = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
+    robust: Literal["none", "huber", "cauchy"] = "none"  # none (the paper: plain least squares), huber or cauchy
+    point_weighting: Literal["none", "stereo"] = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
     # stereo covariances (better turns of far objects, but measured no better for merging: docs/tracking.md)
     point_noise: float = 0.05  # metres (each axis) added to a point's stereo std: flow and mask-edge error
     seed: int = 0
 
 
 @dataclass(frozen=True)
-class MergeConfig:
+class MergeConfig(_Choices):
     """Stage 4, 3D tracklet merging (threshold tuned on the KITTI replay, see experiments/README.md)."""
 
     residual_threshold: float = 1.0  # TMR transforms have a residual under this (released: 1.6 on the norm)
-    residual_measure: str = "rms"  # rms (metres per point) or norm (released: sqrt of the sum of squares), both
+    residual_measure: Literal["rms", "norm", "chi2"] = "rms"  # rms (metres per point) or norm (released: sqrt of the sum of squares), both
     # under residual_threshold; or chi2, the fit's reduced chi-square under chi2_threshold (for whitened fits)
     chi2_threshold: float = 1.0
     max_turn: float = 0.15  # radians per frame: a fit turning faster is not trusted (few, noisy points)
@@ -65,9 +80,9 @@ class MergeConfig:
     centre_noise: float = 0.5  # metres added (in quadrature) to every centre's stereo std: a partly seen object's centre
     independent_points: int = 20  # the centre's stereo covariance is a point's x (pi/2) / min(points, this); 1: the paper's
     reconstruction_frames: int = 10  # an end's centre comes from the fused points of this many frames
-    end_centre: str = "clearest"  # median of the fused points (the paper's centre); extent: the middle of their extent;
+    end_centre: Literal["median", "extent", "clearest"] = "clearest"  # median of the fused points (the paper's centre); extent: the middle of their extent;
     # clearest: the median centre of the frame with the largest mask, moved to the end
-    link_rule: str = "nearest"  # nearest (soonest consistent successor first) or hungarian (least total distance)
+    link_rule: Literal["nearest", "hungarian", "closest"] = "nearest"  # nearest (soonest consistent successor first) or hungarian (least total distance)
     motion_model: str = "constant-turn"  # how ends are summarised and predicted: constant-turn (the paper), stationary,
     # or a Python file whose motion_model(config) returns one (docs/core.md, "The motion-model seam")
 

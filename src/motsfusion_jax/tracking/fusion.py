@@ -18,14 +18,13 @@ compiled fits serve sequences of every length.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..core import SE2, bucket, fit_se2, lof_inlier_mask, stereo_position_covariance
-from ..host.baseline import baseline_fit_pairs
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import FusionConfig
@@ -264,13 +263,27 @@ def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, n
     return _gather_and_filter(pairs, config)[1:]
 
 
+FIT_FIELDS = ("xi", "rms", "residual_norm", "reduced_chi2", "num_points", "covariance", "valid")
+
+#: ``fit(src, dst, valid, information, robust) -> {field: (pairs, ...) array}`` with the `FIT_FIELDS`
+#: of `core.Se2Fit`: how `fuse` fits the pairs' motions.
+PairFit = Callable[[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None", "str | None"], dict]
+
+
+def batched_fit(src, dst, valid, information=None, robust=None) -> dict[str, np.ndarray]:
+    """Every pair in one `core.fit_se2` call (the tracker's fit), as host arrays."""
+    fit = fit_se2(src, dst, valid, information=information, robust=robust)
+    return {name: np.asarray(getattr(fit, name)) for name in FIT_FIELDS}
+
+
 def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
-         fit_backend: str = "batched", progress: bool = False) -> dict[int, TrackletMotion]:
+         fit: PairFit = batched_fit, progress: bool = False) -> dict[int, TrackletMotion]:
     """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs.
 
-    ``fit_backend="scipy"`` fits pair by pair with the released scipy loop
-    (`host.baseline`), the baseline the batched call is measured against.
-    ``progress`` shows a bar over the frame pairs as their points are gathered.
+    ``fit`` replaces the batched fit (`benchmarks/baseline.py` passes the
+    released per-pair scipy loop, the baseline it is measured against); it gets
+    the pairs without padding.  ``progress`` shows a bar over the frame pairs
+    as their points are gathered.
     """
     config = config or FusionConfig()
     m = config.max_points
@@ -284,14 +297,11 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
     n_pairs = len(pairs)
     padded = len(src)
     info = point_information(seq, pairs, src, dst, inliers, config)
-    names = ("xi", "rms", "residual_norm", "reduced_chi2", "num_points", "covariance", "valid")
-    if fit_backend == "scipy":
-        fit = baseline_fit_pairs(src[:n_pairs], dst[:n_pairs], inliers[:n_pairs], None if info is None else info[:n_pairs])
-    elif fit_backend == "batched":
-        fit = fit_se2(src, dst, inliers, information=info, robust=None if config.robust == "none" else config.robust)
-        fit = {name: np.asarray(getattr(fit, name))[:n_pairs] for name in names}
+    robust = None if config.robust == "none" else config.robust
+    if fit is batched_fit:  # padded to its bucket: a few compilations serve every sequence
+        fit = {k: v[:n_pairs] for k, v in batched_fit(src, dst, inliers, info, robust).items()}
     else:
-        raise ValueError(f"unknown fit backend {fit_backend!r} (batched or scipy)")
+        fit = fit(src[:n_pairs], dst[:n_pairs], inliers[:n_pairs], None if info is None else info[:n_pairs], robust)
     xi_all = np.zeros((padded, 3), np.float32)
     xi_all[:n_pairs] = fit["xi"]
     fit["matrix"] = np.asarray(SE2.exp(xi_all).as_matrix(), np.float64)[:n_pairs]  # one call for every pair

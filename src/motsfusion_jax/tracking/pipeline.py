@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from ..host.sequence import Sequence, Tracks
 from .config import load_config
 from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
-from .fusion import TrackletMotion, fuse
+from .fusion import PairFit, TrackletMotion, batched_fit, fuse
 from .merging import MergeResult, merge_tracklets
 from .online import track_online
 from .oracle import oracle_tracklets
@@ -64,11 +65,11 @@ def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> set[tu
 
 
 def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
-                   progress: bool = False, fit_backend: str = "batched", cache: dict | None = None) -> TrackingResult:
+                   progress: bool = False, fit: PairFit | None = None, cache: dict | None = None) -> TrackingResult:
     """Run one mode on one sequence.  ``configs`` is `load_config`'s dict (defaults when None).
 
-    ``fit_backend="scipy"`` replaces the batched se(2) fit by the released
-    per-pair scipy loop (the baseline of `benchmarks/pipeline_speed.py`).
+    ``fit`` replaces the batched se(2) fit (`fusion.fuse`; `benchmarks/pipeline_speed.py`
+    passes the released per-pair scipy loop).
     ``cache``, a dict kept by the caller, lets several modes on the same
     sequence share their stage-1 tracklets and stage-3 fusion (reused only
     for equal settings); a reused stage reports the seconds it took when it ran,
@@ -99,9 +100,10 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     merge = motions = None
     recovered: list[Tracklet] = []
     if mode in ("nofill", "full", "online"):
-        key = ("fusion", seq.name, configs["tracklets"], configs["fusion"], fit_backend)
+        fit = batched_fit if fit is None else fit
+        key = ("fusion", seq.name, configs["tracklets"], configs["fusion"], fit)
         if key not in cache:
-            cache[key] = (fuse(seq, tracklets, configs["fusion"], fit_backend=fit_backend, progress=progress),
+            cache[key] = (fuse(seq, tracklets, configs["fusion"], fit=fit, progress=progress),
                           time.perf_counter() - clock)
         motions, seconds["fusion"] = cache[key]
         clock = time.perf_counter()
@@ -169,3 +171,18 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
         "tracks": {str(k): v for k, v in sorted(tracks.items())},
         "links": links,
     }
+
+
+def write_result(out: Path, result: TrackingResult, seq: Sequence, boxes_out: Path | None = None) -> None:
+    """The details JSON (for `plot`), optionally the boxes (MOT mode: no recovered entries), and the KITTI
+    MOTS file, each written atomically.  The MOTS file comes last: its presence marks the sequence finished
+    (`track --resume` skips exactly those)."""
+    import json
+
+    from ..evaluation.mot import write_tracking_results
+    from ..host.textfile import write_text_atomic
+
+    write_text_atomic(out / "details" / f"{seq.name}.json", json.dumps(details(result, seq)) + "\n")
+    if boxes_out:
+        write_tracking_results(boxes_out / f"{seq.name}.txt", result.box_tracks())
+    result.tracks.write_mots(out / f"{seq.name}.txt")

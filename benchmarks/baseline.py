@@ -2,8 +2,9 @@
 
 One ``scipy.optimize.minimize`` (BFGS) per pair, from zero, on the unsquared
 residual norm of the bird's-eye points: the loop the paper names as its
-bottleneck.  `benchmarks/fit_speed.py` compares it with `core.fit_se2` on
-synthetic pairs, `benchmarks/pipeline_speed.py` inside the whole tracker.
+bottleneck.  `fit_speed.py` compares it with `core.fit_se2` on synthetic
+pairs, `pipeline_speed.py` inside the whole tracker (`scipy_fit`, passed as
+the ``fit`` of `tracking.fusion.fuse`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.optimize
 
-from ..core import MIN_POINTS, SE2
+from motsfusion_jax.core import MIN_POINTS, SE2
 
 
 def pose_matrix(pose: np.ndarray) -> np.ndarray:
@@ -72,3 +73,11 @@ def baseline_fit_pairs(src: np.ndarray, dst: np.ndarray, valid: np.ndarray,
     xi[~ok] = 0.0
     return {"xi": xi, "rms": rms, "residual_norm": norm, "reduced_chi2": chi2, "num_points": n,
             "covariance": np.zeros((p, 3, 3)), "valid": ok}
+
+
+def scipy_fit(src: np.ndarray, dst: np.ndarray, valid: np.ndarray, information: np.ndarray | None = None,
+              robust: str | None = None) -> dict[str, np.ndarray]:
+    """`baseline_fit_pairs` in the shape of `tracking.fusion.fuse`'s ``fit`` argument (no robust loss)."""
+    if robust is not None:
+        raise ValueError("the released per-pair fit has no robust loss")
+    return baseline_fit_pairs(src, dst, valid, information)
