@@ -28,12 +28,12 @@ from pathlib import Path
 from tqdm import tqdm
 
 import common
+from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
 
 MODES = ("nofill", "full", "online")
 SELECT_MODE = "full"  # the default mode: the policy is chosen for it and used by every mode
 FOLDS = common.FOLDS
 OFF = common.POLICY_OFF
-NO_LIMIT = 1_000_000  # confirmation.NO_GAP_LIMIT, without importing JAX here
 # per source; both write probabilities (the replay writes PointRCNN's sigmoid, docs/scenes.md), and PointRCNN's
 # many persistent false positives want longer and more confident tracks than the simulated detector's
 MIN_DETECTIONS = {"simulated": (1, 2, 3, 4, 6), "pointrcnn": (1, 2, 3, 4, 6, 8, 10)}
