@@ -116,3 +116,58 @@ def test_float32_stays_float32():
 def test_bad_shapes_name_the_argument(call, name):
     with pytest.raises(ValueError, match=rf"^{name} must"):
         call()
+
+
+# ------------------------------------------------------------------ depth models
+
+
+def _rotation_y(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    T = np.eye(4)
+    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    T[:3, 3] = [3.0, 0.2, -7.0]
+    return T
+
+
+def test_the_stereo_depth_model_is_the_stereo_covariance():
+    from motsfusion_jax.core.depth_model import StereoDepth, point_covariances
+
+    rng = np.random.default_rng(3)
+    T = np.stack([_rotation_y(a) for a in (0.0, 0.3, -1.1)])
+    cam = np.stack([rng.uniform(-5, 5, 4), rng.uniform(-1, 1, 4), rng.uniform(5, 60, 4)], -1)
+    world = np.einsum("tij,nj->tni", T[:, :3, :3], cam) + T[:, None, :3, 3]  # (3 poses, 4 points, 3)
+    ours = np.asarray(point_covariances(StereoDepth(), world, P2, P3, T))
+    np.testing.assert_allclose(ours, np.asarray(stereo_position_covariance(world, P2, P3, T_world_cam=T)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["lidar", "mono"])
+def test_ray_depth_models_grow_with_distance_as_their_sensor(name):
+    import jax.numpy as jnp
+
+    from motsfusion_jax.core.depth_model import depth_model, point_covariances
+
+    model = depth_model(name)
+    z = np.array([10.0, 20.0, 40.0])
+    cam = np.stack([np.zeros(3), np.zeros(3), z], -1)  # on the optical axis: depth is z
+    T = np.tile(_rotation_y(0.4), (3, 1, 1))
+    world = np.einsum("ij,nj->ni", T[0, :3, :3], cam) + T[0, :3, 3]
+    cov = np.asarray(point_covariances(model, world, P2, P3, T))
+    R = T[0, :3, :3]
+    cov_cam = np.einsum("ji,njk,kl->nil", R, cov, R)  # back into the camera frame
+    along, across = np.sqrt(cov_cam[:, 2, 2]), np.sqrt(cov_cam[:, 0, 0])
+    if name == "lidar":
+        np.testing.assert_allclose(along, float(model.range_sigma), rtol=1e-9)  # the same at every range
+    else:
+        np.testing.assert_allclose(along, float(model.relative_sigma) * z, rtol=1e-9)  # linear in depth
+    np.testing.assert_allclose(across[1:] / across[:-1], 2.0, rtol=1e-9)  # a pixel's footprint
+    # differentiable in its parameters
+    field = "range_sigma" if name == "lidar" else "relative_sigma"
+    grad = jax.grad(lambda v: jnp.sum(point_covariances(type(model)(**{field: v}), world, P2, P3, T)))(jnp.asarray(0.1))
+    assert np.isfinite(float(grad)) and float(grad) > 0
+
+
+def test_an_unknown_depth_model_is_refused_when_the_config_is_built():
+    from motsfusion_jax.tracking import FusionConfig
+
+    with pytest.raises(ValueError, match="depth_model must be one of 'stereo', 'lidar', 'mono', got 'radar'"):
+        FusionConfig(depth_model="radar")

@@ -59,6 +59,8 @@ class FusionConfig(_Choices):
     point_weighting: Literal["none", "stereo"] = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
     # stereo covariances (better turns of far objects, but measured no better for merging: docs/tracking.md)
     point_noise: float = 0.05  # metres (each axis) added to a point's stereo std: flow and mask-edge error
+    depth_model: Literal["stereo", "lidar", "mono"] = "stereo"  # the uncertainty of a point from the depth map
+    # (core.depth_model): whitened residuals and every centre's covariance; set it to the depth source
     seed: int = 0
 
 

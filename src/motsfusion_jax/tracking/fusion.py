@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import SE2, bucket, fit_se2, lof_inlier_mask, stereo_position_covariance
+from ..core import SE2, bucket, fit_se2, lof_inlier_mask
+from ..core.depth_model import depth_model, point_covariances
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import FusionConfig
@@ -328,7 +329,7 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
             pick("num_points", (0,)).astype(int), pick("covariance", (0, 3, 3)), pick("valid", (0,)).astype(bool),
             centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points, pick("matrix", (0, 3, 3)),
         )
-    _centre_covariances(seq, out.values())
+    _centre_covariances(seq, out.values(), config.depth_model)
     return out
 
 
@@ -336,9 +337,10 @@ def point_information(seq: Sequence, pairs, src: np.ndarray, dst: np.ndarray, in
                       config: FusionConfig) -> np.ndarray | None:
     """Per-point 2x2 information matrices of the bird's-eye residuals (padded like ``src``), or None.
 
-    A residual ``T(src_i) - dst_i`` carries the stereo uncertainty of both of
+    A residual ``T(src_i) - dst_i`` carries the depth uncertainty of both of
     its points: the inverse of the (x, z) block of their two world-frame
-    stereo position covariances (frames t and t+1) plus ``point_noise^2`` on
+    position covariances under ``config.depth_model`` (frames t and t+1;
+    stereo by default, `core.depth_model`) plus ``point_noise^2`` on
     each axis for the flow and mask error.  The rotation of the source
     covariance by the motion is left out: frame-to-frame turns are a few
     hundredths of a radian.  The identity at points the fit does not use.
@@ -354,15 +356,17 @@ def point_information(seq: Sequence, pairs, src: np.ndarray, dst: np.ndarray, in
     # unused entries sit 10 m in front of their camera, so every covariance is finite
     ahead = poses[:, :, None, :3, 2] * 10.0 + poses[:, :, None, :3, 3]
     points = np.where(inliers[None, :, :, None], np.stack([src, dst]), ahead).astype(np.float32)
-    cov = np.asarray(stereo_position_covariance(points, seq.calib.P2, seq.calib.P3, T_world_cam=poses.astype(np.float32)))
+    model = depth_model(config.depth_model)
+    cov = np.asarray(point_covariances(model, points, seq.calib.P2, seq.calib.P3, poses.astype(np.float32)))
     cov = cov[..., [0, 2], :][..., [0, 2]].sum(axis=0).astype(np.float64) + config.point_noise ** 2 * np.eye(2)
     info = np.linalg.inv(cov)
     info[~inliers] = np.eye(2)
     return info.astype(np.float32)
 
 
-def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray) -> np.ndarray:
-    """Stereo position covariances (n, 3, 3) of world centres seen at frames, one batched call."""
+def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray, model: str = "stereo") -> np.ndarray:
+    """Position covariances (n, 3, 3) of world centres seen at frames under a depth model
+    (`core.depth_model`, stereo by default), one batched call."""
     n = len(frames)
     if n == 0:
         return np.zeros((0, 3, 3))
@@ -371,13 +375,13 @@ def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray) ->
     c[:, 2] = 10.0  # harmless padding in front of the camera
     poses = np.tile(np.eye(4), (padded, 1, 1))
     c[:n], poses[:n] = centres, seq.poses[np.asarray(frames, int)]
-    return np.asarray(stereo_position_covariance(c, seq.calib.P2, seq.calib.P3, T_world_cam=poses))[:n]
+    return np.asarray(point_covariances(depth_model(model), c, seq.calib.P2, seq.calib.P3, poses))[:n]
 
 
-def _centre_covariances(seq: Sequence, motions) -> None:
-    """Fill every motion's stereo position covariances with one batched call."""
+def _centre_covariances(seq: Sequence, motions, model: str) -> None:
+    """Fill every motion's centre covariances (the depth model's) with one batched call."""
     entries = [(mo, j) for mo in motions for j in range(len(mo.frames)) if np.all(np.isfinite(mo.centres[j]))]
-    cov = stereo_covariances(seq, [mo.frames[j] for mo, j in entries], np.array([mo.centres[j] for mo, j in entries]).reshape(-1, 3))
+    cov = stereo_covariances(seq, [mo.frames[j] for mo, j in entries], np.array([mo.centres[j] for mo, j in entries]).reshape(-1, 3), model)
     for k, (mo, j) in enumerate(entries):
         mo.centre_covariance[j] = cov[k]
 
@@ -392,7 +396,7 @@ def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: Fusion
             found[tr.id] = (np.median(pts, axis=0), pts)
     ids = list(found)
     start = {tr.id: tr.start for tr in tracklets}
-    cov = stereo_covariances(seq, [start[i] for i in ids], np.array([found[i][0] for i in ids]).reshape(-1, 3))
+    cov = stereo_covariances(seq, [start[i] for i in ids], np.array([found[i][0] for i in ids]).reshape(-1, 3), config.depth_model)
     return {i: (found[i][0], cov[k], found[i][1]) for k, i in enumerate(ids)}
 
 

@@ -1,0 +1,125 @@
+"""The depth-model seam: how certain a point measured from a depth map is, per depth source.
+
+A `DepthModel` has one pure, batched JAX function,
+``covariance(points_world, P_left, P_right, T_world_cam) -> (..., 3, 3)``: the
+world-frame position covariance of points seen by the camera at
+``T_world_cam``.  Fusion whitens the fit's residuals with it
+(``FusionConfig(point_weighting="stereo")``) and merging takes each end
+centre's covariance from it.
+
+* `StereoDepth`: triangulation from a rectified pair,
+  ``(F_L^T S^-1 F_L + F_R^T S^-1 F_R)^-1`` (`camera.stereo_position_covariance`);
+  the depth standard deviation grows as ``z^2 / (f b)``.
+* `LidarDepth`: a range error of ``range_sigma`` along the viewing ray, whatever
+  the distance, and the pixel's footprint across it.
+* `MonoDepth`: a relative depth error ``relative_sigma * z`` along the ray (a
+  monocular network's error grows linearly with depth), and the pixel's
+  footprint across it.  A mono depth map's scale error is shared by all its
+  pixels; a per-point model cannot express that, so centres of many points
+  are more certain here than they are.
+
+For the ray models, a point ``X = z r`` with ``r = (x / z, y / z, 1)`` measured
+with depth error ``dz`` moves by ``r dz``; a pixel error of variance ``s``
+moves it by ``z / f`` per pixel across the ray:
+``Sigma_cam = var(z) r r^T + s (z / f)^2 (e_x e_x^T + e_y e_y^T)``.
+Models are equinox modules: their fields are differentiable parameters.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .camera import PIXEL_VARIANCE, _stereo_cov
+
+
+@runtime_checkable
+class DepthModel(Protocol):
+    def covariance(
+        self,
+        points_world: Float[Array, "*points 3"],
+        P_left: Float[Array, "3 4"],
+        P_right: Float[Array, "3 4"],
+        T_world_cam: Float[Array, "*points 4 4"],
+    ) -> Float[Array, "*points 3 3"]: ...
+
+
+def _to_camera(points_world, T_world_cam):
+    R, t = T_world_cam[..., :3, :3], T_world_cam[..., :3, 3]
+    return jnp.einsum("...ji,...j->...i", R, points_world - t), R
+
+
+def _to_world(cov_cam, R):
+    return R @ cov_cam @ jnp.swapaxes(R, -1, -2)
+
+
+def _ray_covariance(points_cam, depth_variance, focal, pixel_variance):
+    z = points_cam[..., 2]
+    safe_z = jnp.where(jnp.abs(z) > 1e-6, z, 1e-6)
+    ray = points_cam / safe_z[..., None]  # (x/z, y/z, 1)
+    along = depth_variance[..., None, None] * ray[..., :, None] * ray[..., None, :]
+    lateral = pixel_variance * (z / focal) ** 2
+    across = lateral[..., None, None] * jnp.diag(jnp.array([1.0, 1.0, 0.0], points_cam.dtype))
+    return along + across
+
+
+class StereoDepth(eqx.Module):
+    """Stereo triangulation (the paper's model): pixel noise in both images."""
+
+    pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
+
+    def covariance(self, points_world, P_left, P_right, T_world_cam):
+        points_cam, R = _to_camera(points_world, T_world_cam)
+        return _to_world(_stereo_cov(points_cam, P_left, P_right, self.pixel_variance), R)
+
+
+class LidarDepth(eqx.Module):
+    """A LiDAR return projected into the image: ``range_sigma`` metres along the ray."""
+
+    range_sigma: Float[Array, ""] | float = 0.05
+    pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
+
+    def covariance(self, points_world, P_left, P_right, T_world_cam):
+        points_cam, R = _to_camera(points_world, T_world_cam)
+        var = jnp.broadcast_to(jnp.asarray(self.range_sigma, points_cam.dtype) ** 2, points_cam.shape[:-1])
+        return _to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)
+
+
+class MonoDepth(eqx.Module):
+    """Monocular depth: a relative error ``relative_sigma`` of the depth along the ray."""
+
+    relative_sigma: Float[Array, ""] | float = 0.13  # the replay's mono sensor: log-normal 0.1 scale x 8 % per pixel
+    pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
+
+    def covariance(self, points_world, P_left, P_right, T_world_cam):
+        points_cam, R = _to_camera(points_world, T_world_cam)
+        var = (self.relative_sigma * points_cam[..., 2]) ** 2
+        return _to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)
+
+
+DEPTH_MODELS = {"stereo": StereoDepth, "lidar": LidarDepth, "mono": MonoDepth}
+
+
+@eqx.filter_jit
+def point_covariances(model: DepthModel, points_world, P_left, P_right, T_world_cam):
+    """`DepthModel.covariance` of many points in one compiled call (poses broadcast over extra point axes)."""
+    extra = points_world.ndim - 1 - (T_world_cam.ndim - 2)
+    T = T_world_cam.reshape(T_world_cam.shape[:-2] + (1,) * extra + (4, 4))
+    T = jnp.broadcast_to(T, points_world.shape[:-1] + (4, 4))
+    return model.covariance(points_world, P_left, P_right, T)
+
+
+def depth_model(name: str) -> DepthModel:
+    """The depth model of a name (``stereo``, ``lidar`` or ``mono``) with its default parameters."""
+    try:
+        cls = DEPTH_MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown depth model {name!r} (known: {', '.join(DEPTH_MODELS)})") from None
+    # the parameters as (weakly typed) arrays: traced, so one compiled program serves any value
+    defaults = cls()
+    return cls(**{f: jnp.asarray(getattr(defaults, f)) for f in defaults.__dataclass_fields__})
+
+
