@@ -153,11 +153,24 @@ def _stereo_cov(points, P_left, P_right, pixel_variance):
     return inv_spd3(info)
 
 
+def _aligned_poses(T_world_cam, points_world):
+    """The poses reshaped so their batch dimensions align with the leading dimensions of the points."""
+    extra = points_world.ndim - 1 - (T_world_cam.ndim - 2)
+    return T_world_cam.reshape(T_world_cam.shape[:-2] + (1,) * extra + (4, 4))
+
+
+def _to_camera(points_world, T_world_cam):
+    """Camera-frame points and the camera's rotation, for poses aligned with the points."""
+    R, t = T_world_cam[..., :3, :3], T_world_cam[..., :3, 3]
+    return jnp.einsum("...ji,...j->...i", R, points_world - t), R
+
+
+def _to_world(cov_cam, R):
+    """A camera-frame covariance rotated into the world frame."""
+    return R @ cov_cam @ jnp.swapaxes(R, -1, -2)
+
+
 @jax.jit
 def _stereo_cov_world(points_world, P_left, P_right, pixel_variance, T_world_cam):
-    extra = points_world.ndim - 1 - (T_world_cam.ndim - 2)
-    T = T_world_cam.reshape(T_world_cam.shape[:-2] + (1,) * extra + (4, 4))
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    points_cam = jnp.einsum("...ji,...j->...i", R, points_world - t)
-    cov_cam = _stereo_cov(points_cam, P_left, P_right, pixel_variance)
-    return R @ cov_cam @ jnp.swapaxes(R, -1, -2)
+    points_cam, R = _to_camera(points_world, _aligned_poses(T_world_cam, points_world))
+    return _to_world(_stereo_cov(points_cam, P_left, P_right, pixel_variance), R)

@@ -33,7 +33,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .camera import PIXEL_VARIANCE, _stereo_cov
+from .camera import PIXEL_VARIANCE, _aligned_poses, _stereo_cov, _to_camera, _to_world
 
 
 @runtime_checkable
@@ -45,15 +45,6 @@ class DepthModel(Protocol):
         P_right: Float[Array, "3 4"],
         T_world_cam: Float[Array, "*points 4 4"],
     ) -> Float[Array, "*points 3 3"]: ...
-
-
-def _to_camera(points_world, T_world_cam):
-    R, t = T_world_cam[..., :3, :3], T_world_cam[..., :3, 3]
-    return jnp.einsum("...ji,...j->...i", R, points_world - t), R
-
-
-def _to_world(cov_cam, R):
-    return R @ cov_cam @ jnp.swapaxes(R, -1, -2)
 
 
 def _ray_covariance(points_cam, depth_variance, focal, pixel_variance):
@@ -106,9 +97,7 @@ DEPTH_MODELS = {"stereo": StereoDepth, "lidar": LidarDepth, "mono": MonoDepth}
 @eqx.filter_jit
 def point_covariances(model: DepthModel, points_world, P_left, P_right, T_world_cam):
     """`DepthModel.covariance` of many points in one compiled call (poses broadcast over extra point axes)."""
-    extra = points_world.ndim - 1 - (T_world_cam.ndim - 2)
-    T = T_world_cam.reshape(T_world_cam.shape[:-2] + (1,) * extra + (4, 4))
-    T = jnp.broadcast_to(T, points_world.shape[:-1] + (4, 4))
+    T = jnp.broadcast_to(_aligned_poses(T_world_cam, points_world), points_world.shape[:-1] + (4, 4))
     return model.covariance(points_world, P_left, P_right, T)
 
 

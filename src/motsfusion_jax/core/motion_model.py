@@ -31,8 +31,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .motion import mahalanobis
-from .se2 import _rotate
+from .motion import constant_turn_path, mahalanobis
 
 
 class MotionState(eqx.Module):
@@ -74,28 +73,6 @@ def _grown(covariance, k, noise):
     """``covariance + (k noise)^2 I`` for every k: (*ends, K, 2, 2)."""
     var = (k.astype(covariance.dtype) * noise) ** 2
     return covariance[..., None, :, :] + var[:, None, None] * jnp.eye(2, dtype=covariance.dtype)
-
-
-def constant_turn_path(step: Float[Array, "*ends 3"], centre: Float[Array, "*ends 2"], k: Int[Array, " k"], backward: bool):
-    """Centres and turns after k repetitions of an object-centric step, always re-centred.
-
-    Forward, step j moves the centre by ``R(j theta) d``; backward (``d`` the
-    step leaving the end) by ``-R(-j theta) d``: step k's centre is the sum of
-    the first k moves, in closed form per k (no cumulative sum, so any k).
-    """
-    sign = -1.0 if backward else 1.0
-    theta = step[..., None, 2]  # (*ends, 1)
-    kf = k.astype(step.dtype)
-    turn = sign * kf * theta  # (*ends, K)
-    # sum_{j=1..k} R(sign j theta) d = R(sign (k+1) theta / 2) d * sin(k theta / 2) / sin(theta / 2)
-    half = 0.5 * theta
-    small = jnp.abs(half) < 1e-4
-    safe = jnp.where(small, 1.0, jnp.sin(half))
-    gain = jnp.where(small, kf * (1.0 - (kf**2 - 1.0) * half**2 / 6.0), jnp.sin(kf * half) / safe)
-    mid = sign * (kf + 1.0) * half
-    d = jnp.broadcast_to(step[..., None, :2], turn.shape + (2,))
-    moved = sign * gain[..., None] * _rotate(jnp.cos(mid), jnp.sin(mid), d)
-    return centre[..., None, :] + moved, turn
 
 
 class ConstantTurn(eqx.Module):

@@ -283,8 +283,9 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
 
     ``fit`` replaces the batched fit (`benchmarks/baseline.py` passes the
     released per-pair scipy loop, the baseline it is measured against); it gets
-    the pairs without padding.  ``progress`` shows a bar over the frame pairs
-    as their points are gathered.
+    the padded pairs (padding has no valid points) and its fields are cut back
+    to the real ones.  ``progress`` shows a bar over the frame pairs as their
+    points are gathered.
     """
     config = config or FusionConfig()
     m = config.max_points
@@ -299,10 +300,8 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
     padded = len(src)
     info = point_information(seq, pairs, src, dst, inliers, config)
     robust = None if config.robust == "none" else config.robust
-    if fit is batched_fit:  # padded to its bucket: a few compilations serve every sequence
-        fit = {k: v[:n_pairs] for k, v in batched_fit(src, dst, inliers, info, robust).items()}
-    else:
-        fit = fit(src[:n_pairs], dst[:n_pairs], inliers[:n_pairs], None if info is None else info[:n_pairs], robust)
+    # the padded pairs (a power-of-two bucket: a few compilations serve every sequence; padding has no valid points)
+    fit = {k: v[:n_pairs] for k, v in fit(src, dst, inliers, info, robust).items()}
     xi_all = np.zeros((padded, 3), np.float32)
     xi_all[:n_pairs] = fit["xi"]
     fit["matrix"] = np.asarray(SE2.exp(xi_all).as_matrix(), np.float64)[:n_pairs]  # one call for every pair
@@ -347,8 +346,6 @@ def point_information(seq: Sequence, pairs, src: np.ndarray, dst: np.ndarray, in
     """
     if config.point_weighting == "none":
         return None
-    if config.point_weighting != "stereo":
-        raise ValueError(f"unknown point weighting {config.point_weighting!r} (stereo or none)")
     padded = len(src)
     poses = np.tile(np.eye(4), (2, padded, 1, 1))
     for k, (tr, i, _, _) in enumerate(pairs):
@@ -364,7 +361,7 @@ def point_information(seq: Sequence, pairs, src: np.ndarray, dst: np.ndarray, in
     return info.astype(np.float32)
 
 
-def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray, model: str = "stereo") -> np.ndarray:
+def position_covariances(seq: Sequence, frames: list[int], centres: np.ndarray, model: str = "stereo") -> np.ndarray:
     """Position covariances (n, 3, 3) of world centres seen at frames under a depth model
     (`core.depth_model`, stereo by default), one batched call."""
     n = len(frames)
@@ -381,7 +378,7 @@ def stereo_covariances(seq: Sequence, frames: list[int], centres: np.ndarray, mo
 def _centre_covariances(seq: Sequence, motions, model: str) -> None:
     """Fill every motion's centre covariances (the depth model's) with one batched call."""
     entries = [(mo, j) for mo in motions for j in range(len(mo.frames)) if np.all(np.isfinite(mo.centres[j]))]
-    cov = stereo_covariances(seq, [mo.frames[j] for mo, j in entries], np.array([mo.centres[j] for mo, j in entries]).reshape(-1, 3), model)
+    cov = position_covariances(seq, [mo.frames[j] for mo, j in entries], np.array([mo.centres[j] for mo, j in entries]).reshape(-1, 3), model)
     for k, (mo, j) in enumerate(entries):
         mo.centre_covariance[j] = cov[k]
 
@@ -396,7 +393,7 @@ def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: Fusion
             found[tr.id] = (np.median(pts, axis=0), pts)
     ids = list(found)
     start = {tr.id: tr.start for tr in tracklets}
-    cov = stereo_covariances(seq, [start[i] for i in ids], np.array([found[i][0] for i in ids]).reshape(-1, 3), config.depth_model)
+    cov = position_covariances(seq, [start[i] for i in ids], np.array([found[i][0] for i in ids]).reshape(-1, 3), config.depth_model)
     return {i: (found[i][0], cov[k], found[i][1]) for k, i in enumerate(ids)}
 
 

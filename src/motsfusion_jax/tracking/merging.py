@@ -32,7 +32,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..core import bucket, recentre
-from ..core.motion_model import MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
+from ..core.motion_model import MOTION_MODELS, MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
 from .fusion import TrackletMotion
 from .config import MergeConfig
 from ..host.rle import mask_area
@@ -148,11 +148,9 @@ def trusted_pairs(motion: TrackletMotion, config: MergeConfig) -> np.ndarray:
     """Which of a tracklet's fitted pairs count as trusted (valid, residual under the threshold)."""
     if config.residual_measure == "chi2":
         small = motion.reduced_chi2 < config.chi2_threshold
-    elif config.residual_measure in ("norm", "rms"):
+    else:  # norm or rms (MergeConfig checks the choice)
         residual = motion.residual_norm if config.residual_measure == "norm" else motion.rms
         small = residual < config.residual_threshold
-    else:
-        raise ValueError(f"unknown residual measure {config.residual_measure!r} (chi2, rms or norm)")
     return motion.valid & small & (np.abs(motion.xi[:, 2]) <= config.max_turn)
 
 
@@ -217,13 +215,10 @@ def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
         length = bucket(max(b - a for _, _, a, b in runs), 8)
         steps = np.zeros((rows, length, 3), np.float32)
         valid = np.zeros((rows, length), bool)
-        centre = np.zeros((rows, 2), np.float32)
-        cov = np.tile(np.eye(2, dtype=np.float32), (rows, 1, 1))
-        for r, (tid, name, a, b) in enumerate(runs):
+        for r, (_, _, a, b) in enumerate(runs):
             steps[r, : b - a], valid[r, : b - a] = hat[a:b], True
-            side = getattr(ends[tid], name)
-            centre[r], cov[r] = side.centre, side.covariance
-        state = summarise_ends(model, steps, valid, centre, cov)
+        measured = end_states([getattr(ends[tid], name) for tid, name, _, _ in runs], rows)
+        state = summarise_ends(model, steps, valid, measured.centre, measured.covariance)
         summary, moving = np.asarray(state.step, np.float64), np.asarray(state.moving)
         for r, (tid, name, _, _) in enumerate(runs):
             if moving[r]:
@@ -238,8 +233,6 @@ def motion_model(config: MergeConfig) -> MotionModel:
     paper's, or ``stationary``), or the path of a Python file whose
     ``motion_model(config)`` returns a `core.motion_model.MotionModel`.
     """
-    from ..core.motion_model import MOTION_MODELS
-
     name = config.motion_model
     if name in MOTION_MODELS:
         return MOTION_MODELS[name](config)
@@ -251,8 +244,6 @@ def motion_model(config: MergeConfig) -> MotionModel:
 def _model_from_file(path: str, config: MergeConfig) -> MotionModel:
     import importlib.util
 
-    from ..core.motion_model import MotionModel as Protocol_
-
     file = Path(path)
     if not file.is_file():
         raise ValueError(f"motion model file {path} does not exist")
@@ -263,7 +254,7 @@ def _model_from_file(path: str, config: MergeConfig) -> MotionModel:
     if not callable(factory):
         raise ValueError(f"{path} defines no function motion_model(config) returning the motion model")
     model = factory(config)
-    if not isinstance(model, Protocol_):
+    if not isinstance(model, MotionModel):
         raise ValueError(f"{path}: motion_model(config) returned {type(model).__name__}, which has no summarise and predict")
     return model
 
