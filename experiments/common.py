@@ -31,6 +31,14 @@ FOLDS = tuple(TRAINING[k::4] for k in range(4))
 WORK = Path("/tmp/motsfusion-experiments")
 
 
+def workers(count: int) -> ProcessPoolExecutor:
+    """A pool of ``count`` fresh interpreters (spawned, as ``track --workers`` starts them): a forked
+    copy of a process that has run JAX can deadlock in JAX's threads."""
+    import multiprocessing
+
+    return ProcessPoolExecutor(count, mp_context=multiprocessing.get_context("spawn"))
+
+
 class _Parser(argparse.ArgumentParser):
     """Resolves ``--out``: a scratch folder under ``--work`` unless ``--update-results`` asks for the committed tables."""
 
@@ -94,7 +102,7 @@ def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simu
     folder = args.work / f"{'sim' if detections == 'simulated' else detections}-{depth}"
     todo = [s for s in seqs if not (folder / "generator" / f"{s}.json").is_file()]
     if todo:
-        with ProcessPoolExecutor(args.workers) as pool:
+        with workers(args.workers) as pool:
             jobs = [pool.submit(_render_one, str(args.kitti_root), s, str(folder), depth, detections) for s in todo]
             for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"rendering {folder.name}", unit="seq"):
                 job.result()
@@ -137,7 +145,7 @@ def track(args, data: Path, seqs: list[str], variants, tag: str, resume: bool | 
         if done:
             print(f"{tag}: {len(done)} sequence(s) already tracked, kept", flush=True)
         seqs = [s for s in seqs if s not in done]
-    with ProcessPoolExecutor(args.workers) as pool:
+    with workers(args.workers) as pool:
         jobs = [pool.submit(_track_one, str(data), s, variants, str(results)) for s in seqs]
         for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"tracking {tag}", unit="seq"):
             seq, t = job.result()

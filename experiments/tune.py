@@ -22,7 +22,6 @@ from __future__ import annotations
 import itertools
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from tqdm import tqdm
@@ -113,7 +112,7 @@ def _score_sequence(data: str, results: str, seq: str, wanted: dict) -> tuple[st
 
 def score(args, data: Path, results: Path, seqs: list[str], wanted: dict, grid: dict, label: str) -> None:
     """Add the raw results of ``wanted`` to ``grid[seq]``, one worker per sequence."""
-    with ProcessPoolExecutor(args.workers) as pool:
+    with common.workers(args.workers) as pool:
         jobs = [pool.submit(_score_sequence, str(data), str(results), s, wanted) for s in seqs]
         for job in tqdm(jobs, desc=label, unit="seq"):
             seq, raw = job.result()
