@@ -87,8 +87,13 @@ def format_number(value: float | int) -> str:
 
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Write to a temporary name beside ``path``, then rename: a reader never sees half a file."""
+    write_bytes_atomic(path, text.encode())
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """`write_text_atomic` for bytes."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
+    tmp.write_bytes(data)
     tmp.replace(path)

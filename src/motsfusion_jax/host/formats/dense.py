@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from ..errors import FormatError
+from ..textfile import write_bytes_atomic
 
 FLO_MAGIC = 202021.25
 FLO_UNKNOWN = 1e9
@@ -43,14 +44,6 @@ def _read_bytes(path) -> bytes:
         return Path(path).read_bytes()
     except OSError as err:
         raise FormatError(path, f"cannot read the file: {err.strerror or err}") from None
-
-
-def _write_bytes_atomic(path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
 
 
 def _check_png_chunks(path, data: bytes) -> None:
@@ -98,7 +91,7 @@ def write_png(path, image: np.ndarray) -> None:
     ok, buf = cv2.imencode(".png", image)
     if not ok:
         raise ValueError(f"OpenCV could not encode an image of shape {image.shape} and dtype {image.dtype}")
-    _write_bytes_atomic(path, buf.tobytes())
+    write_bytes_atomic(path, buf.tobytes())
 
 
 # ------------------------------------------------------------------ flow
@@ -129,7 +122,7 @@ def write_flo(path, flow: np.ndarray, valid: np.ndarray | None = None) -> None:
         flow = np.where(np.asarray(valid)[..., None], flow, np.float32(2 * FLO_UNKNOWN))
     height, width = flow.shape[:2]
     header = struct.pack("<fii", FLO_MAGIC, width, height)
-    _write_bytes_atomic(path, header + flow.astype("<f4").tobytes())
+    write_bytes_atomic(path, header + flow.astype("<f4").tobytes())
 
 
 def read_kitti_flow_png(path) -> tuple[np.ndarray, np.ndarray]:
@@ -293,4 +286,4 @@ def write_depth_npy(path, depth: np.ndarray, valid: np.ndarray | None = None) ->
         if valid is not None:
             depth = np.where(valid, depth, 0.0).astype(np.float32)
         np.save(buf, depth)
-    _write_bytes_atomic(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())
