@@ -107,3 +107,19 @@ def test_track_motion_model_by_name_by_file_and_refused(tmp_path, capsys):
     broken.write_text("x = 1\n")
     assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "b2"), "--motion-model", str(broken)]) == 2
     assert "defines no function motion_model(config)" in capsys.readouterr().err
+    # learned priors: the shipped one by name, a freshly initialised one from its file (it predicts the
+    # paper's paths, so it merges what the default merges), and a file that is not a prior
+    import jax
+
+    from motsfusion_jax.core.learned_prior import new_prior, save_prior
+
+    fresh = tmp_path / "fresh.eqx"
+    save_prior(new_prior(jax.random.key(0)), fresh)
+    for label, model in (("learned", "learned"), ("fresh", str(fresh))):
+        assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / label), "--mode", "full", "--motion-model", model]) == 0
+    pairs = lambda label: [(link["earlier"], link["later"]) for link in read(label)]
+    assert pairs("fresh") == pairs("default")
+    not_prior = tmp_path / "notes.eqx"
+    not_prior.write_text("my notes\n")
+    assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "b3"), "--motion-model", str(not_prior)]) == 2
+    assert "notes.eqx: not a motion prior file" in capsys.readouterr().err and not (tmp_path / "b3").exists()

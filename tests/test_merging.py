@@ -150,7 +150,7 @@ def test_a_stationary_motion_model_loses_the_merges_that_need_motion(crossing):
     # the config names the same models
     named = merge_tracklets(tracklets, motions, MergeConfig(motion_model="stationary", process_noise=0.05))
     assert [(c.earlier, c.later, c.distance) for c in named.candidates] == [(c.earlier, c.later, c.distance) for c in still.candidates]
-    with pytest.raises(ValueError, match=r"unknown motion model 'constant-velocity' \(known: constant-turn, stationary;"):
+    with pytest.raises(ValueError, match=r"unknown motion model 'constant-velocity' \(known: constant-turn, stationary, learned;"):
         merge_tracklets(tracklets, motions, MergeConfig(motion_model="constant-velocity"))
 
 

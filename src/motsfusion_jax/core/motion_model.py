@@ -2,10 +2,11 @@
 
 A `MotionModel` has two pure, batched JAX functions:
 
-* ``summarise(steps, valid, centre, covariance)``: from the object-centric
-  steps ``(d_x, d_z, theta)`` of an end's trusted motion region (`se2.recentre`
-  of each fitted transform, padded, ``valid`` marking the real ones) and the
-  end's bird's-eye centre and its 2x2 covariance, a `MotionState`;
+* ``summarise(steps, valid, centre, covariance, class_id)``: from the
+  object-centric steps ``(d_x, d_z, theta)`` of an end's trusted motion region
+  (`se2.recentre` of each fitted transform, padded, ``valid`` marking the real
+  ones), the end's bird's-eye centre, its 2x2 covariance and the object's KITTI
+  MOTS class (1 car, 2 pedestrian), a `MotionState`;
 * ``predict(state, k, backward)``: the centres, turns (rotation since step 0)
   and 2x2 covariances ``k`` frames ahead (or back) of that state.
 
@@ -20,6 +21,8 @@ trusted region repeated in the object's own frame (a constant turn rate, a
 straight line when the turn is zero), covariance growing by
 ``(k * process_noise)^2`` per axis; without a trusted region the object is
 taken as stationary.  `Stationary` predicts no motion at all (an ablation).
+`core.learned_prior.LearnedPrior` is a small network trained on the KITTI
+replay (docs/motion_prior.md).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ class MotionState(eqx.Module):
     covariance: Float[Array, "*ends 2 2"]  # its covariance
     step: Float[Array, "*ends 3"]  # the model's per-frame motion summary; zeros where not moving
     moving: Bool[Array, "*ends"]  # whether the end has a motion to extrapolate
+    features: Float[Array, "*ends f"] | None = None  # anything else the model keeps per end (None: nothing)
 
 
 class Prediction(eqx.Module):
@@ -59,6 +63,7 @@ class MotionModel(Protocol):
         valid: Bool[Array, "*ends run"],
         centre: Float[Array, "*ends 2"],
         covariance: Float[Array, "*ends 2 2"],
+        class_id: Int[Array, "*ends"],
     ) -> MotionState: ...
 
     def predict(self, state: MotionState, k: Int[Array, " k"], backward: bool) -> Prediction: ...
@@ -87,7 +92,7 @@ class ConstantTurn(eqx.Module):
     process_noise: Float[Array, ""] | float = 0.3
     turn_weight: Float[Array, ""] | float = 1.0
 
-    def summarise(self, steps, valid, centre, covariance) -> MotionState:
+    def summarise(self, steps, valid, centre, covariance, class_id=None) -> MotionState:
         step = _masked_median(steps, valid)
         step = step.at[..., 2].multiply(self.turn_weight)
         return MotionState(centre, covariance, step, jnp.any(valid, axis=-1))
@@ -106,7 +111,7 @@ class Stationary(eqx.Module):
 
     process_noise: Float[Array, ""] | float = 0.3
 
-    def summarise(self, steps, valid, centre, covariance) -> MotionState:
+    def summarise(self, steps, valid, centre, covariance, class_id=None) -> MotionState:
         zeros = jnp.zeros(centre.shape[:-1] + (3,), centre.dtype)
         return MotionState(centre, covariance, zeros, jnp.zeros(centre.shape[:-1], bool))
 
@@ -117,9 +122,9 @@ class Stationary(eqx.Module):
 
 
 @eqx.filter_jit
-def summarise_ends(model: MotionModel, steps, valid, centre, covariance) -> MotionState:
+def summarise_ends(model: MotionModel, steps, valid, centre, covariance, class_id) -> MotionState:
     """`MotionModel.summarise` of every end, one compiled call."""
-    return model.summarise(steps, valid, centre, covariance)
+    return model.summarise(steps, valid, centre, covariance, class_id)
 
 
 @eqx.filter_jit

@@ -195,6 +195,67 @@ def _cmd_track(args: argparse.Namespace) -> int:
     return _track_all(args, names, configs)
 
 
+def _cmd_train_prior(args: argparse.Namespace) -> int:
+    """Replay KITTI sequences, collect the tracker's tracklet ends with their true futures, train a motion prior."""
+    training = [s for s in args.seqs.split(",") if s]
+    held_out = [s for s in (args.val_seqs or "").split(",") if s]
+    both = sorted(set(training) & set(held_out))
+    problems = []
+    if not training:
+        problems.append("--seqs names no sequence")
+    if both:
+        problems.append(f"--val-seqs repeats training sequence(s) {', '.join(both)}: validation must be on other sequences")
+    missing = [s for s in training + held_out
+               if not all((Path(args.kitti_root) / d / f"{s}.txt").is_file() for d in ("calib", "poses", "label_02"))]
+    if missing:
+        problems.append(f"no KITTI sequence {', '.join(missing)} under {args.kitti_root} (need calib/, poses/, label_02/; see docs/data.md)")
+    if args.merge_weight < 0:
+        problems.append(f"--merge-weight must be at least 0, got {args.merge_weight}")
+    if args.out.is_dir():
+        problems.append(f"--out {args.out} is a folder; give the prior's file name, e.g. {args.out / 'prior.eqx'}")
+    elif args.out.suffix != ".eqx":
+        problems.append(f"--out {args.out}: a motion prior file ends in .eqx (track --motion-model tells them by that)")
+    if problems:
+        for problem in problems:
+            print(f"motsfusion-jax train-prior: {problem}", file=sys.stderr)
+        return 2
+
+    from ..core.learned_prior import save_prior
+    from ..core.motion_model import ConstantTurn
+    from ..tracking.prior_data import PriorSamples, collect_samples, samples_folder
+    from ..tracking.prior_training import TrainConfig, evaluate, loss_curve, train_prior
+
+    folder = samples_folder(args.samples)
+    workers = args.workers or min(os.cpu_count() or 1, len(training + held_out))
+    samples = collect_samples(args.kitti_root, training + held_out, folder, workers, fresh=args.fresh)
+    train = PriorSamples.concatenate([samples[s] for s in training])
+    val = PriorSamples.concatenate([samples[s] for s in held_out]) if held_out else None
+    print(f"{len(train)} tracklet ends from {len(training)} sequence(s) for training"
+          + (f", {len(val)} from {len(held_out)} for validation" if val is not None else "") + f" (samples in {folder})",
+          file=sys.stderr)
+    config = TrainConfig(width=args.width, depth=args.depth, epochs=args.epochs, merge_weight=args.merge_weight, seed=args.seed)
+    import shlex
+
+    command = "motsfusion-jax " + shlex.join(args.argv)
+    info = {"trained_on": training, "validated_on": held_out, "epochs": args.epochs, "merge_weight": args.merge_weight,
+            "seed": args.seed, "command": command}
+    result = train_prior(train, val, config, info=info)
+    save_prior(result.prior, args.out)
+    curve = args.out.with_suffix(".png")
+    loss_curve(result, curve, f"motion prior: {len(training)} training sequence(s)")
+    baseline = ConstantTurn()
+    cap = config.nll_cap
+    lines = [f"kept the weights of epoch {result.best_epoch + 1} of {args.epochs}",
+             f"NLL per (end, frame), each capped at {cap:g} nats as in training: training {evaluate(result.prior, train, cap):.3f} "
+             f"(the paper's constant-turn model {evaluate(baseline, train, cap):.3f})"]
+    if val is not None:
+        lines.append(f"NLL per (end, frame), validation: {evaluate(result.prior, val, cap):.3f} "
+                     f"(constant turn {evaluate(baseline, val, cap):.3f})")
+    lines.append(f"wrote {args.out} (track --motion-model {args.out}) and the loss curve {curve}")
+    print("\n".join(lines))
+    return 0
+
+
 def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool) -> str:
     """Track one sequence, write its files (the result last) and return the summary line.
 
@@ -450,13 +511,39 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--seqmap", type=Path, help="track only the sequences of this seqmap")
     track.add_argument("--motion-model", metavar="NAME|FILE",
                        help="how merging and recovery predict an object's motion: constant-turn (the paper, default), "
-                       "stationary, or a Python file defining motion_model(config) (docs/core.md)")
+                       "stationary, learned (the shipped prior, docs/motion_prior.md), a prior file from train-prior (.eqx), "
+                       "or a Python file defining motion_model(config) (docs/core.md)")
     track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes (MOT mode: without recovered entries) as KITTI tracking results here")
     track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
     track.add_argument("--workers", type=_at_least(1), default=None,
                        help="sequences tracked in parallel worker processes (default: one per CPU core, at most one per "
                        "sequence); results are identical whatever the number")
     track.set_defaults(func=_cmd_track)
+
+    prior = sub.add_parser("train-prior", help="train a learned motion prior on replayed KITTI sequences",
+                           description="Replay KITTI sequences in memory (simulated detections, stereo depth), run stages 1-3 "
+                           "on them, and train a motion prior on the tracklet ends against the ground-truth futures "
+                           "(docs/motion_prior.md). Writes OUT (the prior, for track --motion-model OUT) and OUT with .png "
+                           "(the loss curve). The samples of each sequence are kept (--samples) and reused.")
+    prior.add_argument("--kitti-root", type=Path, default=Path("../shared/kitti"),
+                       help="KITTI folder with calib/, poses/, label_02/ (default ../shared/kitti)")
+    prior.add_argument("--seqs", default="0000,0001,0003,0004,0005,0009,0011,0012,0015,0017,0019,0020",
+                       help="comma-separated training sequences (default the twelve of ../shared/kitti)")
+    prior.add_argument("--val-seqs", default="", help="comma-separated held-out sequences: the validation loss per "
+                       "epoch, and the epoch whose weights are kept (default none: the last epoch)")
+    prior.add_argument("--out", type=Path, required=True, help="the prior file to write (.eqx)")
+    prior.add_argument("--epochs", type=_at_least(1), default=150, help="passes over the training ends (default 150)")
+    prior.add_argument("--width", type=_at_least(1), default=32, help="hidden units per layer (default 32)")
+    prior.add_argument("--depth", type=_at_least(1), default=2, help="hidden layers (default 2)")
+    prior.add_argument("--merge-weight", type=float, default=0.0,
+                       help="weight of the loss on the merge decision (true and false candidate pairs; default 0: likelihood only)")
+    prior.add_argument("--seed", type=int, default=0, help="initial weights and minibatch order (default 0)")
+    prior.add_argument("--workers", type=_at_least(1), default=None,
+                       help="sequences replayed in parallel processes (default one per CPU core)")
+    prior.add_argument("--samples", type=Path, default=None,
+                       help="folder for the per-sequence samples (default ~/.cache/motsfusion-jax/prior-samples)")
+    prior.add_argument("--fresh", action="store_true", help="replay and track every sequence again, ignoring kept samples")
+    prior.set_defaults(func=_cmd_train_prior)
 
     evaluate = sub.add_parser("eval", help="score KITTI MOTS results (HOTA, sMOTSA, MOTSA, IDS, ...)",
                               description="Ground truth at GT/instances_txt/SEQ.txt, results at RESULTS/SEQ.txt; metrics from TrackEval.")
@@ -499,6 +586,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     if not hasattr(args, "func"):
         parser.print_help(sys.stderr)
         return 2
@@ -512,6 +600,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"motsfusion-jax {args.command}: interrupted; nothing of this sequence was moved into {args.out} (an earlier "
                   f"render of it is unchanged; the partial one is in {args.out}/.rendering-*, removed by the next run)",
                   file=sys.stderr)
+        elif args.command == "train-prior":
+            print(f"motsfusion-jax train-prior: interrupted; {args.out} was not written. The samples of every sequence "
+                  f"that was finished are kept and the next run reuses them", file=sys.stderr)
         elif args.command == "demo":
             print(f"motsfusion-jax demo: interrupted; what {args.out} holds is whole but not every file is there: "
                   f"run the demo again", file=sys.stderr)

@@ -25,6 +25,7 @@ distances come from one call.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,6 +54,7 @@ class EndMotion:
     tmr: tuple[int, int] | None  # first and last pair index of the TMR
     spread: float  # median bird's-eye distance of the points to the centre (metres)
     points: np.ndarray  # (n, 3) the fused points near this end, in this frame (world coordinates)
+    features: np.ndarray | None = None  # what else the motion model keeps of the TMR (`MotionState.features`)
 
 
 @dataclass
@@ -168,10 +170,19 @@ def _trusted_run(ok: np.ndarray, at_end: bool, min_length: int) -> tuple[int, in
     return (min(run), max(run))
 
 
-def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
-                  model: MotionModel | None = None) -> dict[int, TrackletEnds]:
-    """Both ends of every tracklet with a 3D centre; TMR steps re-centred in one call and summarised by the model in one."""
-    model = motion_model(config) if model is None else model
+@dataclass
+class TrustedSteps:
+    """The object-centric TMR steps of every end that has a TMR, padded into one batch."""
+
+    keys: list[tuple[int, str]]  # (tracklet id, "start" or "end") of each row
+    steps: np.ndarray  # (rows, length, 3) float32, `core.recentre` of each trusted transform
+    valid: np.ndarray  # (rows, length) bool
+    class_id: np.ndarray  # (rows,) int32
+
+
+def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
+                 config: MergeConfig) -> tuple[dict[int, TrackletEnds], TrustedSteps | None]:
+    """Both ends of every tracklet with a 3D centre (no motion summary yet) and their TMR steps, re-centred in one call."""
     runs = []  # (tracklet id, which end, first row, last row + 1)
     xi_rows, centre_rows = [], []
     ends = {}
@@ -204,25 +215,40 @@ def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
             cov = end_covariance(mo.centre_covariance[j], len(mo.points[j]), config)
             sides[name] = EndMotion(int(mo.frames[j]), c[[0, 2]].astype(np.float64), float(c[1]), cov, None, run, spread, pts)
         ends[tr.id] = TrackletEnds(tr.id, tr.class_id, sides["start"], sides["end"])
-    if xi_rows:
-        n = len(xi_rows)
-        padded = bucket(n, BATCH_BUCKET)
-        xi = np.zeros((padded, 3), np.float32)
-        centres = np.zeros((padded, 3), np.float32)
-        xi[:n], centres[:n] = xi_rows, centre_rows
-        hat = np.asarray(recentre(xi, centres))[:n]
-        rows = bucket(len(runs), BATCH_BUCKET)
-        length = bucket(max(b - a for _, _, a, b in runs), 8)
-        steps = np.zeros((rows, length, 3), np.float32)
-        valid = np.zeros((rows, length), bool)
-        for r, (_, _, a, b) in enumerate(runs):
-            steps[r, : b - a], valid[r, : b - a] = hat[a:b], True
-        measured = end_states([getattr(ends[tid], name) for tid, name, _, _ in runs], rows)
-        state = summarise_ends(model, steps, valid, measured.centre, measured.covariance)
+    if not xi_rows:
+        return ends, None
+    n = len(xi_rows)
+    padded = bucket(n, BATCH_BUCKET)
+    xi = np.zeros((padded, 3), np.float32)
+    centres = np.zeros((padded, 3), np.float32)
+    xi[:n], centres[:n] = xi_rows, centre_rows
+    hat = np.asarray(recentre(xi, centres))[:n]
+    rows = bucket(len(runs), BATCH_BUCKET)
+    length = bucket(max(b - a for _, _, a, b in runs), 8)
+    steps = np.zeros((rows, length, 3), np.float32)
+    valid = np.zeros((rows, length), bool)
+    class_id = np.zeros(rows, np.int32)
+    for r, (tid, _, a, b) in enumerate(runs):
+        steps[r, : b - a], valid[r, : b - a] = hat[a:b], True
+        class_id[r] = ends[tid].class_id
+    return ends, TrustedSteps([(tid, name) for tid, name, _, _ in runs], steps, valid, class_id)
+
+
+def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
+                  model: MotionModel | None = None) -> dict[int, TrackletEnds]:
+    """Both ends of every tracklet with a 3D centre (`end_geometry`); their TMR steps summarised by the model in one call."""
+    model = motion_model(config) if model is None else model
+    ends, trusted = end_geometry(tracklets, motions, config)
+    if trusted is not None:
+        sides = [getattr(ends[tid], name) for tid, name in trusted.keys]
+        measured = end_states(sides, len(trusted.steps))
+        state = summarise_ends(model, trusted.steps, trusted.valid, measured.centre, measured.covariance, trusted.class_id)
         summary, moving = np.asarray(state.step, np.float64), np.asarray(state.moving)
-        for r, (tid, name, _, _) in enumerate(runs):
+        features = None if state.features is None else np.asarray(state.features, np.float32)
+        for r, side in enumerate(sides):
             if moving[r]:
-                getattr(ends[tid], name).step = summary[r]
+                side.step = summary[r]
+                side.features = None if features is None else features[r]
     return ends
 
 
@@ -230,15 +256,36 @@ def motion_model(config: MergeConfig) -> MotionModel:
     """The motion model ``config.motion_model`` names, with the config's parameters.
 
     A name of `core.motion_model.MOTION_MODELS` (``constant-turn``, the
-    paper's, or ``stationary``), or the path of a Python file whose
-    ``motion_model(config)`` returns a `core.motion_model.MotionModel`.
+    paper's, or ``stationary``), ``learned`` (the prior trained on the KITTI
+    replay that ships with the package, docs/motion_prior.md), the path of a
+    prior written by ``train-prior`` (``.eqx``), or the path of a Python file
+    whose ``motion_model(config)`` returns a `core.motion_model.MotionModel`.
     """
     name = config.motion_model
     if name in MOTION_MODELS:
         return MOTION_MODELS[name](config)
+    if name == "learned":
+        return _shipped_prior()
+    if name.endswith(".eqx"):
+        from ..core.learned_prior import load_prior
+
+        if not Path(name).is_file():
+            raise ValueError(f"motion prior file {name} does not exist")
+        return load_prior(name)
     if name.endswith(".py"):
         return _model_from_file(name, config)
-    raise ValueError(f"unknown motion model {name!r} (known: {', '.join(MOTION_MODELS)}; or a .py file defining motion_model(config))")
+    raise ValueError(f"unknown motion model {name!r} (known: {', '.join(MOTION_MODELS)}, learned; "
+                     "or a prior.eqx from train-prior, or a .py file defining motion_model(config))")
+
+
+SHIPPED_PRIOR = Path(__file__).resolve().parent.parent / "data" / "learned_prior.eqx"
+
+
+@functools.cache
+def _shipped_prior() -> MotionModel:
+    from ..core.learned_prior import load_prior
+
+    return load_prior(SHIPPED_PRIOR)
 
 
 def _model_from_file(path: str, config: MergeConfig) -> MotionModel:
@@ -265,11 +312,15 @@ def end_states(sides: list[EndMotion], rows: int) -> MotionState:
     cov = np.tile(np.eye(2, dtype=np.float32), (rows, 1, 1))
     step = np.zeros((rows, 3), np.float32)
     moving = np.zeros(rows, bool)
+    width = max((len(side.features) for side in sides if side.features is not None), default=None)
+    features = None if width is None else np.zeros((rows, width), np.float32)
     for r, side in enumerate(sides):
         centre[r], cov[r] = side.centre, side.covariance
         if side.step is not None:
             step[r], moving[r] = side.step, True
-    return MotionState(centre, cov, step, moving)
+        if side.features is not None:
+            features[r] = side.features
+    return MotionState(centre, cov, step, moving, features)
 
 
 def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int, model: MotionModel) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
