@@ -435,15 +435,10 @@ def _track_of(tracklets: list[Tracklet], links: list[Link]) -> dict[int, int]:
     return out
 
 
-def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
-                    model: MotionModel | None = None) -> MergeResult:
-    """Offline stage 4: link tracklets whose predicted 3D motions agree.
-
-    ``model`` replaces the motion model ``config.motion_model`` names."""
-    config = config or MergeConfig()
-    model = motion_model(config) if model is None else model
-    ends = tracklet_ends(tracklets, motions, config, model)
-    by_id = {tr.id: tr for tr in tracklets}
+def candidate_pairs(ends: dict[int, TrackletEnds], by_id: dict[int, Tracklet],
+                    config: MergeConfig) -> list[tuple[TrackletEnds, TrackletEnds]]:
+    """Every (earlier, later) pair merging scores: same class, the later tracklet starting after the
+    earlier ends and at most ``config.max_gap`` frames later, its 3D start after the earlier's 3D end."""
     pairs = []
     for a in ends.values():
         for b in ends.values():
@@ -453,6 +448,19 @@ def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion
             if b.start.frame <= a.end.frame:
                 continue
             pairs.append((a, b))
+    return pairs
+
+
+def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
+                    model: MotionModel | None = None) -> MergeResult:
+    """Offline stage 4: link tracklets whose predicted 3D motions agree.
+
+    ``model`` replaces the motion model ``config.motion_model`` names."""
+    config = config or MergeConfig()
+    model = motion_model(config) if model is None else model
+    ends = tracklet_ends(tracklets, motions, config, model)
+    by_id = {tr.id: tr for tr in tracklets}
+    pairs = candidate_pairs(ends, by_id, config)
     steps = extrapolation_steps(config)
     tracks = extrapolate_ends(ends, steps, model)
     candidates = score_candidates(pairs, config, steps, model=model)

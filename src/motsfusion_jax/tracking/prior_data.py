@@ -132,7 +132,7 @@ def sequence_samples(scene, source, seq, tracklets, motions, config: MergeConfig
                      horizon: int = HORIZON) -> PriorSamples:
     """The samples of one tracked sequence (`module text`); ``source`` is the `scenes.generate` source
     the sequence was rendered from (its ``detection_truth`` matches detections to objects)."""
-    from .merging import end_geometry
+    from .merging import candidate_pairs, end_geometry
 
     config = config or MergeConfig()
     ends, trusted = end_geometry(tracklets, motions, config)
@@ -162,18 +162,13 @@ def sequence_samples(scene, source, seq, tracklets, motions, config: MergeConfig
                          class_id=tr.class_id, backward=backward, targets=targets, target_valid=ok, history=history,
                          sequence=seq.name, tracklet=tid, truth=truth, frame=side.frame))
     pairs, gaps, same = [], [], []
-    for a in ends.values():
-        for b in ends.values():
-            ta, tb = by_id[a.tracklet_id], by_id[b.tracklet_id]
-            ra, rb = index.get((a.tracklet_id, "end")), index.get((b.tracklet_id, "start"))
-            if ra is None or rb is None or a.class_id != b.class_id:
-                continue
-            gap = b.start.frame - a.end.frame
-            if tb.start <= ta.end or tb.start - ta.end > config.max_gap or gap < 1:
-                continue
-            pairs.append((ra, rb))
-            gaps.append(gap)
-            same.append(rows[ra]["truth"] >= 0 and rows[ra]["truth"] == rows[rb]["truth"])
+    for a, b in candidate_pairs(ends, by_id, config):
+        ra, rb = index.get((a.tracklet_id, "end")), index.get((b.tracklet_id, "start"))
+        if ra is None or rb is None:  # only pairs of moving ends depend on the motion model's prediction of both
+            continue
+        pairs.append((ra, rb))
+        gaps.append(b.start.frame - a.end.frame)
+        same.append(rows[ra]["truth"] >= 0 and rows[ra]["truth"] == rows[rb]["truth"])
     length = trusted.steps.shape[1] if trusted is not None else 8
     stacked = {}
     for f in fields(PriorSamples):
