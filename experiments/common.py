@@ -14,10 +14,12 @@ import argparse
 import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
 
 from tqdm import tqdm
+
+from motsfusion_jax.host.workers import worker_pool
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -29,14 +31,6 @@ FOLDS = tuple(TRAINING[k::4] for k in range(4))
 
 
 WORK = Path("/tmp/motsfusion-experiments")
-
-
-def workers(count: int) -> ProcessPoolExecutor:
-    """A pool of ``count`` fresh interpreters (spawned, as ``track --workers`` starts them): a forked
-    copy of a process that has run JAX can deadlock in JAX's threads."""
-    import multiprocessing
-
-    return ProcessPoolExecutor(count, mp_context=multiprocessing.get_context("spawn"))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -102,7 +96,7 @@ def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simu
     folder = args.work / f"{'sim' if detections == 'simulated' else detections}-{depth}"
     todo = [s for s in seqs if not (folder / "generator" / f"{s}.json").is_file()]
     if todo:
-        with workers(args.workers) as pool:
+        with worker_pool(args.workers) as pool:
             jobs = [pool.submit(_render_one, str(args.kitti_root), s, str(folder), depth, detections) for s in todo]
             for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"rendering {folder.name}", unit="seq"):
                 job.result()
@@ -145,7 +139,7 @@ def track(args, data: Path, seqs: list[str], variants, tag: str, resume: bool | 
         if done:
             print(f"{tag}: {len(done)} sequence(s) already tracked, kept", flush=True)
         seqs = [s for s in seqs if s not in done]
-    with workers(args.workers) as pool:
+    with worker_pool(args.workers) as pool:
         jobs = [pool.submit(_track_one, str(data), s, variants, str(results)) for s in seqs]
         for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"tracking {tag}", unit="seq"):
             seq, t = job.result()

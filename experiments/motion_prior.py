@@ -39,6 +39,7 @@ import math
 import numpy as np
 
 import common
+from motsfusion_jax.host.workers import worker_pool
 
 HORIZONS = (5, 10, 20)
 CT_NOISE = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
@@ -262,7 +263,7 @@ def track_folds(args) -> dict:
                     for name, mode, o in _variants(k)]
         common.track(args, data, list(fold), variants, tag)
     grid: dict = {}
-    with common.workers(args.workers) as pool:
+    with worker_pool(args.workers) as pool:
         jobs = [pool.submit(_score_sequence, str(data), str(results), s, [name for name, _, _ in _variants(k)])
                 for k, fold in enumerate(common.FOLDS) for s in fold]
         for job in tqdm(jobs, desc="scoring", unit="seq"):

@@ -29,6 +29,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 import common
+from motsfusion_jax.host.workers import worker_pool
 import tune
 
 PEERS = ("SORTTracker", "ByteTrackTracker", "OCSORTTracker", "BoTSORTTracker", "CBIoUTracker", "McByteTracker")
@@ -147,7 +148,7 @@ def main(argv=None) -> int:
         data = common.render(args, seqs, "stereo", source)
         results = args.work / "results" / f"peers-{data.name}"
         grid, timing = {}, {}
-        with common.workers(args.workers) as pool:
+        with worker_pool(args.workers) as pool:
             jobs = [pool.submit(_one_sequence, str(data), s, source, str(results)) for s in seqs]
             for job in tqdm(jobs, desc=f"peers on {data.name}", unit="seq"):
                 seq, raw, seconds = job.result()
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
                     for fold, pick in zip(common.FOLDS, ours[source]["chosen"][cls]["per_fold"]) if s in fold}
                 for s in seqs}
         unconfirmed = args.work / "results" / f"{data.name}-unconfirmed"
-        with common.workers(args.workers) as pool:
+        with worker_pool(args.workers) as pool:
             jobs = [pool.submit(_project_gaps, str(data), str(unconfirmed), s, held[s]) for s in seqs]
             project_gaps = dict(job.result() for job in tqdm(jobs, desc=f"project's gaps on {data.name}", unit="seq"))
         report[source] = {}

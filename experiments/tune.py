@@ -27,6 +27,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 import common
+from motsfusion_jax.host.workers import worker_pool
 from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
 
 MODES = ("nofill", "full", "online")
@@ -112,7 +113,7 @@ def _score_sequence(data: str, results: str, seq: str, wanted: dict) -> tuple[st
 
 def score(args, data: Path, results: Path, seqs: list[str], wanted: dict, grid: dict, label: str) -> None:
     """Add the raw results of ``wanted`` to ``grid[seq]``, one worker per sequence."""
-    with common.workers(args.workers) as pool:
+    with worker_pool(args.workers) as pool:
         jobs = [pool.submit(_score_sequence, str(data), str(results), s, wanted) for s in seqs]
         for job in tqdm(jobs, desc=label, unit="seq"):
             seq, raw = job.result()

@@ -284,3 +284,19 @@ def test_an_interrupted_render_leaves_the_previous_sequence_whole(tmp_path, monk
                          progress=False)
     assert not (root / "disparity" / "synth").exists() and len(list((root / "depth" / "synth").iterdir())) == 4
     assert not list(root.glob(".rendering-*")) and validate([root]).ok
+
+
+def test_a_render_removes_only_the_staging_folders_of_gone_processes(tmp_path):
+    import os
+
+    import motsfusion_jax.scenes.write as write
+
+    root = tmp_path / "root"
+    dead, live, other = (root / ".rendering-synth.999999999", root / f".rendering-synth.{os.getppid()}",
+                         root / ".rendering-synth2.999999999")
+    for folder in (dead, live, other, root / ".rendering-synth"):
+        (folder / "flow").mkdir(parents=True)
+    write.write_sequence(synth_street(seed=1, num_frames=3), SensorConfig(seed=1), root, progress=False)
+    assert not dead.exists() and not (root / ".rendering-synth").exists()
+    assert live.exists() and other.exists()  # a render still running, another sequence's
+    assert not (root / f".rendering-synth.{os.getpid()}").exists() and validate([root]).ok

@@ -307,15 +307,15 @@ def _track_all(args, names: list[str], configs) -> int:
 def _track_in_workers(args, todo: list[str], configs, workers: int) -> int:
     """``todo`` over ``workers`` processes (spawned: a fresh interpreter each, sharing JAX's persistent
     compilation cache); one progress bar over sequences; each result written by its worker, atomically."""
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
 
     from tqdm import tqdm
 
     from ..host.errors import FormatError
+    from ..host.workers import worker_pool
 
     print(f"tracking {len(todo)} sequence(s) in {workers} worker processes", file=sys.stderr)
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    pool = worker_pool(workers)
     jobs = {pool.submit(track_one, args.seq_root, name, args.mode, configs, args.out, args.boxes_out, False): name
             for name in todo}
     args.progress["current"] = list(todo)

@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -53,19 +54,63 @@ _FRAME_PARTS = ("flow", "flow_backward", "depth", "disparity")
 def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti_root: Path | None = None, progress: bool = True) -> dict:
     """Render ``scene`` into the sequence folder ``out``; returns the measured statistics.
 
-    The sequence is rendered into a hidden folder inside ``out`` (``.rendering-NAME``) and
-    moved into place when complete, its ``generator/NAME.json`` last (the mark of a finished
-    render): an interrupted render leaves the previous sequence of that name (or none) and the
-    hidden folder, never a part-written sequence.  A new render replaces every part of the old one.
+    The sequence is rendered into a hidden folder of this process inside ``out``
+    (``.rendering-NAME.PID``) and moved into place when complete, its ``generator/NAME.json`` last
+    (the mark of a finished render): an interrupted render leaves the previous sequence of that name
+    (or none) and the hidden folder, never a part-written sequence.  A new render replaces every part
+    of the old one.  Renders running at once into one root (worker processes, two commands) each
+    stage on their own and move into place one at a time, under a lock on the root: the sequence in
+    place is always one render whole, and the seqmap keeps every sequence.
     """
     out = Path(out)
-    staging = out / f".rendering-{scene.name}"
-    if staging.exists():
-        shutil.rmtree(staging)
+    out.mkdir(parents=True, exist_ok=True)
+    _remove_stale_staging(out, scene.name)
+    staging = out / f".rendering-{scene.name}.{os.getpid()}"
     stats = _render(scene, config, staging, kitti_root, progress)
-    _move_into_place(staging, out, scene.name)
-    _merge_seqmap(out / SEQMAP_NAME, SeqmapEntry(scene.name, 0, scene.num_frames - 1))
+    with _root_lock(out):
+        _move_into_place(staging, out, scene.name)
+        _merge_seqmap(out / SEQMAP_NAME, SeqmapEntry(scene.name, 0, scene.num_frames - 1))
     return stats
+
+
+def _remove_stale_staging(out: Path, name: str) -> None:
+    """Staging folders of ``name`` left by interrupted renders: this process's own, or one whose process is gone."""
+    for folder in out.glob(f".rendering-{name}*"):
+        owner = folder.name[len(f".rendering-{name}"):]
+        if owner == "":
+            stale = True  # no owner recorded
+        elif owner[0] == "." and owner[1:].isdigit():
+            stale = int(owner[1:]) == os.getpid() or not _process_alive(int(owner[1:]))
+        else:
+            continue  # another sequence whose name starts with ``name``
+        if stale:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # alive, another user's
+    return True
+
+
+@contextmanager
+def _root_lock(out: Path):
+    """An exclusive lock on the sequence root ``out`` (``.rendering.lock``; advisory, POSIX only)."""
+    try:
+        import fcntl
+    except ImportError:  # Windows: no lock, renders into one root must not overlap there
+        yield
+        return
+    with open(out / ".rendering.lock", "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _move_into_place(staging: Path, out: Path, name: str) -> None:

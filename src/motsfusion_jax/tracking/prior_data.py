@@ -228,10 +228,11 @@ def collect_samples(kitti_root: str | Path, names: list[str], folder: Path, work
                     progress: bool = True, fresh: bool = False) -> dict[str, PriorSamples]:
     """Every sequence's samples, computed in ``workers`` processes (a fresh interpreter each) for the
     sequences not yet in ``folder`` (all with ``fresh``); each written atomically as it finishes."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
     from tqdm import tqdm
+
+    from ..host.workers import worker_pool
 
     folder.mkdir(parents=True, exist_ok=True)
     todo = [n for n in names if fresh or not (folder / f"{n}.npz").is_file()]
@@ -242,7 +243,7 @@ def collect_samples(kitti_root: str | Path, names: list[str], folder: Path, work
                 _samples_job(str(kitti_root), n, str(folder / f"{n}.npz"))
                 bar.update()
         else:
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            with worker_pool(min(workers, len(todo))) as pool:
                 jobs = [pool.submit(_samples_job, str(kitti_root), n, str(folder / f"{n}.npz")) for n in todo]
                 for job in as_completed(jobs):
                     name, _ = job.result()

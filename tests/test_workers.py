@@ -1,0 +1,57 @@
+"""The worker pool: spawned workers that never outlive the process that made them."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from motsfusion_jax.host.workers import worker_pool
+
+PARENT = textwrap.dedent("""
+    import os, sys, time
+    from motsfusion_jax.host.workers import worker_pool
+    pool = worker_pool(1)
+    job = pool.submit(os.getpid)
+    print(job.result(), flush=True)
+    pool.submit(time.sleep, 120)
+    time.sleep(120)
+""")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie has exited
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads process states from /proc")
+def test_workers_exit_when_their_parent_is_killed():
+    parent = subprocess.Popen([sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(parent.stdout.readline())
+        assert _alive(worker)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 20
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(worker), "the worker outlived its killed parent"
+    finally:
+        parent.kill()
+
+
+def test_worker_pool_runs_jobs_in_other_processes():
+    with worker_pool(2) as pool:
+        worker = pool.submit(os.getpid).result()
+    assert worker != os.getpid()
+    with pytest.raises(ValueError, match="at least one worker"):
+        worker_pool(0)
