@@ -22,23 +22,34 @@ def test_module_entry_point_runs():
     assert done.returncode == 0 and done.stdout.startswith("motsfusion-jax ")
 
 
-def test_tracking_in_worker_processes_writes_the_same_files(tmp_path):
+def test_tracking_in_worker_processes_and_ray_tasks_writes_the_same_files(tmp_path):
     from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
 
     root = tmp_path / "root"
     for name, seed in (("a", 1), ("b", 2)):
         write_sequence(synth_street(seed=seed, num_frames=5, name=name), SensorConfig(seed=seed), root, progress=False)
-    outs = {}
-    for workers in (1, 2):
-        out = tmp_path / f"w{workers}"
+    outs, said = {}, {}
+    for run in ("1", "2", "ray"):
+        out = tmp_path / f"w{run}"
+        how = ["--executor", "ray", "--workers", "2", "--boxes-out", str(tmp_path / "ray-boxes")] if run == "ray" else [
+            "--workers", run, "--boxes-out", str(tmp_path / f"w{run}-boxes")]
         done = subprocess.run([sys.executable, "-m", "motsfusion_jax", "track", "--seq-root", str(root), "--out", str(out),
-                               "--mode", "2d", "--workers", str(workers)], capture_output=True, text=True)
+                               "--mode", "full", *how], capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
-        outs[workers] = out
-    assert "in 2 worker processes" in done.stderr
+        outs[run], said[run] = out, done
+    assert "in 2 worker processes" in said["2"].stderr and "as Ray tasks" in said["ray"].stderr
     for name in ("a", "b"):
-        assert (outs[1] / f"{name}.txt").read_bytes() == (outs[2] / f"{name}.txt").read_bytes()
-        assert (outs[2] / "details" / f"{name}.json").is_file()
+        assert (outs["1"] / f"{name}.txt").read_bytes() == (outs["2"] / f"{name}.txt").read_bytes()
+        assert (outs["1"] / f"{name}.txt").read_bytes() == (outs["ray"] / f"{name}.txt").read_bytes()
+        assert (tmp_path / "w1-boxes" / f"{name}.txt").read_bytes() == (tmp_path / "ray-boxes" / f"{name}.txt").read_bytes()
+        assert (outs["ray"] / "details" / f"{name}.json").is_file()
+        assert f"-> {outs['ray'] / name}.txt" in said["ray"].stdout  # the line names the results folder, not the task's scratch
+    assert not list(outs["ray"].rglob("*.tmp"))
+
+
+def test_address_needs_the_ray_executor(tmp_path, capsys):
+    assert main(["track", "--seq-root", str(tmp_path), "--out", str(tmp_path / "o"), "--address", "auto"]) == 2
+    assert "--address needs --executor ray" in capsys.readouterr().err
 
 
 def _compile_something(env_extra, tmp_path):

@@ -143,6 +143,9 @@ def _cmd_track(args: argparse.Namespace) -> int:
     from ..host.errors import FormatError
     from ..host.validate import check_mode_inputs, validate_sequences
 
+    if args.address and args.executor != "ray":
+        print("motsfusion-jax track: --address needs --executor ray", file=sys.stderr)
+        return 2
     for path, flag in ((args.out, "--out"), (args.boxes_out, "--boxes-out")):
         problem = _output_folder_problem(path, flag)
         if problem:
@@ -287,6 +290,10 @@ def _track_all(args, names: list[str], configs) -> int:
             args.progress["finished"].append(name)
         else:
             todo.append(name)
+    if args.executor == "ray" and todo:
+        from .ray_executor import track_with_ray
+
+        return track_with_ray(args, todo, configs)
     workers = min(args.workers or os.cpu_count() or 1, len(todo)) if todo else 1
     if workers <= 1:
         for name in todo:
@@ -517,7 +524,13 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
     track.add_argument("--workers", type=_at_least(1), default=None,
                        help="sequences tracked in parallel worker processes (default: one per CPU core, at most one per "
-                       "sequence); results are identical whatever the number")
+                       "sequence); results are identical whatever the number. With --executor ray and no --address: "
+                       "the CPUs of the local Ray instance")
+    track.add_argument("--executor", choices=("local", "ray"), default="local",
+                       help="local: worker processes on this machine (default); ray: one Ray task per sequence, on this "
+                       "machine or a cluster (pip install -e '.[ray]'; docs/scaling.md)")
+    track.add_argument("--address", metavar="ADDR",
+                       help="with --executor ray: the cluster to join (ray start --head prints it; 'auto' finds a running one)")
     track.set_defaults(func=_cmd_track)
 
     prior = sub.add_parser("train-prior", help="train a learned motion prior on replayed KITTI sequences",
