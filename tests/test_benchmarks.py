@@ -94,3 +94,19 @@ def test_lof_benchmark_writes_its_report(tmp_path):
     report = json.loads(out.read_text())
     assert report["identical_masks"] is True and report["chunks"] >= 1
     assert report["speedup"] == report["top_k_ms_per_chunk"] / report["host_ms_per_chunk"]
+
+
+def test_device_check_runs_and_compares_against_a_cpu_process(tmp_path):
+    """The GPU check at a tiny size on the CPU, the comparison forced: a CPU process against itself
+    must give the same records and metrics."""
+    spec = importlib.util.spec_from_file_location("device_check", ROOT / "benchmarks" / "device_check.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "device.json"
+    assert module.main(["--pairs", "32", "--repeats", "1", "--lof-frames", "4", "--frames", "0:5", "--compare", "always",
+                        "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["backend"] == "cpu" and set(report["fit"]["32"]) == {"plain_us_per_pair", "whitened_us_per_pair"}
+    assert report["lof"]["ms_per_chunk"] > 0 and report["tracker"]["frames"] == 5
+    c = report["comparison"]
+    assert c["identical_metrics"] and c["only_on_device"] == c["only_on_cpu"] == 0 and c["records"][0] > 0
