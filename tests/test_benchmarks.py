@@ -110,3 +110,24 @@ def test_device_check_runs_and_compares_against_a_cpu_process(tmp_path):
     assert report["lof"]["ms_per_chunk"] > 0 and report["tracker"]["frames"] == 5
     c = report["comparison"]
     assert c["identical_metrics"] and c["only_on_device"] == c["only_on_cpu"] == 0 and c["records"][0] > 0
+
+
+def test_scaling_benchmark_runs_track_per_setting_and_estimates_a_cluster(tmp_path):
+    from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
+
+    root = tmp_path / "root"
+    for name, seed in (("a", 1), ("b", 2)):
+        write_sequence(synth_street(seed=seed, num_frames=4, name=name), SensorConfig(seed=seed), root, progress=False)
+    spec = importlib.util.spec_from_file_location("scaling", ROOT / "benchmarks" / "scaling.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "scaling.json"
+    assert module.main(["--seq-root", str(root), "--settings", "local1,local2", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["frames"] == 8 and report["runs"]["local2"]["identical_files"]
+    assert all(r["peak_rss_gb"] > 0.05 for r in report["runs"].values())  # a JAX process, not the wrapper's own size
+    minutes = [row["minutes"] for row in report["cluster_estimate"]]
+    assert minutes == sorted(minutes, reverse=True) and minutes[-1] > 0  # more machines never take longer
+    # the longest sequence (0019, 1059 frames) bounds the cluster: one task cannot be split
+    longest = report["startup_s"] + 1059 * report["seconds_per_frame_per_core_all_busy"]
+    assert abs(minutes[-1] * 60 - longest) < 1e-6 * longest + 1e-9
