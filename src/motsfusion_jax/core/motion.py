@@ -64,14 +64,17 @@ def extrapolate(
     return constant_turn_path(xi_hat, centre, jnp.arange(steps + 1), backward)
 
 
+def inverse_quadratic(d: Float[Array, "*b 2"], s: Float[Array, "*b 2 2"]) -> tuple[Float[Array, "*b"], Float[Array, "*b"]]:
+    """``(d^T S^-1 d, det S)`` for 2x2 ``S``, the inverse in closed form: ``d^T adj(S) d / det(S)``."""
+    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    q = (s[..., 1, 1] * d[..., 0] ** 2 - (s[..., 0, 1] + s[..., 1, 0]) * d[..., 0] * d[..., 1] + s[..., 0, 0] * d[..., 1] ** 2) / det
+    return q, det
+
+
 @jax.jit
 def mahalanobis(
     a: Float[Array, "*b 2"], cov_a: Float[Array, "*b 2 2"], b: Float[Array, "*b 2"], cov_b: Float[Array, "*b 2 2"]
 ) -> Float[Array, "*b"]:
     """Mahalanobis distance of two uncertain positions: ``sqrt(d^T (S_a + S_b)^-1 d)``."""
-    d = a - b
-    s = cov_a + cov_b
-    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
-    # the 2x2 inverse in closed form: d^T adj(S) d / det(S)
-    q = (s[..., 1, 1] * d[..., 0] ** 2 - (s[..., 0, 1] + s[..., 1, 0]) * d[..., 0] * d[..., 1] + s[..., 0, 0] * d[..., 1] ** 2) / det
+    q, _ = inverse_quadratic(a - b, cov_a + cov_b)
     return jnp.sqrt(jnp.maximum(q, 0.0))

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core.learned_prior import LearnedPrior, new_prior
+from ..core.motion import inverse_quadratic
 from ..core.motion_model import MotionModel, MotionState, candidate_distances
 from .config import MergeConfig
 from .prior_data import PriorSamples
@@ -59,10 +60,7 @@ def _rows(state: MotionState, rows) -> MotionState:
 
 def gaussian_nll(centres, covariances, targets, mask):
     """Per-entry negative log-likelihood of 2D targets; zero where ``mask`` is False."""
-    d = targets - centres
-    a, b, c = covariances[..., 0, 0], covariances[..., 1, 1], covariances[..., 0, 1]
-    det = a * b - c * c
-    q = (b * d[..., 0] ** 2 - 2 * c * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+    q, det = inverse_quadratic(targets - centres, covariances)
     nll = 0.5 * (q + jnp.log(det)) + LOG_2PI
     return jnp.where(mask, nll, 0.0)
 
