@@ -258,3 +258,22 @@ def test_truncated_binary_files(tmp_path):
         read_kitti_flow_png(tmp_path / "ok.png")
     with pytest.raises(FormatError, match="cannot read the file"):
         read_poses(tmp_path / "missing.txt")
+
+
+def test_png_compression_level_changes_the_size_not_the_values(tmp_path):
+    from motsfusion_jax.host.formats.dense import read_kitti_flow_png, write_kitti_flow_png
+
+    rng = np.random.default_rng(0)
+    flow = np.round(rng.normal(0, 5, (40, 60, 2)) * 64) / 64
+    valid = rng.random((40, 60)) > 0.2
+    sizes = {}
+    for level in (None, 0, 9):
+        path = tmp_path / f"{level}.png"
+        write_kitti_flow_png(path, flow, valid, compression=level)
+        back, ok = read_kitti_flow_png(path)
+        np.testing.assert_array_equal(ok, valid)
+        np.testing.assert_allclose(back[valid], flow[valid], atol=1 / 64)
+        sizes[level] = path.stat().st_size
+    assert sizes[0] > sizes[None] and sizes[0] > sizes[9]  # level 0 stores the rows uncompressed
+    with pytest.raises(ValueError, match="0 .. 9"):
+        write_kitti_flow_png(tmp_path / "x.png", flow, valid, compression=10)

@@ -81,7 +81,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         print("motsfusion-jax synth: PointRCNN detections exist for the KITTI replay only", file=sys.stderr)
         return 2
     scene = synth_street(seed=args.seed, num_frames=args.frames, name=args.name)
-    _report_scene(write_sequence(scene, _sensor_config(args), args.out), args.out)
+    _report_scene(write_sequence(scene, _sensor_config(args), args.out, png_compression=args.png_compression), args.out)
     return 0
 
 
@@ -100,7 +100,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     try:
         frames = parse_frame_range(args.frames, len(read_poses(poses)))
         scene = replay_kitti(root, args.seq, frames=frames)
-        stats = write_sequence(scene, _sensor_config(args), args.out, kitti_root=root)
+        stats = write_sequence(scene, _sensor_config(args), args.out, kitti_root=root, png_compression=args.png_compression)
     except (FormatError, ValueError) as err:
         print(f"motsfusion-jax replay: {err}", file=sys.stderr)
         return 2
@@ -467,6 +467,9 @@ def _add_sensor_options(parser: argparse.ArgumentParser, detections: list[str]) 
     parser.add_argument("--detections", choices=detections, default="simulated", help="detection source (default simulated)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     parser.add_argument("--out", type=Path, required=True, help="sequence folder to write (docs/data.md layout)")
+    parser.add_argument("--png-compression", type=int, choices=range(10), metavar="0-9", default=None,
+                        help="zlib level of the flow and depth PNGs: 0 writes and decodes fastest (the tracker reads "
+                        "faster) for about 2.3 times the disk; default OpenCV's (docs/scenes.md)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -51,7 +51,8 @@ def occlusion_gaps(visible: dict[int, list[int]], in_view: dict[int, list[int]],
 _FRAME_PARTS = ("flow", "flow_backward", "depth", "disparity")
 
 
-def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti_root: Path | None = None, progress: bool = True) -> dict:
+def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti_root: Path | None = None, progress: bool = True,
+                   png_compression: int | None = None) -> dict:
     """Render ``scene`` into the sequence folder ``out``; returns the measured statistics.
 
     The sequence is rendered into a hidden folder of this process inside ``out``
@@ -60,13 +61,15 @@ def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti
     (or none) and the hidden folder, never a part-written sequence.  A new render replaces every part
     of the old one.  Renders running at once into one root (worker processes, two commands) each
     stage on their own and move into place one at a time, under a lock on the root: the sequence in
-    place is always one render whole, and the seqmap keeps every sequence.
+    place is always one render whole, and the seqmap keeps every sequence.  ``png_compression``
+    (0 .. 9, None: OpenCV's default) is the flow and depth PNGs' zlib level: 0 writes and reads
+    fastest for 2.3 times the disk (docs/scenes.md).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _remove_stale_staging(out, scene.name)
     staging = out / f".rendering-{scene.name}.{os.getpid()}"
-    stats = _render(scene, config, staging, kitti_root, progress)
+    stats = _render(scene, config, staging, kitti_root, progress, png_compression)
     with _root_lock(out):
         _move_into_place(staging, out, scene.name)
         _merge_seqmap(out / SEQMAP_NAME, SeqmapEntry(scene.name, 0, scene.num_frames - 1))
@@ -127,7 +130,8 @@ def _move_into_place(staging: Path, out: Path, name: str) -> None:
     shutil.rmtree(staging)
 
 
-def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | None, progress: bool) -> dict:
+def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | None, progress: bool,
+            png_compression: int | None = None) -> dict:
     name = scene.name
     source = SceneSource(scene, config, kitti_root)
     calib = scene.calib
@@ -166,15 +170,16 @@ def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | No
             density.append(d)
             frame_file = f"{t:06d}.png"
             if config.depth.kind == "stereo":
-                write_disparity_png(out / "disparity" / name / frame_file, depth.depth, focal=calib.focal, baseline=calib.baseline)
+                write_disparity_png(out / "disparity" / name / frame_file, depth.depth, focal=calib.focal, baseline=calib.baseline,
+                                    compression=png_compression)
             else:
-                write_depth_png(out / "depth" / name / frame_file, depth.depth, depth.valid)
+                write_depth_png(out / "depth" / name / frame_file, depth.depth, depth.valid, png_compression)
         forward = source.flow_forward(t)
         if forward is not None:
-            write_kitti_flow_png(out / "flow" / name / f"{t:06d}.png", forward.uv, forward.valid)
+            write_kitti_flow_png(out / "flow" / name / f"{t:06d}.png", forward.uv, forward.valid, png_compression)
         backward = source.flow_backward(t)
         if backward is not None:
-            write_kitti_flow_png(out / "flow_backward" / name / f"{t:06d}.png", backward.uv, backward.valid)
+            write_kitti_flow_png(out / "flow_backward" / name / f"{t:06d}.png", backward.uv, backward.valid, png_compression)
 
     write_detections_txt(out / "detections" / f"{name}.txt", detections)
     write_mots_txt(out / "instances_txt" / f"{name}.txt", gt)
@@ -189,6 +194,7 @@ def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | No
         "detections": config.detections,
         "depth": config.depth.kind,
         "seed": config.seed,
+        "png_compression": png_compression,
         "detector": {
             CLASS_NAMES[c]: {
                 "ground_truth": v["gt"],

@@ -87,8 +87,13 @@ def read_png(path, *, channels: int, dtype) -> np.ndarray:
     return image
 
 
-def write_png(path, image: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", image)
+def write_png(path, image: np.ndarray, compression: int | None = None) -> None:
+    """Encode and write atomically; ``compression`` 0 (stored: fastest to write and read, largest) .. 9,
+    None for OpenCV's default (docs/scenes.md measures the trade)."""
+    if compression is not None and not 0 <= compression <= 9:
+        raise ValueError(f"PNG compression must be 0 .. 9, got {compression}")
+    params = [] if compression is None else [cv2.IMWRITE_PNG_COMPRESSION, int(compression)]
+    ok, buf = cv2.imencode(".png", image, params)
     if not ok:
         raise ValueError(f"OpenCV could not encode an image of shape {image.shape} and dtype {image.dtype}")
     write_bytes_atomic(path, buf.tobytes())
@@ -136,14 +141,14 @@ def read_kitti_flow_png(path) -> tuple[np.ndarray, np.ndarray]:
     return flow, valid
 
 
-def write_kitti_flow_png(path, flow: np.ndarray, valid: np.ndarray | None = None) -> None:
+def write_kitti_flow_png(path, flow: np.ndarray, valid: np.ndarray | None = None, compression: int | None = None) -> None:
     flow = np.asarray(flow, np.float64)
     if flow.ndim != 3 or flow.shape[2] != 2:
         raise ValueError(f"flow must have shape (height, width, 2), got {flow.shape}")
     valid = np.ones(flow.shape[:2], bool) if valid is None else np.asarray(valid, bool)
     encoded = np.clip(np.round(flow * 64.0 + 32768.0), 0, 65535).astype(np.uint16)
     bgr = np.stack([valid.astype(np.uint16), encoded[..., 1], encoded[..., 0]], axis=-1)
-    write_png(path, bgr)
+    write_png(path, bgr, compression)
 
 
 def read_flow(path) -> tuple[np.ndarray, np.ndarray]:
@@ -166,11 +171,11 @@ def read_depth_png(path) -> tuple[np.ndarray, np.ndarray]:
     return (raw.astype(np.float32) / 256.0), valid
 
 
-def write_depth_png(path, depth: np.ndarray, valid: np.ndarray | None = None) -> None:
+def write_depth_png(path, depth: np.ndarray, valid: np.ndarray | None = None, compression: int | None = None) -> None:
     depth = np.asarray(depth, np.float64)
     valid = np.isfinite(depth) & (depth > 0) if valid is None else np.asarray(valid, bool)
     raw = np.clip(np.round(np.where(valid, depth, 0.0) * 256.0), 0, 65535).astype(np.uint16)
-    write_png(path, raw)
+    write_png(path, raw, compression)
 
 
 def read_disparity_png(path, *, focal: float, baseline: float) -> tuple[np.ndarray, np.ndarray]:
@@ -184,12 +189,13 @@ def read_disparity_png(path, *, focal: float, baseline: float) -> tuple[np.ndarr
     return depth.astype(np.float32), valid
 
 
-def write_disparity_png(path, depth: np.ndarray, *, focal: float, baseline: float, valid: np.ndarray | None = None) -> None:
+def write_disparity_png(path, depth: np.ndarray, *, focal: float, baseline: float, valid: np.ndarray | None = None,
+                        compression: int | None = None) -> None:
     depth = np.asarray(depth, np.float64)
     valid = np.isfinite(depth) & (depth > 0) if valid is None else np.asarray(valid, bool)
     disparity = np.where(valid, focal * baseline / np.where(valid, depth, 1.0), 0.0)
     raw = np.clip(np.round(disparity * 256.0), 0, 65535).astype(np.uint16)
-    write_png(path, np.where(valid & (raw == 0), 1, raw).astype(np.uint16))
+    write_png(path, np.where(valid & (raw == 0), 1, raw).astype(np.uint16), compression)
 
 
 def _depth_from_array(path, depth, valid=None) -> tuple[np.ndarray, np.ndarray]:
