@@ -139,38 +139,38 @@ def stereo_position_covariance(
         raise ValueError(f"pixel_variance must be positive, got {pixel_variance}")
     if T_world_cam is None:
         points, P_left, P_right = common_float(points, P_left, P_right)
-        return _stereo_cov(points, P_left, P_right, pixel_variance)
+        return stereo_cov(points, P_left, P_right, pixel_variance)
     T_world_cam = real_array("T_world_cam", T_world_cam, (4, 4))
     points, P_left, P_right, T_world_cam = common_float(points, P_left, P_right, T_world_cam)
     return _stereo_cov_world(points, P_left, P_right, pixel_variance, T_world_cam)
 
 
 @jax.jit
-def _stereo_cov(points, P_left, P_right, pixel_variance):
+def stereo_cov(points, P_left, P_right, pixel_variance):
     fl = _projection_jacobian(points, P_left)
     fr = _projection_jacobian(points, P_right)
     info = (jnp.swapaxes(fl, -1, -2) @ fl + jnp.swapaxes(fr, -1, -2) @ fr) / pixel_variance
     return inv_spd3(info)
 
 
-def _aligned_poses(T_world_cam, points_world):
+def aligned_poses(T_world_cam, points_world):
     """The poses reshaped so their batch dimensions align with the leading dimensions of the points."""
     extra = points_world.ndim - 1 - (T_world_cam.ndim - 2)
     return T_world_cam.reshape(T_world_cam.shape[:-2] + (1,) * extra + (4, 4))
 
 
-def _to_camera(points_world, T_world_cam):
+def to_camera(points_world, T_world_cam):
     """Camera-frame points and the camera's rotation, for poses aligned with the points."""
     R, t = T_world_cam[..., :3, :3], T_world_cam[..., :3, 3]
     return jnp.einsum("...ji,...j->...i", R, points_world - t), R
 
 
-def _to_world(cov_cam, R):
+def to_world(cov_cam, R):
     """A camera-frame covariance rotated into the world frame."""
     return R @ cov_cam @ jnp.swapaxes(R, -1, -2)
 
 
 @jax.jit
 def _stereo_cov_world(points_world, P_left, P_right, pixel_variance, T_world_cam):
-    points_cam, R = _to_camera(points_world, _aligned_poses(T_world_cam, points_world))
-    return _to_world(_stereo_cov(points_cam, P_left, P_right, pixel_variance), R)
+    points_cam, R = to_camera(points_world, aligned_poses(T_world_cam, points_world))
+    return to_world(stereo_cov(points_cam, P_left, P_right, pixel_variance), R)

@@ -33,7 +33,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .camera import PIXEL_VARIANCE, _aligned_poses, _stereo_cov, _to_camera, _to_world
+from .camera import PIXEL_VARIANCE, aligned_poses, stereo_cov, to_camera, to_world
 
 
 @runtime_checkable
@@ -63,8 +63,8 @@ class StereoDepth(eqx.Module):
     pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
 
     def covariance(self, points_world, P_left, P_right, T_world_cam):
-        points_cam, R = _to_camera(points_world, T_world_cam)
-        return _to_world(_stereo_cov(points_cam, P_left, P_right, self.pixel_variance), R)
+        points_cam, R = to_camera(points_world, T_world_cam)
+        return to_world(stereo_cov(points_cam, P_left, P_right, self.pixel_variance), R)
 
 
 class LidarDepth(eqx.Module):
@@ -74,9 +74,9 @@ class LidarDepth(eqx.Module):
     pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
 
     def covariance(self, points_world, P_left, P_right, T_world_cam):
-        points_cam, R = _to_camera(points_world, T_world_cam)
+        points_cam, R = to_camera(points_world, T_world_cam)
         var = jnp.broadcast_to(jnp.asarray(self.range_sigma, points_cam.dtype) ** 2, points_cam.shape[:-1])
-        return _to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)
+        return to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)
 
 
 class MonoDepth(eqx.Module):
@@ -86,9 +86,9 @@ class MonoDepth(eqx.Module):
     pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
 
     def covariance(self, points_world, P_left, P_right, T_world_cam):
-        points_cam, R = _to_camera(points_world, T_world_cam)
+        points_cam, R = to_camera(points_world, T_world_cam)
         var = (self.relative_sigma * points_cam[..., 2]) ** 2
-        return _to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)
+        return to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)
 
 
 DEPTH_MODELS = {"stereo": StereoDepth, "lidar": LidarDepth, "mono": MonoDepth}
@@ -97,7 +97,7 @@ DEPTH_MODELS = {"stereo": StereoDepth, "lidar": LidarDepth, "mono": MonoDepth}
 @eqx.filter_jit
 def point_covariances(model: DepthModel, points_world, P_left, P_right, T_world_cam):
     """`DepthModel.covariance` of many points in one compiled call (poses broadcast over extra point axes)."""
-    T = jnp.broadcast_to(_aligned_poses(T_world_cam, points_world), points_world.shape[:-1] + (4, 4))
+    T = jnp.broadcast_to(aligned_poses(T_world_cam, points_world), points_world.shape[:-1] + (4, 4))
     return model.covariance(points_world, P_left, P_right, T)
 
 

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from .motion import constant_turn_path
-from .motion_model import MotionState, Prediction, _grown, _masked_median
+from .motion_model import MotionState, Prediction, grown_covariance, masked_median
 
 FEATURES = (
     "speed",  # metres per frame of the median step
@@ -76,7 +76,7 @@ def end_features(steps, valid, covariance, class_id) -> Float[Array, "*ends f"]:
     w = valid.astype(dtype)
     n = jnp.sum(w, axis=-1)
     safe_n = jnp.maximum(n, 1.0)
-    median = _masked_median(steps, valid)
+    median = masked_median(steps, valid)
     speed, _ = _safe_norm(median[..., :2])
     u = _direction(median[..., :2])
     along = jnp.sum(steps[..., :2] * u[..., None, :], axis=-1)
@@ -135,7 +135,7 @@ class LearnedPrior(eqx.Module):
 
     def summarise(self, steps, valid, centre, covariance, class_id=None) -> MotionState:
         class_id = jnp.zeros(centre.shape[:-1], jnp.int32) if class_id is None else class_id
-        step = _masked_median(steps, valid)
+        step = masked_median(steps, valid)
         features = end_features(steps, valid, covariance, class_id)
         return MotionState(centre, covariance, step, jnp.any(valid, axis=-1), features)
 
@@ -165,7 +165,7 @@ class LearnedPrior(eqx.Module):
         still = jnp.broadcast_to(state.centre[..., None, :], path.shape)
         centres = jnp.where(moving[..., None, None], path, still)
         turns = jnp.where(moving[..., None], turns, 0.0)
-        fixed = _grown(state.covariance, k, self.process_noise)
+        fixed = grown_covariance(state.covariance, k, self.process_noise)
         covariances = jnp.where(moving[..., None, None, None], state.covariance[..., None, :, :] + grown, fixed)
         return Prediction(centres, turns, covariances)
 

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from .se2 import _rotate
+from .se2 import rotate
 
 
 def constant_turn_path(step: Float[Array, "*ends 3"], centre: Float[Array, "*ends 2"], k: Int[Array, " k"], backward: bool):
@@ -46,7 +46,7 @@ def constant_turn_path(step: Float[Array, "*ends 3"], centre: Float[Array, "*end
     gain = jnp.where(small, kf * (1.0 - (kf**2 - 1.0) * half**2 / 6.0), jnp.sin(kf * half) / safe)
     mid = sign * (kf + 1.0) * half
     d = jnp.broadcast_to(step[..., None, :2], turn.shape + (2,))
-    moved = sign * gain[..., None] * _rotate(jnp.cos(mid), jnp.sin(mid), d)
+    moved = sign * gain[..., None] * rotate(jnp.cos(mid), jnp.sin(mid), d)
     return centre[..., None, :] + moved, turn
 
 

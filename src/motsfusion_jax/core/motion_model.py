@@ -69,12 +69,12 @@ class MotionModel(Protocol):
     def predict(self, state: MotionState, k: Int[Array, " k"], backward: bool) -> Prediction: ...
 
 
-def _masked_median(steps, valid):
+def masked_median(steps, valid):
     filled = jnp.where(valid[..., None], steps, jnp.nan)
     return jnp.where(jnp.any(valid, axis=-1)[..., None], jnp.nanmedian(filled, axis=-2), 0.0)
 
 
-def _grown(covariance, k, noise):
+def grown_covariance(covariance, k, noise):
     """``covariance + (k noise)^2 I`` for every k: (*ends, K, 2, 2)."""
     var = (k.astype(covariance.dtype) * noise) ** 2
     return covariance[..., None, :, :] + var[:, None, None] * jnp.eye(2, dtype=covariance.dtype)
@@ -93,7 +93,7 @@ class ConstantTurn(eqx.Module):
     turn_weight: Float[Array, ""] | float = 1.0
 
     def summarise(self, steps, valid, centre, covariance, class_id=None) -> MotionState:
-        step = _masked_median(steps, valid)
+        step = masked_median(steps, valid)
         step = step.at[..., 2].multiply(self.turn_weight)
         return MotionState(centre, covariance, step, jnp.any(valid, axis=-1))
 
@@ -103,7 +103,7 @@ class ConstantTurn(eqx.Module):
         moving = state.moving[..., None]
         centres = jnp.where(moving[..., None], path, still)
         turns = jnp.where(moving, turns, 0.0)
-        return Prediction(centres, turns, _grown(state.covariance, k, self.process_noise))
+        return Prediction(centres, turns, grown_covariance(state.covariance, k, self.process_noise))
 
 
 class Stationary(eqx.Module):
@@ -118,7 +118,7 @@ class Stationary(eqx.Module):
     def predict(self, state: MotionState, k, backward: bool) -> Prediction:
         centres = jnp.broadcast_to(state.centre[..., None, :], state.centre.shape[:-1] + (k.shape[0], 2))
         turns = jnp.zeros(centres.shape[:-1], centres.dtype)
-        return Prediction(centres, turns, _grown(state.covariance, k, self.process_noise))
+        return Prediction(centres, turns, grown_covariance(state.covariance, k, self.process_noise))
 
 
 @eqx.filter_jit

@@ -36,7 +36,7 @@ from jaxtyping import Array, Float
 _SMALL_ANGLE = 1e-3
 
 
-def _rotate(cos: Array, sin: Array, v: Float[Array, "*b 2"]) -> Float[Array, "*b 2"]:
+def rotate(cos: Array, sin: Array, v: Float[Array, "*b 2"]) -> Float[Array, "*b 2"]:
     return jnp.stack(
         [cos * v[..., 0] - sin * v[..., 1], sin * v[..., 0] + cos * v[..., 1]],
         axis=-1,
@@ -129,14 +129,14 @@ class SE2(eqx.Module):
 
     def inverse(self) -> "SE2":
         c, s = jnp.cos(self.theta), jnp.sin(self.theta)
-        return SE2(-self.theta, -_rotate(c, -s, self.translation))
+        return SE2(-self.theta, -rotate(c, -s, self.translation))
 
     def __matmul__(self, other: "SE2") -> "SE2":
         """Composition: ``(self @ other).apply(p) == self.apply(other.apply(p))``."""
         c, s = jnp.cos(self.theta), jnp.sin(self.theta)
         return SE2(
             self.theta + other.theta,
-            _rotate(c, s, other.translation) + self.translation,
+            rotate(c, s, other.translation) + self.translation,
         )
 
     def apply(self, points: Float[Array, "... dim"]) -> Float[Array, "... dim"]:
@@ -156,9 +156,9 @@ class SE2(eqx.Module):
         t = self.translation.reshape(self.theta.shape + (1,) * extra + (2,))
         c, s = jnp.cos(theta), jnp.sin(theta)
         if points.shape[-1] == 2:
-            return _rotate(c, s, points) + t
+            return rotate(c, s, points) + t
         if points.shape[-1] == 3:
-            bev = _rotate(c, s, points[..., ::2]) + t
+            bev = rotate(c, s, points[..., ::2]) + t
             return jnp.stack([bev[..., 0], points[..., 1], bev[..., 1]], axis=-1)
         raise ValueError(
             f"points must end in 2 (x, z) or 3 (x, y, z) coordinates, got shape {points.shape}"
@@ -215,7 +215,7 @@ def uncentre(
     c = _bev(centre)
     theta = xi_hat[..., 2]
     cos, sin = jnp.cos(theta), jnp.sin(theta)
-    translation = xi_hat[..., :2] + c - _rotate(cos, sin, c)
+    translation = xi_hat[..., :2] + c - rotate(cos, sin, c)
     return SE2(theta, translation).log()
 
 
@@ -228,7 +228,7 @@ def apply_object_centric(
     c = _bev(centre)
     theta = xi_hat[..., 2]
     cos, sin = jnp.cos(theta), jnp.sin(theta)
-    return SE2(theta, xi_hat[..., :2] + c - _rotate(cos, sin, c)).apply(points)
+    return SE2(theta, xi_hat[..., :2] + c - rotate(cos, sin, c)).apply(points)
 
 
 def _bev(points: Float[Array, "*b d"]) -> Float[Array, "*b 2"]:

@@ -302,7 +302,7 @@ def _track_all(args, names: list[str], configs) -> int:
                 line = track_one(args.seq_root, name, args.mode, configs, args.out, args.boxes_out, True)
             except (FormatError, ValueError) as err:
                 print(f"motsfusion-jax track: {err}", file=sys.stderr)
-                _say_what_is_done(args, "stopped")
+                say_what_is_done(args, "stopped")
                 return 2
             args.progress["finished"].append(name)
             args.progress["current"] = []
@@ -353,12 +353,12 @@ def _track_in_workers(args, todo: list[str], configs, workers: int) -> int:
     pool.shutdown()
     if failed is not None:
         print(f"motsfusion-jax track: {failed}", file=sys.stderr)
-        _say_what_is_done(args, "stopped")
+        say_what_is_done(args, "stopped")
         return 2
     return 0
 
 
-def _say_what_is_done(args, how: str) -> None:
+def say_what_is_done(args, how: str) -> None:
     """One line: which sequences are finished, which are not, and how to go on."""
     state = getattr(args, "progress", None)
     if not state:
@@ -611,7 +611,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         # every file is written atomically, so what is there is whole; say what is not
         if args.command == "track":
-            _say_what_is_done(args, "interrupted")
+            say_what_is_done(args, "interrupted")
         elif args.command in ("replay", "synth"):
             print(f"motsfusion-jax {args.command}: interrupted; nothing of this sequence was moved into {args.out} (an earlier "
                   f"render of it is unchanged; the partial one is in {args.out}/.rendering-*, removed by the next run)",

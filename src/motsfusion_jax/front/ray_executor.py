@@ -116,9 +116,9 @@ def track_with_ray(args, todo: list[str], configs) -> int:
         if started:
             ray.shutdown()
     if failed is not None:
-        from .cli import _say_what_is_done
+        from .cli import say_what_is_done
 
         print(f"motsfusion-jax track: {failed}", file=sys.stderr)
-        _say_what_is_done(args, "stopped")
+        say_what_is_done(args, "stopped")
         return 2
     return 0

@@ -90,7 +90,7 @@ class TrackletMotion:
         return [self.moved(p, self.to_frame(i, reference)) if len(p) else p for i, p in enumerate(self.points)]
 
 
-def _world_points(seq: Sequence, t: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def world_points(seq: Sequence, t: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points of column-major pixels of frame t, and which had a valid depth."""
     depth = seq.depth(t)
     h, w = seq.image_size
@@ -190,7 +190,7 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
         if keep.size > m:
             rng = np.random.default_rng([config.seed, tr.id, t])
             keep = np.sort(rng.choice(keep, size=m, replace=False))
-        yield tr, i, _world_points(seq, t, a[keep])[0], _world_points(seq, u, b[keep])[0]
+        yield tr, i, world_points(seq, t, a[keep])[0], world_points(seq, u, b[keep])[0]
 
 
 def pad_point_sets(point_pairs: list[tuple[np.ndarray, np.ndarray]], rows: int, max_points: int
@@ -399,7 +399,7 @@ def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: Fusion
 
 def _single_frame_points(seq: Sequence, t: int, mask: str, m: int, seed: int, track: int) -> np.ndarray:
     """Points of a one-frame tracklet (no pair to fit): its mask's pixels with depth."""
-    pts, ok = _world_points(seq, t, rle_pixels(mask))
+    pts, ok = world_points(seq, t, rle_pixels(mask))
     pts = pts[ok]
     if len(pts) > m:
         pts = pts[np.sort(np.random.default_rng([seed, track, t]).choice(len(pts), size=m, replace=False))]

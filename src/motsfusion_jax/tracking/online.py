@@ -25,7 +25,7 @@ from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
 from .merging import (EndMotion, Link, MergeConfig, MergeResult, choose_links, end_covariance, extrapolate_ends,
                       extrapolation_steps, motion_model, score_candidates, tracklet_ends)
-from .recovery import Recoverer, RecoveryConfig, Segmenter, _as_tracklet
+from .recovery import Recoverer, RecoveryConfig, Segmenter, as_tracklet
 from .tracklets import Tracklet
 
 
@@ -120,7 +120,7 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
     next_id = max((tr.id for tr in tracklets), default=0) + 1
     for tk in sorted(active.values(), key=lambda t: t.root):
         if tk.fills:
-            tr = _as_tracklet(next_id, tk.last.class_id, tk.fills)
+            tr = as_tracklet(next_id, tk.last.class_id, tk.fills)
             merge.track_of[tr.id] = tk.root
             recovered.append(tr)
             next_id += 1

@@ -45,7 +45,7 @@ import numpy as np
 
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
-from .fusion import _world_points
+from .fusion import world_points
 from .config import RecoveryConfig
 from .merging import EndMotion, MergeResult
 from .tracklets import Tracklet
@@ -218,7 +218,7 @@ def _box_ok(box, seq: Sequence, reference_box, config: RecoveryConfig, at_end: b
 
 def median_distance(seq: Sequence, frame: int, pixels: np.ndarray, centre: np.ndarray) -> float:
     """Median bird's-eye distance of a mask's 3D points (from the measured depth) to a centre."""
-    pts, ok = _world_points(seq, frame, pixels)
+    pts, ok = world_points(seq, frame, pixels)
     if not ok.any():
         return np.inf
     pts = pts[ok]
@@ -370,7 +370,7 @@ class Recoverer:
         return out
 
 
-def _as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
+def as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
     tr = Tracklet(new_id, class_id, recovered=True)
     for frame, box, pixels, centre in sorted(entries, key=lambda e: e[0]):
         tr.frames.append(frame)
@@ -407,7 +407,7 @@ def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config
         entries += rec.extend(by_id[chain[0]], forward=False)
         if not entries:
             continue
-        tr = _as_tracklet(next_id, by_id[chain[0]].class_id, [(f, b, pixels_to_rle(p, h, w), c) for f, b, p, c in entries])
+        tr = as_tracklet(next_id, by_id[chain[0]].class_id, [(f, b, pixels_to_rle(p, h, w), c) for f, b, p, c in entries])
         merge.track_of[tr.id] = merge.track_of[chain[0]]
         out.append(tr)
         next_id += 1
