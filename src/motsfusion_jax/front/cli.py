@@ -290,11 +290,11 @@ def _track_all(args, names: list[str], configs) -> int:
             args.progress["finished"].append(name)
         else:
             todo.append(name)
-    if args.executor == "ray" and todo:
-        from .ray_executor import track_with_ray
-
-        return track_with_ray(args, todo, configs)
     workers = min(args.workers or os.cpu_count() or 1, len(todo)) if todo else 1
+    if args.executor == "ray" and todo:
+        from .executors import RayExecutor, drive
+
+        return drive(args, todo, configs, RayExecutor(args.address, args.workers))
     if workers <= 1:
         for name in todo:
             args.progress["current"] = [name]
@@ -308,54 +308,9 @@ def _track_all(args, names: list[str], configs) -> int:
             args.progress["current"] = []
             print(line)
         return 0
-    return _track_in_workers(args, todo, configs, workers)
+    from .executors import LocalExecutor, drive
 
-
-def _track_in_workers(args, todo: list[str], configs, workers: int) -> int:
-    """``todo`` over ``workers`` processes (spawned: a fresh interpreter each, sharing JAX's persistent
-    compilation cache); one progress bar over sequences; each result written by its worker, atomically."""
-    from concurrent.futures import FIRST_COMPLETED, wait
-
-    from tqdm import tqdm
-
-    from ..host.errors import FormatError
-    from ..host.workers import worker_pool
-
-    print(f"tracking {len(todo)} sequence(s) in {workers} worker processes", file=sys.stderr)
-    pool = worker_pool(workers)
-    jobs = {pool.submit(track_one, args.seq_root, name, args.mode, configs, args.out, args.boxes_out, False): name
-            for name in todo}
-    args.progress["current"] = list(todo)
-    failed = None
-    try:
-        with tqdm(total=len(todo), desc="sequences", unit="seq") as bar:
-            pending = set(jobs)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for job in done:
-                    name = jobs[job]
-                    args.progress["current"].remove(name)
-                    try:
-                        line = job.result()
-                    except (FormatError, ValueError) as err:
-                        failed = failed or err
-                        continue
-                    args.progress["finished"].append(name)
-                    bar.write(line)
-                    bar.update()
-                if failed is not None:
-                    for job in pending:
-                        job.cancel()
-                    pending = {job for job in pending if not job.cancelled()}
-    except KeyboardInterrupt:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
-    if failed is not None:
-        print(f"motsfusion-jax track: {failed}", file=sys.stderr)
-        say_what_is_done(args, "stopped")
-        return 2
-    return 0
+    return drive(args, todo, configs, LocalExecutor(workers))
 
 
 def say_what_is_done(args, how: str) -> None:

@@ -1,0 +1,176 @@
+"""How `track` runs sequences side by side: worker processes here (``--workers``) or Ray tasks (``--executor ray``).
+
+Both executors run `track_sequence_files` per sequence: it tracks into a scratch folder of its own
+and returns the summary line and the result files' bytes; the driver (`drive`) writes them under
+``--out`` atomically as they arrive, the MOTS file last (its presence marks a sequence finished).
+So a task that fails, is retried or is killed never leaves a part of a result, the results folder
+needs to be reachable from the driver only, and a sequence whose files the driver has written is
+skipped by ``--resume``.  The files are the same whichever executor computed them.
+
+Ray (docs/scaling.md): a task reads its sequence from ``--seq-root`` (a path every node can read:
+a shared filesystem, or the one machine); Ray retries a task whose worker or node died
+(``RAY_RETRIES`` times).  With either executor a sequence whose input is wrong stops the run: the
+other sequences not started are cancelled, and the driver says which are finished.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+#: How often Ray runs a sequence again after its worker process or node died.
+RAY_RETRIES = 3
+
+
+def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxes: bool, out: str) -> tuple[str, dict[str, bytes]]:
+    """Track one sequence into a scratch folder; its summary line and files (relative path -> bytes).
+
+    The files are keyed ``details/NAME.json``, ``boxes/NAME.txt`` (with ``with_boxes``) and
+    ``NAME.txt``; the line names ``out``, where the driver will write them."""
+    from .cli import track_one
+
+    with tempfile.TemporaryDirectory(prefix="motsfusion-track-") as scratch:
+        scratch = Path(scratch)
+        boxes = scratch / "boxes" if with_boxes else None
+        line = track_one(Path(seq_root), name, mode, configs, scratch / "out", boxes, False)
+        files = {f"details/{name}.json": (scratch / "out" / "details" / f"{name}.json").read_bytes(),
+                 f"{name}.txt": (scratch / "out" / f"{name}.txt").read_bytes()}
+        if boxes is not None:
+            files[f"boxes/{name}.txt"] = (boxes / f"{name}.txt").read_bytes()
+        return line.replace(str(scratch / "out" / f"{name}.txt"), str(Path(out) / f"{name}.txt")), files
+
+
+def write_sequence_files(files: dict[str, bytes], out: Path, boxes_out: Path | None) -> None:
+    """A task's files under ``out`` (boxes under ``boxes_out``), each atomically, the MOTS file last."""
+    from ..host.textfile import write_bytes_atomic
+
+    last = []
+    for key, data in files.items():
+        if key.startswith("boxes/"):
+            write_bytes_atomic(boxes_out / key.split("/", 1)[1], data)
+        elif "/" in key:
+            write_bytes_atomic(out / key, data)
+        else:
+            last.append((key, data))
+    for key, data in last:
+        write_bytes_atomic(out / key, data)
+
+
+class LocalExecutor:
+    """``workers`` spawned worker processes on this machine (`host.workers.worker_pool`)."""
+
+    def __init__(self, workers: int):
+        from ..host.workers import worker_pool
+
+        self.pool = worker_pool(workers)
+        self.banner = f"tracking {{count}} sequence(s) in {workers} worker processes"
+
+    def submit(self, *task_args):
+        return self.pool.submit(track_sequence_files, *task_args)
+
+    def wait_any(self, pending):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        return wait(pending, return_when=FIRST_COMPLETED)
+
+    def result(self, job):
+        return job.result()
+
+    def cancel(self, pending) -> set:
+        """Cancel what has not started; returns the jobs still running (they finish and are written)."""
+        for job in pending:
+            job.cancel()
+        return {job for job in pending if not job.cancelled()}
+
+    def close(self, interrupted: bool = False) -> None:
+        self.pool.shutdown(wait=not interrupted, cancel_futures=interrupted)
+
+
+class RayExecutor:
+    """One Ray task (one CPU) per sequence, on a local Ray instance or the cluster at ``address``."""
+
+    def __init__(self, address: str | None, cpus: int | None):
+        try:
+            import ray
+        except ImportError:
+            raise SystemExit("motsfusion-jax track: --executor ray needs Ray: pip install -e '.[ray]' "
+                             "(or pip install 'ray>=2.9')") from None
+        self.ray = ray
+        self.started = not ray.is_initialized()
+        if self.started:
+            print(f"motsfusion-jax track: starting Ray ({address or 'a local Ray instance'})", file=sys.stderr)
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     **({} if address else {"num_cpus": cpus}))
+        self.task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(track_sequence_files)
+        self.banner = f"tracking {{count}} sequence(s) as Ray tasks on {int(ray.cluster_resources().get('CPU', 1))} CPU(s)"
+        self.configs = {}
+
+    def submit(self, seq_root, name, mode, configs, with_boxes, out):
+        key = id(configs)
+        if key not in self.configs:
+            self.configs[key] = (configs, self.ray.put(configs))  # one copy in the object store, not one per task
+        return self.task.remote(seq_root, name, mode, self.configs[key][1], with_boxes, out)
+
+    def wait_any(self, pending):
+        done, rest = self.ray.wait(list(pending), num_returns=1)
+        return set(done), set(rest)
+
+    def result(self, job):
+        try:
+            return self.ray.get(job)
+        except self.ray.exceptions.RayTaskError as err:
+            raise (err.cause if isinstance(err.cause, Exception) else err) from None
+
+    def cancel(self, pending) -> set:
+        for job in pending:
+            self.ray.cancel(job, force=True)
+        return set()
+
+    def close(self, interrupted: bool = False) -> None:
+        if self.started:
+            self.ray.shutdown()
+
+
+def drive(args, todo: list[str], configs, executor) -> int:
+    """Every sequence of ``todo`` through ``executor``; one progress bar; each result written as it arrives."""
+    from tqdm import tqdm
+
+    from ..host.errors import FormatError
+    from .cli import say_what_is_done
+
+    print(executor.banner.format(count=len(todo)), file=sys.stderr)
+    jobs = {executor.submit(str(args.seq_root.resolve()), name, args.mode, configs, args.boxes_out is not None, str(args.out)): name
+            for name in todo}
+    args.progress["current"] = list(todo)
+    failed = None
+    try:
+        with tqdm(total=len(todo), desc="sequences", unit="seq") as bar:
+            pending = set(jobs)
+            while pending:
+                done, pending = executor.wait_any(pending)
+                for job in done:
+                    name = jobs[job]
+                    args.progress["current"].remove(name)
+                    try:
+                        line, files = executor.result(job)
+                    except (FormatError, ValueError) as err:
+                        failed = failed or err
+                        continue
+                    write_sequence_files(files, args.out, args.boxes_out)
+                    args.progress["finished"].append(name)
+                    bar.write(line)
+                    bar.update()
+                if failed is not None and pending:
+                    pending = executor.cancel(pending)
+                    args.progress["current"] = [jobs[job] for job in pending]
+    except KeyboardInterrupt:
+        executor.cancel(set(jobs))
+        executor.close(interrupted=True)
+        raise
+    executor.close()
+    if failed is not None:
+        print(f"motsfusion-jax track: {failed}", file=sys.stderr)
+        say_what_is_done(args, "stopped")
+        return 2
+    return 0
