@@ -8,7 +8,8 @@ sequences of a replayed sequence folder, once per executor setting, in turn in o
 - ``rayN``: ``--executor ray`` on a local Ray instance of N CPUs.
 
 Per setting: wall time, the peak resident memory of the largest process (the tracker, or its
-largest worker; ``getrusage(RUSAGE_CHILDREN)`` of a wrapper around each run), and whether the
+largest worker; ``getrusage(RUSAGE_CHILDREN)`` of a wrapper around each run; for Ray the driver
+only, whose tasks run under Ray's daemons), and whether the
 result files are byte-identical to the first setting's.  From the ``local1`` run's per-sequence
 times (``details/SEQ.json``: the stages' wall clock per frame, reading included) and the
 measured start-up of a worker, it computes what a cluster of M machines like this one (one task
@@ -68,7 +69,10 @@ def run_setting(setting: str, seq_root: Path, seqmap: Path | None, out: Path) ->
         raise SystemExit(f"{setting} failed:\n{done.stderr[-3000:]}")
     _, _, wall, rss_kb = line[-1].split()
     print(f"  {float(wall):.1f} s wall, largest process {int(rss_kb) / 1024 ** 2:.2f} GB", flush=True)
-    return {"wall_s": float(wall), "peak_rss_gb": int(rss_kb) / 1024 ** 2, "command": " ".join(command[2:])}
+    report = {"wall_s": float(wall), "peak_rss_gb": int(rss_kb) / 1024 ** 2, "command": " ".join(command[2:])}
+    if setting.startswith("ray"):
+        report["peak_rss_of"] = "the driver only: Ray's workers are children of Ray's daemons, not of the command"
+    return report
 
 
 def per_frame_seconds(out: Path) -> dict[str, dict]:

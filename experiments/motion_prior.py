@@ -229,15 +229,18 @@ def _variants(k: int) -> list:
 def _score_sequence(data: str, results: str, seq: str, names: list[str]) -> tuple[str, dict]:
     from pathlib import Path
 
+    from motsfusion_jax.evaluation.merges import bridged_gaps
     from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, sequence_metrics
     from motsfusion_jax.host.formats.kitti import read_poses
 
     n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
+    gaps = json.loads((Path(data) / "generator" / f"{seq}.json").read_text())["gaps"]
     out = {}
     for name in names:
         frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / name / f"{seq}.txt", n)
         for cid, cls in CLASS_NAMES.items():
             out[(name, cls)] = sequence_metrics(frames, cid)
+            out[(name, cls, "gaps")] = bridged_gaps(frames, gaps, cid)
     return seq, out
 
 
@@ -280,22 +283,24 @@ def track_folds(args) -> dict:
             out["picks"].setdefault(cls, {})[model] = picks
             for mode in ("nofill", "full"):
                 label = lambda k: model if model != "learned" else f"learned{k}"
-                per_seq = {s: grid[s][(f"{label(k)}-{mode}-{picks[k]}", cls)] for k, fold in enumerate(common.FOLDS) for s in fold}
-                out["held_out"].setdefault(cls, {})[f"{model}, {mode}"] = combined(per_seq)
-                per_seq = {s: grid[s][(f"{label(k)}-{mode}-{DEFAULT}", cls)] for k, fold in enumerate(common.FOLDS) for s in fold}
-                out["default_thresholds"].setdefault(cls, {})[f"{model}, {mode}"] = combined(per_seq)
+                for which, pick in (("held_out", lambda k: picks[k]), ("default_thresholds", lambda k: DEFAULT)):
+                    names = {s: f"{label(k)}-{mode}-{pick(k)}" for k, fold in enumerate(common.FOLDS) for s in fold}
+                    row = combined({s: grid[s][(name, cls)] for s, name in names.items()})
+                    gaps = [grid[s][(name, cls, "gaps")] for s, name in names.items()]
+                    row["gaps kept"] = f"{sum(g['bridged'] for g in gaps)} / {sum(g['detected_both_sides'] for g in gaps)}"
+                    out[which].setdefault(cls, {})[f"{model}, {mode}"] = row
     return out
 
 
 def write_tracking(args, tracking: dict) -> None:
     names = {"ct": "constant turn", "straight": "straight line", "learned": "learned"}
-    header = ["class", "model, mode", "thresholds", "HOTA", "AssA", "sMOTSA", "IDS", "FP", "FN"]
+    header = ["class", "model, mode", "thresholds", "HOTA", "AssA", "sMOTSA", "IDS", "FP", "FN", "gaps kept"]
     rows = []
     for cls in ("car", "pedestrian"):
         for which, label in (("held_out", "chosen per fold"), ("default_thresholds", "the defaults (3.0 / 0.7)")):
             for variant, m in tracking[which][cls].items():
                 model, mode = variant.split(", ")
-                rows.append([cls, f"{names[model]}, {mode}", label] + [m[c] for c in ("HOTA", "AssA", "sMOTSA", "IDS", "FP", "FN")])
+                rows.append([cls, f"{names[model]}, {mode}", label] + [m[c] for c in ("HOTA", "AssA", "sMOTSA", "IDS", "FP", "FN", "gaps kept")])
     picks = ["", "## Thresholds chosen per fold (index into the grid)", "",
              f"Car thresholds {CAR_GRID}, pedestrian thresholds {PEDESTRIAN_GRID}.", "",
              "| class | model | " + " | ".join(f"without fold {k}" for k in range(len(common.FOLDS))) + " |",
@@ -308,7 +313,8 @@ def write_tracking(args, tracking: dict) -> None:
              "The twelve training sequences (simulated detections, stereo depth), each tracked with the fold priors of "
              "experiments/motion_prior.py, the paper's constant-turn model and the same with turn weight 0 (straight "
              "lines), the default output policy; TrackEval's "
-             "metrics pooled over the twelve. `chosen per fold`: each model's merge thresholds chosen on the nine "
+             "metrics pooled over the twelve; gaps kept: full-occlusion gaps whose object the result holds right before "
+             "and after, and how many of those keep one id. `chosen per fold`: each model's merge thresholds chosen on the nine "
              "training sequences of the fold that holds the sequence out (best HOTA + sMOTSA, nofill). `the defaults`: "
              "the tracker's thresholds, which were tuned on all twelve sequences with the constant-turn model (in-sample "
              "for it)."]
