@@ -102,18 +102,19 @@ def _process_alive(pid: int) -> bool:
 
 @contextmanager
 def _root_lock(out: Path):
-    """An exclusive lock on the sequence root ``out`` (``.rendering.lock``; advisory, POSIX only)."""
+    """An exclusive lock on the sequence root ``out`` itself (``flock`` on the folder: advisory, POSIX
+    only; no lock file is left in the root)."""
     try:
         import fcntl
     except ImportError:  # Windows: no lock, renders into one root must not overlap there
         yield
         return
-    with open(out / ".rendering.lock", "a") as handle:
+    handle = os.open(out, os.O_RDONLY)
+    try:
         fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+        yield
+    finally:
+        os.close(handle)  # closing releases the lock
 
 
 def _move_into_place(staging: Path, out: Path, name: str) -> None:
