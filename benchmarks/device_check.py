@@ -33,14 +33,13 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
 
 METRICS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 
 
 def fit_timings(sizes: list[int], repeats: int, seed: int = 0) -> dict:
     """Microseconds per pair of `fit_se2` at each size, plain and whitened."""
-    import jax
     import jax.numpy as jnp
 
     from fit_speed import information_matrices, make_pairs, time_batched
@@ -192,11 +191,8 @@ def main(argv=None) -> int:
             report["comparison"] = None  # no accelerator: the CPU is the reference itself
             print("  no accelerator: nothing to compare against the CPU", flush=True)
         report["tracker"] = {k: v for k, v in tracker.items() if k != "records"}
-    report["command"] = "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:]))
-    from motsfusion_jax.host.textfile import write_text_atomic
-
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    report["command"] = command_line(argv)
+    write_report(args.out, report)
     return 0
 
 

@@ -31,7 +31,6 @@ reported on the same (baseline) pairs.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -39,11 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from motsfusion_jax.host.textfile import write_text_atomic
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from baseline import baseline_fit  # noqa: E402
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
 
 CAR_LW = (3.8840, 1.6286)  # KITTI mean car length, width (m)
 PED_LW = (1.0, 1.0)
@@ -285,7 +283,7 @@ def main(argv=None) -> int:
         device=f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
         jax_version=jax.__version__,
         python=platform.python_version(),
-        command="python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:])),
+        command=command_line(argv),
     )
 
     print()
@@ -295,8 +293,8 @@ def main(argv=None) -> int:
         print(f"{name:<16} {r['baseline_us_per_pair']:>10.0f} {r['us_per_pair']:>11.2f} {r['speedup']:>9.0f} "
               f"{r['baseline_median_trans_err_m']:>8.4f}/{r['baseline_median_rot_err_rad']:.4f} "
               f"{r['median_trans_err_m_subset']:>9.4f}/{r['median_rot_err_rad_subset']:.4f} {r['converged_fraction']:>9.3f}")
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
-    print(f"\nwrote {args.out}")
+    print()
+    write_report(args.out, report)
     return 0
 
 

@@ -7,6 +7,8 @@ figures the README cites are rewritten only with ``--update-results``.
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 import tempfile
 from pathlib import Path
 
@@ -24,3 +26,16 @@ def output_path(args: argparse.Namespace, name: str) -> Path:
     if args.out is not None:
         return args.out
     return (RESULTS if args.update_results else SCRATCH) / f"{name}.json"
+
+
+def command_line(argv) -> str:
+    """The command that ran this benchmark, as a user would type it (``argv`` as ``main`` got it)."""
+    return "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:]))
+
+
+def write_report(path: Path, report: dict) -> None:
+    """The report as indented JSON, written atomically, and a line saying where."""
+    from motsfusion_jax.host.textfile import write_text_atomic
+
+    write_text_atomic(path, json.dumps(report, indent=2) + "\n")
+    print(f"wrote {path}")

@@ -19,7 +19,6 @@ reported separately).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -27,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 from motsfusion_jax.host.sequence import Sequence
-from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import generate, replay_kitti, synth_street
 from motsfusion_jax.scenes.replay import parse_frame_range
 from motsfusion_jax.host.formats.kitti import read_poses
@@ -35,7 +33,7 @@ from motsfusion_jax.tracking import load_config, track_sequence
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from baseline import scipy_fit  # noqa: E402
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
 
 STAGE1_BUDGET_MS = 5.0
 STAGES_3_5_BUDGET_MS = 10.0
@@ -124,9 +122,8 @@ def main(argv=None) -> int:
         d = report["difference"]
         print(f"  results: {100 * d['identical_records_fraction']:.1f} % of records identical, links {d['links']} "
               f"({d['common_links']} common), recovered {d['recovered']}, median |xi| difference {np.round(d['median_abs_xi_difference'], 4).tolist()}")
-    report["command"] = "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:]))
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    report["command"] = command_line(argv)
+    write_report(args.out, report)
     return 0
 
 

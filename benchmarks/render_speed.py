@@ -12,20 +12,18 @@ information, each sensor model on top.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import DepthModel, SensorConfig, synth_street
 from motsfusion_jax.scenes.generate import SceneSource
 from motsfusion_jax.scenes.render import render_frame, scene_flow
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
 
 BUDGET_S = 0.25
 
@@ -87,7 +85,7 @@ def main(argv=None) -> int:
         "budget_s": BUDGET_S,
         "within_budget": timings["frame_total_s"] <= BUDGET_S,
         "sensors": sensors,
-        "command": "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:])),
+        "command": command_line(argv),
     }
     print(f"{camera.width} x {camera.height}, {objects} objects (+{len(boxes) - objects} buildings), median of {args.repeats}:")
     print(f"  render (depth + instance map)   {1e3 * timings['render_depth_instance_s']:7.1f} ms")
@@ -95,8 +93,7 @@ def main(argv=None) -> int:
     print(f"  frame: render + both flows      {1e3 * timings['frame_total_s']:7.1f} ms  (budget {1e3 * BUDGET_S:.0f} ms)")
     for name, value in sensors.items():
         print(f"  {name:<32}{1e3 * value:7.1f} ms")
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_report(args.out, report)
     return 0
 
 

@@ -32,14 +32,12 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
 
 #: KITTI tracking training sequences 0000-0020 and their frame counts (the dataset's, 8008 in all).
 KITTI_TRAINING_FRAMES = {
@@ -154,11 +152,8 @@ def main(argv=None) -> int:
     print("all 21 KITTI tracking training sequences (8008 frames) on M machines like this one:")
     for row in report["cluster_estimate"]:
         print(f"  M = {row['machines']:>2} ({row['cores']:>2} cores): {row['minutes']:6.1f} min, {row['frames_per_second']:6.1f} frames/s")
-    report["command"] = "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:]))
-    from motsfusion_jax.host.textfile import write_text_atomic
-
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    report["command"] = command_line(argv)
+    write_report(args.out, report)
     ok = all(r.get("identical_files", True) for r in runs.values())
     return 0 if ok else 1
 

@@ -11,18 +11,16 @@ detector's recall and precision per class.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import DepthModel, generate, replay_kitti, synth_street
 from motsfusion_jax.scenes.sensors import depth_error
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
 
 
 def measure(scene, frames: int) -> dict:
@@ -77,9 +75,9 @@ def main(argv=None) -> int:
         for cls, d in r["detector"].items():
             if d["recall"] is not None:
                 print(f"  simulated detector, {cls:<10} recall {d['recall']:.3f} precision {d['precision']:.3f} ({d['visible']} visible)")
-    report["command"] = "python " + " ".join([Path(sys.argv[0]).as_posix()] + (argv if argv is not None else sys.argv[1:]))
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
-    print(f"\nwrote {args.out}")
+    report["command"] = command_line(argv)
+    print()
+    write_report(args.out, report)
     return 0
 
 
