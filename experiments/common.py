@@ -91,6 +91,16 @@ def _render_one(kitti_root: str, seq: str, folder: str, depth: str, detections: 
     return seq, stats
 
 
+def occlusion_gaps(data: str | Path, seq: str) -> list[dict]:
+    """The full-occlusion gaps the renderer measured for a sequence (its ``generator/SEQ.json``)."""
+    return json.loads((Path(data) / "generator" / f"{seq}.json").read_text())["gaps"]
+
+
+def gap_cell(counts: list[dict]) -> str:
+    """`bridged_gaps` counts as a table cell: 'bridged / detected on both sides', summed over sequences."""
+    return f"{sum(c['bridged'] for c in counts)} / {sum(c['detected_both_sides'] for c in counts)}"
+
+
 def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simulated") -> Path:
     """Replay every sequence once into WORK/DETECTIONS-DEPTH (skipping those already there)."""
     folder = args.work / f"{'sim' if detections == 'simulated' else detections}-{depth}"

@@ -33,8 +33,6 @@ ends show one object), false links and the true pairs left unlinked.
 
 from __future__ import annotations
 
-import json
-import math
 
 import numpy as np
 
@@ -234,7 +232,7 @@ def _score_sequence(data: str, results: str, seq: str, names: list[str]) -> tupl
     from motsfusion_jax.host.formats.kitti import read_poses
 
     n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
-    gaps = json.loads((Path(data) / "generator" / f"{seq}.json").read_text())["gaps"]
+    gaps = common.occlusion_gaps(data, seq)
     out = {}
     for name in names:
         frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / name / f"{seq}.txt", n)
@@ -286,8 +284,7 @@ def track_folds(args) -> dict:
                 for which, pick in (("held_out", lambda k: picks[k]), ("default_thresholds", lambda k: DEFAULT)):
                     names = {s: f"{label(k)}-{mode}-{pick(k)}" for k, fold in enumerate(common.FOLDS) for s in fold}
                     row = combined({s: grid[s][(name, cls)] for s, name in names.items()})
-                    gaps = [grid[s][(name, cls, "gaps")] for s, name in names.items()]
-                    row["gaps kept"] = f"{sum(g['bridged'] for g in gaps)} / {sum(g['detected_both_sides'] for g in gaps)}"
+                    row["gaps kept"] = common.gap_cell([grid[s][(name, cls, "gaps")] for s, name in names.items()])
                     out[which].setdefault(cls, {})[f"{model}, {mode}"] = row
     return out
 

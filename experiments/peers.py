@@ -84,10 +84,6 @@ def run_peer(seq, peer: str, options: dict):
     return tracks, seconds
 
 
-def _gaps(data: str, seq_name: str) -> list[dict]:
-    return json.loads((Path(data) / "generator" / f"{seq_name}.json").read_text())["gaps"]
-
-
 def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[str, dict, dict]:
     """Every peer setting on one sequence: raw TrackEval results per (setting, class), the occlusion gaps
     it bridged per (setting, class, "gaps"), and the update seconds."""
@@ -96,7 +92,7 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
     from motsfusion_jax.host.sequence import Sequence
 
     seq = Sequence.load(data, seq_name)
-    gaps = _gaps(data, seq_name)
+    gaps = common.occlusion_gaps(data, seq_name)
     raw, seconds = {}, {}
     for peer, options in ((peer, options) for peer in PEERS for options in settings(peer)):
         name = setting_name(peer, options)
@@ -117,7 +113,7 @@ def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[
     from motsfusion_jax.evaluation.mots import CLASS_NAMES
 
     class_ids = {name: cid for cid, name in CLASS_NAMES.items()}
-    gaps = _gaps(data, seq_name)
+    gaps = common.occlusion_gaps(data, seq_name)
     out = {}
     for mode in tune.MODES:
         _, apply = tune.policy_results(data, results, seq_name, mode)
@@ -125,11 +121,6 @@ def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[
             if m == mode:
                 out[(mode, cls)] = bridged_gaps(apply(cls, setting), gaps, class_ids[cls])
     return seq_name, out
-
-
-def gap_cell(counts: list[dict]) -> str:
-    """'bridged / detected on both sides' summed over sequences."""
-    return f"{sum(c['bridged'] for c in counts)} / {sum(c['detected_both_sides'] for c in counts)}"
 
 
 def main(argv=None) -> int:
@@ -181,14 +172,14 @@ def main(argv=None) -> int:
                                                             "ms_per_frame": ms, "gaps_defaults": gaps_default,
                                                             "gaps_tuned_held_out": gaps_tuned}
                 name = peer.removesuffix("Tracker")
-                rows.append([source, cls, f"{name} (defaults)"] + [default[k] for k in COLUMNS] + [gap_cell(gaps_default), ms])
-                rows.append([source, cls, f"{name} (tuned on other folds)"] + [tuned[k] for k in COLUMNS] + [gap_cell(gaps_tuned), ms])
+                rows.append([source, cls, f"{name} (defaults)"] + [default[k] for k in COLUMNS] + [common.gap_cell(gaps_default), ms])
+                rows.append([source, cls, f"{name} (tuned on other folds)"] + [tuned[k] for k in COLUMNS] + [common.gap_cell(gaps_tuned), ms])
             for mode in tune.MODES:
                 m = ours[source]["held_out"][cls][mode]
                 gaps = [project_gaps[s][(mode, cls)] for s in seqs]
                 report[source].setdefault(cls, {})[f"project-{mode}"] = {"gaps_held_out": gaps}
                 rows.append([source, cls, f"this project, {mode} (policy chosen on other folds)"] + [m[k] for k in COLUMNS]
-                            + [gap_cell(gaps), "-"])
+                            + [common.gap_cell(gaps), "-"])
     notes = [f"KITTI replay of the twelve training sequences, stereo depth; the peers see the same detections as the project.",
              f"Command: `{common.command_line()}`.",
              "Held-out: a fold's setting (peers) or output policy (this project) is chosen on the other nine sequences. "
