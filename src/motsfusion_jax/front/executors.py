@@ -104,13 +104,12 @@ class RayExecutor:
                      **({} if address else {"num_cpus": cpus}))
         self.task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(track_sequence_files)
         self.banner = f"tracking {{count}} sequence(s) as Ray tasks on {int(ray.cluster_resources().get('CPU', 1))} CPU(s)"
-        self.configs = {}
+        self.shared = None  # (configs, their object-store reference)
 
     def submit(self, seq_root, name, mode, configs, with_boxes, out):
-        key = id(configs)
-        if key not in self.configs:
-            self.configs[key] = (configs, self.ray.put(configs))  # one copy in the object store, not one per task
-        return self.task.remote(seq_root, name, mode, self.configs[key][1], with_boxes, out)
+        if self.shared is None or self.shared[0] is not configs:
+            self.shared = (configs, self.ray.put(configs))  # one copy in the object store, not one per task
+        return self.task.remote(seq_root, name, mode, self.shared[1], with_boxes, out)
 
     def wait_any(self, pending):
         done, rest = self.ray.wait(list(pending), num_returns=1)
