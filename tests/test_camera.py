@@ -171,3 +171,33 @@ def test_an_unknown_depth_model_is_refused_when_the_config_is_built():
 
     with pytest.raises(ValueError, match="depth_model must be one of 'stereo', 'lidar', 'mono', got 'radar'"):
         FusionConfig(depth_model="radar")
+
+
+def test_pixels_to_world_and_back_with_a_pose_per_point():
+    from motsfusion_jax.core import pixels_to_world, world_to_pixels
+
+    rng = np.random.default_rng(5)
+    uv = rng.uniform([0, 0], [1242, 375], size=(4, 2))
+    depth = rng.uniform(2, 60, size=4)
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    for k, angle in enumerate((0.0, 0.2, -0.5, 1.0)):
+        c, s = np.cos(angle), np.sin(angle)
+        poses[k, :3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        poses[k, :3, 3] = [k, 0.1 * k, 3.0 * k]
+    world = np.asarray(pixels_to_world(uv, depth, K, poses))
+    expected = np.asarray(transform_points(poses, back_project(uv, depth, K)))
+    np.testing.assert_allclose(world, expected, rtol=1e-12)
+    back, z = world_to_pixels(world, poses, P_K)
+    np.testing.assert_allclose(np.asarray(back), uv, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(z), depth, rtol=1e-12)
+
+
+def test_the_calibrations_own_frame_projections_agree_with_p2_and_p3():
+    from motsfusion_jax.host.formats.kitti import Calibration
+
+    calib = Calibration(P2, P3)
+    offset = np.linalg.solve(K, P2[:, 3])  # the left colour camera's centre in the reference frame
+    reference = np.array([[1.0, -0.5, 12.0], [-4.0, 1.2, 30.0]])
+    own = reference + offset  # the same points in the left colour camera's frame
+    np.testing.assert_allclose(np.asarray(project(own, calib.left_projection)), np.asarray(project(reference, P2)), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(project(own, calib.right_projection)), np.asarray(project(reference, P3)), atol=1e-9)

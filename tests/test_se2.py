@@ -123,3 +123,51 @@ def test_apply_rejects_bad_points():
     T = SE2.exp(jnp.zeros(3))
     with pytest.raises(ValueError, match=r"\(x, z\).*\(x, y, z\)"):
         T.apply(jnp.zeros((4, 5)))
+
+
+def test_cumulative_poses_compose_each_run_step_by_step():
+    from motsfusion_jax.core import cumulative_poses
+
+    rng = np.random.default_rng(3)
+    xi = rng.normal(0, [1.0, 1.0, 0.2], size=(7, 3))
+    first = np.array([True, False, False, True, False, False, False])  # two runs: 3 and 4 motions
+    poses = np.asarray(cumulative_poses(xi, first))
+    for start, stop in ((0, 3), (3, 7)):
+        total = SE2.identity(dtype=jnp.float64)
+        for i in range(start, stop):
+            total = SE2.exp(xi[i]) @ total
+            close(poses[i, :2], total.translation, atol=1e-9)
+            close(poses[i, 2], total.theta, atol=1e-12)
+
+
+def test_transfer_moves_points_between_frames_of_a_run():
+    from motsfusion_jax.core import cumulative_poses, transfer
+
+    rng = np.random.default_rng(4)
+    xi = rng.normal(0, [1.0, 1.0, 0.2], size=(5, 3))
+    poses = np.concatenate([np.zeros((1, 3)), np.asarray(cumulative_poses(xi, np.arange(5) == 0))])
+    points = rng.normal(0, 5, size=(6, 3))
+    # frame 4 -> frame 1 is the inverse of motions 1, 2 and 3 (frame 1 -> 4)
+    forward = SE2.exp(xi[3]) @ SE2.exp(xi[2]) @ SE2.exp(xi[1])
+    close(transfer(poses[4], poses[1], points), forward.inverse().apply(points), atol=1e-9)
+    close(transfer(poses[1], poses[4], points), forward.apply(points), atol=1e-9)
+    # a pose per point
+    per_point = np.asarray(transfer(np.stack([poses[4], poses[1]] * 3), poses[1], points))
+    close(per_point[1::2], points[1::2], atol=1e-9)
+    close(per_point[::2], forward.inverse().apply(points[::2]), atol=1e-9)
+
+
+def test_box_corners_span_the_box_along_its_heading():
+    from motsfusion_jax.core import box_corners
+
+    centre, heading, (h, w, l) = np.array([2.0, 1.0, 20.0]), 0.4, (1.5, 1.6, 3.9)
+    corners = np.asarray(box_corners(centre, heading, np.array([h, w, l])))
+    assert corners.shape == (8, 3)
+    along, across = np.array([np.cos(heading), np.sin(heading)]), np.array([-np.sin(heading), np.cos(heading)])
+    bev = corners[:, ::2] - centre[::2]
+    close(np.sort(np.unique(np.round(bev @ along, 9))), [-l / 2, l / 2])
+    close(np.sort(np.unique(np.round(bev @ across, 9))), [-w / 2, w / 2])
+    close(np.sort(np.unique(np.round(corners[:, 1] - centre[1], 9))), [-h / 2, h / 2])
+    close(corners.mean(axis=0), centre)
+    batched = np.asarray(box_corners(np.stack([centre, centre + 1]), np.array([heading, 0.0]), np.array([[h, w, l]] * 2)))
+    close(batched[0], corners)

@@ -11,15 +11,17 @@ enable_compilation_cache()
 from .camera import (  # noqa: E402  (the cache is configured before anything compiles)
     PIXEL_VARIANCE,
     back_project,
+    pixels_to_world,
     project,
     projection_jacobian,
     stereo_position_covariance,
     transform_points,
+    world_to_pixels,
 )
 from .fit import MIN_POINTS, Se2Fit, fit_se2
 from .lof import local_outlier_factor, lof_inlier_mask
 from .motion import extrapolate, mahalanobis
-from .se2 import SE2, apply_object_centric, recentre, uncentre, wrap_angle
+from .se2 import SE2, apply_object_centric, box_corners, cumulative_poses, recentre, transfer, uncentre, wrap_angle
 
 __all__ = [
     "MIN_POINTS",
@@ -28,19 +30,24 @@ __all__ = [
     "Se2Fit",
     "apply_object_centric",
     "back_project",
+    "box_corners",
     "bucket",
     "cache_folder",
+    "cumulative_poses",
     "enable_compilation_cache",
     "extrapolate",
     "fit_se2",
     "local_outlier_factor",
     "lof_inlier_mask",
     "mahalanobis",
+    "pixels_to_world",
     "project",
     "projection_jacobian",
     "recentre",
     "stereo_position_covariance",
+    "transfer",
     "transform_points",
     "uncentre",
+    "world_to_pixels",
     "wrap_angle",
 ]

@@ -153,6 +153,31 @@ def stereo_cov(points, P_left, P_right, pixel_variance):
     return inv_spd3(info)
 
 
+@jax.jit
+def pixels_to_world(uv, depth, K, T_world_cam):
+    """World points of pixels with depth (`back_project`, then the camera pose, eqs. 1 and 2).
+
+    The stages' one way from a depth map to world points. ``uv`` is (..., 2),
+    ``depth`` (...), ``K`` the intrinsics of the camera whose frame the poses
+    describe; the poses' batch dimensions align with the leading dimensions
+    of the points (one pose per point, per frame, or one for all).
+    """
+    return _transform_points(T_world_cam, _back_project(uv, depth, K))
+
+
+@jax.jit
+def world_to_pixels(points_world, T_world_cam, P):
+    """``(uv, z)``: pixel coordinates of world points under a camera at pose ``T_world_cam`` with the
+    3x4 projection ``P`` of its own frame, and their depth in that frame.
+
+    The stages' one way from world points to the image (poses aligned as in
+    `pixels_to_world`).  Points at or behind the camera (``z <= 0``) have
+    meaningless ``uv``; the caller filters on ``z``.
+    """
+    cam, _ = to_camera(points_world, aligned_poses(T_world_cam, points_world))
+    return _project(cam, P), cam[..., 2]
+
+
 def aligned_poses(T_world_cam, points_world):
     """The poses reshaped so their batch dimensions align with the leading dimensions of the points."""
     extra = points_world.ndim - 1 - (T_world_cam.ndim - 2)

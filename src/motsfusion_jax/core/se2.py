@@ -28,6 +28,7 @@ extrapolated.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -193,6 +194,7 @@ class SE2(eqx.Module):
         return m.at[..., 0, 2].set(tz).at[..., 1, 2].set(-tx)
 
 
+@jax.jit
 def recentre(
     xi: Float[Array, "*batch 3"], centre: Float[Array, "*batch d"]
 ) -> Float[Array, "*batch 3"]:
@@ -208,6 +210,7 @@ def recentre(
     return jnp.concatenate([moved - c, xi[..., 2:3]], axis=-1)
 
 
+@jax.jit
 def uncentre(
     xi_hat: Float[Array, "*batch 3"], centre: Float[Array, "*batch d"]
 ) -> Float[Array, "*batch 3"]:
@@ -219,6 +222,7 @@ def uncentre(
     return SE2(theta, translation).log()
 
 
+@jax.jit
 def apply_object_centric(
     xi_hat: Float[Array, "*batch 3"],
     centre: Float[Array, "*batch d"],
@@ -229,6 +233,57 @@ def apply_object_centric(
     theta = xi_hat[..., 2]
     cos, sin = jnp.cos(theta), jnp.sin(theta)
     return SE2(theta, xi_hat[..., :2] + c - rotate(cos, sin, c)).apply(points)
+
+
+@jax.jit
+def cumulative_poses(xi: Float[Array, "n 3"], first: Array) -> Float[Array, "n 3"]:
+    """Each motion composed with the ones before it in its run: pose vectors ``(x, z, theta)``.
+
+    ``xi`` holds consecutive se(2) motions (row i moves frame i to i + 1 of
+    a run); ``first`` (bool, ``(n,)``) marks the first motion of each run, so
+    many tracklets are composed in one call.  Row i is the motion from the
+    run's first frame to the frame after motion i, composed step by step
+    (never by inverting a step); theta is not wrapped.
+    """
+    steps = SE2.exp(xi)
+
+    def compose(carry, step_and_first):
+        step, is_first = step_and_first
+        prev = SE2(jnp.where(is_first, 0.0, carry.theta), jnp.where(is_first, 0.0, carry.translation))
+        new = step @ prev
+        return new, jnp.concatenate([new.translation, new.theta[None]])
+
+    _, poses = jax.lax.scan(compose, SE2.identity((), xi.dtype), (steps, first))
+    return poses
+
+
+@jax.jit
+def transfer(pose_from: Float[Array, "*batch 3"], pose_to: Float[Array, "*batch 3"],
+             points: Float[Array, "... dim"]) -> Float[Array, "... dim"]:
+    """Points moved from one frame of a run to another, given both frames' `cumulative_poses`.
+
+    ``T_to @ T_from^-1`` applied to the points (batch dimensions align with
+    the points' leading dimensions, as in `SE2.apply`); the height y is kept.
+    """
+    return (SE2.from_pose(pose_to) @ SE2.from_pose(pose_from).inverse()).apply(points)
+
+
+@jax.jit
+def box_corners(centre: Float[Array, "*batch 3"], heading: Float[Array, "*batch"],
+                dims: Float[Array, "*batch 3"]) -> Float[Array, "*batch 8 3"]:
+    """The 8 corners of boxes standing upright (along y) at ``centre`` (x, y, z).
+
+    ``heading`` is the bird's-eye angle of the length axis, ``atan2(dz, dx)``
+    (the rotation convention of this module); ``dims`` is (height, width,
+    length) in metres.  Corner order: length side, width side, height side,
+    each - then +.
+    """
+    signs = jnp.array([[a, dy, b] for a in (-0.5, 0.5) for b in (-0.5, 0.5) for dy in (-0.5, 0.5)], centre.dtype)
+    h, w, l = dims[..., 0], dims[..., 1], dims[..., 2]
+    local = signs * jnp.stack([l, h, w], axis=-1)[..., None, :]  # (..., 8, 3): along the length, height, width
+    pose = SE2(heading, centre[..., ::2])
+    moved = pose.apply(local)
+    return moved.at[..., 1].add(centre[..., 1:2])
 
 
 def _bev(points: Float[Array, "*b d"]) -> Float[Array, "*b 2"]:

@@ -21,10 +21,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import groupby
 
 import numpy as np
 
-from ..core import SE2, bucket, fit_se2, lof_inlier_mask
+from ..core import bucket, cumulative_poses, fit_se2, lof_inlier_mask, pixels_to_world, transfer
 from ..core.depth_model import depth_model, point_covariances
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
@@ -51,60 +52,81 @@ class TrackletMotion:
     centres: np.ndarray  # (frames, 3) median of the filtered points, world; NaN where none
     centre_covariance: np.ndarray  # (frames, 3, 3) stereo position covariance at the centre
     points: list[np.ndarray]  # per frame, the filtered world points (k, 3)
-    matrices: np.ndarray  # (pairs, 3, 3) homogeneous bird's-eye matrix of each pair's motion, acting on (x, z, 1)
+    cumulative: np.ndarray  # (frames, 3) `core.cumulative_poses`: (x, z, theta) of the motions composed from frame 0 on
 
-    def moved(self, points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-        """World points (k, 3) moved by a bird's-eye homogeneous matrix (y unchanged)."""
-        out = points.copy()
-        out[:, 0] = matrix[0, 0] * points[:, 0] + matrix[0, 1] * points[:, 2] + matrix[0, 2]
-        out[:, 2] = matrix[1, 0] * points[:, 0] + matrix[1, 1] * points[:, 2] + matrix[1, 2]
-        return out
-
-    def to_frame(self, source: int, target: int) -> np.ndarray:
-        """The composed 3x3 matrix taking frame index ``source``'s points to frame index ``target``."""
-        m = np.eye(3)
-        if source < target:
-            for i in range(source, target):  # pair i moves frame i to i+1
-                m = self.matrices[i] @ m
-        else:
-            for i in range(source - 1, target - 1, -1):
-                m = np.linalg.inv(self.matrices[i]) @ m
-        return m
+    def moved_into(self, target: int, sources: list[int], points: list[np.ndarray] | None = None) -> list[np.ndarray]:
+        """Points of frame indices ``sources`` (their fused points unless ``points`` are given) moved into
+        frame index ``target`` by the composed motions, one `core.transfer` call for all of them."""
+        points = [self.points[i] for i in sources] if points is None else points
+        counts = [len(p) for p in points]
+        n = sum(counts)
+        if n == 0:
+            return [np.zeros((0, 3)) for _ in points]
+        size = bucket(n, POINT_BUCKET)
+        flat = np.zeros((size, 3), np.float32)
+        flat[:n] = np.concatenate(points)
+        origin = np.zeros((size, 3), np.float32)
+        origin[:n] = np.repeat(self.cumulative[sources], counts, axis=0)
+        moved = np.asarray(transfer(origin, self.cumulative[target].astype(np.float32), flat), np.float64)[:n]
+        return np.split(moved, np.cumsum(counts)[:-1])
 
     def fused_near(self, index: int, inward: int, count: int, trusted: np.ndarray) -> np.ndarray:
         """The points of up to ``count`` frames from frame index ``index`` going ``inward`` (+1 or -1),
         moved into frame ``index`` by the fitted motions, stopping at the first untrusted pair."""
-        pts = [self.points[index]]
+        sources = [index]
         i = index
-        while len(pts) < count:
+        while len(sources) < count:
             nxt = i + inward
             if nxt < 0 or nxt >= len(self.frames) or not trusted[min(i, nxt)]:
                 break
-            pts.append(self.moved(self.points[nxt], self.to_frame(nxt, index)) if len(self.points[nxt]) else self.points[nxt])
+            sources.append(nxt)
             i = nxt
+        pts = [self.points[index]] + self.moved_into(index, sources[1:])
         pts = [p for p in pts if len(p)]
         return np.concatenate(pts) if pts else np.zeros((0, 3))
 
     def object_centric_points(self, reference: int = 0) -> list[np.ndarray]:
         """Every frame's points moved into frame ``frames[reference]`` by the composed motions."""
-        return [self.moved(p, self.to_frame(i, reference)) if len(p) else p for i, p in enumerate(self.points)]
+        return self.moved_into(reference, list(range(len(self.frames))))
+
+
+POINT_BUCKET = 1024  # points of one core call are padded to a power of two, at least this
+
+
+def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """World points of column-major pixels seen at frames (one entry per frame and pixel set) and which
+    pixels had a valid depth; one `core.pixels_to_world` call for all of them."""
+    h, _ = seq.image_size
+    counts = [len(p) for p in pixels]
+    n = sum(counts)
+    flat = np.concatenate(pixels) if n else np.zeros(0, np.int64)
+    cols, rows = np.divmod(flat, h)
+    frame_of = np.repeat(np.asarray(frames, int), counts)
+    z = np.zeros(n, np.float32)
+    ok = np.zeros(n, bool)
+    for t in dict.fromkeys(frames):
+        depth = seq.depth(t)
+        if depth is None:
+            continue
+        sel = frame_of == t
+        z[sel] = depth.depth[rows[sel], cols[sel]]
+        ok[sel] = depth.valid[rows[sel], cols[sel]] & (z[sel] > 0)
+    size = bucket(n, POINT_BUCKET)
+    uv = np.zeros((size, 2), np.float32)
+    uv[:n, 0], uv[:n, 1] = cols, rows
+    depth = np.ones(size, np.float32)
+    depth[:n] = z
+    poses = np.tile(np.eye(4, dtype=np.float32), (size, 1, 1))
+    poses[:n] = seq.poses[frame_of]
+    world = np.asarray(pixels_to_world(uv, depth, seq.calib.K.astype(np.float32), poses), np.float64)[:n]
+    world[~ok] = 0.0
+    edges = np.cumsum(counts)[:-1]
+    return list(zip(np.split(world, edges), np.split(ok, edges)))
 
 
 def world_points(seq: Sequence, t: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points of column-major pixels of frame t, and which had a valid depth."""
-    depth = seq.depth(t)
-    h, w = seq.image_size
-    cols, rows = np.divmod(pixels, h)
-    if depth is None:
-        return np.zeros((len(pixels), 3)), np.zeros(len(pixels), bool)
-    z = depth.depth[rows, cols].astype(np.float64)
-    ok = depth.valid[rows, cols] & (z > 0)
-    K = seq.calib.K
-    x = (cols - K[0, 2]) / K[0, 0] * z
-    y = (rows - K[1, 2]) / K[1, 1] * z
-    cam = np.stack([x, y, z], -1)
-    T = seq.poses[t]
-    return cam @ T[:3, :3].T + T[:3, 3], ok
+    """World points of column-major pixels of frame t, and which had a valid depth (`world_points_of`)."""
+    return world_points_of(seq, [t], [pixels])[0]
 
 
 class _FrameCache:
@@ -179,18 +201,24 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
     todo.sort(key=lambda e: (e[0], e[1]))
     frames = _FrameCache(seq)
     decoded: dict[int, tuple[int, np.ndarray]] = {}  # tracklet id -> (mask index, its pixels): each mask decoded once
-    for t, _, tr, i in todo:
+    for t, group in groupby(todo, key=lambda e: e[0]):
         u = t + 1
-        last = decoded.get(tr.id)
-        px_t = last[1] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
-        px_u = rle_pixels(tr.masks[i + 1])
-        decoded[tr.id] = (i + 1, px_u)
-        a, b = correspondences(seq, t, px_t, px_u, stamp)
-        keep = np.flatnonzero(frames.depth_mask(t)[a] & frames.depth_mask(u)[b])
-        if keep.size > m:
-            rng = np.random.default_rng([config.seed, tr.id, t])
-            keep = np.sort(rng.choice(keep, size=m, replace=False))
-        yield tr, i, world_points(seq, t, a[keep])[0], world_points(seq, u, b[keep])[0]
+        found = []
+        for _, _, tr, i in group:
+            last = decoded.get(tr.id)
+            px_t = last[1] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
+            px_u = rle_pixels(tr.masks[i + 1])
+            decoded[tr.id] = (i + 1, px_u)
+            a, b = correspondences(seq, t, px_t, px_u, stamp)
+            keep = np.flatnonzero(frames.depth_mask(t)[a] & frames.depth_mask(u)[b])
+            if keep.size > m:
+                rng = np.random.default_rng([config.seed, tr.id, t])
+                keep = np.sort(rng.choice(keep, size=m, replace=False))
+            found.append((tr, i, a[keep], b[keep]))
+        # every pair of this frame in one core call: the t sides, then the t+1 sides
+        world = world_points_of(seq, [t] * len(found) + [u] * len(found), [f[2] for f in found] + [f[3] for f in found])
+        for (tr, i, _, _), (pa, _), (pb, _) in zip(found, world[: len(found)], world[len(found):]):
+            yield tr, i, pa, pb
 
 
 def pad_point_sets(point_pairs: list[tuple[np.ndarray, np.ndarray]], rows: int, max_points: int
@@ -302,13 +330,10 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
     robust = None if config.robust == "none" else config.robust
     # the padded pairs (a power-of-two bucket: a few compilations serve every sequence; padding has no valid points)
     fit = {k: v[:n_pairs] for k, v in fit(src, dst, inliers, info, robust).items()}
-    xi_all = np.zeros((padded, 3), np.float32)
-    xi_all[:n_pairs] = fit["xi"]
-    fit["matrix"] = np.asarray(SE2.exp(xi_all).as_matrix(), np.float64)[:n_pairs]  # one call for every pair
-
-    by_tracklet: dict[int, list[int]] = {}
+    by_tracklet: dict[int, list[int]] = {}  # tracklet id -> its pairs' rows, in frame order
     for k, (tr, i, _, _) in enumerate(pairs):
         by_tracklet.setdefault(tr.id, []).append(k)
+    cumulative = _cumulative(list(by_tracklet.values()), fit["xi"], padded)
     out = {}
     for tr in tracklets:
         ks = by_tracklet.get(tr.id, [])
@@ -326,9 +351,25 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
         out[tr.id] = TrackletMotion(
             tr.id, list(tr.frames), pick("xi", (0, 3)), pick("rms", (0,)), pick("residual_norm", (0,)), pick("reduced_chi2", (0,)),
             pick("num_points", (0,)).astype(int), pick("covariance", (0, 3, 3)), pick("valid", (0,)).astype(bool),
-            centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points, pick("matrix", (0, 3, 3)),
+            centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points,
+            np.concatenate([np.zeros((1, 3)), cumulative[ks]]) if ks else np.zeros((len(tr.frames), 3)),
         )
     _centre_covariances(seq, out.values(), config.depth_model)
+    return out
+
+
+def _cumulative(runs: list[list[int]], xi: np.ndarray, padded: int) -> np.ndarray:
+    """Every pair's motion composed along its tracklet (`core.cumulative_poses`), one call for all
+    tracklets; ``runs`` lists each tracklet's pair rows in frame order.  Indexed like ``xi``."""
+    order = np.array([k for run in runs for k in run], int)
+    n = len(order)
+    steps = np.zeros((padded, 3), np.float32)
+    steps[:n] = xi[order]
+    first = np.ones(padded, bool)
+    first[:n] = False
+    first[np.cumsum([0] + [len(run) for run in runs[:-1]])] = True
+    out = np.zeros((len(xi), 3))
+    out[order] = np.asarray(cumulative_poses(steps, first), np.float64)[:n]
     return out
 
 
@@ -354,7 +395,7 @@ def point_information(seq: Sequence, pairs, src: np.ndarray, dst: np.ndarray, in
     ahead = poses[:, :, None, :3, 2] * 10.0 + poses[:, :, None, :3, 3]
     points = np.where(inliers[None, :, :, None], np.stack([src, dst]), ahead).astype(np.float32)
     model = depth_model(config.depth_model)
-    cov = np.asarray(point_covariances(model, points, seq.calib.P2, seq.calib.P3, poses.astype(np.float32)))
+    cov = np.asarray(point_covariances(model, points, seq.calib.left_projection, seq.calib.right_projection, poses.astype(np.float32)))
     cov = cov[..., [0, 2], :][..., [0, 2]].sum(axis=0).astype(np.float64) + config.point_noise ** 2 * np.eye(2)
     info = np.linalg.inv(cov)
     info[~inliers] = np.eye(2)
@@ -372,7 +413,7 @@ def position_covariances(seq: Sequence, frames: list[int], centres: np.ndarray, 
     c[:, 2] = 10.0  # harmless padding in front of the camera
     poses = np.tile(np.eye(4), (padded, 1, 1))
     c[:n], poses[:n] = centres, seq.poses[np.asarray(frames, int)]
-    return np.asarray(point_covariances(depth_model(model), c, seq.calib.P2, seq.calib.P3, poses))[:n]
+    return np.asarray(point_covariances(depth_model(model), c, seq.calib.left_projection, seq.calib.right_projection, poses))[:n]
 
 
 def _centre_covariances(seq: Sequence, motions, model: str) -> None:

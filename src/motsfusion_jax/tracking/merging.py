@@ -127,8 +127,7 @@ def _clearest_centre(tracklet: Tracklet, motion: TrackletMotion, index: int, inw
         if nxt < 0 or nxt >= len(motion.frames) or not trusted[min(i, nxt)]:
             break
         i = nxt
-    c = motion.centres[best][None, :]
-    return motion.moved(c, motion.to_frame(best, index))[0]
+    return motion.moved_into(index, [best], [motion.centres[best][None, :]])[0][0]
 
 
 def end_covariance(point_covariance: np.ndarray, num_points: int, config: MergeConfig) -> np.ndarray:

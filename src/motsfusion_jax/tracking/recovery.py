@@ -43,9 +43,10 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from ..core import apply_object_centric, box_corners, bucket, world_to_pixels
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
-from .fusion import world_points
+from .fusion import POINT_BUCKET, world_points
 from .config import RecoveryConfig
 from .merging import EndMotion, MergeResult
 from .tracklets import Tracklet
@@ -72,14 +73,14 @@ class Segmenter(Protocol):
         """Column-major pixel indices of the object's visible mask, or None for no mask."""
 
 
-def _camera_points(seq: Sequence, frame: int, world: np.ndarray) -> np.ndarray:
-    T = np.linalg.inv(seq.poses[frame])
-    return world @ T[:3, :3].T + T[:3, 3]
-
-
-def _project(seq: Sequence, cam: np.ndarray) -> np.ndarray:
-    K = seq.calib.K
-    return np.stack([K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2], K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]], -1)
+def image_points(seq: Sequence, frame: int, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv, z)`` of world points seen from the left camera at ``frame`` (`core.world_to_pixels`),
+    the points padded to a power of two so a few compilations serve every call."""
+    n = len(world)
+    padded = np.zeros((bucket(n, POINT_BUCKET), 3), np.float32)
+    padded[:n] = world
+    uv, z = world_to_pixels(padded, seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32))
+    return np.asarray(uv, np.float64)[:n], np.asarray(z, np.float64)[:n]
 
 
 @dataclass(frozen=True)
@@ -105,13 +106,13 @@ class ReconstructionSegmenter:
         if len(prediction.points) == 0:
             return None
         h, w = seq.image_size
-        cam = _camera_points(seq, frame, prediction.points)
-        cam = cam[cam[:, 2] > 0.5]
-        if len(cam) == 0:
+        uv, z = image_points(seq, frame, prediction.points)
+        front = z > 0.5
+        if not front.any():
             return None
-        uv = np.rint(_project(seq, cam)).astype(np.int64)
+        uv, z = np.rint(uv[front]).astype(np.int64), z[front]
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        uv, z = uv[inside], cam[inside, 2]
+        uv, z = uv[inside], z[inside]
         if len(z) == 0:
             return None
         # the splat grows with the spacing of the projected points (a near car has few points per pixel)
@@ -155,26 +156,13 @@ def _pca_heading(points: np.ndarray) -> float:
     return float(np.arctan2(main[1], main[0]))
 
 
-def box_corners(centre: np.ndarray, heading: float, dims: tuple[float, float, float]) -> np.ndarray:
-    """(8, 3) world corners of a box standing on the ground plane's normal (y)."""
-    h, w, l = dims
-    u = np.array([np.cos(heading), np.sin(heading)])
-    v = np.array([-u[1], u[0]])
-    corners = []
-    for a in (-0.5, 0.5):
-        for b in (-0.5, 0.5):
-            bev = centre[[0, 2]] + a * l * u + b * w * v
-            for dy in (-0.5, 0.5):
-                corners.append((bev[0], centre[1] + dy * h, bev[1]))
-    return np.array(corners)
-
-
 def projected_box(seq: Sequence, frame: int, centre: np.ndarray, heading: float, class_id: int):
-    """The 2D box of the class-size 3D box, or None when part of it is behind the camera."""
-    cam = _camera_points(seq, frame, box_corners(centre, heading, CLASS_DIMS[class_id]))
-    if np.any(cam[:, 2] < 0.5):
+    """The 2D box of the class-size 3D box (`core.box_corners`), or None when part of it is behind the camera."""
+    corners = box_corners(np.asarray(centre, np.float32), np.float32(heading), np.asarray(CLASS_DIMS[class_id], np.float32))
+    uv, z = world_to_pixels(corners, seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32))
+    uv, z = np.asarray(uv, np.float64), np.asarray(z)
+    if np.any(z < 0.5):
         return None
-    uv = _project(seq, cam)
     return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
 
 
@@ -246,13 +234,15 @@ def _pose_points(rec: _Reconstruction, k: int, centre: np.ndarray) -> tuple[np.n
             d = centres[1] - centres[0]
         if np.hypot(*d) > 0:
             heading = (float(np.arctan2(d[1], d[0])), float(np.hypot(*d)))
-    c, s = np.cos(turn), np.sin(turn)
-    bev = rec.end.points[:, [0, 2]] - rec.end.centre
-    moved = np.stack([c * bev[:, 0] - s * bev[:, 1], s * bev[:, 0] + c * bev[:, 1]], -1) + centre[[0, 2]]
-    out = rec.end.points.copy()
-    out[:, 0], out[:, 2] = moved[:, 0], moved[:, 1]
-    out[:, 1] += centre[1] - rec.end.height
-    return out, heading
+    points = rec.end.points
+    n = len(points)
+    padded = np.zeros((bucket(n, POINT_BUCKET), 3), np.float32)
+    padded[:n] = points
+    padded[:n, 1] += centre[1] - rec.end.height
+    # turned about the end's centre, then shifted onto the predicted centre (`core.apply_object_centric`)
+    shift = np.array([centre[0] - rec.end.centre[0], centre[2] - rec.end.centre[1], turn], np.float32)
+    out = apply_object_centric(shift, rec.end.centre.astype(np.float32), padded)
+    return np.asarray(out, np.float64)[:n], heading
 
 
 def _predicted_centre(rec: _Reconstruction, k: int) -> np.ndarray:

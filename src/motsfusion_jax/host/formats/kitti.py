@@ -120,6 +120,20 @@ class Calibration:
         return self.P2[:, :3]
 
     @property
+    def left_projection(self) -> np.ndarray:
+        """``[K | 0]``: the left colour camera's projection of points in its own frame.
+
+        The depth maps, the poses and so every point of the tracker are in
+        that frame (not KITTI's rectified reference frame, which P2 maps).
+        """
+        return np.concatenate([self.K, np.zeros((3, 1))], axis=1)
+
+    @property
+    def right_projection(self) -> np.ndarray:
+        """The right colour camera's projection of points in the left colour camera's frame."""
+        return np.concatenate([self.P3[:, :3], (self.P3[:, 3] - self.P2[:, 3])[:, None]], axis=1)
+
+    @property
     def focal(self) -> float:
         return float(self.P2[0, 0])
 
