@@ -123,3 +123,31 @@ def test_track_motion_model_by_name_by_file_and_refused(tmp_path, capsys):
     not_prior.write_text("my notes\n")
     assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "b3"), "--motion-model", str(not_prior)]) == 2
     assert "notes.eqx: not a motion prior file" in capsys.readouterr().err and not (tmp_path / "b3").exists()
+
+
+def test_track_labels_of_nearby_objects_do_not_overlap(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from motsfusion_jax.front.plots import birds_eye, place_labels
+
+    # twelve far objects whose tracks start within a metre of each other, seen on a 60 m wide plot
+    rng = np.random.default_rng(0)
+    starts = np.array([40.0, 55.0]) + rng.uniform(-0.5, 0.5, size=(12, 2))
+    fig, ax = plt.subplots(figsize=(8, 8))
+    ax.set_xlim(0, 60)
+    ax.set_ylim(0, 60)
+    extents = place_labels(ax, [(str(100 + k), tuple(p), "k") for k, p in enumerate(starts)])
+    plt.close(fig)
+    for i in range(len(extents)):
+        for j in range(i):
+            a, b = extents[i], extents[j]
+            overlap = min(a.x1, b.x1) - max(a.x0, b.x0) > 0 and min(a.y1, b.y1) - max(a.y0, b.y0) > 0
+            assert not overlap, f"labels {i} and {j} overlap: {a} and {b}"
+    # and the bird's-eye view draws with them
+    tracks = {str(100 + k): {"centres": [[0, p[0], 1.0, p[1]], [1, p[0] + 1, 1.0, p[1] + 1]], "recovered_frames": []}
+              for k, p in enumerate(starts)}
+    details = {"sequence": "x", "mode": "full", "camera": [[0, 0, 0], [0, 0, 5]], "tracks": tracks, "links": []}
+    assert birds_eye(details, tmp_path / "bev.png").stat().st_size > 0

@@ -159,7 +159,7 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
     ax.plot(cam[:, 0], cam[:, 2], "k-", lw=2, label="camera")
     ax.plot(cam[:1, 0], cam[:1, 2], "k^", ms=8)
     recovered_label = merge_label = unreported_label = False
-    centre_at = {}
+    centre_at, labels = {}, []
     for tid, t in details["tracks"].items():
         c = np.array(t["centres"]).reshape(-1, 4)
         if len(c) == 0:
@@ -175,7 +175,7 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
         if (~real).any():
             ax.plot(c[~real, 1], c[~real, 3], "x", color=colour, ms=6, label=None if recovered_label else "recovered")
             recovered_label = True
-        ax.annotate(tid, (c[0, 1], c[0, 3]), fontsize=7, color=colour)
+        labels.append((tid, (c[0, 1], c[0, 3]), colour))
         centre_at.update({(int(tid), int(f)): (x, z) for f, x, _, z in c})
     for link in details["links"]:
         a, b = centre_at.get((link["track"], link["end"])), centre_at.get((link["track"], link["start"]))
@@ -195,12 +195,65 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
     ax.set_aspect("equal", adjustable="box")
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)  # beside the tracks, never over them
+    place_labels(ax, labels)
     reported = sum(t.get("reported", True) for t in details["tracks"].values())
     ax.set_title(title or f"{details['sequence']}: {reported} tracks, {len(details['links'])} merges ({details['mode']})")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+#: where a label may sit around its point (points of offset), nearest first; then further rings
+_LABEL_OFFSETS = [(dx * r, dy * r) for r in (1, 2, 3, 4) for dx, dy in
+                  ((3, 3), (3, -9), (-9, 3), (-9, -9), (6, -3), (-12, -3), (-3, 6), (-3, -12))]
+
+
+def _text_extent(annotation, renderer):
+    """An annotation's text in display pixels, a little enlarged, without its leader line."""
+    from matplotlib.text import Text
+
+    annotation.update_positions(renderer)
+    return Text.get_window_extent(annotation, renderer).expanded(1.1, 1.2)
+
+
+def place_labels(ax, labels: list[tuple[str, tuple[float, float], object]], fontsize: float = 7) -> list:
+    """Annotate each ``(text, (x, y), colour)`` at the first offset around its point where it overlaps no
+    label placed before it (nearest points first; a thin leader line when it had to move away).
+
+    With every offset taken the label goes where it overlaps least.  Returns the labels' window
+    extents (display pixels), in the order given.
+    """
+    fig = ax.figure
+    fig.canvas.draw()  # the aspect and limits are applied: positions in pixels are final
+    renderer = fig.canvas.get_renderer()
+    placed, extents = [], [None] * len(labels)
+    order = sorted(range(len(labels)), key=lambda k: tuple(ax.transData.transform(labels[k][1])))
+    for k in order:
+        text, xy, colour = labels[k]
+        best = None  # (overlap, annotation, extent, offset index)
+        for index, offset in enumerate(_LABEL_OFFSETS):
+            ann = ax.annotate(text, xy, xytext=offset, textcoords="offset points", fontsize=fontsize, color=colour)
+            box = _text_extent(ann, renderer)
+            overlap = sum(max(0.0, min(box.x1, b.x1) - max(box.x0, b.x0)) * max(0.0, min(box.y1, b.y1) - max(box.y0, b.y0))
+                          for b in placed)
+            if best is None or overlap < best[0]:
+                if best is not None:
+                    best[1].remove()
+                best = (overlap, ann, box, index)
+            else:
+                ann.remove()
+            if overlap == 0:
+                break
+        _, ann, box, index = best
+        if index >= 8:  # beyond the first ring: a leader line shows whose label it is
+            ann.remove()
+            ann = ax.annotate(text, xy, xytext=_LABEL_OFFSETS[index], textcoords="offset points", fontsize=fontsize,
+                              color=colour, arrowprops=dict(arrowstyle="-", color=colour, lw=0.5, alpha=0.7))
+            box = _text_extent(ann, renderer)
+        placed.append(box)
+        extents[k] = box
+    return extents
 
 
 def reconstruction(motion, out: Path, title: str = "") -> Path:
