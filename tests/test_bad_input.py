@@ -100,6 +100,23 @@ def test_every_corrupted_file_is_a_problem_naming_it(street, tmp_path, kind, cor
     assert any(str(target) in str(p) or str(target.parent) in str(p) for p in report.problems), [str(p) for p in report.problems]
 
 
+@pytest.mark.parametrize("kind", [*KINDS, "flow folder", "detections folder"])
+def test_an_unreadable_file_or_folder_is_a_problem_naming_it(street, tmp_path, kind, monkeypatch):
+    root = _copy(street, tmp_path)
+    target = root / {"flow folder": "flow/synth", "detections folder": "detections"}.get(kind, KINDS.get(kind))
+    if os.geteuid() != 0:
+        target.chmod(0)
+    else:  # root reads everything: deny it where the permission check asks
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if Path(p) == target else real(p, mode, **kw))
+    try:
+        report = validate([root])  # never raises
+    finally:
+        target.chmod(0o755)
+    problems = [str(p) for p in report.problems]
+    assert any(str(target) in p and "not readable" in p for p in problems), problems
+
+
 @pytest.mark.parametrize("kind", TEXT_KINDS)
 def test_a_byte_order_mark_is_accepted(street, tmp_path, kind):
     root = _copy(street, tmp_path)

@@ -335,6 +335,9 @@ def _validate_one(path: Path, progress) -> tuple[list[Problem], int]:
     covered: set[Path] = set()
     lengths: dict[str, int | None] = {}  # of the sequences checked here, for the seqmaps beside them
     if is_sequence_root(path):
+        for part in sorted(path.iterdir()):  # a folder of inputs that cannot be listed hides its sequences' files
+            if part.is_dir() and not part.name.startswith(".") and (broken := path_problem(part, "folder")):
+                problems.append(Problem(str(part), None, broken))
         for name in sequence_names(path):
             if progress:
                 progress(path / name)
