@@ -178,12 +178,12 @@ def test_pixel_set_iou_equals_pycocotools_mask_iou():
     from pycocotools import mask as mask_utils
 
     from motsfusion_jax.host.rle import rle_object
-    from motsfusion_jax.tracking.tracklets import _MaskStack, mask_iou
+    from motsfusion_jax.tracking.tracklets import MaskStack, mask_iou
 
     rng = np.random.default_rng(4)
     h, w = 30, 40
     masks = [encode_mask(rng.uniform(size=(h, w)) < p) for p in (0.1, 0.3, 0.5, 0.02)]
-    ours = mask_iou([rle_pixels(m) for m in masks[:2]], [rle_pixels(m) for m in masks[2:]], _MaskStack(h * w))
+    ours = mask_iou([rle_pixels(m) for m in masks[:2]], [rle_pixels(m) for m in masks[2:]], MaskStack(h * w))
     theirs = np.asarray(mask_utils.iou([rle_object(m, h, w) for m in masks[:2]], [rle_object(m, h, w) for m in masks[2:]], [0, 0]))
     np.testing.assert_allclose(ours, theirs, rtol=1e-12)
 

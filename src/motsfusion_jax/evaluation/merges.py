@@ -18,11 +18,7 @@ import numpy as np
 
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    inter = np.intersect1d(a, b, assume_unique=True).size
-    return inter / (a.size + b.size - inter) if inter else 0.0
+from ..tracking.tracklets import MaskStack, mask_iou
 
 
 def detection_identities(seq: Sequence, tracklets, min_iou: float = 0.5) -> dict[tuple[int, int], int]:
@@ -32,17 +28,18 @@ def detection_identities(seq: Sequence, tracklets, min_iou: float = 0.5) -> dict
     for tr in tracklets:
         for f, m in zip(tr.frames, tr.masks):
             by_frame.setdefault(f, []).append((tr.id, m))
+    stack = None
     for f, entries in by_frame.items():
         gt = seq.ground_truth(f)
         if gt is None:
             continue
-        gts = [(int(o), rle_pixels(m)) for o, m in zip(gt.obj_ids, gt.masks)]
-        for tid, m in entries:
-            px = rle_pixels(m)
-            for oid, gp in gts:
-                if _iou(px, gp) >= min_iou:
-                    out[(tid, f)] = oid
-                    break
+        if stack is None:
+            stack = MaskStack(int(np.prod(seq.image_size)))
+        iou = mask_iou([rle_pixels(m) for _, m in entries], [rle_pixels(m) for m in gt.masks], stack, seq.image_size[0])
+        for (tid, _), row in zip(entries, iou):
+            hits = np.flatnonzero(row >= min_iou)
+            if hits.size:  # the first, as masks of one frame do not overlap there is at most one
+                out[(tid, f)] = int(gt.obj_ids[hits[0]])
     return out
 
 

@@ -1,12 +1,14 @@
-"""KITTI MOTS evaluation: our readers and TrackEval's metric classes.
+"""KITTI MOTS evaluation: TrackEval's KittiMOTS dataset and metric classes, behind our readers' checks.
 
-The preprocessing follows TrackEval's ``kitti_mots`` dataset exactly (and a
-test checks our numbers against its own evaluator on the same files): per
-class, ground truth and results are matched by Hungarian assignment on mask
-IoU >= 0.5; unmatched results lying more than 50 % inside the ground truth's
-ignore region are removed; ids are relabelled contiguously.  The metrics are
-TrackEval's: CLEAR (with masks: MOTSA = MOTA, sMOTSA = sMOTA, MOTSP = MOTP),
-HOTA and Identity.
+Each sequence is read and preprocessed by TrackEval's own ``KittiMOTS``
+dataset (per class, ground truth and results matched by Hungarian
+assignment on mask IoU >= 0.5; unmatched results more than 50 % inside the
+ground truth's ignore region removed; ids relabelled contiguously), after our
+readers have checked both files so that a broken one is named with its line.
+The metrics are TrackEval's: CLEAR (with masks: MOTSA = MOTA, sMOTSA = sMOTA,
+MOTSP = MOTP), HOTA and Identity.  What this module adds: scoring a subset of
+a loaded result without reading it again (`selected`), and the seqmap and
+frame-count handling of this project's folders.
 """
 
 from __future__ import annotations
@@ -17,21 +19,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pycocotools import mask as mask_utils
-from scipy.optimize import linear_sum_assignment
+from trackeval.utils import TrackEvalException
 
 from ..host.errors import FormatError
 from ..host.formats.kitti import read_poses, read_seqmap
-from ..host.formats.mots import IGNORE_CLASS, MotsRecord, read_mots_txt
+from ..host.formats.mots import read_mots_txt
 
 CLASS_NAMES = {1: "car", 2: "pedestrian"}
-_EPS = np.finfo("float").eps
 #: The numbers reported per class (percentages 0-100, counts as integers).
 REPORTED = ("HOTA", "DetA", "AssA", "LocA", "sMOTSA", "MOTSA", "MOTSP", "IDF1", "TP", "FP", "FN", "IDS")
 
 
 @dataclass
 class _Frame:
+    """One frame of a sequence as TrackEval's KittiMOTS dataset read it (its ``get_raw_seq_data``)."""
+
     gt_ids: np.ndarray
     gt_classes: np.ndarray
     gt_masks: list[dict]
@@ -40,13 +42,7 @@ class _Frame:
     tr_classes: np.ndarray
     tr_masks: list[dict]
     similarity: np.ndarray  # (gt, tracker) mask IoU
-
-
-def _group(records: list[MotsRecord], num_frames: int) -> list[list[MotsRecord]]:
-    frames = [[] for _ in range(num_frames)]
-    for r in records:
-        frames[r.frame].append(r)
-    return frames
+    source: object = None  # the TrackEval dataset that read it, which preprocesses it
 
 
 def check_results_present(results_dir: Path, names) -> None:
@@ -58,75 +54,51 @@ def check_results_present(results_dir: Path, names) -> None:
                                        + ", ".join(missing))
 
 
-def load_sequence(gt_file: Path, results_file: Path, num_frames: int) -> list[_Frame]:
-    """Ground truth and results of one sequence, frame by frame, with mask IoUs.
+def _braces(path: Path) -> str:
+    return str(path).replace("{", "{{").replace("}", "}}")
 
-    Result masks must have the ground truth's image size (FormatError naming the line otherwise)."""
+
+def load_sequence(gt_file: Path, results_file: Path, num_frames: int) -> list[_Frame]:
+    """Ground truth and results of one sequence, frame by frame, with mask IoUs, read by TrackEval's KittiMOTS dataset.
+
+    Our readers check both files first, so that a broken file is a FormatError naming its line
+    (TrackEval's reader says less); result masks must have the ground truth's image size and
+    must not overlap (TrackEval refuses overlaps too)."""
+    from trackeval.datasets import KittiMOTS
+
+    gt_file, results_file = Path(gt_file), Path(results_file)
     gt_records = read_mots_txt(gt_file, ground_truth=True, num_frames=num_frames)
-    gt = _group(gt_records, num_frames)
     if not results_file.is_file():
         raise FormatError(results_file, "missing: no results for this sequence")
     image_size = (gt_records[0].height, gt_records[0].width) if gt_records else None
-    # MOTS results must not overlap (TrackEval refuses them too)
-    results = _group(read_mots_txt(results_file, ground_truth=False, num_frames=num_frames, check_overlap=True,
-                                   image_size=image_size), num_frames)
-    frames = []
-    for g, r in zip(gt, results):
-        objects = [x for x in g if x.class_id != IGNORE_CLASS]
-        ignore = [x.rle_object() for x in g if x.class_id == IGNORE_CLASS]
-        gt_masks = [x.rle_object() for x in objects]
-        tr_masks = [x.rle_object() for x in r]
-        if gt_masks and tr_masks:
-            similarity = np.asarray(mask_utils.iou(gt_masks, tr_masks, [False] * len(tr_masks)), float)
-        else:
-            similarity = np.zeros((len(gt_masks), len(tr_masks)))
-        frames.append(_Frame(
-            np.array([x.obj_id for x in objects], int), np.array([x.class_id for x in objects], int), gt_masks,
-            mask_utils.merge(ignore, intersect=False), np.array([x.obj_id for x in r], int),
-            np.array([x.class_id for x in r], int), tr_masks, similarity,
-        ))
-    return frames
+    read_mots_txt(results_file, ground_truth=False, num_frames=num_frames, check_overlap=True, image_size=image_size)
+    seq, tracker = results_file.stem, results_file.parent.name
+    dataset = KittiMOTS({
+        "GT_FOLDER": str(gt_file.parent), "GT_LOC_FORMAT": _braces(gt_file),
+        "TRACKERS_FOLDER": str(results_file.parent.parent), "TRACKERS_TO_EVAL": [tracker], "TRACKER_SUB_FOLDER": "",
+        "OUTPUT_FOLDER": str(results_file.parent.parent), "SEQ_INFO": {seq: num_frames}, "PRINT_CONFIG": False,
+    })
+    try:
+        raw = dataset.get_raw_seq_data(tracker, seq)
+    except TrackEvalException as err:  # what our readers let through and TrackEval refuses (overlapping ground truth)
+        raise FormatError(gt_file, f"TrackEval refuses it with {results_file.name}: {err}") from None
+    return [_Frame(raw["gt_ids"][t], raw["gt_classes"][t], raw["gt_dets"][t], raw["gt_ignore_region"][t],
+                   raw["tracker_ids"][t], raw["tracker_classes"][t], raw["tracker_dets"][t],
+                   np.asarray(raw["similarity_scores"][t], float).reshape(len(raw["gt_ids"][t]), len(raw["tracker_ids"][t])),
+                   dataset)
+            for t in range(num_frames)]
 
 
 def preprocess(frames: list[_Frame], class_id: int) -> dict:
-    """TrackEval's data dict for one class (the kitti_mots preprocessing)."""
-    n = len(frames)
-    data = {key: [None] * n for key in ("gt_ids", "tracker_ids", "similarity_scores")}
-    for t, f in enumerate(frames):
-        gmask, tmask = f.gt_classes == class_id, f.tr_classes == class_id
-        gt_ids, tr_ids = f.gt_ids[gmask], f.tr_ids[tmask]
-        tr_masks = [m for m, keep in zip(f.tr_masks, tmask) if keep]
-        sim = f.similarity[gmask][:, tmask]
-        unmatched = np.arange(len(tr_ids))
-        if len(gt_ids) and len(tr_ids):
-            scores = sim.copy()
-            scores[scores < 0.5 - _EPS] = -10000
-            rows, cols = linear_sum_assignment(-scores)
-            cols = cols[scores[rows, cols] > 0 + _EPS]
-            unmatched = np.delete(unmatched, cols)
-        candidates = [tr_masks[i] for i in unmatched]
-        if candidates:
-            ioa = np.asarray(mask_utils.iou(candidates, [f.ignore], [True]), float)
-            remove = unmatched[np.any(ioa > 0.5 + _EPS, axis=1)]
-        else:
-            remove = np.zeros(0, int)
-        tr_ids = np.delete(tr_ids, remove)
-        sim = np.delete(sim, remove, axis=1)
-        data["gt_ids"][t], data["tracker_ids"][t], data["similarity_scores"][t] = gt_ids, tr_ids, sim
-    return relabelled(data)
-
-
-def relabelled(data: dict) -> dict:
-    """Finish a TrackEval data dict: ids relabelled 0..n-1 and the overview counts."""
-    gt_map = {k: i for i, k in enumerate(sorted({int(k) for ids in data["gt_ids"] for k in ids}))}
-    tr_map = {k: i for i, k in enumerate(sorted({int(k) for ids in data["tracker_ids"] for k in ids}))}
-    data["gt_ids"] = [np.array([gt_map[int(k)] for k in ids], int) for ids in data["gt_ids"]]
-    data["tracker_ids"] = [np.array([tr_map[int(k)] for k in ids], int) for ids in data["tracker_ids"]]
-    data.update(
-        num_timesteps=len(data["gt_ids"]), num_gt_ids=len(gt_map), num_tracker_ids=len(tr_map),
-        num_gt_dets=sum(len(ids) for ids in data["gt_ids"]), num_tracker_dets=sum(len(ids) for ids in data["tracker_ids"]),
-    )
-    return data
+    """TrackEval's data dict for one class: its KittiMOTS dataset's own preprocessing of the frames."""
+    if not frames:
+        raise ValueError("preprocess needs at least one frame")
+    raw = {"gt_ids": [f.gt_ids for f in frames], "gt_classes": [f.gt_classes for f in frames],
+           "gt_dets": [f.gt_masks for f in frames], "gt_ignore_region": [f.ignore for f in frames],
+           "tracker_ids": [f.tr_ids for f in frames], "tracker_classes": [f.tr_classes for f in frames],
+           "tracker_dets": [f.tr_masks for f in frames], "similarity_scores": [f.similarity for f in frames],
+           "num_timesteps": len(frames), "seq": "seq"}
+    return frames[0].source.get_preprocessed_seq_data(raw, CLASS_NAMES[class_id])
 
 
 @functools.lru_cache(maxsize=1)
@@ -173,7 +145,7 @@ def selected(frames: list[_Frame], keep: list[np.ndarray]) -> list[_Frame]:
     for f, k in zip(frames, keep):
         k = np.asarray(k, bool)
         out.append(_Frame(f.gt_ids, f.gt_classes, f.gt_masks, f.ignore, f.tr_ids[k], f.tr_classes[k],
-                          [m for m, keep_it in zip(f.tr_masks, k) if keep_it], f.similarity[:, k]))
+                          [m for m, keep_it in zip(f.tr_masks, k) if keep_it], f.similarity[:, k], f.source))
     return out
 
 

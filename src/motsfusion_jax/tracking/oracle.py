@@ -7,20 +7,19 @@ that overlap no ground-truth object of their class get identities of their own.
 
 from __future__ import annotations
 
-import numpy as np
-from pycocotools import mask as mask_utils
 from scipy.optimize import linear_sum_assignment
 
-from ..host.rle import rle_object
+from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import TrackletConfig
-from .tracklets import Tracklet, filtered_detections
+from .tracklets import MaskStack, Tracklet, filtered_detections, mask_iou
 
 
 def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> list[Tracklet]:
     """One tracklet per ground-truth identity (and one per unmatched detection)."""
     config = config or TrackletConfig()
     h, w = seq.image_size
+    stack = MaskStack(h * w)
     by_identity: dict[tuple[int, int], Tracklet] = {}
     unmatched = 0
     for t in range(seq.num_frames):
@@ -34,7 +33,7 @@ def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> lis
             gi = [k for k in range(len(gt)) if gt.class_ids[k] == c]
             if not di or not gi:
                 continue
-            iou = np.asarray(mask_utils.iou([rle_object(dets[j][3], h, w) for j in di], [rle_object(gt.masks[k], h, w) for k in gi], [0] * len(gi)))
+            iou = mask_iou([dets[j][4] for j in di], [rle_pixels(gt.masks[k]) for k in gi], stack, h)
             rows, cols = linear_sum_assignment(-iou)
             for r, col in zip(rows, cols):
                 if iou[r, col] > 0:

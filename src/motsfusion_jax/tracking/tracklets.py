@@ -102,7 +102,7 @@ def warp_pixels(pixels: np.ndarray, flow: Flow | None, height: int, width: int, 
     return targets[stamp[targets] == order]  # keeps one of each pixel
 
 
-class _MaskStack:
+class MaskStack:
     """Reusable flat boolean images for membership tests of many pixel sets."""
 
     def __init__(self, size: int):
@@ -125,7 +125,7 @@ def _column_range(pixels: np.ndarray, height: int) -> tuple[int, int]:
     return int(pixels.min() // height), int(pixels.max() // height)
 
 
-def mask_iou(warped: list[np.ndarray], detections: list[np.ndarray], stack: _MaskStack, height: int | None = None) -> np.ndarray:
+def mask_iou(warped: list[np.ndarray], detections: list[np.ndarray], stack: MaskStack, height: int | None = None) -> np.ndarray:
     """IoU of every warped tracklet mask with every detection mask (pixel-index sets).
 
     With ``height`` given, pairs whose image columns do not overlap are skipped
@@ -172,7 +172,7 @@ def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, prog
     """Stage 1 over a whole sequence; tracklets in order of their first frame."""
     config = config or TrackletConfig()
     height, width = seq.image_size
-    stack = _MaskStack(height * width)
+    stack = MaskStack(height * width)
     stamp = np.zeros(height * width, np.int64)
     finished: list[Tracklet] = []
     active: list[Tracklet] = []
