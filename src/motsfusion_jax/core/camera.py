@@ -154,7 +154,10 @@ def stereo_cov(points, P_left, P_right, pixel_variance):
 
 
 @jax.jit
-def pixels_to_world(uv, depth, K, T_world_cam):
+def pixels_to_world(
+    uv: Float[Array, "*points 2"], depth: Float[Array, "*points"], K: Float[Array, "3 3"],
+    T_world_cam: Float[Array, "*poses 4 4"],
+) -> Float[Array, "*points 3"]:
     """World points of pixels with depth (`back_project`, then the camera pose, eqs. 1 and 2).
 
     The stages' one way from a depth map to world points. ``uv`` is (..., 2),
@@ -166,7 +169,9 @@ def pixels_to_world(uv, depth, K, T_world_cam):
 
 
 @jax.jit
-def world_to_pixels(points_world, T_world_cam, P):
+def world_to_pixels(
+    points_world: Float[Array, "*points 3"], T_world_cam: Float[Array, "*poses 4 4"], P: Float[Array, "3 4"]
+) -> tuple[Float[Array, "*points 2"], Float[Array, "*points"]]:
     """``(uv, z)``: pixel coordinates of world points under a camera at pose ``T_world_cam`` with the
     3x4 projection ``P`` of its own frame, and their depth in that frame.
 

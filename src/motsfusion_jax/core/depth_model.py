@@ -36,15 +36,15 @@ from jaxtyping import Array, Float
 from .camera import PIXEL_VARIANCE, aligned_poses, stereo_cov, to_camera, to_world
 
 
+Points = Float[Array, "*points 3"]
+Projection = Float[Array, "3 4"]
+Poses = Float[Array, "*points 4 4"]
+Covariances = Float[Array, "*points 3 3"]
+
+
 @runtime_checkable
 class DepthModel(Protocol):
-    def covariance(
-        self,
-        points_world: Float[Array, "*points 3"],
-        P_left: Float[Array, "3 4"],
-        P_right: Float[Array, "3 4"],
-        T_world_cam: Float[Array, "*points 4 4"],
-    ) -> Float[Array, "*points 3 3"]: ...
+    def covariance(self, points_world: Points, P_left: Projection, P_right: Projection, T_world_cam: Poses) -> Covariances: ...
 
 
 def _ray_covariance(points_cam, depth_variance, focal, pixel_variance):
@@ -62,7 +62,7 @@ class StereoDepth(eqx.Module):
 
     pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
 
-    def covariance(self, points_world, P_left, P_right, T_world_cam):
+    def covariance(self, points_world: Points, P_left: Projection, P_right: Projection, T_world_cam: Poses) -> Covariances:
         points_cam, R = to_camera(points_world, T_world_cam)
         return to_world(stereo_cov(points_cam, P_left, P_right, self.pixel_variance), R)
 
@@ -73,7 +73,7 @@ class LidarDepth(eqx.Module):
     range_sigma: Float[Array, ""] | float = 0.05
     pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
 
-    def covariance(self, points_world, P_left, P_right, T_world_cam):
+    def covariance(self, points_world: Points, P_left: Projection, P_right: Projection, T_world_cam: Poses) -> Covariances:
         points_cam, R = to_camera(points_world, T_world_cam)
         var = jnp.broadcast_to(jnp.asarray(self.range_sigma, points_cam.dtype) ** 2, points_cam.shape[:-1])
         return to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)
@@ -85,7 +85,7 @@ class MonoDepth(eqx.Module):
     relative_sigma: Float[Array, ""] | float = 0.13  # the replay's mono sensor: log-normal 0.1 scale x 8 % per pixel
     pixel_variance: Float[Array, ""] | float = PIXEL_VARIANCE
 
-    def covariance(self, points_world, P_left, P_right, T_world_cam):
+    def covariance(self, points_world: Points, P_left: Projection, P_right: Projection, T_world_cam: Poses) -> Covariances:
         points_cam, R = to_camera(points_world, T_world_cam)
         var = (self.relative_sigma * points_cam[..., 2]) ** 2
         return to_world(_ray_covariance(points_cam, var, P_left[0, 0], self.pixel_variance), R)

@@ -28,7 +28,8 @@ from jaxtyping import Array, Float, Int
 from .se2 import rotate
 
 
-def constant_turn_path(step: Float[Array, "*ends 3"], centre: Float[Array, "*ends 2"], k: Int[Array, " k"], backward: bool):
+def constant_turn_path(step: Float[Array, "*ends 3"], centre: Float[Array, "*ends 2"], k: Int[Array, " k"],
+                       backward: bool) -> tuple[Float[Array, "*ends k 2"], Float[Array, "*ends k"]]:
     """Centres and turns after k repetitions of an object-centric step, always re-centred.
 
     Forward, step j moves the centre by ``R(j theta) d``; backward (``d`` the

@@ -53,20 +53,22 @@ class Prediction(eqx.Module):
     covariances: Float[Array, "*ends k 2 2"]
 
 
+Steps = Float[Array, "*ends run 3"]  # each end's trusted object-centric steps, padded
+StepsValid = Bool[Array, "*ends run"]
+Centres = Float[Array, "*ends 2"]
+Covariances = Float[Array, "*ends 2 2"]
+ClassIds = Int[Array, "*ends"] | None
+Horizons = Int[Array, " k"]  # steps ahead (or back) to predict
+
+
 @runtime_checkable
 class MotionModel(Protocol):
     """Summarise an end's trusted steps, and predict from the summary."""
 
-    def summarise(
-        self,
-        steps: Float[Array, "*ends run 3"],
-        valid: Bool[Array, "*ends run"],
-        centre: Float[Array, "*ends 2"],
-        covariance: Float[Array, "*ends 2 2"],
-        class_id: Int[Array, "*ends"],
-    ) -> MotionState: ...
+    def summarise(self, steps: Steps, valid: StepsValid, centre: Centres, covariance: Covariances,
+                  class_id: ClassIds = None) -> MotionState: ...
 
-    def predict(self, state: MotionState, k: Int[Array, " k"], backward: bool) -> Prediction: ...
+    def predict(self, state: MotionState, k: Horizons, backward: bool) -> Prediction: ...
 
 
 def masked_median(steps, valid):
@@ -92,12 +94,13 @@ class ConstantTurn(eqx.Module):
     process_noise: Float[Array, ""] | float = 0.3
     turn_weight: Float[Array, ""] | float = 1.0
 
-    def summarise(self, steps, valid, centre, covariance, class_id=None) -> MotionState:
+    def summarise(self, steps: Steps, valid: StepsValid, centre: Centres, covariance: Covariances,
+                  class_id: ClassIds = None) -> MotionState:
         step = masked_median(steps, valid)
         step = step.at[..., 2].multiply(self.turn_weight)
         return MotionState(centre, covariance, step, jnp.any(valid, axis=-1))
 
-    def predict(self, state: MotionState, k, backward: bool) -> Prediction:
+    def predict(self, state: MotionState, k: Horizons, backward: bool) -> Prediction:
         path, turns = constant_turn_path(state.step, state.centre, k, backward)
         still = jnp.broadcast_to(state.centre[..., None, :], path.shape)
         moving = state.moving[..., None]
@@ -111,11 +114,12 @@ class Stationary(eqx.Module):
 
     process_noise: Float[Array, ""] | float = 0.3
 
-    def summarise(self, steps, valid, centre, covariance, class_id=None) -> MotionState:
+    def summarise(self, steps: Steps, valid: StepsValid, centre: Centres, covariance: Covariances,
+                  class_id: ClassIds = None) -> MotionState:
         zeros = jnp.zeros(centre.shape[:-1] + (3,), centre.dtype)
         return MotionState(centre, covariance, zeros, jnp.zeros(centre.shape[:-1], bool))
 
-    def predict(self, state: MotionState, k, backward: bool) -> Prediction:
+    def predict(self, state: MotionState, k: Horizons, backward: bool) -> Prediction:
         centres = jnp.broadcast_to(state.centre[..., None, :], state.centre.shape[:-1] + (k.shape[0], 2))
         turns = jnp.zeros(centres.shape[:-1], centres.dtype)
         return Prediction(centres, turns, grown_covariance(state.covariance, k, self.process_noise))

@@ -30,7 +30,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 # Below this |theta| the series expansions of sin(t)/t and (1-cos t)/t are used;
 # they are exact to float64 precision there and avoid 0/0.
@@ -236,7 +236,7 @@ def apply_object_centric(
 
 
 @jax.jit
-def cumulative_poses(xi: Float[Array, "n 3"], first: Array) -> Float[Array, "n 3"]:
+def cumulative_poses(xi: Float[Array, "n 3"], first: Bool[Array, " n"]) -> Float[Array, "n 3"]:
     """Each motion composed with the ones before it in its run: pose vectors ``(x, z, theta)``.
 
     ``xi`` holds consecutive se(2) motions (row i moves frame i to i + 1 of
