@@ -201,3 +201,15 @@ def test_the_calibrations_own_frame_projections_agree_with_p2_and_p3():
     own = reference + offset  # the same points in the left colour camera's frame
     np.testing.assert_allclose(np.asarray(project(own, calib.left_projection)), np.asarray(project(reference, P2)), atol=1e-9)
     np.testing.assert_allclose(np.asarray(project(own, calib.right_projection)), np.asarray(project(reference, P3)), atol=1e-9)
+
+
+def test_residual_information_inverts_the_two_points_bird_s_eye_covariances():
+    from motsfusion_jax.core.depth_model import depth_model, point_covariances, residual_information
+
+    model = depth_model("stereo")
+    points = np.stack([np.array([[1.0, 0.5, 12.0], [-3.0, 1.0, 35.0]]), np.array([[1.2, 0.5, 11.5], [-3.1, 1.0, 34.0]])])
+    poses = np.tile(np.eye(4), (2, 2, 1, 1))
+    poses[1, :, 2, 3] = 0.8  # the camera moved forward
+    info = np.asarray(residual_information(model, points, P_K, P3, poses, 0.1))
+    cov = np.asarray(point_covariances(model, points, P_K, P3, poses))[..., ::2, ::2].sum(axis=0) + 0.01 * np.eye(2)
+    np.testing.assert_allclose(info, np.linalg.inv(cov), rtol=1e-10)

@@ -101,6 +101,21 @@ def point_covariances(model: DepthModel, points_world, P_left, P_right, T_world_
     return model.covariance(points_world, P_left, P_right, T)
 
 
+@eqx.filter_jit
+def residual_information(model: DepthModel, points_world, P_left, P_right, T_world_cam, point_noise):
+    """The (x, z) information matrices of residuals between corresponding points at two frames.
+
+    ``points_world`` and ``T_world_cam`` stack the two frames on their first axis, ``(2, ...)``:
+    the inverse of the sum of the two points' bird's-eye covariances under ``model``, plus
+    ``point_noise^2`` on each axis, in closed form (2x2).
+    """
+    cov = point_covariances(model, points_world, P_left, P_right, T_world_cam)
+    s = cov[..., ::2, ::2].sum(axis=0) + point_noise ** 2 * jnp.eye(2, dtype=cov.dtype)
+    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    adjugate = jnp.stack([jnp.stack([s[..., 1, 1], -s[..., 0, 1]], -1), jnp.stack([-s[..., 1, 0], s[..., 0, 0]], -1)], -2)
+    return adjugate / det[..., None, None]
+
+
 def depth_model(name: str) -> DepthModel:
     """The depth model of a name (``stereo``, ``lidar`` or ``mono``) with its default parameters."""
     try:

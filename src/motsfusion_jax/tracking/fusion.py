@@ -26,7 +26,7 @@ from itertools import groupby
 import numpy as np
 
 from ..core import bucket, cumulative_poses, fit_se2, lof_inlier_mask, pixels_to_world, transfer
-from ..core.depth_model import depth_model, point_covariances
+from ..core.depth_model import depth_model, point_covariances, residual_information
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import FusionConfig
@@ -394,10 +394,9 @@ def point_information(seq: Sequence, pairs, src: np.ndarray, dst: np.ndarray, in
     # unused entries sit 10 m in front of their camera, so every covariance is finite
     ahead = poses[:, :, None, :3, 2] * 10.0 + poses[:, :, None, :3, 3]
     points = np.where(inliers[None, :, :, None], np.stack([src, dst]), ahead).astype(np.float32)
-    model = depth_model(config.depth_model)
-    cov = np.asarray(point_covariances(model, points, seq.calib.left_projection, seq.calib.right_projection, poses.astype(np.float32)))
-    cov = cov[..., [0, 2], :][..., [0, 2]].sum(axis=0).astype(np.float64) + config.point_noise ** 2 * np.eye(2)
-    info = np.linalg.inv(cov)
+    info = np.array(residual_information(depth_model(config.depth_model), points, seq.calib.left_projection.astype(np.float32),
+                                         seq.calib.right_projection.astype(np.float32), poses.astype(np.float32),
+                                         np.float32(config.point_noise)))
     info[~inliers] = np.eye(2)
     return info.astype(np.float32)
 
