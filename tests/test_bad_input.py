@@ -269,22 +269,25 @@ def test_an_interrupted_render_is_refused(street, tmp_path, capsys):
 
 
 def test_an_interrupt_between_a_sequences_files_leaves_it_unfinished_for_resume(street, tmp_path, capsys, monkeypatch):
-    import motsfusion_jax.evaluation.mot as mot
+    import motsfusion_jax.host.textfile as textfile
 
     root = _copy(street, tmp_path)
     out, boxes = tmp_path / "res", tmp_path / "boxes"
-    real = mot.write_tracking_results
+    real = textfile.write_bytes_atomic
 
-    def interrupted(*args, **kwargs):
-        raise KeyboardInterrupt
+    def interrupted(path, data):  # the details are written, then Ctrl-C before the boxes
+        if Path(path).parent == boxes:
+            raise KeyboardInterrupt
+        real(path, data)
 
-    monkeypatch.setattr(mot, "write_tracking_results", interrupted)
+    monkeypatch.setattr(textfile, "write_bytes_atomic", interrupted)
     assert _track(root, out, "--boxes-out", str(boxes)) == 130
     err = capsys.readouterr().err
     assert "interrupted; 0 of 1 sequence(s) finished, not finished: synth (nothing of synth was written)" in err
     assert "--resume" in err and "Traceback" not in err
     assert not (out / "synth.txt").exists()  # the details were written, but the result (the mark of completion) was not
-    monkeypatch.setattr(mot, "write_tracking_results", real)
+    assert (out / "details" / "synth.json").is_file() and not (boxes / "synth.txt").exists()
+    monkeypatch.setattr(textfile, "write_bytes_atomic", real)
     assert _track(root, out, "--boxes-out", str(boxes), "--resume") == 0
     assert "skipped" not in capsys.readouterr().out
     assert (out / "synth.txt").is_file() and (boxes / "synth.txt").is_file() and (out / "details" / "synth.json").is_file()

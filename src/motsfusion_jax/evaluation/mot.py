@@ -27,7 +27,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..host.errors import FormatError
-from ..host.formats.kitti import TrackingLabel, read_tracking_labels, write_tracking_labels
+from ..host.formats.kitti import TrackingLabel, read_tracking_labels, tracking_labels_text
+from ..host.textfile import write_text_atomic
 from ..host.sequence import Tracks
 from .mots import CLASS_NAMES, check_results_present, sequence_lengths
 
@@ -35,13 +36,18 @@ _EPS = np.finfo("float").eps
 REPORTED_BOXES = ("HOTA", "DetA", "AssA", "MOTA", "MOTA*", "MOTP", "IDS", "IDS*", "TP", "FP", "FN")
 
 
-def write_tracking_results(path: str | Path, tracks: Tracks) -> None:
-    """A tracker's boxes as a KITTI tracking result file (18 columns, unknown 3D fields)."""
+def tracking_results_text(tracks: Tracks) -> str:
+    """A tracker's boxes as the text of a KITTI tracking result file (18 columns, unknown 3D fields)."""
     kinds = {1: "Car", 2: "Pedestrian"}
-    write_tracking_labels(path, [
+    return tracking_labels_text([
         TrackingLabel(r.frame, r.track_id, kinds[r.class_id], -1.0, -1, -10.0, r.box, (-1.0, -1.0, -1.0), (-1000.0, -1000.0, -1000.0), -10.0, r.score)
         for r in tracks.records
     ])
+
+
+def write_tracking_results(path: str | Path, tracks: Tracks) -> None:
+    """`tracking_results_text`, written atomically."""
+    write_text_atomic(path, tracking_results_text(tracks))
 
 
 def _box_dataset(gt_root: Path, results_dir: Path, lengths: dict[str, int], scratch: Path):

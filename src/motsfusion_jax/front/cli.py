@@ -260,23 +260,26 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
 
 
 def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool) -> str:
-    """Track one sequence, write its files (the result last) and return the summary line.
-
-    Module-level so that `track --workers` can run it in worker processes."""
+    """Track one sequence, write its files (the result last) and return the summary line."""
     from ..host.sequence import Sequence
     from ..tracking.pipeline import track_sequence, write_result
 
     seq = Sequence.load(seq_root, name)
     result = track_sequence(seq, mode, configs, progress=progress)
     write_result(out, result, seq, boxes_out)
+    return summary_line(seq, result, out)
+
+
+def summary_line(seq, result, out: Path) -> str:
+    """What `track` prints when a sequence is finished: tracks, merges, fills, speed per stage, the file."""
     seconds = sum(result.seconds.values())
     stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
     links = len(result.merge.links) if result.merge else 0
     filled = sum(len(tr.frames) for tr in result.recovered)
     dropped = len(result.unconfirmed.track_ids()) - len(result.tracks.track_ids())
-    return (f"{name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered, "
+    return (f"{seq.name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered, "
             f"{dropped} unconfirmed tracks not reported), "
-            f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {out / (name + '.txt')}")
+            f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {out / (seq.name + '.txt')}")
 
 
 def _track_all(args, names: list[str], configs) -> int:

@@ -1,7 +1,7 @@
 """How `track` runs sequences side by side: worker processes here (``--workers``) or Ray tasks (``--executor ray``).
 
-Both executors run `track_sequence_files` per sequence: it tracks into a scratch folder of its own
-and returns the summary line and the result files' bytes; the driver (`drive`) writes them under
+Both executors run `track_sequence_files` per sequence: it tracks the sequence and returns the
+summary line and the result files' bytes; the driver (`drive`) writes them under
 ``--out`` atomically as they arrive, the MOTS file last (its presence marks a sequence finished).
 So a task that fails, is retried or is killed never leaves a part of a result, the results folder
 needs to be reachable from the driver only, and a sequence whose files the driver has written is
@@ -16,7 +16,6 @@ other sequences not started are cancelled, and the driver says which are finishe
 from __future__ import annotations
 
 import sys
-import tempfile
 from pathlib import Path
 
 #: How often Ray runs a sequence again after its worker process or node died.
@@ -24,37 +23,15 @@ RAY_RETRIES = 3
 
 
 def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxes: bool, out: str) -> tuple[str, dict[str, bytes]]:
-    """Track one sequence into a scratch folder; its summary line and files (relative path -> bytes).
+    """Track one sequence; its summary line (naming ``out``, where the driver will write the files) and
+    its files as `tracking.pipeline.result_files` makes them (relative path -> bytes)."""
+    from ..host.sequence import Sequence
+    from ..tracking.pipeline import result_files, track_sequence
+    from .cli import summary_line
 
-    The files are keyed ``details/NAME.json``, ``boxes/NAME.txt`` (with ``with_boxes``) and
-    ``NAME.txt``; the line names ``out``, where the driver will write them."""
-    from .cli import track_one
-
-    with tempfile.TemporaryDirectory(prefix="motsfusion-track-") as scratch:
-        scratch = Path(scratch)
-        boxes = scratch / "boxes" if with_boxes else None
-        line = track_one(Path(seq_root), name, mode, configs, scratch / "out", boxes, False)
-        files = {f"details/{name}.json": (scratch / "out" / "details" / f"{name}.json").read_bytes(),
-                 f"{name}.txt": (scratch / "out" / f"{name}.txt").read_bytes()}
-        if boxes is not None:
-            files[f"boxes/{name}.txt"] = (boxes / f"{name}.txt").read_bytes()
-        return line.replace(str(scratch / "out" / f"{name}.txt"), str(Path(out) / f"{name}.txt")), files
-
-
-def write_sequence_files(files: dict[str, bytes], out: Path, boxes_out: Path | None) -> None:
-    """A task's files under ``out`` (boxes under ``boxes_out``), each atomically, the MOTS file last."""
-    from ..host.textfile import write_bytes_atomic
-
-    last = []
-    for key, data in files.items():
-        if key.startswith("boxes/"):
-            write_bytes_atomic(boxes_out / key.split("/", 1)[1], data)
-        elif "/" in key:
-            write_bytes_atomic(out / key, data)
-        else:
-            last.append((key, data))
-    for key, data in last:
-        write_bytes_atomic(out / key, data)
+    seq = Sequence.load(Path(seq_root), name)
+    result = track_sequence(seq, mode, configs, progress=False)
+    return summary_line(seq, result, Path(out)), result_files(result, seq, with_boxes)
 
 
 class LocalExecutor:
@@ -136,6 +113,7 @@ def drive(args, todo: list[str], configs, executor) -> int:
     from tqdm import tqdm
 
     from ..host.errors import FormatError
+    from ..tracking.pipeline import write_result_files
     from .cli import say_what_is_done
 
     print(executor.banner.format(count=len(todo)), file=sys.stderr)
@@ -156,7 +134,7 @@ def drive(args, todo: list[str], configs, executor) -> int:
                     except (FormatError, ValueError) as err:
                         failed = failed or err
                         continue
-                    write_sequence_files(files, args.out, args.boxes_out)
+                    write_result_files(files, args.out, args.boxes_out)
                     args.progress["finished"].append(name)
                     bar.write(line)
                     bar.update()

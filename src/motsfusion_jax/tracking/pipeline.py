@@ -173,16 +173,37 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
     }
 
 
-def write_result(out: Path, result: TrackingResult, seq: Sequence, boxes_out: Path | None = None) -> None:
-    """The details JSON (for `plot`), optionally the boxes (MOT mode: no recovered entries), and the KITTI
-    MOTS file, each written atomically.  The MOTS file comes last: its presence marks the sequence finished
-    (`track --resume` skips exactly those)."""
+def result_files(result: TrackingResult, seq: Sequence, with_boxes: bool = False) -> dict[str, bytes]:
+    """The files `track` writes for one sequence, keyed by their path under its results folder, in the
+    order they are written: ``details/NAME.json`` (for `plot`), ``boxes/NAME.txt`` with ``with_boxes``
+    (MOT mode: no recovered entries; written under ``--boxes-out``) and the KITTI MOTS file ``NAME.txt``."""
     import json
 
-    from ..evaluation.mot import write_tracking_results
-    from ..host.textfile import write_text_atomic
+    from ..evaluation.mot import tracking_results_text
+    from ..host.formats.mots import mots_text
 
-    write_text_atomic(out / "details" / f"{seq.name}.json", json.dumps(details(result, seq)) + "\n")
-    if boxes_out:
-        write_tracking_results(boxes_out / f"{seq.name}.txt", result.box_tracks())
-    result.tracks.write_mots(out / f"{seq.name}.txt")
+    files = {f"details/{seq.name}.json": (json.dumps(details(result, seq)) + "\n").encode()}
+    if with_boxes:
+        files[f"boxes/{seq.name}.txt"] = tracking_results_text(result.box_tracks()).encode()
+    files[f"{seq.name}.txt"] = mots_text(result.tracks.to_mots_records()).encode()
+    return files
+
+
+def write_result_files(files: dict[str, bytes], out: Path, boxes_out: Path | None = None) -> None:
+    """`result_files` under ``out`` (``boxes/`` under ``boxes_out``), each atomically and the MOTS file
+    last: its presence marks the sequence finished (`track --resume` skips exactly those)."""
+    from ..host.textfile import write_bytes_atomic
+
+    def target(key: str) -> Path:
+        return boxes_out / key.split("/", 1)[1] if key.startswith("boxes/") else out / key
+
+    for key in sorted(files, key=lambda k: "/" not in k):  # the MOTS file (no folder) last
+        if key.startswith("boxes/") and boxes_out is None:
+            continue
+        write_bytes_atomic(target(key), files[key])
+
+
+def write_result(out: Path, result: TrackingResult, seq: Sequence, boxes_out: Path | None = None) -> None:
+    """The details JSON, optionally the boxes, and the KITTI MOTS file of one sequence (`result_files`),
+    each written atomically, the MOTS file last."""
+    write_result_files(result_files(result, seq, boxes_out is not None), out, boxes_out)

@@ -2,7 +2,8 @@
 
 Every reader checks what it reads and raises `FormatError` (file, line, what
 was expected) and nothing else, whatever bytes it is given; every writer
-writes atomically (temporary name, then rename) and round-trips exactly.
+writes atomically (temporary name, then rename) and round-trips exactly; the
+text writers' ``*_text`` functions give the file's text without writing it.
 """
 
 from .dense import (
@@ -30,6 +31,7 @@ from .kitti import (
     read_poses,
     read_seqmap,
     read_tracking_labels,
+    tracking_labels_text,
     write_calibration,
     write_pointrcnn,
     write_poses,
@@ -42,6 +44,7 @@ from .mots import (
     DetectionRecord,
     MotsRecord,
     instance_map_to_records,
+    mots_text,
     read_detections_txt,
     read_instance_png,
     read_mots_txt,

@@ -86,7 +86,9 @@ def read_tracking_labels(path: str | Path, *, results: bool | None = None, num_f
     return out
 
 
-def write_tracking_labels(path: str | Path, labels: list[TrackingLabel]) -> None:
+def tracking_labels_text(labels: list[TrackingLabel]) -> str:
+    """KITTI tracking label lines (17 columns, 18 with scores), sorted by frame (stable within a frame)."""
+
     def row(lab: TrackingLabel) -> str:
         values = [lab.frame, lab.track_id, lab.type, format_number(lab.truncated), lab.occluded, format_number(lab.alpha)]
         values += [format_number(v) for v in (*lab.box, *lab.dimensions, *lab.location, lab.rotation_y)]
@@ -94,7 +96,12 @@ def write_tracking_labels(path: str | Path, labels: list[TrackingLabel]) -> None
             values.append(format_number(lab.score))
         return " ".join(str(v) for v in values)
 
-    write_text_atomic(path, "".join(row(lab) + "\n" for lab in sorted(labels, key=lambda l: l.frame)))
+    return "".join(row(lab) + "\n" for lab in sorted(labels, key=lambda l: l.frame))
+
+
+def write_tracking_labels(path: str | Path, labels: list[TrackingLabel]) -> None:
+    """`tracking_labels_text`, written atomically."""
+    write_text_atomic(path, tracking_labels_text(labels))
 
 
 # ------------------------------------------------------------ calibration

@@ -143,11 +143,15 @@ def _check_no_overlap(path, entries: list[tuple[int, MotsRecord]]) -> None:
         merged = mask_utils.merge([merged, obj], intersect=False)
 
 
-def write_mots_txt(path: str | Path, records: list[MotsRecord]) -> None:
-    """Write records sorted by frame (stable within a frame), one per line."""
+def mots_text(records: list[MotsRecord]) -> str:
+    """KITTI MOTS lines (``frame obj_id class_id height width rle``) sorted by frame (stable within a frame)."""
     ordered = sorted(records, key=lambda r: r.frame)
-    text = "".join(f"{r.frame} {r.obj_id} {r.class_id} {r.height} {r.width} {r.rle}\n" for r in ordered)
-    write_text_atomic(path, text)
+    return "".join(f"{r.frame} {r.obj_id} {r.class_id} {r.height} {r.width} {r.rle}\n" for r in ordered)
+
+
+def write_mots_txt(path: str | Path, records: list[MotsRecord]) -> None:
+    """`mots_text`, written atomically."""
+    write_text_atomic(path, mots_text(records))
 
 
 def read_detections_txt(
