@@ -139,3 +139,30 @@ def test_the_chunked_filter_on_its_worker_scores_each_set_as_alone():
     assert not inliers[len(pairs):].any()
     small = sizes <= config.lof_min_points
     assert small.any() and (inliers[: len(pairs)][small].sum(1) == sizes[small]).all()  # small sets keep all
+
+
+def test_fusion_reads_each_frames_depth_once_also_for_one_frame_tracklets(fused):
+    from collections import Counter
+
+    from motsfusion_jax.tracking.tracklets import Tracklet
+
+    _, seq, tracklets, motions = fused
+    reads = Counter()
+
+    class Counting:
+        def __getattr__(self, name):
+            return getattr(seq.source, name)
+
+        def depth(self, t):
+            reads[t] += 1
+            return seq.source.depth(t)
+
+    counted = Sequence(seq.name, seq.num_frames, seq.image_size, seq.calib, seq.poses, Counting())
+    whole = tracklets[0]
+    blob = Tracklet(whole.id + 1, whole.class_id)  # a one-frame tracklet early in the sequence
+    for field in ("frames", "boxes", "scores", "detections", "masks"):
+        getattr(blob, field).append(getattr(whole, field)[2])
+    out = fuse(counted, [whole, blob])
+    assert set(reads.values()) == {1} and len(reads) == FRAMES  # more frames than the sequence keeps decoded
+    assert len(out[blob.id].points[0]) > 0
+    np.testing.assert_array_equal(out[whole.id].xi, motions[whole.id].xi)

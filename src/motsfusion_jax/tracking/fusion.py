@@ -180,19 +180,22 @@ def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) 
     return list(iter_pair_points(seq, tracklets, config))
 
 
-def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig
+def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig, singles: dict | None = None
                      ) -> Iterator[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
     """Every frame pair of every tracklet, one at a time: ``(tracklet, pair index, world points at t, at t+1)``.
 
     The correspondences of `correspondences` whose pixels have a depth in both
     frames, at most ``max_points`` of them sampled (seeded per tracklet and frame).
-    Visited frame by frame, so each frame's inputs are decoded once.
+    Visited frame by frame, so each frame's inputs are decoded once; ``singles``, a dict, receives
+    the points of every one-frame tracklet (`_single_frame_points`) in the same pass.
     """
     h, w = seq.image_size
     stamp = np.zeros(h * w, bool)
     m = config.max_points
     todo = []
     for tr in tracklets:
+        if len(tr.frames) == 1 and singles is not None:
+            todo.append((tr.start, tr.id, tr, None))
         for i in range(len(tr.frames) - 1):
             t, u = tr.frames[i], tr.frames[i + 1]
             if u != t + 1:
@@ -205,6 +208,9 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
         u = t + 1
         found = []
         for _, _, tr, i in group:
+            if i is None:
+                singles[tr.id] = _single_frame_points(seq, t, tr.masks[0], m, config.seed, tr.id)
+                continue
             last = decoded.get(tr.id)
             px_t = last[1] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
             px_u = rle_pixels(tr.masks[i + 1])
@@ -215,6 +221,8 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
                 rng = np.random.default_rng([config.seed, tr.id, t])
                 keep = np.sort(rng.choice(keep, size=m, replace=False))
             found.append((tr, i, a[keep], b[keep]))
+        if not found:
+            continue
         # every pair of this frame in one core call: the t sides, then the t+1 sides
         world = world_points_of(seq, [t] * len(found) + [u] * len(found), [f[2] for f in found] + [f[3] for f in found])
         for (tr, i, _, _), (pa, _), (pb, _) in zip(found, world[: len(found)], world[len(found):]):
@@ -317,7 +325,8 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
     """
     config = config or FusionConfig()
     m = config.max_points
-    pairs_iter = iter_pair_points(seq, tracklets, config)
+    singles: dict[int, np.ndarray] = {}  # one-frame tracklets' points, read in the same frame-ordered pass
+    pairs_iter = iter_pair_points(seq, tracklets, config, singles)
     if progress:
         from tqdm import tqdm
 
@@ -344,7 +353,7 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
                 k, side = (ks[j - 1], dst) if j > 0 else (ks[0], src)
                 pts = side[k][inliers[k]].astype(np.float64)
             else:
-                pts = _single_frame_points(seq, t, tr.masks[j], m, config.seed, tr.id)
+                pts = singles[tr.id]
             frame_points.append(pts)
         centres = np.array([np.median(p, axis=0) if len(p) else np.full(3, np.nan) for p in frame_points]).reshape(-1, 3)
         pick = lambda name, shape: fit[name][ks] if ks else np.zeros(shape)
