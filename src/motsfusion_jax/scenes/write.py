@@ -145,42 +145,44 @@ def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | No
     visible: dict[int, dict[int, int]] = defaultdict(dict)
     in_view: dict[int, dict[int, int]] = defaultdict(dict)
     frames = range(scene.num_frames)
-    for t in tqdm(frames, desc=f"rendering {name}", unit="frame", disable=not progress):
-        render = source.render(t)
-        dets = source.detections(t)
-        truth = source.detection_truth[t]
-        classes = source.classes[t]
-        for k, box in enumerate(scene.boxes[t]):
-            if box.track_id >= 0 and classes[k] in CLASS_NAMES:
-                visible[box.track_id][t] = int(render.visible_area[k])
-                in_view[box.track_id][t] = int(render.full_area[k])
-                if render.visible_area[k] >= MIN_MASK_PX:
-                    counts[classes[k]]["gt"] += 1
-        for j in range(len(dets)):
-            k = truth[j]
-            hit = k >= 0 and classes[k] == dets.class_ids[j] and render.visible_area[k] >= MIN_MASK_PX
-            counts[int(dets.class_ids[j])]["tp" if hit else "fp"] += 1
-            detections.append(DetectionRecord(t, tuple(dets.boxes[j]), float(dets.scores[j]), int(dets.class_ids[j]), *scene.image_size, dets.masks[j]))
-        gt += source.mots_records(t)
-        labels += source.tracking_labels(t)
+    with _Writer() as writer:
+        for t in tqdm(frames, desc=f"rendering {name}", unit="frame", disable=not progress):
+            render = source.render(t)
+            dets = source.detections(t)
+            truth = source.detection_truth[t]
+            classes = source.classes[t]
+            for k, box in enumerate(scene.boxes[t]):
+                if box.track_id >= 0 and classes[k] in CLASS_NAMES:
+                    visible[box.track_id][t] = int(render.visible_area[k])
+                    in_view[box.track_id][t] = int(render.full_area[k])
+                    if render.visible_area[k] >= MIN_MASK_PX:
+                        counts[classes[k]]["gt"] += 1
+            for j in range(len(dets)):
+                k = truth[j]
+                hit = k >= 0 and classes[k] == dets.class_ids[j] and render.visible_area[k] >= MIN_MASK_PX
+                counts[int(dets.class_ids[j])]["tp" if hit else "fp"] += 1
+                detections.append(DetectionRecord(t, tuple(dets.boxes[j]), float(dets.scores[j]), int(dets.class_ids[j]), *scene.image_size, dets.masks[j]))
+            gt += source.mots_records(t)
+            labels += source.tracking_labels(t)
 
-        depth = source.depth(t)
-        if depth is not None:
-            e, d = depth_error(render.depth, depth.depth, depth.valid)
-            epe.append(e)
-            density.append(d)
-            frame_file = f"{t:06d}.png"
-            if config.depth.kind == "stereo":
-                write_disparity_png(out / "disparity" / name / frame_file, depth.depth, focal=calib.focal, baseline=calib.baseline,
-                                    compression=png_compression)
-            else:
-                write_depth_png(out / "depth" / name / frame_file, depth.depth, depth.valid, png_compression)
-        forward = source.flow_forward(t)
-        if forward is not None:
-            write_kitti_flow_png(out / "flow" / name / f"{t:06d}.png", forward.uv, forward.valid, png_compression)
-        backward = source.flow_backward(t)
-        if backward is not None:
-            write_kitti_flow_png(out / "flow_backward" / name / f"{t:06d}.png", backward.uv, backward.valid, png_compression)
+            depth = source.depth(t)
+            if depth is not None:
+                e, d = depth_error(render.depth, depth.depth, depth.valid)
+                epe.append(e)
+                density.append(d)
+                frame_file = f"{t:06d}.png"
+                if config.depth.kind == "stereo":
+                    writer.submit(write_disparity_png, out / "disparity" / name / frame_file, depth.depth, focal=calib.focal,
+                                  baseline=calib.baseline, compression=png_compression)
+                else:
+                    writer.submit(write_depth_png, out / "depth" / name / frame_file, depth.depth, depth.valid, png_compression)
+            forward = source.flow_forward(t)
+            if forward is not None:
+                writer.submit(write_kitti_flow_png, out / "flow" / name / f"{t:06d}.png", forward.uv, forward.valid, png_compression)
+            backward = source.flow_backward(t)
+            if backward is not None:
+                writer.submit(write_kitti_flow_png, out / "flow_backward" / name / f"{t:06d}.png", backward.uv, backward.valid,
+                              png_compression)
 
     write_detections_txt(out / "detections" / f"{name}.txt", detections)
     write_mots_txt(out / "instances_txt" / f"{name}.txt", gt)
@@ -216,6 +218,36 @@ def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | No
     }
     write_text_atomic(out / "generator" / f"{name}.json", json.dumps(stats, indent=2) + "\n")
     return stats
+
+
+class _Writer:
+    """The frames' PNGs encoded and written in two threads while the next frame renders (OpenCV's
+    encoder releases the GIL); at most ``PENDING`` writes wait, so memory stays a few frames.  A
+    write's error is raised by the next `submit` or when the block ends, which waits for every write
+    (an exception in the block cancels the writes not started)."""
+
+    PENDING = 6
+
+    def __init__(self):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.pool, self.pending = ThreadPoolExecutor(2, thread_name_prefix="png-write"), []
+
+    def submit(self, write, *args, **kwargs) -> None:
+        self.pending.append(self.pool.submit(write, *args, **kwargs))
+        while len(self.pending) > self.PENDING:
+            self.pending.pop(0).result()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, error, trace) -> None:
+        try:
+            if kind is None:
+                for job in self.pending:
+                    job.result()
+        finally:
+            self.pool.shutdown(cancel_futures=True)
 
 
 def _merge_seqmap(path: Path, entry: SeqmapEntry) -> None:
