@@ -1,5 +1,6 @@
 """The command line skeleton."""
 
+import re
 import subprocess
 import sys
 
@@ -38,6 +39,8 @@ def test_tracking_in_worker_processes_and_ray_tasks_writes_the_same_files(tmp_pa
         assert done.returncode == 0, done.stderr
         outs[run], said[run] = out, done
     assert "in 2 worker processes" in said["2"].stderr and "as Ray tasks" in said["ray"].stderr
+    for run in ("2", "ray"):  # the workers' stages reach the driver's bar
+        assert re.search(r"(2D tracklets|fusion|recovery) [ab] \d+/\d+", said[run].stderr), said[run].stderr
     for name in ("a", "b"):
         assert (outs["1"] / f"{name}.txt").read_bytes() == (outs["2"] / f"{name}.txt").read_bytes()
         assert (outs["1"] / f"{name}.txt").read_bytes() == (outs["ray"] / f"{name}.txt").read_bytes()

@@ -55,3 +55,15 @@ def test_worker_pool_runs_jobs_in_other_processes():
     assert worker != os.getpid()
     with pytest.raises(ValueError, match="at least one worker"):
         worker_pool(0)
+
+
+def test_progress_steps_report_to_a_callback_or_stay_silent():
+    from motsfusion_jax.host.progress import steps
+
+    said = []
+    assert list(steps(range(5), desc="fusion s", unit="pair", progress=lambda *a: said.append(a))) == list(range(5))
+    assert said[0] == ("fusion s", 0, 5) and said[-1] == ("fusion s", 5, 5)
+    assert list(steps(iter(range(3)), desc="x", unit="y", progress=lambda *a: said.append(a))) == [0, 1, 2]
+    assert said[-1] == ("x", 3, None)  # no length known
+    plain = range(2)
+    assert steps(plain, desc="x", unit="y", progress=False) is plain

@@ -15,22 +15,33 @@ other sequences not started are cancelled, and the driver says which are finishe
 
 from __future__ import annotations
 
+import queue
 import sys
 from pathlib import Path
 
 #: How often Ray runs a sequence again after its worker process or node died.
 RAY_RETRIES = 3
 
+#: Seconds between the driver's looks at the tasks' progress.
+POLL_S = 0.5
 
-def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxes: bool, out: str) -> tuple[str, dict[str, bytes]]:
+
+def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxes: bool, out: str,
+                         events=None) -> tuple[str, dict[str, bytes]]:
     """Track one sequence; its summary line (naming ``out``, where the driver will write the files) and
-    its files as `tracking.pipeline.result_files` makes them (relative path -> bytes)."""
+    its files as `tracking.pipeline.result_files` makes them (relative path -> bytes).
+
+    The stages' progress goes to ``events`` (a queue: ``(name, stage, done, total)``), in a worker of
+    `host.workers.worker_pool` by default to its pool's queue."""
     from ..host.sequence import Sequence
+    from ..host.workers import worker_events
     from ..tracking.pipeline import result_files, track_sequence
     from .cli import summary_line
 
+    events = worker_events() if events is None else events
+    progress = False if events is None else (lambda stage, done, total: events.put((name, stage, done, total)))
     seq = Sequence.load(Path(seq_root), name)
-    result = track_sequence(seq, mode, configs, progress=False)
+    result = track_sequence(seq, mode, configs, progress=progress)
     return summary_line(seq, result, Path(out)), result_files(result, seq, with_boxes)
 
 
@@ -38,18 +49,22 @@ class LocalExecutor:
     """``workers`` spawned worker processes on this machine (`host.workers.worker_pool`)."""
 
     def __init__(self, workers: int):
-        from ..host.workers import worker_pool
+        from ..host.workers import event_queue, worker_pool
 
-        self.pool = worker_pool(workers)
+        self.queue = event_queue()
+        self.pool = worker_pool(workers, self.queue)
         self.banner = f"tracking {{count}} sequence(s) in {workers} worker processes"
 
     def submit(self, *task_args):
         return self.pool.submit(track_sequence_files, *task_args)
 
-    def wait_any(self, pending):
+    def wait_any(self, pending, timeout: float):
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        return wait(pending, return_when=FIRST_COMPLETED)
+        return wait(pending, timeout=timeout, return_when=FIRST_COMPLETED)
+
+    def events(self) -> list:
+        return _drain(self.queue, queue.Empty)
 
     def result(self, job):
         return job.result()
@@ -62,6 +77,8 @@ class LocalExecutor:
 
     def close(self, interrupted: bool = False) -> None:
         self.pool.shutdown(wait=not interrupted, cancel_futures=interrupted)
+        self.queue.close()
+        self.queue.cancel_join_thread()
 
 
 class RayExecutor:
@@ -82,15 +99,23 @@ class RayExecutor:
         self.task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(track_sequence_files)
         self.banner = f"tracking {{count}} sequence(s) as Ray tasks on {int(ray.cluster_resources().get('CPU', 1))} CPU(s)"
         self.shared = None  # (configs, their object-store reference)
+        from ray.util.queue import Queue
+
+        self.queue = Queue()  # an actor: the tasks' progress, wherever they run
 
     def submit(self, seq_root, name, mode, configs, with_boxes, out):
         if self.shared is None or self.shared[0] is not configs:
             self.shared = (configs, self.ray.put(configs))  # one copy in the object store, not one per task
-        return self.task.remote(seq_root, name, mode, self.shared[1], with_boxes, out)
+        return self.task.remote(seq_root, name, mode, self.shared[1], with_boxes, out, self.queue)
 
-    def wait_any(self, pending):
-        done, rest = self.ray.wait(list(pending), num_returns=1)
+    def wait_any(self, pending, timeout: float):
+        done, rest = self.ray.wait(list(pending), num_returns=1, timeout=timeout)
         return set(done), set(rest)
+
+    def events(self) -> list:
+        from ray.util.queue import Empty
+
+        return _drain(self.queue, Empty)
 
     def result(self, job):
         try:
@@ -104,8 +129,26 @@ class RayExecutor:
         return set()
 
     def close(self, interrupted: bool = False) -> None:
+        self.queue.shutdown(force=True)
         if self.started:
             self.ray.shutdown()
+
+
+def _drain(events, empty) -> list:
+    found = []
+    while True:
+        try:
+            found.append(events.get_nowait())
+        except empty:
+            return found
+
+
+def _stages_line(running: dict) -> str:
+    """What the running sequences are doing, e.g. ``2D tracklets 0001 120/447, fusion 0019 35/1210``."""
+    parts = []
+    for stage, done, total in running.values():
+        parts.append(f"{stage} {done}/{total}" if total else f"{stage} {done}")
+    return ", ".join(parts)
 
 
 def drive(args, todo: list[str], configs, executor) -> int:
@@ -124,10 +167,15 @@ def drive(args, todo: list[str], configs, executor) -> int:
     try:
         with tqdm(total=len(todo), desc="sequences", unit="seq") as bar:
             pending = set(jobs)
+            running: dict[str, tuple] = {}  # sequence -> its latest (stage, done, total)
             while pending:
-                done, pending = executor.wait_any(pending)
+                done, pending = executor.wait_any(pending, timeout=POLL_S)
+                for name, stage, count, total in executor.events():
+                    if name in args.progress["current"]:
+                        running[name] = (stage, count, total)
                 for job in done:
                     name = jobs[job]
+                    running.pop(name, None)
                     args.progress["current"].remove(name)
                     try:
                         line, files = executor.result(job)
@@ -138,6 +186,7 @@ def drive(args, todo: list[str], configs, executor) -> int:
                     args.progress["finished"].append(name)
                     bar.write(line)
                     bar.update()
+                bar.set_postfix_str(_stages_line(running), refresh=True)
                 if failed is not None and pending:
                     pending = executor.cancel(pending)
                     args.progress["current"] = [jobs[job] for job in pending]

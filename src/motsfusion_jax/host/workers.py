@@ -18,12 +18,34 @@ from concurrent.futures import ProcessPoolExecutor
 PARENT_POLL_S = 0.5
 
 
-def worker_pool(count: int) -> ProcessPoolExecutor:
-    """A pool of ``count`` spawned worker processes that exit when the process that made them does."""
+_EVENTS = None  # in a worker: the queue of its pool's `events`, or None
+
+
+def worker_pool(count: int, events=None) -> ProcessPoolExecutor:
+    """A pool of ``count`` spawned worker processes that exit when the process that made them does.
+
+    ``events``, a queue of the spawn context (`event_queue`), is what `worker_events` returns in the
+    workers: a way back to the parent while a task runs (progress)."""
     if count < 1:
         raise ValueError(f"a worker pool needs at least one worker, got {count}")
     return ProcessPoolExecutor(count, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_watch_parent, initargs=(os.getpid(),))
+                               initializer=_start_worker, initargs=(os.getpid(), events))
+
+
+def event_queue():
+    """A queue that `worker_pool` can hand to its workers."""
+    return multiprocessing.get_context("spawn").Queue()
+
+
+def worker_events():
+    """In a worker of `worker_pool`: its pool's ``events`` queue (None outside a worker, or without one)."""
+    return _EVENTS
+
+
+def _start_worker(parent: int, events) -> None:
+    global _EVENTS
+    _EVENTS = events
+    _watch_parent(parent)
 
 
 def _watch_parent(parent: int) -> None:

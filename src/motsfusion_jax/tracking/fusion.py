@@ -27,6 +27,7 @@ import numpy as np
 
 from ..core import bucket, cumulative_poses, fit_se2, lof_inlier_mask, pixels_to_world, transfer
 from ..core.depth_model import depth_model, point_covariances, residual_information
+from ..host.progress import Progress, steps
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import FusionConfig
@@ -314,24 +315,19 @@ def batched_fit(src, dst, valid, information=None, robust=None) -> dict[str, np.
 
 
 def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
-         fit: PairFit = batched_fit, progress: bool = False) -> dict[int, TrackletMotion]:
+         fit: PairFit = batched_fit, progress: Progress = False) -> dict[int, TrackletMotion]:
     """Stage 3 for every tracklet of a sequence; one batched fit for all its frame pairs.
 
     ``fit`` replaces the batched fit (`benchmarks/baseline.py` passes the
     released per-pair scipy loop, the baseline it is measured against); it gets
     the padded pairs (padding has no valid points) and its fields are cut back
-    to the real ones.  ``progress`` shows a bar over the frame pairs as their
-    points are gathered.
+    to the real ones.  ``progress`` (`host.progress.steps`) follows the frame pairs
+    as their points are gathered.
     """
     config = config or FusionConfig()
-    m = config.max_points
     singles: dict[int, np.ndarray] = {}  # one-frame tracklets' points, read in the same frame-ordered pass
-    pairs_iter = iter_pair_points(seq, tracklets, config, singles)
-    if progress:
-        from tqdm import tqdm
-
-        total = sum(max(len(tr.frames) - 1, 0) for tr in tracklets)
-        pairs_iter = tqdm(pairs_iter, total=total, desc=f"fusion {seq.name}", unit="pair", leave=False)
+    pairs_iter = steps(iter_pair_points(seq, tracklets, config, singles), desc=f"fusion {seq.name}", unit="pair", progress=progress,
+                       total=sum(max(len(tr.frames) - 1, 0) for tr in tracklets), leave=False)
     pairs, src, dst, inliers = _gather_and_filter(pairs_iter, config)
     n_pairs = len(pairs)
     padded = len(src)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..host.progress import Progress, steps
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
@@ -55,7 +56,7 @@ def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tra
 
 def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
                  recovery: RecoveryConfig | None = None, segmenter: Segmenter | None = None, fill: bool = True,
-                 fusion_config: FusionConfig | None = None, progress: bool = False, model=None) -> tuple[MergeResult, list[Tracklet]]:
+                 fusion_config: FusionConfig | None = None, progress: Progress = False, model=None) -> tuple[MergeResult, list[Tracklet]]:
     """Online merging (and filling of the current frame): the merge result and the recovered tracklets.
 
     ``progress`` shows a bar over the frames; ``model`` replaces the motion model ``config.motion_model`` names."""
@@ -71,12 +72,7 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
         by_start.setdefault(tr.start, []).append(tr)
     active: dict[int, _Track] = {}
     h, w = seq.image_size
-    frames = range(seq.num_frames)
-    if progress:
-        from tqdm import tqdm
-
-        frames = tqdm(frames, desc=f"online merging {seq.name}", unit="frame", leave=False)
-    for t in frames:
+    for t in steps(range(seq.num_frames), desc=f"online merging {seq.name}", unit="frame", progress=progress, leave=False):
         new = sorted(by_start.get(t, []), key=lambda tr: tr.id)
         waiting = [tk for tk in active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
         pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..host.progress import Progress
 from ..host.sequence import Sequence, Tracks
 from .config import load_config
 from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
@@ -65,7 +66,7 @@ def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> set[tu
 
 
 def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
-                   progress: bool = False, fit: PairFit | None = None, cache: dict | None = None) -> TrackingResult:
+                   progress: Progress = False, fit: PairFit | None = None, cache: dict | None = None) -> TrackingResult:
     """Run one mode on one sequence.  ``configs`` is `load_config`'s dict (defaults when None).
 
     ``fit`` replaces the batched se(2) fit (`fusion.fuse`; `benchmarks/pipeline_speed.py`

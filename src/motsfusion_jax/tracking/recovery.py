@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 
 from ..core import apply_object_centric, box_corners, bucket, world_to_pixels
+from ..host.progress import Progress, steps
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
 from .fusion import POINT_BUCKET, world_points
@@ -373,7 +374,7 @@ def as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
 
 
 def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config: RecoveryConfig | None = None,
-            segmenter: Segmenter | None = None, progress: bool = False) -> list[Tracklet]:
+            segmenter: Segmenter | None = None, progress: Progress = False) -> list[Tracklet]:
     """Offline stage 5: recovered detections as new tracklets (``recovered=True``), added to ``merge.track_of``.
 
     ``progress`` shows a bar over the tracks."""
@@ -382,12 +383,7 @@ def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config
     h, w = seq.image_size
     next_id = max((tr.id for tr in tracklets), default=0) + 1
     out = []
-    chains = merge.chains()
-    if progress:
-        from tqdm import tqdm
-
-        chains = tqdm(chains, desc=f"recovery {seq.name}", unit="track", leave=False)
-    for chain in chains:
+    for chain in steps(merge.chains(), desc=f"recovery {seq.name}", unit="track", progress=progress, leave=False):
         if not rec.config.fills([by_id[t] for t in chain]):
             continue
         entries = []

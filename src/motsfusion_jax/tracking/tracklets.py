@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from tqdm import tqdm
 
 from ..host.formats.mots import CAR, PEDESTRIAN
+from ..host.progress import Progress, steps
 from ..host.rle import rle_pixels
 from ..host.sequence import Flow, Sequence
 from .config import TrackletConfig
@@ -168,8 +168,8 @@ def filtered_detections(seq: Sequence, t: int, config: TrackletConfig):
     return out
 
 
-def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, progress: bool = False) -> list[Tracklet]:
-    """Stage 1 over a whole sequence; tracklets in order of their first frame."""
+def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, progress: Progress = False) -> list[Tracklet]:
+    """Stage 1 over a whole sequence; tracklets in order of their first frame (``progress``: `host.progress.steps`)."""
     config = config or TrackletConfig()
     height, width = seq.image_size
     stack = MaskStack(height * width)
@@ -177,7 +177,7 @@ def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, prog
     finished: list[Tracklet] = []
     active: list[Tracklet] = []
     next_id = 1
-    for t in tqdm(range(seq.num_frames), desc=f"2D tracklets {seq.name}", unit="frame", disable=not progress):
+    for t in steps(range(seq.num_frames), desc=f"2D tracklets {seq.name}", unit="frame", progress=progress):
         detections = filtered_detections(seq, t, config)
         flow = seq.flow_forward(t - 1) if t > 0 and active else None
         still_active: list[Tracklet] = []
