@@ -1,5 +1,6 @@
 """The scene generator: geometry, flow, sensors, determinism, and the KITTI replay's proofs."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -112,13 +113,20 @@ def test_same_seed_writes_byte_identical_folders(tmp_path):
 
     scene = synth_street(seed=3, num_frames=3)
     for name in ("a", "b"):
-        write_sequence(scene, SensorConfig(seed=3), tmp_path / name, progress=False)
+        stats = write_sequence(scene, SensorConfig(seed=3), tmp_path / name, progress=False)
     files_a = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
     files_b = sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*") if p.is_file())
     assert files_a == files_b and len(files_a) == 14
     for rel in files_a:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
     assert validate([tmp_path / "a"]).ok
+    # what the run cost is returned and said, not written into the folder
+    from motsfusion_jax.scenes.write import SEQMAP_NAME, summary_lines
+
+    on_disk = sum((tmp_path / "b" / rel).stat().st_size for rel in files_b if rel.name != SEQMAP_NAME)
+    assert stats["bytes"] == on_disk and stats["seconds"] > 0 and stats["cpu_seconds"] > 0
+    assert "seconds" not in json.loads((tmp_path / "b" / "generator" / "synth.json").read_text())
+    assert "MB/frame" in summary_lines(stats)[-1] and "s/frame" in summary_lines(stats)[-1]
     other = synth_street(seed=4, num_frames=3)
     write_sequence(other, SensorConfig(seed=4), tmp_path / "c", progress=False)
     assert (tmp_path / "c" / "detections" / "synth.txt").read_bytes() != (tmp_path / "a" / "detections" / "synth.txt").read_bytes()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import time
 from collections import defaultdict
 from contextlib import contextmanager
 from dataclasses import asdict
@@ -53,7 +54,8 @@ _FRAME_PARTS = ("flow", "flow_backward", "depth", "disparity")
 
 def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti_root: Path | None = None, progress: bool = True,
                    png_compression: int | None = None) -> dict:
-    """Render ``scene`` into the sequence folder ``out``; returns the measured statistics.
+    """Render ``scene`` into the sequence folder ``out``; returns the measured statistics (those of
+    ``generator/NAME.json``, and the run's ``seconds``, ``cpu_seconds`` and ``bytes`` written).
 
     The sequence is rendered into a hidden folder of this process inside ``out``
     (``.rendering-NAME.PID``) and moved into place when complete, its ``generator/NAME.json`` last
@@ -69,11 +71,14 @@ def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti
     out.mkdir(parents=True, exist_ok=True)
     _remove_stale_staging(out, scene.name)
     staging = out / f".rendering-{scene.name}.{os.getpid()}"
+    start, cpu = time.perf_counter(), time.process_time()
     stats = _render(scene, config, staging, kitti_root, progress, png_compression)
+    written = sum(f.stat().st_size for f in staging.rglob("*") if f.is_file())
     with _root_lock(out):
         _move_into_place(staging, out, scene.name)
         _merge_seqmap(out / SEQMAP_NAME, SeqmapEntry(scene.name, 0, scene.num_frames - 1))
-    return stats
+    # what this run cost; returned, not written (the folder is the same for a seed, whatever the machine)
+    return {**stats, "seconds": time.perf_counter() - start, "cpu_seconds": time.process_time() - cpu, "bytes": written}
 
 
 def _remove_stale_staging(out: Path, name: str) -> None:
@@ -270,4 +275,8 @@ def summary_lines(stats: dict) -> list[str]:
     if stats["depth_epe_m"] is not None:
         lines.append(f"  depth      EPE {stats['depth_epe_m']:.2f} m, density {100 * stats['depth_density']:.1f} %")
     lines.append(f"  full-occlusion gaps: {stats['full_occlusion_gaps']} (lengths {stats['gap_lengths']})")
+    if "seconds" in stats:
+        n = stats["frames"]
+        lines.append(f"  written in {stats['seconds']:.1f} s ({stats['seconds'] / n:.2f} s/frame, {stats['cpu_seconds'] / n:.2f} s of CPU), "
+                     f"{stats['bytes'] / 1e6:.1f} MB ({stats['bytes'] / 1e6 / n:.2f} MB/frame)")
     return lines
