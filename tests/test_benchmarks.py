@@ -131,3 +131,24 @@ def test_scaling_benchmark_runs_track_per_setting_and_estimates_a_cluster(tmp_pa
     # the longest sequence (0019, 1059 frames) bounds the cluster: one task cannot be split
     longest = report["startup_s"] + 1059 * report["seconds_per_frame_per_core_all_busy"]
     assert abs(minutes[-1] * 60 - longest) < 1e-6 * longest + 1e-9
+
+
+def test_e2e_benchmark_times_decoding_track_and_replay_side_by_side(tmp_path):
+    from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
+
+    root = tmp_path / "root"
+    write_sequence(synth_street(seed=1, num_frames=4, name="a"), SensorConfig(seed=1), root, progress=False)
+    spec = importlib.util.spec_from_file_location("e2e_speed", ROOT / "benchmarks" / "e2e_speed.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    kitti = ROOT.parent / "shared" / "kitti"
+    replay = ["--kitti-root", str(kitti), "--replay-seq", "0001", "--replay-frames", "0:2"] if (kitti / "poses" / "0001.txt").is_file() else []
+    out = tmp_path / "e2e.json"
+    assert module.main(["--seq-root", str(root), "--seq", "a", "--repeats", "1", "--memory-frames", "3", *replay, "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["frames"] == 4 and report["decode"]["one_thread"]["files"] == 4 + 3 + 3  # disparity, both flows
+    assert report["track"]["identical_results"] and len(report["track"]["warm_wall_s"]) == 1
+    assert report["in_memory"]["frames"] == 3 and set(report["in_memory"]["stages_s"]) >= {"tracklets", "fusion", "recovery"}
+    assert all(v > 0 for v in report["ms_per_frame"].values())
+    if replay:
+        assert report["replay"]["frames"] == 2 and report["replay"]["render_encode_write"]["bytes"] > 0
