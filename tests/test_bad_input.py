@@ -331,13 +331,14 @@ def test_plot_says_what_it_could_not_draw(street, tmp_path, capsys):
     assert "no result file for other" in capsys.readouterr().err
 
 
-def test_the_video_is_one_browsers_play_and_it_decodes(tmp_path):
+def test_the_video_is_one_browsers_play_and_it_decodes(tmp_path, capfd):
     import cv2
 
     from motsfusion_jax.front.plots import write_video
 
     frames = [np.full((48, 64, 3), 40 * k, np.uint8) for k in range(5)]
     path = write_video(tmp_path / "clip", iter(frames), (48, 64))
+    assert capfd.readouterr().err == ""  # FFmpeg's and OpenCV's probing of absent encoders is not shown
     assert path is not None and path.suffix in (".mp4", ".webm") and path.is_file()
     assert not list(tmp_path.glob(".*part*"))  # renamed when complete
     capture = cv2.VideoCapture(str(path))

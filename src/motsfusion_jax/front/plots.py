@@ -10,6 +10,9 @@ folder, a KITTI MOTS result file and its ``details/SEQ.json`` (written by
 from __future__ import annotations
 
 import json
+import os
+import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
@@ -126,6 +129,20 @@ def overlays(seq: Sequence, results: Path, out: Path, frames: list[int] | None =
 VIDEO_CODECS = (("avc1", ".mp4"), ("VP80", ".webm"))
 
 
+@contextmanager
+def _quiet_stderr():
+    """The process's standard error (file descriptor 2, where C libraries write) sent to the null device."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def write_video(stem: Path, frames, size: tuple[int, int], fps: int = 10) -> Path | None:
     """Write BGR ``frames`` (an iterable) to ``stem`` + the extension of the first codec OpenCV can encode;
     the path, or None when none can.  Written under a temporary name and renamed when complete."""
@@ -133,8 +150,10 @@ def write_video(stem: Path, frames, size: tuple[int, int], fps: int = 10) -> Pat
     for fourcc, ext in VIDEO_CODECS:
         path = stem.with_name(stem.name + ext)
         tmp = path.with_name(f".{path.stem}.part{ext}")
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
-        if writer.isOpened():
+        with _quiet_stderr():  # FFmpeg and OpenCV print their probing of encoders that are absent
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
+            opened = writer.isOpened()
+        if opened:
             try:
                 for image in frames:
                     writer.write(image)
