@@ -290,3 +290,29 @@ def test_a_track_of_one_frame_tracklets_is_not_filled():
     assert not recover(seq, tracklets, merge)
     filled = recover(seq, tracklets, merge, RecoveryConfig(min_tracklet_length=1))
     assert {f for tr in filled for f in tr.frames} >= set(range(1, FRAMES - 1, 2))
+
+
+def test_recovery_jobs_run_in_one_sweep_over_the_frames_with_each_jobs_own_result():
+    from motsfusion_jax.tracking.recovery import run_in_frame_order
+
+    visits = []
+
+    def job(name, frames):
+        for f in frames:
+            yield f
+            visits.append(f)
+        return [name, len(frames)]
+
+    results = run_in_frame_order([job("a", [5, 6, 7]), job("b", [1, 2, 6, 9]), job("c", [])])
+    assert results == [["a", 3], ["b", 4], ["c", 0]]
+    assert visits == sorted(visits)  # one sweep up the frames
+    down = []
+
+    def back(frames):
+        for f in frames:
+            yield f
+            down.append(f)
+        return len(frames)
+
+    assert run_in_frame_order([back([9, 8]), back([10, 9, 3])], descending=True) == [2, 3]
+    assert down == sorted(down, reverse=True)

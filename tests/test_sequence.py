@@ -172,3 +172,18 @@ def test_reading_ahead_gives_the_same_frames_in_a_bounded_window_and_raises_each
             assert ahead(t) == 10 * t
             assert len(ahead.futures) <= ahead.AHEAD + ahead.KEEP + 1
     assert set(asked) >= set(range(9)) and max(asked) < 30
+
+
+def test_reading_ahead_follows_frames_asked_for_going_down():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from motsfusion_jax.host.sequence import _Ahead
+
+    asked = []
+    with ThreadPoolExecutor(1) as pool:
+        ahead = _Ahead(lambda t: asked.append(t) or t, pool, num_frames=30)
+        for t in (20, 19, 18):
+            assert ahead(t) == t
+        pool.submit(lambda: None).result()  # what was queued before this has run
+        assert {17, 16, 15} <= set(asked) and not set(asked) & {21, 22, 23}  # ahead of frame 18, going down
+        assert len(ahead.futures) <= ahead.AHEAD + ahead.KEEP

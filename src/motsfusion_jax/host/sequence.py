@@ -450,10 +450,10 @@ def _decoder_pool():
 
 
 class _Ahead:
-    """One per-frame input read through a window: when frames are asked for in order, the next
-    ``AHEAD`` are decoded in the background; at most ``AHEAD + KEEP`` decoded frames are held, so
-    memory does not grow with the sequence.  Any read's FormatError is raised to the caller that
-    asks for that frame, as a plain read would."""
+    """One per-frame input read through a window: when frames are asked for in order (going up, or
+    going down), the next ``AHEAD`` in that direction are decoded in the background; at most
+    ``AHEAD + KEEP`` decoded frames are held, so memory does not grow with the sequence.  Any read's
+    FormatError is raised to the caller that asks for that frame, as a plain read would."""
 
     AHEAD, KEEP = 3, 4
 
@@ -461,6 +461,7 @@ class _Ahead:
         self.read, self.pool, self.num_frames = read, pool, num_frames
         self.futures: OrderedDict = OrderedDict()
         self.last: int | None = None
+        self.direction = 1
 
     def _submit(self, t: int):
         future = self.futures.get(t)
@@ -471,12 +472,15 @@ class _Ahead:
     def __call__(self, t: int):
         future = self._submit(t)
         self.futures.move_to_end(t)
-        if self.last is not None and t == self.last + 1:
-            for k in range(t + 1, min(t + 1 + self.AHEAD, self.num_frames)):
-                self._submit(k)
+        if self.last is not None and abs(t - self.last) == 1:
+            self.direction = t - self.last
+            for k in range(1, self.AHEAD + 1):
+                if 0 <= t + k * self.direction < self.num_frames:
+                    self._submit(t + k * self.direction)
         self.last = t
+        ahead = {t + k * self.direction for k in range(self.AHEAD + 1)}
         while len(self.futures) > self.AHEAD + self.KEEP:  # least recently asked first, never t or what is ahead of it
-            victim = next((k for k in self.futures if not t <= k <= t + self.AHEAD), None)
+            victim = next((k for k in self.futures if k not in ahead), None)
             if victim is None:
                 break
             self.futures.pop(victim).cancel()

@@ -38,7 +38,7 @@ at that end spans ``min_tracklet_length`` frames.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Generator, Protocol
 
 import cv2
 import numpy as np
@@ -306,8 +306,10 @@ class Recoverer:
         spread = max(max(e.spread for e in ends), c.min_spread)
         return min(c.check_max, c.check_factor * spread)
 
-    def fill_gap(self, earlier: Tracklet, later: Tracklet) -> list[tuple[int, tuple, np.ndarray, np.ndarray]]:
-        """Frames strictly between two merged tracklets that pass the check: (frame, box, pixels, centre)."""
+    def fill_gap(self, earlier: Tracklet, later: Tracklet) -> Generator[int, None, list]:
+        """Frames strictly between two merged tracklets that pass the check, as a job of `run_in_frame_order`:
+        it yields each frame before it reads that frame's inputs, and returns its entries
+        ``[(frame, box, pixels, centre)]``."""
         c = self.config
         rec_a, rec_b = self.reconstruction(earlier.id, "end"), self.reconstruction(later.id, "start")
         if rec_a is None or rec_b is None:
@@ -318,6 +320,7 @@ class Recoverer:
         prev = tuple(box_a)
         out = []
         for f in range(a + 1, b):
+            yield f
             w = (f - a) / (b - a)
             ca = _predicted_centre(rec_a, f - rec_a.end.frame)
             cb = _predicted_centre(rec_b, rec_b.end.frame - f)
@@ -341,8 +344,9 @@ class Recoverer:
         box, pixels = self.attempt(pred, [(self.config.weight_flow, warped)], reference_box, at_end=True)
         return box, pixels, pred.centre
 
-    def extend(self, tracklet: Tracklet, forward: bool) -> list[tuple[int, tuple, np.ndarray, np.ndarray]]:
-        """Frame by frame beyond a track's end (``forward``) or before its start, until a stop rule."""
+    def extend(self, tracklet: Tracklet, forward: bool) -> Generator[int, None, list]:
+        """Frame by frame beyond a track's end (``forward``) or before its start, until a stop rule; a job
+        of `run_in_frame_order` like `fill_gap` (its frames go down when not ``forward``)."""
         if not self.config.extends(tracklet) or self.reconstruction(tracklet.id, "end" if forward else "start") is None:
             return []
         step = 1 if forward else -1
@@ -353,12 +357,37 @@ class Recoverer:
             g = f + step
             if g < 0 or g >= self.seq.num_frames:
                 break
+            yield g
             box, pixels, centre = self.extend_one(tracklet, f, g, prev, reference)
             if pixels is None:
                 break
             out.append((g, box, pixels, centre))
             prev, f = box, g
         return out
+
+
+def run_in_frame_order(jobs: list[Generator[int, None, list]], descending: bool = False) -> list:
+    """Run generator jobs side by side, always advancing the one whose next frame comes first (ties in
+    job order), so that the frames' inputs are read in one sweep (and decoded ahead, once) instead of
+    once per job; each job's return value, in job order.  A job's result does not depend on the others."""
+    import heapq
+
+    results: list = [None] * len(jobs)
+    waiting: list[tuple[int, int]] = []
+
+    def advance(i: int) -> None:
+        try:
+            frame = next(jobs[i])
+        except StopIteration as done:
+            results[i] = done.value
+        else:
+            heapq.heappush(waiting, (-frame if descending else frame, i))
+
+    for i in range(len(jobs)):
+        advance(i)
+    while waiting:
+        advance(heapq.heappop(waiting)[1])
+    return results
 
 
 def as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
@@ -382,18 +411,23 @@ def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config
     by_id = rec.by_id
     h, w = seq.image_size
     next_id = max((tr.id for tr in tracklets), default=0) + 1
+    chains = [chain for chain in merge.chains() if rec.config.fills([by_id[t] for t in chain])]
+    # every gap and end of every chain is a job; the jobs going forward run in one sweep up the
+    # sequence's frames, those going back (before a track's start) in one sweep down
+    forward = [(index, rec.fill_gap(by_id[a], by_id[b])) for index, chain in enumerate(chains) for a, b in zip(chain, chain[1:])]
+    forward += [(index, rec.extend(by_id[chain[-1]], forward=True)) for index, chain in enumerate(chains)]
+    backward = [(index, rec.extend(by_id[chain[0]], forward=False)) for index, chain in enumerate(chains)]
+    entries: list[list] = [[] for _ in chains]
+    sweeps = [(forward, False), (backward, True)]
+    for jobs, descending in steps(sweeps, desc=f"recovery {seq.name}", unit="sweep", progress=progress, leave=False):
+        for (index, _), found in zip(jobs, run_in_frame_order([job for _, job in jobs], descending)):
+            entries[index] += found
     out = []
-    for chain in steps(merge.chains(), desc=f"recovery {seq.name}", unit="track", progress=progress, leave=False):
-        if not rec.config.fills([by_id[t] for t in chain]):
+    for index, chain in enumerate(chains):
+        if not entries[index]:
             continue
-        entries = []
-        for a, b in zip(chain, chain[1:]):
-            entries += rec.fill_gap(by_id[a], by_id[b])
-        entries += rec.extend(by_id[chain[-1]], forward=True)
-        entries += rec.extend(by_id[chain[0]], forward=False)
-        if not entries:
-            continue
-        tr = as_tracklet(next_id, by_id[chain[0]].class_id, [(f, b, pixels_to_rle(p, h, w), c) for f, b, p, c in entries])
+        found = [(f, b, pixels_to_rle(p, h, w), c) for f, b, p, c in entries[index]]
+        tr = as_tracklet(next_id, by_id[chain[0]].class_id, found)
         merge.track_of[tr.id] = merge.track_of[chain[0]]
         out.append(tr)
         next_id += 1
