@@ -406,7 +406,7 @@ def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config
             segmenter: Segmenter | None = None, progress: Progress = False) -> list[Tracklet]:
     """Offline stage 5: recovered detections as new tracklets (``recovered=True``), added to ``merge.track_of``.
 
-    ``progress`` shows a bar over the tracks."""
+    ``progress`` (`host.progress.steps`) follows its two sweeps over the frames."""
     rec = Recoverer(seq, tracklets, merge, config, segmenter)
     by_id = rec.by_id
     h, w = seq.image_size
