@@ -57,23 +57,12 @@ class TrackletMotion:
 
     def moved_into(self, target: int, sources: list[int], points: list[np.ndarray] | None = None) -> list[np.ndarray]:
         """Points of frame indices ``sources`` (their fused points unless ``points`` are given) moved into
-        frame index ``target`` by the composed motions, one `core.transfer` call for all of them."""
-        points = [self.points[i] for i in sources] if points is None else points
-        counts = [len(p) for p in points]
-        n = sum(counts)
-        if n == 0:
-            return [np.zeros((0, 3)) for _ in points]
-        size = bucket(n, POINT_BUCKET)
-        flat = np.zeros((size, 3), np.float32)
-        flat[:n] = np.concatenate(points)
-        origin = np.zeros((size, 3), np.float32)
-        origin[:n] = np.repeat(self.cumulative[sources], counts, axis=0)
-        moved = np.asarray(transfer(origin, self.cumulative[target].astype(np.float32), flat), np.float64)[:n]
-        return np.split(moved, np.cumsum(counts)[:-1])
+        frame index ``target`` by the composed motions (`moved_into_many` of this one request)."""
+        return moved_into_many([(self, target, sources, points)])[0]
 
-    def fused_near(self, index: int, inward: int, count: int, trusted: np.ndarray) -> np.ndarray:
-        """The points of up to ``count`` frames from frame index ``index`` going ``inward`` (+1 or -1),
-        moved into frame ``index`` by the fitted motions, stopping at the first untrusted pair."""
+    def near_sources(self, index: int, inward: int, count: int, trusted: np.ndarray) -> list[int]:
+        """Up to ``count`` frame indices from ``index`` going ``inward`` (+1 or -1), ``index`` first,
+        stopping at the first untrusted pair: the frames whose points an end is fused from."""
         sources = [index]
         i = index
         while len(sources) < count:
@@ -82,9 +71,7 @@ class TrackletMotion:
                 break
             sources.append(nxt)
             i = nxt
-        pts = [self.points[index]] + self.moved_into(index, sources[1:])
-        pts = [p for p in pts if len(p)]
-        return np.concatenate(pts) if pts else np.zeros((0, 3))
+        return sources
 
     def object_centric_points(self, reference: int = 0) -> list[np.ndarray]:
         """Every frame's points moved into frame ``frames[reference]`` by the composed motions."""
@@ -92,6 +79,30 @@ class TrackletMotion:
 
 
 POINT_BUCKET = 1024  # points of one core call are padded to a power of two, at least this
+
+
+def moved_into_many(requests: list[tuple["TrackletMotion", int, list[int], list[np.ndarray] | None]]) -> list[list[np.ndarray]]:
+    """`TrackletMotion.moved_into` of many ``(motion, target, sources, points)`` requests in one
+    `core.transfer` call: every point carries the pose of its source frame and of its target."""
+    lists = [[motion.points[i] for i in sources] if points is None else points for motion, _, sources, points in requests]
+    counts = [len(p) for pts in lists for p in pts]
+    n = sum(counts)
+    if n == 0:
+        return [[np.zeros((0, 3)) for _ in pts] for pts in lists]
+    size = bucket(n, POINT_BUCKET)
+    flat = np.zeros((size, 3), np.float32)
+    origin = np.zeros((size, 3), np.float32)
+    goal = np.zeros((size, 3), np.float32)
+    flat[:n] = np.concatenate([p for pts in lists for p in pts])
+    origin[:n] = np.repeat(np.concatenate([motion.cumulative[sources] for motion, _, sources, _ in requests]), counts, axis=0)
+    per_request = [sum(len(p) for p in pts) for pts in lists]
+    goal[:n] = np.repeat(np.stack([motion.cumulative[target] for motion, target, _, _ in requests]), per_request, axis=0)
+    moved = np.split(np.asarray(transfer(origin, goal, flat), np.float64)[:n], np.cumsum(counts)[:-1])
+    out, k = [], 0
+    for pts in lists:
+        out.append(moved[k:k + len(pts)])
+        k += len(pts)
+    return out
 
 
 def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:

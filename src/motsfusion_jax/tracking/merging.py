@@ -34,7 +34,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..core import bucket, recentre
 from ..core.motion_model import MOTION_MODELS, MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
-from .fusion import TrackletMotion
+from .fusion import TrackletMotion, moved_into_many
 from .config import MergeConfig
 from ..host.rle import mask_area
 from .tracklets import Tracklet
@@ -113,10 +113,10 @@ def end_centre(points: np.ndarray, how: str) -> np.ndarray:
     raise ValueError(f"unknown end centre {how!r} (median, extent or clearest)")
 
 
-def _clearest_centre(tracklet: Tracklet, motion: TrackletMotion, index: int, inward: int, count: int, trusted: np.ndarray) -> np.ndarray:
-    """The median centre of the frame near an end where the object showed most of itself (largest
-    mask), moved into the end's frame by the fitted motions: the end frames of an object going
-    out of view show only part of it, and their medians follow that part."""
+def _clearest_frame(tracklet: Tracklet, motion: TrackletMotion, index: int, inward: int, count: int, trusted: np.ndarray) -> int:
+    """The frame index near an end where the object showed most of itself (largest mask): the end
+    frames of an object going out of view show only part of it, and their medians follow that part
+    (its median centre, moved into the end's frame, is the ``clearest`` end centre)."""
     best, best_area, i = index, -1, index
     for _ in range(count):
         if 0 <= i < len(motion.frames) and np.all(np.isfinite(motion.centres[i])):
@@ -127,7 +127,7 @@ def _clearest_centre(tracklet: Tracklet, motion: TrackletMotion, index: int, inw
         if nxt < 0 or nxt >= len(motion.frames) or not trusted[min(i, nxt)]:
             break
         i = nxt
-    return motion.moved_into(index, [best], [motion.centres[best][None, :]])[0][0]
+    return best
 
 
 def end_covariance(point_covariance: np.ndarray, num_points: int, config: MergeConfig) -> np.ndarray:
@@ -184,7 +184,8 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
     """Both ends of every tracklet with a 3D centre (no motion summary yet) and their TMR steps, re-centred in one call."""
     runs = []  # (tracklet id, which end, first row, last row + 1)
     xi_rows, centre_rows = [], []
-    ends = {}
+    sides_of = []  # (tracklet, motion, [(name, frame index, run, number of moved-point requests)])
+    requests = []  # `moved_into_many` requests of every end, answered in one core call
     for tr in tracklets:
         mo = motions.get(tr.id)
         if mo is None:
@@ -194,7 +195,7 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
             continue
         ok = trusted_pairs(mo, config)
         ok &= np.all(np.isfinite(mo.centres[:-1]), axis=1) if len(ok) else ok
-        sides = {}
+        sides = []
         for name, j, at_end in (("start", finite[0], False), ("end", finite[-1], True)):
             run = _trusted_run(ok, at_end, config.tmr_min_length)
             if run is not None:
@@ -205,15 +206,27 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
             # the centre of the fused points of the frames nearest the end, not of the end frame
             # alone: an object going out of view shows only part of itself in its last frames
             inward = 1 if name == "start" else -1
-            pts = mo.fused_near(j, inward, config.reconstruction_frames, ok)
+            requests.append((mo, j, mo.near_sources(j, inward, config.reconstruction_frames, ok)[1:], None))
             if config.end_centre == "clearest":
-                c = _clearest_centre(tr, mo, j, inward, config.reconstruction_frames, ok)
+                best = _clearest_frame(tr, mo, j, inward, config.reconstruction_frames, ok)
+                requests.append((mo, j, [best], [mo.centres[best][None, :]]))
+            sides.append((name, j, run))
+        sides_of.append((tr, mo, sides))
+    moved = iter(moved_into_many(requests))
+    ends = {}
+    for tr, mo, sides in sides_of:
+        found = {}
+        for name, j, run in sides:
+            pts = [p for p in [mo.points[j]] + next(moved) if len(p)]
+            pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+            if config.end_centre == "clearest":
+                c = next(moved)[0][0]
             else:
                 c = end_centre(pts, config.end_centre) if len(pts) else mo.centres[j]
             spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2]))) if len(pts) else 0.0
             cov = end_covariance(mo.centre_covariance[j], len(mo.points[j]), config)
-            sides[name] = EndMotion(int(mo.frames[j]), c[[0, 2]].astype(np.float64), float(c[1]), cov, None, run, spread, pts)
-        ends[tr.id] = TrackletEnds(tr.id, tr.class_id, sides["start"], sides["end"])
+            found[name] = EndMotion(int(mo.frames[j]), c[[0, 2]].astype(np.float64), float(c[1]), cov, None, run, spread, pts)
+        ends[tr.id] = TrackletEnds(tr.id, tr.class_id, found["start"], found["end"])
     if not xi_rows:
         return ends, None
     n = len(xi_rows)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Generator, Protocol
 
 import cv2
+import jax
 import numpy as np
 
 from ..core import apply_object_centric, box_corners, bucket, world_to_pixels
@@ -157,11 +158,17 @@ def _pca_heading(points: np.ndarray) -> float:
     return float(np.arctan2(main[1], main[0]))
 
 
+@jax.jit
+def _box_in_image(centre, heading, dims, T_world_cam, P):
+    """Pixels and depths of a box's corners (`core.box_corners`, `core.world_to_pixels`), one device call."""
+    return world_to_pixels(box_corners(centre, heading, dims), T_world_cam, P)
+
+
 def projected_box(seq: Sequence, frame: int, centre: np.ndarray, heading: float, class_id: int):
     """The 2D box of the class-size 3D box (`core.box_corners`), or None when part of it is behind the camera."""
-    corners = box_corners(np.asarray(centre, np.float32), np.float32(heading), np.asarray(CLASS_DIMS[class_id], np.float32))
-    uv, z = world_to_pixels(corners, seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32))
-    uv, z = np.asarray(uv, np.float64), np.asarray(z)
+    uv, z = jax.device_get(_box_in_image(np.asarray(centre, np.float32), np.float32(heading), np.asarray(CLASS_DIMS[class_id], np.float32),
+                                         seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32)))
+    uv = np.asarray(uv, np.float64)
     if np.any(z < 0.5):
         return None
     return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
