@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..host.errors import FormatError
 from ..host.formats.kitti import TrackingLabel, read_tracking_labels, tracking_labels_text
 from ..host.textfile import write_text_atomic
 from ..host.sequence import Tracks
@@ -101,10 +100,7 @@ def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: l
     check_results_present(results_dir, lengths)
     for name, n in lengths.items():  # our readers first: a broken file is named with its line
         read_tracking_labels(gt_root / "label_02" / f"{name}.txt", num_frames=n)
-        res_file = results_dir / f"{name}.txt"
-        if not res_file.is_file():
-            raise FormatError(res_file, "missing: no results for this sequence")
-        read_tracking_labels(res_file, results=True, num_frames=n)
+        read_tracking_labels(results_dir / f"{name}.txt", results=True, num_frames=n)
     hota, clear = HOTA(), CLEAR({"THRESHOLD": 0.5, "PRINT_CONFIG": False})
     per_class, combined, kitti_ids = {}, {}, {}
     with tempfile.TemporaryDirectory(prefix="motsfusion-eval-") as scratch:

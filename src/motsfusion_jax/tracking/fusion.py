@@ -81,6 +81,14 @@ class TrackletMotion:
 POINT_BUCKET = 1024  # points of one core call are padded to a power of two, at least this
 
 
+def padded_points(points: np.ndarray, size: int | None = None) -> np.ndarray:
+    """``(k, d)`` points as float32 rows of an array of ``size`` rows (by default the power-of-two bucket
+    of k, at least `POINT_BUCKET`, so a few compilations serve every call), zeros after them."""
+    out = np.zeros((bucket(len(points), POINT_BUCKET) if size is None else size, points.shape[1]), np.float32)
+    out[: len(points)] = points
+    return out
+
+
 def moved_into_many(requests: list[tuple["TrackletMotion", int, list[int], list[np.ndarray] | None]]) -> list[list[np.ndarray]]:
     """`TrackletMotion.moved_into` of many ``(motion, target, sources, points)`` requests in one
     `core.transfer` call: every point carries the pose of its source frame and of its target."""
@@ -89,14 +97,12 @@ def moved_into_many(requests: list[tuple["TrackletMotion", int, list[int], list[
     n = sum(counts)
     if n == 0:
         return [[np.zeros((0, 3)) for _ in pts] for pts in lists]
-    size = bucket(n, POINT_BUCKET)
-    flat = np.zeros((size, 3), np.float32)
-    origin = np.zeros((size, 3), np.float32)
-    goal = np.zeros((size, 3), np.float32)
-    flat[:n] = np.concatenate([p for pts in lists for p in pts])
-    origin[:n] = np.repeat(np.concatenate([motion.cumulative[sources] for motion, _, sources, _ in requests]), counts, axis=0)
+    flat = padded_points(np.concatenate([p for pts in lists for p in pts]))
+    origin = padded_points(np.repeat(np.concatenate([motion.cumulative[sources] for motion, _, sources, _ in requests]), counts, axis=0),
+                           len(flat))
     per_request = [sum(len(p) for p in pts) for pts in lists]
-    goal[:n] = np.repeat(np.stack([motion.cumulative[target] for motion, target, _, _ in requests]), per_request, axis=0)
+    goal = padded_points(np.repeat(np.stack([motion.cumulative[target] for motion, target, _, _ in requests]), per_request, axis=0),
+                         len(flat))
     moved = np.split(np.asarray(transfer(origin, goal, flat), np.float64)[:n], np.cumsum(counts)[:-1])
     out, k = [], 0
     for pts in lists:

@@ -44,11 +44,11 @@ import cv2
 import jax
 import numpy as np
 
-from ..core import apply_object_centric, box_corners, bucket, world_to_pixels
+from ..core import apply_object_centric, box_corners, world_to_pixels
 from ..host.progress import Progress, steps
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
-from .fusion import POINT_BUCKET, world_points
+from .fusion import padded_points, world_points
 from .config import RecoveryConfig
 from .merging import EndMotion, MergeResult
 from .tracklets import Tracklet
@@ -79,9 +79,7 @@ def image_points(seq: Sequence, frame: int, world: np.ndarray) -> tuple[np.ndarr
     """``(uv, z)`` of world points seen from the left camera at ``frame`` (`core.world_to_pixels`),
     the points padded to a power of two so a few compilations serve every call."""
     n = len(world)
-    padded = np.zeros((bucket(n, POINT_BUCKET), 3), np.float32)
-    padded[:n] = world
-    uv, z = world_to_pixels(padded, seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32))
+    uv, z = world_to_pixels(padded_points(world), seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32))
     return np.asarray(uv, np.float64)[:n], np.asarray(z, np.float64)[:n]
 
 
@@ -242,10 +240,8 @@ def _pose_points(rec: _Reconstruction, k: int, centre: np.ndarray) -> tuple[np.n
             d = centres[1] - centres[0]
         if np.hypot(*d) > 0:
             heading = (float(np.arctan2(d[1], d[0])), float(np.hypot(*d)))
-    points = rec.end.points
-    n = len(points)
-    padded = np.zeros((bucket(n, POINT_BUCKET), 3), np.float32)
-    padded[:n] = points
+    n = len(rec.end.points)
+    padded = padded_points(rec.end.points)
     padded[:n, 1] += centre[1] - rec.end.height
     # turned about the end's centre, then shifted onto the predicted centre (`core.apply_object_centric`)
     shift = np.array([centre[0] - rec.end.centre[0], centre[2] - rec.end.centre[1], turn], np.float32)
