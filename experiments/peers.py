@@ -41,6 +41,7 @@ def settings(peer: str) -> list[dict]:
     """The options a peer is tried with: its defaults first."""
     return [{}, {"minimum_consecutive_frames": ALTERNATIVE.get(peer, 3)}]
 CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car",)}
+REPORTED_MODES = ("nofill", "full", "online")  # the project's rows (tune.py also scores online-nofill)
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 
 
@@ -115,7 +116,7 @@ def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[
     class_ids = {name: cid for cid, name in CLASS_NAMES.items()}
     gaps = common.occlusion_gaps(data, seq_name)
     out = {}
-    for mode in tune.MODES:
+    for mode in {m for m, _ in picks}:
         _, apply = tune.policy_results(data, results, seq_name, mode)
         for (m, cls), setting in picks.items():
             if m == mode:
@@ -149,8 +150,8 @@ def main(argv=None) -> int:
             sys.exit(f"{tune_json} is missing: run python experiments/tune.py --out {args.out} (the project's rows)")
         ours = json.loads(tune_json.read_text())
         # the project's held-out policy per sequence: the pick of the fold that holds it out
-        held = {s: {(mode, cls): (tune.unfilled(tuple(pick)) if mode == "nofill" else tuple(pick))
-                    for cls in CLASSES[source] for mode in tune.MODES
+        held = {s: {(mode, cls): (tune.setting_from_json(pick) if mode in tune.WITHOUT_FILLS else tune.unfilled(pick))
+                    for cls in CLASSES[source] for mode in REPORTED_MODES
                     for fold, pick in zip(common.FOLDS, ours[source]["chosen"][cls]["per_fold"]) if s in fold}
                 for s in seqs}
         unconfirmed = args.work / "results" / f"{data.name}-unconfirmed"
@@ -174,7 +175,7 @@ def main(argv=None) -> int:
                 name = peer.removesuffix("Tracker")
                 rows.append([source, cls, f"{name} (defaults)"] + [default[k] for k in COLUMNS] + [common.gap_cell(gaps_default), ms])
                 rows.append([source, cls, f"{name} (tuned on other folds)"] + [tuned[k] for k in COLUMNS] + [common.gap_cell(gaps_tuned), ms])
-            for mode in tune.MODES:
+            for mode in REPORTED_MODES:
                 m = ours[source]["held_out"][cls][mode]
                 gaps = [project_gaps[s][(mode, cls)] for s in seqs]
                 report[source].setdefault(cls, {})[f"project-{mode}"] = {"gaps_held_out": gaps}

@@ -4,11 +4,20 @@ The twelve training sequences are split into four folds of three.  For each
 fold the policy's thresholds (`ConfirmationConfig`) are chosen on the other
 nine sequences, maximising HOTA + sMOTSA of the default mode (``full``), and
 scored on the fold's three: first a class's minimum detections per track and
-minimum mean detection score (a grid), then, with those fixed, the stricter
-evidence its recovered entries need (minimum detections to fill, maximum
-frames from a fill to the track's nearest detection).  Every sequence is held out exactly once, so
+minimum mean detection score (a grid), then, with those fixed, the rule for
+its recovered entries: either the stricter evidence of a grid (minimum
+detections to fill, maximum frames from a fill to the track's nearest
+detection) or the fill model, a logistic confidence fitted on the nine
+sequences' audited fills (`fill_audit.fit_models`), keeping the fills more
+likely right than wrong (confidence at least 0.5).  Every sequence is held out exactly once, so
 the held-out rows pool all twelve sequences, each scored with thresholds
-chosen without it.  The thresholds chosen on all twelve are the defaults.
+chosen without it.  The thresholds chosen on all twelve are the defaults
+(``shipped``), except that a class whose recovery did not pay on every
+held-out fold (``full`` against ``nofill``: HOTA and sMOTSA not lower, FN
+falling by more than FP rises) ships without fills.
+
+``online-nofill`` is the online mode without its fills (``max_extension = 0``):
+what the online mode's recovery is measured against, as ``nofill`` is for ``full``.
 
 Every mode is tracked once with the policy off (``WORK/results/SOURCE-unconfirmed``);
 a policy is applied to those results exactly as `track_sequence` applies it
@@ -27,10 +36,16 @@ from pathlib import Path
 from tqdm import tqdm
 
 import common
+import fill_audit
 from motsfusion_jax.host.workers import worker_pool
 from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
 
-MODES = ("nofill", "full", "online")
+MODES = ("nofill", "full", "online", "online-nofill")
+#: each mode's tracking mode and settings besides the policy (off)
+VARIANTS = {"nofill": ("nofill", {}), "full": ("full", {}), "online": ("online", {}),
+            "online-nofill": ("online", {"recovery": {"max_extension": 0}})}
+#: the mode each filling mode is measured against
+WITHOUT_FILLS = {"full": "nofill", "online": "online-nofill"}
 SELECT_MODE = "full"  # the default mode: the policy is chosen for it and used by every mode
 FOLDS = common.FOLDS
 OFF = common.POLICY_OFF
@@ -42,22 +57,37 @@ MIN_DETECTIONS_TO_FILL = (1, 5, 10, 20)
 MAX_FILL_GAP = (NO_LIMIT, 10, 5, 2)
 CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car",)}
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
-FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap")
+FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap", "fill_model", "min_fill_confidence")
+MIN_FILL_CONFIDENCE = 0.5  # a fill more likely right than wrong
 
 
 def base_settings(source: str) -> list[tuple]:
     """The first pass: detections and mean score, fills unrestricted (the first entry: the policy off)."""
-    return [(need, floor, 1, NO_LIMIT) for need, floor in itertools.product(MIN_DETECTIONS[source], MIN_MEAN_SCORE[source])]
+    return [(need, floor, 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE)
+            for need, floor in itertools.product(MIN_DETECTIONS[source], MIN_MEAN_SCORE[source])]
 
 
-def fill_settings(base: tuple) -> list[tuple]:
-    """The second pass: the fill thresholds on top of a chosen base (the first entry: the base itself)."""
-    return [(base[0], base[1], need, gap) for need, gap in itertools.product(MIN_DETECTIONS_TO_FILL, MAX_FILL_GAP)]
+def fill_settings(base: tuple, model: tuple = ()) -> list[tuple]:
+    """The second pass on top of a chosen base (the first entry: the base itself): the fill thresholds'
+    grid, no fills at all (as ``nofill``), and the fill model alone (when there is one)."""
+    grid = [(base[0], base[1], need, gap, (), MIN_FILL_CONFIDENCE) for need, gap in itertools.product(MIN_DETECTIONS_TO_FILL, MAX_FILL_GAP)]
+    grid.append((base[0], base[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE))  # no track has that many detections
+    return grid + ([(base[0], base[1], 1, NO_LIMIT, model, MIN_FILL_CONFIDENCE)] if model else [])
+
+
+def no_fills(setting: tuple) -> tuple:
+    """The same setting reporting no fill (`full` then reports what `nofill` does)."""
+    return (setting[0], setting[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE)
 
 
 def unfilled(setting: tuple) -> tuple:
-    """The same setting without fill thresholds."""
-    return (setting[0], setting[1], 1, NO_LIMIT)
+    """The same setting without fill rules."""
+    return (setting[0], setting[1], 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE)
+
+
+def setting_from_json(pick: list) -> tuple:
+    """A setting as `tune.json` stores it (its fill model a list) back as the tuple the grids use."""
+    return tuple(tuple(v) if isinstance(v, list) else v for v in pick)
 
 
 def policy(cls: str, setting: tuple):
@@ -77,19 +107,23 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     from motsfusion_jax.host.formats.kitti import read_poses
     from motsfusion_jax.tracking import TrackEvidence, reported
 
+    from motsfusion_jax.tracking.confirmation import FILL_FEATURES
+
     n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
     frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / mode / f"{seq}.txt", n)
     tracks = json.loads((Path(results) / mode / "details" / f"{seq}.json").read_text())["tracks"]
     evidence = {int(tid): TrackEvidence(t["class_id"], np.asarray(t["frames"], int), np.asarray(t["scores"], float))
                 for tid, t in tracks.items()}
-    fills = {(f, int(tid)) for tid, t in tracks.items() for f in t["recovered_frames"]}
+    fills = {(int(row[0]), int(tid)): row[1:] for tid, t in tracks.items() for row in t["fills"]}
     at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
     ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
     recovered = np.array([(int(t), int(i)) in fills for t, i in zip(at, ids)], bool)
+    features = np.array([fills.get((int(t), int(i)), [np.nan] * len(FILL_FEATURES)) for t, i in zip(at, ids)], float)
     splits = np.cumsum([len(f.tr_ids) for f in frames])[:-1]
 
     def apply(cls: str, setting: tuple):
-        keep = reported(at, ids, evidence, policy(cls, setting), online=mode == "online", recovered=recovered)
+        keep = reported(at, ids, evidence, policy(cls, setting), online=mode.startswith("online"), recovered=recovered,
+                        features=features.reshape(-1, len(FILL_FEATURES)))
         return selected(frames, np.split(keep, splits))
 
     return frames, apply
@@ -125,8 +159,25 @@ def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple]) -> tupl
 
 
 def describe(setting: tuple) -> str:
-    need, floor, fill_need, gap = setting
-    return f"{need} / {floor:g} / {fill_need} / {'-' if gap >= NO_LIMIT else gap}"
+    need, floor, fill_need, gap, model, confidence = setting
+    if model:
+        rule = f"model >= {confidence:g}"
+    elif fill_need >= NO_LIMIT:
+        rule = "no fills"
+    else:
+        rule = f"{fill_need} / {'-' if gap >= NO_LIMIT else gap}"
+    return f"{need} / {floor:g} / {rule}"
+
+
+def _labelled(data: str, results: str, seq: str) -> tuple[str, list]:
+    return seq, fill_audit.labelled_fills(Path(data), Path(results), seq)
+
+
+def labelled(args, data: Path, results: Path, seqs: list[str], label: str) -> dict[str, list]:
+    """`fill_audit.labelled_fills` of every sequence, one worker per sequence."""
+    with worker_pool(args.workers) as pool:
+        jobs = [pool.submit(_labelled, str(data), str(results), s) for s in seqs]
+        return dict(job.result() for job in tqdm(jobs, desc=label, unit="seq"))
 
 
 def main(argv=None) -> int:
@@ -136,10 +187,10 @@ def main(argv=None) -> int:
     common.check_root(args.kitti_root, seqs)
     report = {"command": common.command_line(), "folds": [list(f) for f in FOLDS], "select_mode": SELECT_MODE,
               "setting": list(FIELDS)}
-    rows, fold_rows, chosen_rows = [], [], []
+    rows, fold_rows, chosen_rows, pay_rows = [], [], [], []
     for source in args.sources.split(","):
         data = common.render(args, seqs, "stereo", source)
-        variants = [(mode, mode, {"confirmation": OFF}) for mode in MODES]
+        variants = [(mode, VARIANTS[mode][0], {"confirmation": OFF, **VARIANTS[mode][1]}) for mode in MODES]
         run = common.track(args, data, seqs, variants, f"{data.name}-unconfirmed")
         classes = CLASSES[source]
         grid: dict = {}
@@ -148,17 +199,21 @@ def main(argv=None) -> int:
         # each fold's base pick (and the all-twelve one), then the fill thresholds on top of it
         bases = {c: [choose(grid, [s for s in seqs if s not in fold], c, base) for fold in FOLDS] + [choose(grid, seqs, c, base)]
                  for c in classes}
-        # nofill has no fills: its score of a fill setting is its base's (`unfilled`)
-        wanted = {(m, c): sorted({f for b in bases[c] for f in fill_settings(b)}) for m in MODES if m != "nofill" for c in classes}
+        # each fold's fill model, fitted on its nine sequences' full-mode fills under its base (and the all-twelve one)
+        fills_of = labelled(args, data, run["results"] / SELECT_MODE, seqs, f"auditing fills ({source})")
+        trains = [[s for s in seqs if s not in fold] for fold in FOLDS] + [seqs]
+        models = {c: [fill_audit.fit_models(fills_of, train, c, b[0], b[1]) for train, b in zip(trains, bases[c])] for c in classes}
+        options = {c: [fill_settings(b, m) for b, m in zip(bases[c], models[c])] for c in classes}
+        # the modes without fills score a fill setting as its base (`unfilled`)
+        wanted = {(m, c): sorted({f for o in options[c] for f in o}, key=repr) for m in MODES if m in WITHOUT_FILLS for c in classes}
         score(args, data, run["results"], seqs, wanted, grid, f"fill policies ({source})")
-        report[source] = {"chosen": {}, "held_out": {}, "in_sample_default": {}, "unconfirmed": {}, "per_fold": {}}
+        report[source] = {"chosen": {}, "held_out": {}, "in_sample_default": {}, "unconfirmed": {}, "per_fold": {}, "recovery_pays": {}}
         for cls in classes:
-            picks = [choose(grid, [s for s in seqs if s not in fold], cls, fill_settings(b)) for fold, b in zip(FOLDS, bases[cls])]
-            default = choose(grid, seqs, cls, fill_settings(bases[cls][-1]))
+            picks = [choose(grid, train, cls, o) for train, o in zip(trains[:-1], options[cls][:-1])]
+            default = choose(grid, seqs, cls, options[cls][-1])
             report[source]["chosen"][cls] = {"per_fold": picks, "all_twelve": default}
-            chosen_rows.append([source, cls] + [describe(s) for s in picks] + [describe(default)])
             for mode in MODES:
-                key = lambda setting: (mode, cls, unfilled(setting) if mode == "nofill" else setting)
+                key = lambda setting: (mode, cls, setting if mode in WITHOUT_FILLS else unfilled(setting))
                 m_held = common.held_out(grid, picks, key)
                 m_off = combined({s: grid[s][key(base[0])] for s in seqs})
                 report[source]["held_out"].setdefault(cls, {})[mode] = m_held
@@ -171,18 +226,36 @@ def main(argv=None) -> int:
                     m_fold = combined({s: grid[s][key(pick)] for s in fold})
                     report[source]["per_fold"].setdefault(cls, {}).setdefault(mode, []).append(m_fold)
                     fold_rows.append([source, cls, mode, k, ",".join(fold)] + [m_fold[c] for c in ("HOTA", "sMOTSA", "IDS", "FP", "FN")])
+            for mode, base_mode in WITHOUT_FILLS.items():
+                for k, fold in enumerate(FOLDS):
+                    with_, without = (report[source]["per_fold"][cls][m][k] for m in (mode, base_mode))
+                    d = {c: with_[c] - without[c] for c in ("HOTA", "sMOTSA", "FP", "FN")}
+                    pays = d["HOTA"] >= 0 and d["sMOTSA"] >= 0 and -d["FN"] > d["FP"] if (d["FP"] or d["FN"]) else d["HOTA"] >= 0 and d["sMOTSA"] >= 0
+                    report[source]["recovery_pays"].setdefault(cls, {}).setdefault(mode, []).append({**d, "pays": pays})
+                    pay_rows.append([source, cls, f"{mode} - {base_mode}", k, ",".join(fold), d["HOTA"], d["sMOTSA"],
+                                     int(d["FP"]), int(d["FN"]), "yes" if pays else "no"])
+            # the shipped policy: the all-twelve choice, without fills unless they paid on every held-out fold
+            pays_everywhere = all(r["pays"] for r in report[source]["recovery_pays"][cls][SELECT_MODE])
+            shipped = default if pays_everywhere else no_fills(default)
+            report[source]["chosen"][cls]["shipped"] = shipped
+            chosen_rows.append([source, cls] + [describe(s) for s in picks] + [describe(default), describe(shipped)])
     notes = [f"KITTI replay of the twelve training sequences, stereo depth; folds {', '.join('/'.join(f) for f in FOLDS)}.",
              f"Command: `{common.command_line()}`.",
              f"Thresholds chosen per fold on the other nine sequences (best HOTA + sMOTSA of `{SELECT_MODE}`), "
              "applied to every mode; the held-out rows pool the twelve sequences, each scored with the thresholds "
              "of the fold that held it out."]
-    extra = ["", "## Thresholds chosen (min detections / min mean score / min detections to fill / max fill gap)", "",
-             "| detections | class | " + " | ".join(f"without fold {k}" for k in range(len(FOLDS))) + " | all twelve (the default) |",
-             "|" + "---|" * (3 + len(FOLDS))]
+    extra = ["", "## Thresholds chosen (min detections / min mean score / fill rule: min detections to fill / max fill gap, or the fill model)", "",
+             "| detections | class | " + " | ".join(f"without fold {k}" for k in range(len(FOLDS))) + " | all twelve | shipped |",
+             "|" + "---|" * (4 + len(FOLDS))]
     extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in chosen_rows]
     extra += ["", "## Each fold held out", "", "| detections | class | mode | fold | sequences | HOTA | sMOTSA | IDS | FP | FN |",
               "|" + "---|" * 10]
     extra += ["| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r) + " |" for r in fold_rows]
+    extra += ["", "## Does recovery pay held out? Each fold, the mode with fills minus the same mode without", "",
+              "Pays: HOTA and sMOTSA not lower, and FN falls by more than FP rises.", "",
+              "| detections | class | modes | fold | sequences | HOTA | sMOTSA | FP | FN | pays |", "|" + "---|" * 10]
+    extra += ["| " + " | ".join(f"{v:+.2f}" if isinstance(v, float) else (f"{v:+d}" if isinstance(v, int) and not isinstance(v, bool) and k > 6 else str(v))
+                                for k, v in enumerate(r)) + " |" for r in pay_rows]
     common.write_table(args.out / "tune.md", "Output policy by cross-validation on the KITTI replay",
                        ["detections", "class", "mode", "policy", *COLUMNS], rows, notes, extra)
     common.save_json(args.out / "tune.json", report)

@@ -14,7 +14,7 @@ from motsfusion_jax.tracking.tracklets import Tracklet
 CAR, PED = 1, 2
 OFF = ConfirmationConfig(car_min_detections=1, pedestrian_min_detections=1, car_min_mean_score=0.0, pedestrian_min_mean_score=0.0,
                          car_min_detections_to_fill=1, pedestrian_min_detections_to_fill=1,
-                         car_max_fill_gap=NO_GAP_LIMIT, pedestrian_max_fill_gap=NO_GAP_LIMIT)
+                         car_max_fill_gap=NO_GAP_LIMIT, pedestrian_max_fill_gap=NO_GAP_LIMIT, car_fill_model=(), pedestrian_fill_model=())
 
 
 def policy(**thresholds) -> ConfirmationConfig:
@@ -101,6 +101,46 @@ def test_fills_need_the_stricter_evidence():
     assert [r.frame for r in kept.records] == [0, 1, 2, 3, 10, 11]
 
 
+def test_the_fill_model_is_a_logistic_regression_fitted_by_newton():
+    """`fit_fill_model` recovers the weights of data drawn from a known logistic model, and
+    `fill_confidence` is that model's probability (1 without a model)."""
+    from motsfusion_jax.tracking.confirmation import FILL_INPUTS, fill_confidence, fit_fill_model
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(20000, len(FILL_INPUTS)))
+    true = np.concatenate([[0.5], np.linspace(-2, 2, len(FILL_INPUTS))])
+    y = rng.random(len(x)) < fill_confidence(tuple(true), x)
+    model = fit_fill_model(x, y, ridge=1e-3)
+    np.testing.assert_allclose(model, true, atol=0.1)
+    assert (fill_confidence((), x) == 1).all()
+    with pytest.raises(ValueError, match="car_fill_model must hold 10 weights"):
+        ConfirmationConfig(car_fill_model=(1.0, 2.0))
+
+
+def test_a_confident_fill_is_kept_and_an_unconfident_one_is_not():
+    """One track filled twice: a frame after its last detection, predicted tightly, well seen and agreeing boxes;
+    and far from it (long gap, wide covariance, mostly occluded, boxes disagreeing).  The shipped car model
+    keeps the first (confidence over 0.5) and drops the second; without a model both stay."""
+    from motsfusion_jax.tracking.confirmation import FILL_FEATURES, fill_confidence, fill_inputs
+
+    config = ConfirmationConfig()
+    assert len(config.car_fill_model) == 10
+    ev = {1: TrackEvidence(CAR, np.arange(30), np.full(30, 0.97))}
+    confident = dict(gap=1, reach=1.0, sigma=0.4, moving=1.0, visible=0.7, check=0.2, agreement=0.8)
+    unsure = dict(gap=18, reach=15.0, sigma=5.0, moving=0.0, visible=0.1, check=0.9, agreement=0.05)
+    features = np.array([[x[k] for k in FILL_FEATURES] for x in (confident, unsure)])
+    p = fill_confidence(config.car_fill_model, fill_inputs(features, np.full(2, 0.97), np.full(2, 30)))
+    assert p[0] > 0.5 > p[1]
+    frames, ids = np.array([30, 47]), np.ones(2, int)
+    keep = reported(frames, ids, ev, dataclasses.replace(config, car_max_fill_gap=NO_GAP_LIMIT), recovered=np.ones(2, bool),
+                    features=features)
+    assert keep.tolist() == [True, False]
+    off = dataclasses.replace(config, car_fill_model=(), car_max_fill_gap=NO_GAP_LIMIT)
+    assert reported(frames, ids, ev, off, recovered=np.ones(2, bool), features=features).all()
+    with pytest.raises(ValueError, match="needs the fills' features"):
+        reported(frames, ids, ev, config, recovered=np.ones(2, bool))
+
+
 def test_evidence_ignores_recovered_entries():
     real = Tracklet(1, CAR, frames=[3, 4], scores=[0.8, 0.6])
     later = Tracklet(2, CAR, frames=[8], scores=[1.0])
@@ -108,6 +148,27 @@ def test_evidence_ignores_recovered_entries():
     ev = track_evidence([later, real, filled], {1: 7, 2: 7, 3: 7})[7]
     assert ev.frames.tolist() == [3, 4, 8] and ev.detections == 3
     assert ev.mean_score == pytest.approx(0.8)
+
+
+def test_config_reads_a_fill_model_as_a_list(tmp_path):
+    path = tmp_path / "model.toml"
+    path.write_text("[confirmation]\ncar_fill_model = [1, 0, 0, 0, 0, 0, 0, 0, 0, -1.5]\n")
+    assert load_config(path)["confirmation"].car_fill_model == (1.0,) + (0.0,) * 8 + (-1.5,)
+    path.write_text("[confirmation]\ncar_fill_model = 0.5\n")
+    with pytest.raises(FormatError, match=r"car_fill_model must be a list of numbers"):
+        load_config(path)
+    path.write_text("[confirmation]\ncar_fill_model = [1, 2]\n")
+    with pytest.raises(FormatError, match=r"car_fill_model must hold 10 weights"):
+        load_config(path)
+
+
+def test_the_printed_defaults_read_back_as_the_defaults(tmp_path):
+    """`defaults_toml` writes the fill models as TOML lists that `load_config` reads back unchanged."""
+    from motsfusion_jax.tracking.config import defaults_toml
+
+    path = tmp_path / "defaults.toml"
+    path.write_text(defaults_toml())
+    assert load_config(path) == load_config(None)
 
 
 def test_config_rejects_a_policy_without_detections(tmp_path):
@@ -160,7 +221,7 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
         assert d["reported"] == confirmed, t
 
     tune = _load_experiment("tune")
-    off, six = (1, 0.0, 1, tune.NO_LIMIT), (6, 0.8, 1, tune.NO_LIMIT)
+    off, six = tune.unfilled((1, 0.0)), tune.unfilled((6, 0.8))
     wanted = {("nofill", cls): [off, six] for cls in ("car", "pedestrian")}
     _, raw = tune._score_sequence(str(tmp_path / "data"), str(tmp_path / "off"), "synth", wanted)
     scores = {name: evaluate_mots(tmp_path / "data", out)["per_class"] for name, out in runs.items()}
@@ -191,7 +252,8 @@ def test_defaults_are_the_cross_validated_choice():
     config = ConfirmationConfig()
     for cls, picks in chosen["simulated"]["chosen"].items():
         fields = chosen["setting"]
-        assert [getattr(config, f"{cls}_{name}") for name in fields] == picks["all_twelve"], cls
+        shipped = [getattr(config, f"{cls}_{name}") for name in fields]
+        assert [list(v) if isinstance(v, tuple) else v for v in shipped] == picks["shipped"], cls
 
 
 def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
@@ -204,4 +266,5 @@ def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
     chosen = json.loads((root / "experiments" / "results" / "tune.json").read_text())
     config = load_config(root / "configs" / "pointrcnn.toml")["confirmation"]
     for cls, picks in chosen["pointrcnn"]["chosen"].items():
-        assert [getattr(config, f"{cls}_{name}") for name in chosen["setting"]] == picks["all_twelve"], cls
+        shipped = [getattr(config, f"{cls}_{name}") for name in chosen["setting"]]
+        assert [list(v) if isinstance(v, tuple) else v for v in shipped] == picks["shipped"], cls

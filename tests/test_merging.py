@@ -239,6 +239,32 @@ def test_full_mode_result_has_one_track_for_the_car(passing):
     assert reported_fills and len(result.box_tracks().records) == len(result.tracks.records) - len(reported_fills)
 
 
+def test_every_fill_records_what_the_tracker_knew(passing):
+    """Stage 5 records each fill's `FILL_FEATURES`: the misses at 3 and 4 lie a frame from a detection (2 and 5),
+    the car drives (an extrapolated motion), its mask covers part of its box, the depth check passed."""
+    from motsfusion_jax.tracking.confirmation import FILL_FEATURES
+
+    seq, _, _ = passing
+    result = track_sequence(seq, "full", cache={})
+    fills = {f: dict(zip(FILL_FEATURES, x)) for tr in result.recovered for f, x in zip(tr.frames, tr.fill_features)}
+    assert set(fills) == {f for tr in result.recovered for f in tr.frames} >= set(MISSED)
+    for f in (3, 4):
+        x = fills[f]
+        assert x["gap"] == 1 and x["moving"] == 1.0 and 0 < x["sigma"] < 2.0 and x["reach"] < 3 * SPEED
+        assert 0.2 < x["visible"] <= 1.0 and 0.0 <= x["check"] < 1.0 and x["agreement"] > 0.3
+    assert all(x["gap"] >= 1 for x in fills.values())
+    # the shipped fill model trusts these two: a frame from a detection of a long, well-scored track
+    from motsfusion_jax.tracking import ConfirmationConfig
+    from motsfusion_jax.tracking.confirmation import fill_confidence, fill_inputs
+
+    ev = next(iter(result.evidence.values()))
+    rows = np.array([[fills[f][k] for k in FILL_FEATURES] for f in (3, 4)])
+    p = fill_confidence(ConfirmationConfig().car_fill_model, fill_inputs(rows, np.full(2, ev.mean_score), np.full(2, ev.detections)))
+    assert (p > 0.5).all(), p
+    reported = {r.frame for r in result.tracks.records}
+    assert {3, 4} <= reported
+
+
 def _truncated(seq, n):
     keep = range(n)
     return Sequence.from_arrays(

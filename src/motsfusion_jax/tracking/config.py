@@ -141,7 +141,8 @@ def defaults_toml() -> str:
         doc = (cls.__doc__ or "").strip().splitlines()[0]
         lines.append(f"# {doc}")
         for f in dataclasses.fields(cls):
-            lines.append(f"{f.name} = {getattr(cls(), f.name)!r}")
+            value = getattr(cls(), f.name)
+            lines.append(f"{f.name} = {list(value) if isinstance(value, tuple) else value!r}")
         lines.append("")
     return "\n".join(lines)
 
@@ -172,6 +173,11 @@ def load_config(path: str | Path | None) -> dict[str, object]:
             if key not in fields:
                 raise FormatError(path, f"[{section}] has no setting {key!r} (known: {', '.join(fields)})")
             default = getattr(configs[section], key)
+            if isinstance(default, tuple):
+                if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+                    raise FormatError(path, f"[{section}] {key} must be a list of numbers, got {value!r}")
+                values[key] = tuple(float(v) for v in value)
+                continue
             if isinstance(default, str):
                 if not isinstance(value, str):
                     raise FormatError(path, f"[{section}] {key} must be a string, got {value!r}")

@@ -16,11 +16,22 @@ shortest wait after which a track detected in consecutive frames is reported
 from its first frame on: the online mode reports frame ``t`` once frame
 ``t + min_detections - 1`` has been seen.
 
-Recovered entries (stage 5's fills) are reported under stricter evidence:
-the track needs ``min_detections_to_fill`` detections, and a fill at most
+Recovered entries (stage 5's fills) can be held to stricter evidence: the
+track needs ``min_detections_to_fill`` detections, and a fill at most
 ``max_fill_gap`` frames from the track's nearest detection (online: its last
-one so far) is kept.  A fill far from any measurement, or on a track the
-detector barely saw, is more often wrong than right.
+one so far) is kept (by default neither limits: the fill model below judges).
+A fill far from any measurement, or on a track the detector barely saw, is
+more often wrong than right.
+
+Each fill also has a *confidence*, the probability that it is right (matches
+its object), from what the tracker knew when it made it: the fill's own
+`FILL_FEATURES` (recorded by stage 5) and its track's evidence (mean detection
+score and detections; online: those known when the fill is reported), through a logistic model
+(``*_fill_model``, `fill_confidence`) fitted on audited fills of the training
+sequences (`fit_fill_model`).  A fill is reported only when its confidence is
+at least ``*_min_fill_confidence``: at 0.5, where a fill is more likely right
+than wrong, so that it is expected to remove a false negative more often than
+it adds a false positive.  An empty model gives every fill confidence 1.
 
 The thresholds were chosen by cross-validation over the training sequences
 (``experiments/tune.py``; docs/tracking.md gives the held-out figures).  Recovered
@@ -39,27 +50,63 @@ from ..host.sequence import Tracks
 #: ``max_fill_gap`` without a limit (recovery's own reach, ``RecoveryConfig``, bounds the fills)
 NO_GAP_LIMIT = 1_000_000
 
+#: what stage 5 records of every fill it makes (`recovery.fill_features`): frames from the track's nearest
+#: detection; bird's-eye metres from the nearest measured centre; the predicted centre's standard deviation
+#: (metres, the motion model's covariance); whether that prediction extrapolates a motion (1) or is the
+#: stationary fall-back (0); the mask's share of its box; the depth check's distance over its limit; the
+#: IoU of the projected 3D box with the interpolated / flow-warped box
+FILL_FEATURES = ("gap", "reach", "sigma", "moving", "visible", "check", "agreement")
+#: the logistic model's inputs: the fill's features, scaled to about unit range, and its track's evidence
+FILL_INPUTS = ("gap / 10", "reach / 5 m", "sigma / 1 m", "moving", "visible", "check", "agreement", "mean score",
+               "log(detections) / 3")
+_SCALE = np.array([10.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+
+#: the fill models `experiments/tune.py` fitted on the fills of all twelve training sequences (simulated
+#: detections), bias first, then one weight per `FILL_INPUTS`
+CAR_FILL_MODEL = (
+    -2.7910807762080316, -2.567455625108278, -3.093971212635361,
+    -2.5265698421176195, 2.0997306102149587, 4.346033190292019,
+    0.007048135650893856, 1.710296867483279, 0.6250681694423122,
+    0.7232582133151446,
+)
+PEDESTRIAN_FILL_MODEL = (
+    0.3467167382105113, -4.785700406933446, -0.6791929150518389,
+    -3.962258917182874, 1.1269812706483247, 3.68257418375509,
+    0.712991924484721, 0.7064346303389043, -0.025069376496166803,
+    0.5202199373971989,
+)
+
 
 @dataclass(frozen=True)
 class ConfirmationConfig:
     """Output policy: which tracks are reported (chosen by cross-validation, docs/tracking.md)."""
 
     # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
-    # 1 / 0.0 / 1 / NO_GAP_LIMIT reports every track and every fill.
+    # 1 / 0.0 / 1 / NO_GAP_LIMIT / () reports every track and every fill.
     car_min_detections: int = 3
     pedestrian_min_detections: int = 3
     car_min_mean_score: float = 0.9  # in the detector's score units
     pedestrian_min_mean_score: float = 0.0
     car_min_detections_to_fill: int = 1  # recovered entries need this many detections in their track
     pedestrian_min_detections_to_fill: int = 1
-    car_max_fill_gap: int = 2  # frames from a recovered entry to the track's nearest detection
-    pedestrian_max_fill_gap: int = 2
+    car_max_fill_gap: int = NO_GAP_LIMIT  # frames from a recovered entry to the track's nearest detection
+    pedestrian_max_fill_gap: int = NO_GAP_LIMIT  # (the fill model judges the distance, among the rest)
+    car_fill_model: tuple[float, ...] = CAR_FILL_MODEL  # logistic weights, bias first, over FILL_INPUTS; (): confidence 1
+    pedestrian_fill_model: tuple[float, ...] = PEDESTRIAN_FILL_MODEL
+    car_min_fill_confidence: float = 0.5  # a fill is reported when its confidence is at least this
+    pedestrian_min_fill_confidence: float = 0.5
 
     def __post_init__(self):
         for name in ("car_min_detections", "pedestrian_min_detections", "car_min_detections_to_fill",
                      "pedestrian_min_detections_to_fill", "car_max_fill_gap", "pedestrian_max_fill_gap"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("car_fill_model", "pedestrian_fill_model"):
+            model = tuple(float(v) for v in getattr(self, name))
+            if len(model) not in (0, len(FILL_INPUTS) + 1):
+                raise ValueError(f"{name} must hold {len(FILL_INPUTS) + 1} weights (bias, then {', '.join(FILL_INPUTS)}) "
+                                 f"or none, got {len(model)}")
+            object.__setattr__(self, name, model)
 
     def min_detections(self, class_id: int) -> int:
         return {CAR: self.car_min_detections, PEDESTRIAN: self.pedestrian_min_detections}[class_id]
@@ -72,6 +119,12 @@ class ConfirmationConfig:
 
     def max_fill_gap(self, class_id: int) -> int:
         return {CAR: self.car_max_fill_gap, PEDESTRIAN: self.pedestrian_max_fill_gap}[class_id]
+
+    def fill_model(self, class_id: int) -> tuple[float, ...]:
+        return {CAR: self.car_fill_model, PEDESTRIAN: self.pedestrian_fill_model}[class_id]
+
+    def min_fill_confidence(self, class_id: int) -> float:
+        return {CAR: self.car_min_fill_confidence, PEDESTRIAN: self.pedestrian_min_fill_confidence}[class_id]
 
     def online_delay(self, class_id: int) -> int:
         """Frames the online mode waits before it reports a frame of this class."""
@@ -112,6 +165,45 @@ class TrackEvidence:
         return n, np.where(n > 0, total / np.maximum(n, 1), 0.0)
 
 
+def fill_inputs(features: np.ndarray, mean_score: np.ndarray, detections: np.ndarray) -> np.ndarray:
+    """The logistic model's `FILL_INPUTS` of fills with these `FILL_FEATURES` rows, on tracks with this
+    mean detection score and number of detections: (m, len(FILL_INPUTS))."""
+    features = np.asarray(features, np.float64).reshape(-1, len(FILL_FEATURES))
+    n = np.maximum(np.asarray(detections, np.float64), 1.0)
+    return np.column_stack([features / _SCALE, mean_score, np.log(n) / 3])
+
+
+def fill_confidence(model: tuple[float, ...], inputs: np.ndarray) -> np.ndarray:
+    """The probability that each fill is right under a logistic ``model`` (bias first); 1 without a model."""
+    inputs = np.asarray(inputs, np.float64)
+    if not len(model):
+        return np.ones(len(inputs))
+    logit = model[0] + inputs @ np.asarray(model[1:], np.float64)
+    return 1.0 / (1.0 + np.exp(-np.clip(logit, -50, 50)))
+
+
+def fit_fill_model(inputs: np.ndarray, right: np.ndarray, ridge: float = 1.0, iterations: int = 50) -> tuple[float, ...]:
+    """Logistic regression of ``right`` (bool per fill) on ``inputs`` (`fill_inputs`) by Newton's method
+    (iteratively reweighted least squares) with an L2 penalty ``ridge`` on the weights (not the bias):
+    the model's weights, bias first.  A handful of fills gives a model near the base rate."""
+    x = np.column_stack([np.ones(len(inputs)), np.asarray(inputs, np.float64)])
+    y = np.asarray(right, np.float64)
+    if not len(y):
+        return ()
+    penalty = np.full(x.shape[1], float(ridge))
+    penalty[0] = 1e-6
+    w = np.zeros(x.shape[1])
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -50, 50)))
+        gradient = x.T @ (p - y) + penalty * w
+        hessian = (x * (p * (1 - p))[:, None]).T @ x + np.diag(penalty)
+        step = np.linalg.solve(hessian, gradient)
+        w -= step
+        if np.max(np.abs(step)) < 1e-9:
+            break
+    return tuple(float(v) for v in w)
+
+
 def track_evidence(tracklets, track_ids: dict[int, int]) -> dict[int, TrackEvidence]:
     """Each reported track id's evidence, from the detector's entries of its tracklets (recovered ones excluded)."""
     frames: dict[int, list] = {}
@@ -135,13 +227,16 @@ def track_evidence(tracklets, track_ids: dict[int, int]) -> dict[int, TrackEvide
 
 
 def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, TrackEvidence], config: ConfirmationConfig,
-             online: bool = False, recovered: np.ndarray | None = None) -> np.ndarray:
+             online: bool = False, recovered: np.ndarray | None = None, features: np.ndarray | None = None) -> np.ndarray:
     """Which result entries ``(frames[i], track_ids[i])`` the policy reports (a bool per entry).
 
     Offline, a track's detected entries are reported all or none; ``online``,
     entry ``i`` is judged on the track's detections up to ``frames[i]`` plus
     the class's delay.  ``recovered`` marks stage 5's fills, which also need
-    the fill thresholds.
+    the fill thresholds and, under a fill model, ``features`` (one
+    `FILL_FEATURES` row per entry, read at the fills; the track's evidence
+    is the same the other thresholds judge, online what was known when the
+    entry is reported).
     """
     frames, track_ids = np.asarray(frames, int), np.asarray(track_ids, int)
     recovered = np.zeros(len(frames), bool) if recovered is None else np.asarray(recovered, bool)
@@ -159,13 +254,26 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
         if fill.any():
             gap = ev.gap_to_detection(frames[at][fill], online)
             keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill(cls)) & (gap <= config.max_fill_gap(cls))
+            model = config.fill_model(cls)
+            if len(model):
+                if features is None:
+                    raise ValueError("a fill model needs the fills' features (stage 5 records them)")
+                inputs = fill_inputs(np.asarray(features)[at[fill]], mean[fill], n[fill])
+                keep[at[fill]] &= fill_confidence(model, inputs) >= config.min_fill_confidence(cls)
     return keep
 
 
 def confirmed_tracks(tracks: Tracks, evidence: dict[int, TrackEvidence], config: ConfirmationConfig, online: bool = False,
-                     recovered: set[tuple[int, int]] = frozenset()) -> Tracks:
-    """``tracks`` with only the entries the policy reports; ``recovered`` holds the (frame, track id) of the fills."""
+                     recovered: set[tuple[int, int]] | dict[tuple[int, int], np.ndarray] = frozenset()) -> Tracks:
+    """``tracks`` with only the entries the policy reports; ``recovered`` holds the (frame, track id) of the
+    fills, or maps them to their `FILL_FEATURES` (needed under a fill model)."""
     records = tracks.records
+    is_fill = np.array([(r.frame, r.track_id) in recovered for r in records], bool)
+    features = None
+    if isinstance(recovered, dict):
+        features = np.full((len(records), len(FILL_FEATURES)), np.nan)
+        for i in np.flatnonzero(is_fill):
+            features[i] = recovered[(records[i].frame, records[i].track_id)]
     keep = reported(np.array([r.frame for r in records], int), np.array([r.track_id for r in records], int), evidence, config,
-                    online, np.array([(r.frame, r.track_id) in recovered for r in records], bool))
+                    online, is_fill, features)
     return Tracks(tracks.sequence, tracks.num_frames, tuple(r for r, k in zip(records, keep) if k))

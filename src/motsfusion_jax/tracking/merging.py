@@ -335,11 +335,11 @@ def end_states(sides: list[EndMotion], rows: int) -> MotionState:
     return MotionState(centre, cov, step, moving, features)
 
 
-def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int, model: MotionModel) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
+def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int, model: MotionModel) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Every end with a TMR predicted away from its tracklet by the model, one call per direction.
 
     Keys ``(tracklet id, "end")`` (forward) and ``(tracklet id, "start")``
-    (backward); values ``(centres (steps + 1, 2), turns (steps + 1,))``.
+    (backward); values ``(centres (steps + 1, 2), turns (steps + 1,), covariances (steps + 1, 2, 2))``.
     """
     keys = [(tid, name) for tid, e in ends.items() for name in ("start", "end") if getattr(e, name).step is not None]
     out = {}
@@ -351,9 +351,9 @@ def extrapolate_ends(ends: dict[int, TrackletEnds], steps: int, model: MotionMod
         if not sel:
             continue
         pred = predict_ends(model, end_states([getattr(ends[tid], name) for tid, _ in sel], padded), steps, backward)
-        centres, turns = np.asarray(pred.centres, np.float64), np.asarray(pred.turns, np.float64)
+        centres, turns, covs = (np.asarray(a, np.float64) for a in (pred.centres, pred.turns, pred.covariances))
         for row, key in enumerate(sel):
-            out[key] = (centres[row], turns[row])
+            out[key] = (centres[row], turns[row], covs[row])
     return out
 
 

@@ -104,11 +104,11 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
                 tk.filling = False
                 continue
             prev = tk.prev_box if tk.prev_box is not None else last.boxes[-1]
-            box, pixels, centre = rec.extend_one(last, t - 1, t, prev, last.boxes[-1])
+            box, pixels, centre, features = rec.extend_one(last, t - 1, t, prev, last.boxes[-1])
             if pixels is None:
                 tk.filling = False
                 continue
-            tk.fills.append((t, box, pixels_to_rle(pixels, h, w), centre))
+            tk.fills.append((t, box, pixels_to_rle(pixels, h, w), centre, features))
             tk.prev_box = box
     for tr in tracklets:
         merge.track_of.setdefault(tr.id, tr.id)

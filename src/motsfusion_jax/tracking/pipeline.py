@@ -60,9 +60,9 @@ class TrackingResult:
         return Tracks(self.tracks.sequence, self.tracks.num_frames, kept)
 
 
-def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> set[tuple[int, int]]:
-    """The (frame, track id) of every recovered entry."""
-    return {(f, track_ids[tr.id]) for tr in recovered for f in tr.frames}
+def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> dict[tuple[int, int], np.ndarray]:
+    """The (frame, track id) of every recovered entry, and its `confirmation.FILL_FEATURES`."""
+    return {(f, track_ids[tr.id]): x for tr in recovered for f, x in zip(tr.frames, tr.fill_features)}
 
 
 def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
@@ -132,8 +132,9 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
 
 def details(result: TrackingResult, seq: Sequence) -> dict:
     """What a person or `motsfusion-jax plot` wants beside the result file: per track its
-    frames, recovered frames and 3D centres, its detections' scores and whether the output
-    policy reported it, the merges, the camera path and the timings."""
+    frames, recovered frames (with their `confirmation.FILL_FEATURES`: ``fills``, one row
+    ``[frame, *features]`` per recovered frame) and 3D centres, its detections' scores and
+    whether the output policy reported it, the merges, the camera path and the timings."""
     tracks: dict[int, dict] = {}
     reported = {r.track_id for r in result.tracks.records}
     for tr in result.tracklets + result.recovered:
@@ -141,8 +142,10 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
         if tid is None:
             continue
         entry = tracks.setdefault(tid, {"class_id": tr.class_id, "reported": tid in reported, "frames": [], "recovered_frames": [],
-                                        "tracklets": [], "centres": []})
+                                        "fills": [], "tracklets": [], "centres": []})
         (entry["recovered_frames"] if tr.recovered else entry["frames"]).extend(int(f) for f in tr.frames)
+        if tr.recovered:
+            entry["fills"] += [[int(f), *(float(v) for v in x)] for f, x in zip(tr.frames, tr.fill_features)]
         entry["tracklets"].append({"id": tr.id, "start": tr.start, "end": tr.end, "recovered": tr.recovered})
         mo = result.motions.get(tr.id) if result.motions else None
         if tr.recovered:
@@ -155,6 +158,7 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
         entry["scores"] = [float(v) for v in result.evidence[tid].scores]  # of the detections, in frame order
         entry["frames"].sort()
         entry["recovered_frames"].sort()
+        entry["fills"].sort()
         entry["centres"].sort()
     by_id = {tr.id: tr for tr in result.tracklets}
     links = []

@@ -21,6 +21,13 @@ ends of every track, the object is predicted from its extrapolated 3D motion:
    ends); ``check_end`` at track ends).  An occluder puts the points far in
    front, so an occluded frame is not filled.
 
+Every accepted fill carries what the tracker knew when it made it
+(`confirmation.FILL_FEATURES`: frames and metres from the nearest measurement,
+the prediction's standard deviation, whether a motion was extrapolated, how
+much of the box the mask covers, the depth check's margin and how well the
+projected box agrees with the others); the output policy turns them into the
+fill's confidence (`confirmation.fill_confidence`).
+
 At track ends the fill goes on frame by frame until the check fails, the box
 leaves the image (border margins, or its aspect ratio changes by more than
 ``aspect_range`` against the last real box), ``max_extension`` frames have
@@ -48,6 +55,7 @@ from ..core import apply_object_centric, box_corners, world_to_pixels
 from ..host.progress import Progress, steps
 from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
+from .confirmation import FILL_FEATURES
 from .fusion import padded_points, world_points
 from .config import RecoveryConfig
 from .merging import EndMotion, MergeResult
@@ -224,7 +232,7 @@ class _Reconstruction:
     """An end (its fused points, in its reference frame) and how to pose it."""
 
     end: EndMotion
-    track: tuple[np.ndarray, np.ndarray] | None  # extrapolated centres and turns, away from the tracklet
+    track: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # extrapolated centres, turns and covariances, away from the tracklet
 
 
 def _pose_points(rec: _Reconstruction, k: int, centre: np.ndarray) -> tuple[np.ndarray, float | None]:
@@ -247,6 +255,33 @@ def _pose_points(rec: _Reconstruction, k: int, centre: np.ndarray) -> tuple[np.n
     shift = np.array([centre[0] - rec.end.centre[0], centre[2] - rec.end.centre[1], turn], np.float32)
     out = apply_object_centric(shift, rec.end.centre.astype(np.float32), padded)
     return np.asarray(out, np.float64)[:n], heading
+
+
+def _predicted_covariance(rec: _Reconstruction, k: int) -> tuple[np.ndarray, bool]:
+    """The motion model's covariance of the centre k steps away from the end, and whether it
+    comes from an extrapolated motion (else the end's own covariance: a stationary fall-back)."""
+    if rec.track is not None and k < len(rec.track[2]):
+        return rec.track[2][k], True
+    return rec.end.covariance, False
+
+
+def _box_iou(a, b) -> float:
+    if a is None or b is None:
+        return 0.0
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    if w <= 0 or h <= 0:
+        return 0.0
+    inter = w * h
+    return float(inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter))
+
+
+def fill_features(gap: int, reach: float, covariance: np.ndarray, moving: float, quality: tuple[float, float, float]) -> np.ndarray:
+    """One fill's `FILL_FEATURES` (``quality``: `Recoverer.attempt`'s visible, check and agreement)."""
+    sigma = float(np.sqrt(max(np.trace(covariance), 0.0) / 2))
+    out = np.array([gap, reach, sigma, moving, *quality], np.float64)
+    assert len(out) == len(FILL_FEATURES)
+    return out
 
 
 def _predicted_centre(rec: _Reconstruction, k: int) -> np.ndarray:
@@ -289,20 +324,24 @@ class Recoverer:
         return Prediction(frame, class_id, centre, heading, points, limit)
 
     def attempt(self, prediction: Prediction, terms: list[tuple[float, tuple | None]], reference_box, at_end: bool):
-        """(box, pixels or None): the combined box and the accepted mask."""
+        """(box, pixels or None, quality or None): the combined box, the accepted mask and its
+        quality ``(visible, check, agreement)``: the mask's share of the box, the depth check's
+        distance over its limit, and the IoU of the projected 3D box with the other terms' box."""
         c = self.config
         projected = projected_box(self.seq, prediction.frame, prediction.centre, prediction.heading, prediction.class_id)
         box = combine_boxes(terms + [(c.weight_projected, projected)])
         if box is None or not _box_ok(box, self.seq, reference_box, c, at_end):
-            return None, None
+            return None, None, None
         h, w = self.seq.image_size
         box = (max(box[0], 0.0), max(box[1], 0.0), min(box[2], w - 1.0), min(box[3], h - 1.0))
         pixels = self.segmenter(self.seq, prediction.frame, box, prediction)
         if pixels is None or len(pixels) <= c.min_mask_area:
-            return box, None
-        if median_distance(self.seq, prediction.frame, pixels, prediction.centre) >= prediction.limit:
-            return box, None
-        return box, pixels
+            return box, None, None
+        distance = median_distance(self.seq, prediction.frame, pixels, prediction.centre)
+        if distance >= prediction.limit:
+            return box, None, None
+        visible = len(pixels) / max((box[2] - box[0] + 1) * (box[3] - box[1] + 1), 1.0)
+        return box, pixels, (min(visible, 1.0), distance / prediction.limit, _box_iou(projected, combine_boxes(terms)))
 
     def _spread_limit(self, *ends: EndMotion) -> float:
         c = self.config
@@ -312,7 +351,7 @@ class Recoverer:
     def fill_gap(self, earlier: Tracklet, later: Tracklet) -> Generator[int, None, list]:
         """Frames strictly between two merged tracklets that pass the check, as a job of `run_in_frame_order`:
         it yields each frame before it reads that frame's inputs, and returns its entries
-        ``[(frame, box, pixels, centre)]``."""
+        ``[(frame, box, pixels, centre, features)]`` (`fill_features`)."""
         c = self.config
         rec_a, rec_b = self.reconstruction(earlier.id, "end"), self.reconstruction(later.id, "start")
         if rec_a is None or rec_b is None:
@@ -332,20 +371,31 @@ class Recoverer:
             pred = self.predict(near, k, earlier.class_id, f, limit, centre)
             interp = tuple((1 - w) * box_a + w * box_b)
             warped = flow_warped_box(self.seq, prev, f - 1, f)
-            box, pixels = self.attempt(pred, [(c.weight_interpolated, interp), (c.weight_flow, warped)], box_a, at_end=False)
+            box, pixels, quality = self.attempt(pred, [(c.weight_interpolated, interp), (c.weight_flow, warped)], box_a, at_end=False)
             prev = box if box is not None else interp
             if pixels is not None:
-                out.append((f, box, pixels, pred.centre))
+                cov_a, moving_a = _predicted_covariance(rec_a, f - rec_a.end.frame)
+                cov_b, moving_b = _predicted_covariance(rec_b, rec_b.end.frame - f)
+                nearest = rec_a.end.centre if f - a <= b - f else rec_b.end.centre
+                features = fill_features(min(f - a, b - f), float(np.hypot(*(pred.centre[[0, 2]] - nearest))),
+                                         (1 - w) ** 2 * cov_a + w ** 2 * cov_b, (1 - w) * moving_a + w * moving_b, quality)
+                out.append((f, box, pixels, pred.centre, features))
         return out
 
     def extend_one(self, tracklet: Tracklet, frame_from: int, frame_to: int, prev_box, reference_box):
         """One frame beyond a track's end (or before its start), from ``frame_from`` next to it:
-        (box, pixels or None, predicted centre)."""
+        (box, pixels or None, predicted centre, `fill_features` or None)."""
         rec = self.reconstruction(tracklet.id, "end" if frame_to > frame_from else "start")
-        pred = self.predict(rec, abs(frame_to - rec.end.frame), tracklet.class_id, frame_to, self.config.check_end)
+        k = abs(frame_to - rec.end.frame)
+        pred = self.predict(rec, k, tracklet.class_id, frame_to, self.config.check_end)
         warped = flow_warped_box(self.seq, prev_box, frame_from, frame_to)
-        box, pixels = self.attempt(pred, [(self.config.weight_flow, warped)], reference_box, at_end=True)
-        return box, pixels, pred.centre
+        box, pixels, quality = self.attempt(pred, [(self.config.weight_flow, warped)], reference_box, at_end=True)
+        if pixels is None:
+            return box, None, pred.centre, None
+        cov, moving = _predicted_covariance(rec, k)
+        gap = abs(frame_to - (tracklet.end if frame_to > frame_from else tracklet.start))
+        features = fill_features(gap, float(np.hypot(*(pred.centre[[0, 2]] - rec.end.centre))), cov, float(moving), quality)
+        return box, pixels, pred.centre, features
 
     def extend(self, tracklet: Tracklet, forward: bool) -> Generator[int, None, list]:
         """Frame by frame beyond a track's end (``forward``) or before its start, until a stop rule; a job
@@ -361,10 +411,10 @@ class Recoverer:
             if g < 0 or g >= self.seq.num_frames:
                 break
             yield g
-            box, pixels, centre = self.extend_one(tracklet, f, g, prev, reference)
+            box, pixels, centre, features = self.extend_one(tracklet, f, g, prev, reference)
             if pixels is None:
                 break
-            out.append((g, box, pixels, centre))
+            out.append((g, box, pixels, centre, features))
             prev, f = box, g
         return out
 
@@ -395,8 +445,9 @@ def run_in_frame_order(jobs: list[Generator[int, None, list]], descending: bool 
 
 def as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
     tr = Tracklet(new_id, class_id, recovered=True)
-    for frame, box, pixels, centre in sorted(entries, key=lambda e: e[0]):
+    for frame, box, pixels, centre, features in sorted(entries, key=lambda e: e[0]):
         tr.frames.append(frame)
+        tr.fill_features.append(features)
         tr.centres.append([float(v) for v in centre])
         tr.boxes.append(tuple(float(v) for v in box))
         tr.scores.append(0.0)
@@ -429,7 +480,7 @@ def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config
     for index, chain in enumerate(chains):
         if not entries[index]:
             continue
-        found = [(f, b, pixels_to_rle(p, h, w), c) for f, b, p, c in entries[index]]
+        found = [(f, b, pixels_to_rle(p, h, w), c, x) for f, b, p, c, x in entries[index]]
         tr = as_tracklet(next_id, by_id[chain[0]].class_id, found)
         merge.track_of[tr.id] = merge.track_of[chain[0]]
         out.append(tr)

@@ -41,6 +41,7 @@ class Tracklet:
     pixels: np.ndarray | None = None  # the last mask, column-major pixel indices
     recovered: bool = False  # made by stage 5 (missing-detection recovery), not by a detector
     centres: list = field(default_factory=list)  # recovered only: the predicted world centre of each frame
+    fill_features: list = field(default_factory=list)  # recovered only: each frame's `confirmation.FILL_FEATURES`
 
     @property
     def start(self) -> int:
