@@ -114,28 +114,33 @@ def moved_into_many(requests: list[tuple["TrackletMotion", int, list[int], list[
 def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
     """World points of column-major pixels seen at frames (one entry per frame and pixel set) and which
     pixels had a valid depth; one `core.pixels_to_world` call for all of them."""
-    h, _ = seq.image_size
+    h, w = seq.image_size
     counts = [len(p) for p in pixels]
     n = sum(counts)
     flat = np.concatenate(pixels) if n else np.zeros(0, np.int64)
     cols, rows = np.divmod(flat, h)
-    frame_of = np.repeat(np.asarray(frames, int), counts)
-    z = np.zeros(n, np.float32)
-    ok = np.zeros(n, bool)
-    for t in dict.fromkeys(frames):
-        depth = seq.depth(t)
-        if depth is None:
-            continue
-        sel = frame_of == t
-        z[sel] = depth.depth[rows[sel], cols[sel]]
-        ok[sel] = depth.valid[rows[sel], cols[sel]] & (z[sel] > 0)
+    raster = rows * w + cols  # row-major index into the depth maps
     size = bucket(n, POINT_BUCKET)
     uv = np.zeros((size, 2), np.float32)
     uv[:n, 0], uv[:n, 1] = cols, rows
     depth = np.ones(size, np.float32)
-    depth[:n] = z
-    poses = np.tile(np.eye(4, dtype=np.float32), (size, 1, 1))
-    poses[:n] = seq.poses[frame_of]
+    ok = np.zeros(n, bool)
+    # one pose per point (the entries' slices; the padding's is the identity)
+    poses = np.empty((size, 4, 4), np.float32)
+    poses[n:] = np.eye(4, dtype=np.float32)
+    maps = {t: seq.depth(t) for t in dict.fromkeys(frames)}
+    start = 0
+    for t, count in zip(frames, counts):
+        end = start + count
+        poses[start:end] = seq.poses[t]
+        d = maps[t]
+        if d is None:
+            depth[start:end] = 0.0
+        else:
+            z = d.depth.reshape(-1)[raster[start:end]].astype(np.float32, copy=False)
+            depth[start:end] = z
+            ok[start:end] = d.valid.reshape(-1)[raster[start:end]] & (z > 0)
+        start = end
     world = np.asarray(pixels_to_world(uv, depth, seq.calib.K.astype(np.float32), poses), np.float64)[:n]
     world[~ok] = 0.0
     edges = np.cumsum(counts)[:-1]
