@@ -122,7 +122,7 @@ def labelled_fills(data: Path, results: Path, seq: str) -> list[dict]:
 def fill_inputs_of(fills: list[dict]) -> np.ndarray:
     from motsfusion_jax.tracking.confirmation import fill_inputs
 
-    return fill_inputs(np.array([f["features"] for f in fills]).reshape(-1, 7), np.array([f["mean_score"] for f in fills]),
+    return fill_inputs(np.array([f["features"] for f in fills]), np.array([f["mean_score"] for f in fills]),
                        np.array([f["detections"] for f in fills]))
 
 

@@ -63,20 +63,20 @@ MIN_FILL_CONFIDENCE = 0.5  # a fill more likely right than wrong
 
 def base_settings(source: str) -> list[tuple]:
     """The first pass: detections and mean score, fills unrestricted (the first entry: the policy off)."""
-    return [(need, floor, 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE)
-            for need, floor in itertools.product(MIN_DETECTIONS[source], MIN_MEAN_SCORE[source])]
+    return [unfilled(base) for base in itertools.product(MIN_DETECTIONS[source], MIN_MEAN_SCORE[source])]
 
 
 def fill_settings(base: tuple, model: tuple = ()) -> list[tuple]:
     """The second pass on top of a chosen base (the first entry: the base itself): the fill thresholds'
     grid, no fills at all (as ``nofill``), and the fill model alone (when there is one)."""
     grid = [(base[0], base[1], need, gap, (), MIN_FILL_CONFIDENCE) for need, gap in itertools.product(MIN_DETECTIONS_TO_FILL, MAX_FILL_GAP)]
-    grid.append((base[0], base[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE))  # no track has that many detections
+    grid.append(no_fills(base))
     return grid + ([(base[0], base[1], 1, NO_LIMIT, model, MIN_FILL_CONFIDENCE)] if model else [])
 
 
 def no_fills(setting: tuple) -> tuple:
-    """The same setting reporting no fill (`full` then reports what `nofill` does)."""
+    """The same setting reporting no fill (`full` then reports what `nofill` does: no track has
+    ``NO_LIMIT`` detections)."""
     return (setting[0], setting[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE)
 
 
@@ -106,8 +106,7 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     from motsfusion_jax.evaluation.mots import load_sequence, selected
     from motsfusion_jax.host.formats.kitti import read_poses
     from motsfusion_jax.tracking import TrackEvidence, reported
-
-    from motsfusion_jax.tracking.confirmation import FILL_FEATURES
+    from motsfusion_jax.tracking.confirmation import fill_rows
 
     n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
     frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / mode / f"{seq}.txt", n)
@@ -117,13 +116,12 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     fills = {(int(row[0]), int(tid)): row[1:] for tid, t in tracks.items() for row in t["fills"]}
     at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
     ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
-    recovered = np.array([(int(t), int(i)) in fills for t, i in zip(at, ids)], bool)
-    features = np.array([fills.get((int(t), int(i)), [np.nan] * len(FILL_FEATURES)) for t, i in zip(at, ids)], float)
+    recovered, features = fill_rows(list(zip(at.tolist(), ids.tolist())), fills)
     splits = np.cumsum([len(f.tr_ids) for f in frames])[:-1]
 
     def apply(cls: str, setting: tuple):
         keep = reported(at, ids, evidence, policy(cls, setting), online=mode.startswith("online"), recovered=recovered,
-                        features=features.reshape(-1, len(FILL_FEATURES)))
+                        features=features)
         return selected(frames, np.split(keep, splits))
 
     return frames, apply
@@ -230,10 +228,11 @@ def main(argv=None) -> int:
                 for k, fold in enumerate(FOLDS):
                     with_, without = (report[source]["per_fold"][cls][m][k] for m in (mode, base_mode))
                     d = {c: with_[c] - without[c] for c in ("HOTA", "sMOTSA", "FP", "FN")}
-                    pays = d["HOTA"] >= 0 and d["sMOTSA"] >= 0 and -d["FN"] > d["FP"] if (d["FP"] or d["FN"]) else d["HOTA"] >= 0 and d["sMOTSA"] >= 0
+                    # unchanged FP and FN (no fill kept) pays if the scores hold
+                    pays = d["HOTA"] >= 0 and d["sMOTSA"] >= 0 and (-d["FN"] > d["FP"] or d["FP"] == d["FN"] == 0)
                     report[source]["recovery_pays"].setdefault(cls, {}).setdefault(mode, []).append({**d, "pays": pays})
-                    pay_rows.append([source, cls, f"{mode} - {base_mode}", k, ",".join(fold), d["HOTA"], d["sMOTSA"],
-                                     int(d["FP"]), int(d["FN"]), "yes" if pays else "no"])
+                    pay_rows.append([source, cls, f"{mode} - {base_mode}", k, ",".join(fold), f"{d['HOTA']:+.2f}", f"{d['sMOTSA']:+.2f}",
+                                     f"{int(d['FP']):+d}", f"{int(d['FN']):+d}", "yes" if pays else "no"])
             # the shipped policy: the all-twelve choice, without fills unless they paid on every held-out fold
             pays_everywhere = all(r["pays"] for r in report[source]["recovery_pays"][cls][SELECT_MODE])
             shipped = default if pays_everywhere else no_fills(default)
@@ -254,8 +253,7 @@ def main(argv=None) -> int:
     extra += ["", "## Does recovery pay held out? Each fold, the mode with fills minus the same mode without", "",
               "Pays: HOTA and sMOTSA not lower, and FN falls by more than FP rises.", "",
               "| detections | class | modes | fold | sequences | HOTA | sMOTSA | FP | FN | pays |", "|" + "---|" * 10]
-    extra += ["| " + " | ".join(f"{v:+.2f}" if isinstance(v, float) else (f"{v:+d}" if isinstance(v, int) and not isinstance(v, bool) and k > 6 else str(v))
-                                for k, v in enumerate(r)) + " |" for r in pay_rows]
+    extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in pay_rows]
     common.write_table(args.out / "tune.md", "Output policy by cross-validation on the KITTI replay",
                        ["detections", "class", "mode", "policy", *COLUMNS], rows, notes, extra)
     common.save_json(args.out / "tune.json", report)

@@ -173,13 +173,16 @@ def fill_inputs(features: np.ndarray, mean_score: np.ndarray, detections: np.nda
     return np.column_stack([features / _SCALE, mean_score, np.log(n) / 3])
 
 
+def _logistic(logit: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(logit, -50, 50)))
+
+
 def fill_confidence(model: tuple[float, ...], inputs: np.ndarray) -> np.ndarray:
     """The probability that each fill is right under a logistic ``model`` (bias first); 1 without a model."""
     inputs = np.asarray(inputs, np.float64)
     if not len(model):
         return np.ones(len(inputs))
-    logit = model[0] + inputs @ np.asarray(model[1:], np.float64)
-    return 1.0 / (1.0 + np.exp(-np.clip(logit, -50, 50)))
+    return _logistic(model[0] + inputs @ np.asarray(model[1:], np.float64))
 
 
 def fit_fill_model(inputs: np.ndarray, right: np.ndarray, ridge: float = 1.0, iterations: int = 50) -> tuple[float, ...]:
@@ -194,7 +197,7 @@ def fit_fill_model(inputs: np.ndarray, right: np.ndarray, ridge: float = 1.0, it
     penalty[0] = 1e-6
     w = np.zeros(x.shape[1])
     for _ in range(iterations):
-        p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -50, 50)))
+        p = _logistic(x @ w)
         gradient = x.T @ (p - y) + penalty * w
         hessian = (x * (p * (1 - p))[:, None]).T @ x + np.diag(penalty)
         step = np.linalg.solve(hessian, gradient)
@@ -263,17 +266,26 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
     return keep
 
 
+def fill_rows(entries: list[tuple[int, int]], fills: dict[tuple[int, int], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """For result entries ``(frame, track id)``: which are fills (keys of ``fills``), and their
+    `FILL_FEATURES` rows (NaN for the others), as `reported` takes them."""
+    is_fill = np.array([e in fills for e in entries], bool)
+    features = np.full((len(entries), len(FILL_FEATURES)), np.nan)
+    for i in np.flatnonzero(is_fill):
+        features[i] = fills[entries[i]]
+    return is_fill, features
+
+
 def confirmed_tracks(tracks: Tracks, evidence: dict[int, TrackEvidence], config: ConfirmationConfig, online: bool = False,
                      recovered: set[tuple[int, int]] | dict[tuple[int, int], np.ndarray] = frozenset()) -> Tracks:
     """``tracks`` with only the entries the policy reports; ``recovered`` holds the (frame, track id) of the
     fills, or maps them to their `FILL_FEATURES` (needed under a fill model)."""
     records = tracks.records
-    is_fill = np.array([(r.frame, r.track_id) in recovered for r in records], bool)
-    features = None
+    entries = [(r.frame, r.track_id) for r in records]
     if isinstance(recovered, dict):
-        features = np.full((len(records), len(FILL_FEATURES)), np.nan)
-        for i in np.flatnonzero(is_fill):
-            features[i] = recovered[(records[i].frame, records[i].track_id)]
+        is_fill, features = fill_rows(entries, recovered)
+    else:
+        is_fill, features = np.array([e in recovered for e in entries], bool), None
     keep = reported(np.array([r.frame for r in records], int), np.array([r.track_id for r in records], int), evidence, config,
                     online, is_fill, features)
     return Tracks(tracks.sequence, tracks.num_frames, tuple(r for r, k in zip(records, keep) if k))
