@@ -190,6 +190,11 @@ def test_pixels_to_world_and_back_with_a_pose_per_point():
     back, z = world_to_pixels(world, poses, P_K)
     np.testing.assert_allclose(np.asarray(back), uv, atol=1e-8)
     np.testing.assert_allclose(np.asarray(z), depth, rtol=1e-12)
+    # the same poses named by index into a stack of frames (two frames, points out of frame order)
+    frames, index = poses[[2, 0]], np.array([1, 0, 0, 1])
+    indexed = np.asarray(pixels_to_world(uv, depth, K, frames, index))
+    np.testing.assert_array_equal(indexed, np.asarray(pixels_to_world(uv, depth, K, frames[index])))
+    np.testing.assert_allclose(indexed, np.asarray(transform_points(frames[index], back_project(uv, depth, K))), rtol=1e-12)
 
 
 def test_the_calibrations_own_frame_projections_agree_with_p2_and_p3():

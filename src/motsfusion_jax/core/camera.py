@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from .checks import common_float, real_array
 from .linalg3 import inv_spd3
@@ -43,9 +43,11 @@ def back_project(
 
 @jax.jit
 def _back_project(uv, depth, K):
-    homog = jnp.concatenate([uv, jnp.ones_like(uv[..., :1])], axis=-1)
-    rays = homog @ jnp.linalg.inv(K).T
-    return rays * depth[..., None]
+    # K^-1 (u, v, 1) written out per row: elementwise products and sums, which XLA's CPU
+    # backend runs several times faster than a (points, 3) x (3, 3) product
+    K_inv = jnp.linalg.inv(K)
+    u, v = uv[..., 0], uv[..., 1]
+    return jnp.stack([(K_inv[r, 0] * u + K_inv[r, 1] * v + K_inv[r, 2]) * depth for r in range(3)], axis=-1)
 
 
 def transform_points(
@@ -153,19 +155,33 @@ def stereo_cov(points, P_left, P_right, pixel_variance):
     return inv_spd3(info)
 
 
-@jax.jit
 def pixels_to_world(
     uv: Float[Array, "*points 2"], depth: Float[Array, "*points"], K: Float[Array, "3 3"],
-    T_world_cam: Float[Array, "*poses 4 4"],
+    T_world_cam: Float[Array, "*poses 4 4"], pose_index: Int[Array, "*points"] | None = None,
 ) -> Float[Array, "*points 3"]:
     """World points of pixels with depth (`back_project`, then the camera pose, eqs. 1 and 2).
 
     The stages' one way from a depth map to world points. ``uv`` is (..., 2),
     ``depth`` (...), ``K`` the intrinsics of the camera whose frame the poses
-    describe; the poses' batch dimensions align with the leading dimensions
-    of the points (one pose per point, per frame, or one for all).
+    describe.  Without ``pose_index`` the poses' batch dimensions align with
+    the leading dimensions of the points (one pose per point, per frame, or
+    one for all); with it, ``T_world_cam`` is a (frames, 4, 4) stack and each
+    point takes the pose its index names, gathered on the device (pixels of
+    a few frames then send a few poses, not one per point).
     """
+    if pose_index is None:
+        return _pixels_to_world(uv, depth, K, T_world_cam)
+    return _pixels_to_world_indexed(uv, depth, K, T_world_cam, pose_index)
+
+
+@jax.jit
+def _pixels_to_world(uv, depth, K, T_world_cam):
     return _transform_points(T_world_cam, _back_project(uv, depth, K))
+
+
+@jax.jit
+def _pixels_to_world_indexed(uv, depth, K, T_world_cam, pose_index):
+    return _transform_points(T_world_cam[pose_index], _back_project(uv, depth, K))
 
 
 @jax.jit

@@ -114,10 +114,13 @@ def rle_pixels(counts: str) -> np.ndarray:
 
 
 def pixels_to_rle(pixels: np.ndarray, height: int, width: int) -> str:
-    """Compressed RLE string of a mask given by sorted unique column-major indices."""
+    """Compressed RLE string of a mask given by sorted unique column-major indices.
+
+    The run lengths come from the index set (O(runs)); pycocotools writes their string form.
+    """
     pixels = np.asarray(pixels, np.int64)
     if pixels.size == 0:
-        return _encode_counts([height * width])
+        return _encode_counts([height * width], height, width)
     breaks = np.flatnonzero(np.diff(pixels) != 1)
     run_starts = np.concatenate([[pixels[0]], pixels[breaks + 1]])
     run_ends = np.concatenate([pixels[breaks] + 1, [pixels[-1] + 1]])
@@ -128,21 +131,9 @@ def pixels_to_rle(pixels: np.ndarray, height: int, width: int) -> str:
     counts[-1] = height * width - run_ends[-1]
     if counts[-1] == 0:
         counts = counts[:-1]
-    return _encode_counts(counts.tolist())
+    return _encode_counts(counts.tolist(), height, width)
 
 
-def _encode_counts(runs: list[int]) -> str:
-    """COCO's string form of run lengths (the inverse of `rle_counts`)."""
-    out = []
-    for i, x in enumerate(runs):
-        if i > 2:
-            x -= runs[i - 2]
-        more = True
-        while more:
-            c = x & 0x1F
-            x >>= 5
-            more = (x != -1) if (c & 0x10) else (x != 0)
-            if more:
-                c |= 0x20
-            out.append(chr(c + 48))
-    return "".join(out)
+def _encode_counts(runs: list[int], height: int, width: int) -> str:
+    """COCO's string form of run lengths (the inverse of `rle_counts`), written by pycocotools."""
+    return mask_utils.frPyObjects({"size": [int(height), int(width)], "counts": runs}, int(height), int(width))["counts"].decode("ascii")

@@ -79,6 +79,8 @@ class TrackletMotion:
 
 
 POINT_BUCKET = 1024  # points of one core call are padded to a power of two, at least this
+POSE_BUCKET = 4  # and the poses of `world_points_of`'s frames
+WORLD_BATCH_POINTS = 16384  # `iter_pair_points` back-projects the pairs of consecutive frames together, about this many points a call
 
 
 def padded_points(points: np.ndarray, size: int | None = None) -> np.ndarray:
@@ -111,9 +113,11 @@ def moved_into_many(requests: list[tuple["TrackletMotion", int, list[int], list[
     return out
 
 
-def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray], depths: dict | None = None
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
     """World points of column-major pixels seen at frames (one entry per frame and pixel set) and which
-    pixels had a valid depth; one `core.pixels_to_world` call for all of them."""
+    pixels had a valid depth; one `core.pixels_to_world` call for all of them.  ``depths`` (frame ->
+    `Depth`) holds depth maps the caller has already read."""
     h, w = seq.image_size
     counts = [len(p) for p in pixels]
     n = sum(counts)
@@ -125,14 +129,17 @@ def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray]) 
     uv[:n, 0], uv[:n, 1] = cols, rows
     depth = np.ones(size, np.float32)
     ok = np.zeros(n, bool)
-    # one pose per point (the entries' slices; the padding's is the identity)
-    poses = np.empty((size, 4, 4), np.float32)
-    poses[n:] = np.eye(4, dtype=np.float32)
-    maps = {t: seq.depth(t) for t in dict.fromkeys(frames)}
+    # each point's pose by its frame's index into the frames' poses (the padding's: the identity at the end)
+    depths = depths or {}
+    maps = {t: depths[t] if t in depths else seq.depth(t) for t in dict.fromkeys(frames)}
+    order = {t: k for k, t in enumerate(maps)}
+    poses = np.tile(np.eye(4, dtype=np.float32), (bucket(len(maps) + 1, POSE_BUCKET), 1, 1))
+    poses[: len(maps)] = seq.poses[list(maps)]
+    index = np.full(size, len(maps), np.int32)
     start = 0
     for t, count in zip(frames, counts):
         end = start + count
-        poses[start:end] = seq.poses[t]
+        index[start:end] = order[t]
         d = maps[t]
         if d is None:
             depth[start:end] = 0.0
@@ -141,7 +148,7 @@ def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray]) 
             depth[start:end] = z
             ok[start:end] = d.valid.reshape(-1)[raster[start:end]] & (z > 0)
         start = end
-    world = np.asarray(pixels_to_world(uv, depth, seq.calib.K.astype(np.float32), poses), np.float64)[:n]
+    world = np.asarray(pixels_to_world(uv, depth, seq.calib.K.astype(np.float32), poses, index), np.float64)[:n]
     world[~ok] = 0.0
     edges = np.cumsum(counts)[:-1]
     return list(zip(np.split(world, edges), np.split(ok, edges)))
@@ -153,21 +160,29 @@ def world_points(seq: Sequence, t: int, pixels: np.ndarray) -> tuple[np.ndarray,
 
 
 class _FrameCache:
-    """What `pair_points` reads of a frame, kept for the last few frames (pairs are visited in frame order)."""
+    """What `pair_points` reads of a frame, kept for the last few frames (pairs are visited in frame order);
+    ``kept`` holds the depth maps read since `release` (the frames whose points are not back-projected yet)."""
 
     def __init__(self, seq: Sequence, size: int = 3):
-        self.seq, self.size, self.has_depth = seq, size, {}
+        self.seq, self.size, self.has_depth, self.depths, self.kept = seq, size, {}, {}, {}
 
     def depth_mask(self, t: int) -> np.ndarray:
         """Which pixels of frame t have a depth, flat in column-major order (the masks' pixel order)."""
         if t not in self.has_depth:
             if len(self.has_depth) >= self.size:
-                self.has_depth.pop(min(self.has_depth))
-            depth = self.seq.depth(t)
+                oldest = min(self.has_depth)
+                del self.has_depth[oldest], self.depths[oldest]
+            depth = self.depths[t] = self.seq.depth(t)
             h, w = self.seq.image_size
             self.has_depth[t] = (np.zeros(h * w, bool) if depth is None
                                  else (depth.valid & (depth.depth > 0)).ravel(order="F"))
+        self.kept[t] = self.depths[t]
         return self.has_depth[t]
+
+    def release(self) -> dict:
+        """The depth maps kept since the last release (frame -> `Depth` or None), forgotten here."""
+        kept, self.kept = self.kept, {}
+        return kept
 
 
 def correspondences(seq: Sequence, t: int, mask_t: str | np.ndarray, mask_u: str | np.ndarray,
@@ -209,8 +224,10 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
 
     The correspondences of `correspondences` whose pixels have a depth in both
     frames, at most ``max_points`` of them sampled (seeded per tracklet and frame).
-    Visited frame by frame, so each frame's inputs are decoded once; ``singles``, a dict, receives
-    the points of every one-frame tracklet (`_single_frame_points`) in the same pass.
+    Visited frame by frame, so each frame's inputs are decoded once; the pairs of consecutive frames
+    are back-projected together (one `world_points_of` call per about `WORLD_BATCH_POINTS` points).
+    ``singles``, a dict, receives the points of every one-frame tracklet (`_single_frame_points`) in
+    the same pass.
     """
     h, w = seq.image_size
     stamp = np.zeros(h * w, bool)
@@ -227,9 +244,17 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
     todo.sort(key=lambda e: (e[0], e[1]))
     frames = _FrameCache(seq)
     decoded: dict[int, tuple[int, np.ndarray]] = {}  # tracklet id -> (mask index, its pixels): each mask decoded once
+    found: list = []  # pairs gathered but not yet back-projected: (tracklet, pair index, frame, pixels at t, at t+1)
+    waiting = 0  # their points
+
+    def world_pairs():
+        # the gathered pairs' points in one core call: every pair's t side, then every t+1 side
+        world = world_points_of(seq, [f[2] for f in found] + [f[2] + 1 for f in found], [f[3] for f in found] + [f[4] for f in found],
+                                frames.release())
+        return [(tr, i, pa, pb) for (tr, i, _, _, _), (pa, _), (pb, _) in zip(found, world[: len(found)], world[len(found):])]
+
     for t, group in groupby(todo, key=lambda e: e[0]):
         u = t + 1
-        found = []
         for _, _, tr, i in group:
             if i is None:
                 singles[tr.id] = _single_frame_points(seq, t, tr.masks[0], m, config.seed, tr.id)
@@ -243,13 +268,13 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
             if keep.size > m:
                 rng = np.random.default_rng([config.seed, tr.id, t])
                 keep = np.sort(rng.choice(keep, size=m, replace=False))
-            found.append((tr, i, a[keep], b[keep]))
-        if not found:
-            continue
-        # every pair of this frame in one core call: the t sides, then the t+1 sides
-        world = world_points_of(seq, [t] * len(found) + [u] * len(found), [f[2] for f in found] + [f[3] for f in found])
-        for (tr, i, _, _), (pa, _), (pb, _) in zip(found, world[: len(found)], world[len(found):]):
-            yield tr, i, pa, pb
+            found.append((tr, i, t, a[keep], b[keep]))
+            waiting += 2 * keep.size
+        if waiting >= WORLD_BATCH_POINTS:
+            yield from world_pairs()
+            found, waiting = [], 0
+    if found:
+        yield from world_pairs()
 
 
 def pad_point_sets(point_pairs: list[tuple[np.ndarray, np.ndarray]], rows: int, max_points: int

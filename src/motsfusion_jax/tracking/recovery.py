@@ -172,9 +172,9 @@ def _box_in_image(centre, heading, dims, T_world_cam, P):
 
 def projected_box(seq: Sequence, frame: int, centre: np.ndarray, heading: float, class_id: int):
     """The 2D box of the class-size 3D box (`core.box_corners`), or None when part of it is behind the camera."""
-    uv, z = jax.device_get(_box_in_image(np.asarray(centre, np.float32), np.float32(heading), np.asarray(CLASS_DIMS[class_id], np.float32),
-                                         seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32)))
-    uv = np.asarray(uv, np.float64)
+    uv, z = (np.asarray(a, np.float64) for a in _box_in_image(  # one host copy per output: cheaper than device_get of both
+        np.asarray(centre, np.float32), np.float32(heading), np.asarray(CLASS_DIMS[class_id], np.float32),
+        seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32)))
     if np.any(z < 0.5):
         return None
     return (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
