@@ -342,3 +342,24 @@ def test_recovery_jobs_run_in_one_sweep_over_the_frames_with_each_jobs_own_resul
 
     assert run_in_frame_order([back([9, 8]), back([10, 9, 3])], descending=True) == [2, 3]
     assert down == sorted(down, reverse=True)
+
+
+def test_a_bound_on_stationary_links_keeps_a_long_unexplained_gap_apart():
+    """A parked car seen for two frames, missed for eight, seen for two again: neither tracklet has a
+    trusted motion, so the link compares them as standing still (kind ``stationary``).  It bridges the
+    gap unless ``car_max_stationary_gap`` is shorter than it, offline and online alike."""
+    scene = _scene("parked", lambda t: [_car(1, 6.0)], {t: {1} for t in [*range(2, 10), *range(12, FRAMES)]})
+    seq = _exact(scene)
+    tracklets = build_tracklets(seq, TRACKLETS)
+    assert [(tr.start, tr.end) for tr in tracklets] == [(0, 1), (10, 11)]
+    motions = fuse(seq, tracklets)
+    gap = tracklets[1].start - tracklets[0].end
+    for bound, merged in ((None, True), (gap, True), (gap - 1, False)):
+        config = MergeConfig() if bound is None else MergeConfig(car_max_stationary_gap=bound)
+        offline = merge_tracklets(tracklets, motions, config)
+        online, _ = track_online(seq, tracklets, motions, config)
+        for merge in (offline, online):
+            assert (len(set(merge.track_of.values())) == 1) == merged, (bound, merge.links)
+            assert all(link.kind == "stationary" for link in merge.links)
+    # the pedestrians' bound leaves cars alone
+    assert len(set(merge_tracklets(tracklets, motions, MergeConfig(pedestrian_max_stationary_gap=1)).track_of.values())) == 1

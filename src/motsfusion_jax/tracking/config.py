@@ -14,6 +14,8 @@ from ..host.formats.mots import CAR, PEDESTRIAN
 if TYPE_CHECKING:
     from .tracklets import Tracklet
 
+NO_GAP_LIMIT = 1_000_000  # a gap bound that never binds
+
 
 def check_choices(config) -> None:
     """Raise ValueError naming the field and the allowed values where a `Literal` setting has another value."""
@@ -78,6 +80,8 @@ class MergeConfig(_Choices):
     max_gap: int = 20  # N: candidates start at most this many frames after a tracklet ends
     car_threshold: float = 3.0  # merge cars when the average Mahalanobis distance is under this
     pedestrian_threshold: float = 0.7  # and pedestrians (they turn and stop: their extrapolation is weaker)
+    car_max_stationary_gap: int = NO_GAP_LIMIT  # frames a link between two ends without trusted motion ("stationary":
+    pedestrian_max_stationary_gap: int = NO_GAP_LIMIT  # both predicted standing still, their covariance growing with the gap) may bridge
     process_noise: float = 0.3  # metres per extrapolated frame added (in quadrature) to the stereo std
     centre_noise: float = 0.5  # metres added (in quadrature) to every centre's stereo std: a partly seen object's centre
     independent_points: int = 20  # the centre's stereo covariance is a point's x (pi/2) / min(points, this); 1: the paper's
@@ -90,6 +94,12 @@ class MergeConfig(_Choices):
 
     def threshold(self, class_id: int) -> float:
         return self.car_threshold if class_id == 1 else self.pedestrian_threshold
+
+    def link_threshold(self, class_id: int, kind: str, gap: int) -> float:
+        """The distance a candidate of this class, kind (`merging.KINDS`) and gap (frames from the end to
+        the start) must stay under: the class's threshold, or none for a stationary link over too long a gap."""
+        longest = self.car_max_stationary_gap if class_id == CAR else self.pedestrian_max_stationary_gap
+        return float("-inf") if kind == "stationary" and gap > longest else self.threshold(class_id)
 
 
 @dataclass(frozen=True)

@@ -46,9 +46,7 @@ import numpy as np
 
 from ..host.formats.mots import CAR, PEDESTRIAN
 from ..host.sequence import Tracks
-
-#: ``max_fill_gap`` without a limit (recovery's own reach, ``RecoveryConfig``, bounds the fills)
-NO_GAP_LIMIT = 1_000_000
+from .config import NO_GAP_LIMIT  # ``max_fill_gap`` without a limit (recovery's own reach, ``RecoveryConfig``, bounds the fills)
 
 #: what stage 5 records of every fill it makes (`recovery.fill_features`): frames from the track's nearest
 #: detection; bird's-eye metres from the nearest measured centre; the predicted centre's standard deviation

@@ -478,5 +478,6 @@ def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion
     candidates = score_candidates(pairs, config, steps, model=model)
     gaps = {(a.tracklet_id, b.tracklet_id): by_id[b.tracklet_id].start - by_id[a.tracklet_id].end for a, b in pairs}
     class_of = {tr.id: tr.class_id for tr in tracklets}
-    links = choose_links(candidates, lambda c: config.threshold(class_of[c.earlier]), gaps, config.link_rule)
+    links = choose_links(candidates, lambda c: config.link_threshold(class_of[c.earlier], c.kind, gaps[(c.earlier, c.later)]),
+                         gaps, config.link_rule)
     return MergeResult(links, candidates, ends, _track_of(tracklets, links), tracks, model)

@@ -79,8 +79,9 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
                  if tk.last.class_id == b.class_id and tk.last.id in ends and b.id in ends]
         scored = score_candidates(pairs, config, extrapolation_steps(config), one_sided_later=True, model=model)
         merge.candidates += scored
-        links = choose_links(scored, lambda c: config.threshold(ends[c.earlier].class_id),
-                             {(c.earlier, c.later): t - by_id[c.earlier].end for c in scored}, config.link_rule)
+        gaps = {(c.earlier, c.later): t - by_id[c.earlier].end for c in scored}
+        links = choose_links(scored, lambda c: config.link_threshold(ends[c.earlier].class_id, c.kind, gaps[(c.earlier, c.later)]),
+                             gaps, config.link_rule)
         root_of_last = {tk.last.id: tk for tk in waiting}
         continued = set()
         for link in links:
