@@ -13,7 +13,13 @@ simulated detections; the synthetic street when ../shared/kitti is absent):
 Medians of ``--repeats`` runs after one warm-up run (compilation excluded and
 reported separately).
 
-    python benchmarks/pipeline_speed.py [--kitti-root ../shared/kitti] [--seq 0001] [--frames 0:100] [--repeats 3]
+``--against CHECKOUT`` times another version of the tracker (a git checkout, say
+``git worktree add /tmp/old COMMIT``) in the same process: its package is
+imported under another name, both render the same sequence, and their runs
+alternate, so the machine's drift falls on both alike; it reports each
+version's per-stage medians and the median of the run-by-run ratios.
+
+    python benchmarks/pipeline_speed.py [--kitti-root ../shared/kitti] [--seq 0001] [--frames 0:100] [--repeats 3] [--against CHECKOUT]
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from motsfusion_jax.host.sequence import Sequence
-from motsfusion_jax.scenes import generate, replay_kitti, synth_street
+from motsfusion_jax import scenes as this_scenes
+from motsfusion_jax.scenes import generate
 from motsfusion_jax.scenes.replay import parse_frame_range
 from motsfusion_jax.host.formats.kitti import read_poses
 from motsfusion_jax.tracking import load_config, track_sequence
@@ -60,6 +67,59 @@ def compare(a, b) -> dict:
     }
 
 
+def other_version(checkout: Path):
+    """The package of another checkout (``CHECKOUT/src/motsfusion_jax``), imported as ``motsfusion_against``
+    (its modules import each other relatively, so the copy is self-contained)."""
+    import importlib
+    import shutil
+    import tempfile
+
+    package = checkout / "src" / "motsfusion_jax"
+    if not (package / "__init__.py").is_file():
+        raise SystemExit(f"--against {checkout}: no src/motsfusion_jax there (give the root of a checkout)")
+    home = Path(tempfile.mkdtemp(prefix="motsfusion-against-"))
+    shutil.copytree(package, home / "motsfusion_against")
+    sys.path.insert(0, str(home))
+    return {name: importlib.import_module(f"motsfusion_against.{name}") for name in ("scenes", "tracking")}
+
+
+def compare_versions(args, argv, make_scene, source) -> int:
+    """This version and ``args.against``'s, alternating in one process: per-stage medians and run-by-run ratios."""
+    other = other_version(args.against)
+    stages = ("tracklets", "fusion", "merging", "recovery")
+    versions = {"this": (this_scenes, load_config, track_sequence),
+                "against": (other["scenes"], other["tracking"].load_config, other["tracking"].track_sequence)}
+    prepared = {}
+    for name, (scenes, load, track) in versions.items():
+        print(f"rendering {source} for {name} ...", flush=True)
+        seq = scenes.generate(make_scene(scenes))[0].in_memory()
+        prepared[name] = (seq, load(None), track)
+        track(seq, "full", prepared[name][1], cache={})  # warm-up: compilation
+    times = {name: [] for name in versions}
+    for r in range(args.repeats):
+        for name in (list(versions) if r % 2 == 0 else list(versions)[::-1]):
+            seq, configs, track = prepared[name]
+            seconds = track(seq, "full", configs, cache={}).seconds
+            times[name].append([1e3 * seconds[k] / seq.num_frames for k in stages])
+    t = {name: np.array(v) for name, v in times.items()}
+    s35 = {name: v[:, 1:].sum(axis=1) for name, v in t.items()}
+    ratio = s35["this"] / s35["against"]
+    report = {"source": source, "against": str(args.against), "repeats": args.repeats,
+              "ms_per_frame": {name: dict(zip(stages, np.median(v, axis=0).tolist())) for name, v in t.items()},
+              "fusion_merging_recovery_ms_per_frame": {name: float(np.median(v)) for name, v in s35.items()},
+              "ratio_this_over_against": {"median": float(np.median(ratio)), "quartiles": np.percentile(ratio, [25, 75]).tolist()},
+              "command": command_line(argv)}
+    print(f"{source}: median of {args.repeats} alternating runs each, ms per frame")
+    print(f"  {'':<10}" + "".join(f"{k:>11}" for k in stages) + f"{'stages 3-5':>12}")
+    for name in versions:
+        row = report["ms_per_frame"][name]
+        print(f"  {name:<10}" + "".join(f"{row[k]:>11.2f}" for k in stages) + f"{report['fusion_merging_recovery_ms_per_frame'][name]:>12.2f}")
+    q = report["ratio_this_over_against"]
+    print(f"  stages 3-5, this / against, run by run: median {q['median']:.3f} (quartiles {q['quartiles'][0]:.3f}-{q['quartiles'][1]:.3f})")
+    write_report(args.out, report)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--kitti-root", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "kitti")
@@ -67,17 +127,22 @@ def main(argv=None) -> int:
     parser.add_argument("--frames", default="0:100", help="frame range A:B of the replay (default 0:100)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-baseline", action="store_true", help="skip the scipy run")
+    parser.add_argument("--against", type=Path, help="a checkout of another version: its runs alternate with this one's "
+                                                      "in this process (no scipy run then)")
     add_output_options(parser, "pipeline_speed")
     args = parser.parse_args(argv)
     args.out = output_path(args, "pipeline_speed")
 
     if (args.kitti_root / "poses" / f"{args.seq}.txt").is_file():
         frames = parse_frame_range(args.frames, len(read_poses(args.kitti_root / "poses" / f"{args.seq}.txt")))
-        scene = replay_kitti(args.kitti_root, args.seq, frames=frames)
+        make_scene = lambda scenes: scenes.replay_kitti(args.kitti_root, args.seq, frames=frames)  # noqa: E731
         source = f"KITTI replay {args.seq} frames {frames[0]}-{frames[1]}"
     else:
-        scene = synth_street(seed=0, num_frames=100)
+        make_scene = lambda scenes: scenes.synth_street(seed=0, num_frames=100)  # noqa: E731
         source = "synthetic street (no KITTI folder found)"
+    if args.against is not None:
+        return compare_versions(args, argv, make_scene, source)
+    scene = make_scene(this_scenes)
     print(f"rendering {source} ...", flush=True)
     seq = materialised(generate(scene)[0])
     detections = float(np.mean([len(seq.detections(t)) for t in range(seq.num_frames)]))
