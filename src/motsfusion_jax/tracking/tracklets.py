@@ -4,8 +4,11 @@ For each class separately: drop detections under the class score threshold
 and masks of ``min_mask_area`` pixels or fewer; warp every active tracklet's
 last mask into the current frame by forward-splatting its pixels with the
 optical flow; Hungarian assignment on mask IoU, rejecting pairs under the
-class's IoU threshold; unassigned detections start tracklets, unassigned
-tracklets end.  Online: frame t reads only frames t-1 and t.
+class's IoU threshold (and, when the class has a ``max_depth_change``, pairs
+whose masks' median measured depths differ by more than that fraction: a
+tracklet does not take over a neighbour it overlaps at another depth);
+unassigned detections start tracklets, unassigned tracklets end.  Online:
+frame t reads only frames t-1 and t.
 
 Masks are handled as sorted column-major pixel-index sets decoded straight
 from the RLE runs, so a mask costs O(its area), never O(image).
@@ -39,6 +42,7 @@ class Tracklet:
     boxes: list[tuple[float, float, float, float]] = field(default_factory=list)
     detections: list[int] = field(default_factory=list)  # index of each entry in its frame's Detections
     pixels: np.ndarray | None = None  # the last mask, column-major pixel indices
+    depth: float = float("nan")  # the last mask's median measured depth (only with a depth-change test)
     recovered: bool = False  # made by stage 5 (missing-detection recovery), not by a detector
     centres: list = field(default_factory=list)  # recovered only: the predicted world centre of each frame
     fill_features: list = field(default_factory=list)  # recovered only: each frame's `confirmation.FILL_FEATURES`
@@ -169,6 +173,31 @@ def filtered_detections(seq: Sequence, t: int, config: TrackletConfig):
     return out
 
 
+def mask_depths(seq: Sequence, t: int, pixel_sets: list[np.ndarray]) -> np.ndarray:
+    """The median measured depth of each mask of frame t (NaN where none of its pixels has one)."""
+    out = np.full(len(pixel_sets), np.nan)
+    depth = seq.depth(t)
+    if depth is None:
+        return out
+    h, w = seq.image_size
+    z, valid = depth.depth.reshape(-1), depth.valid.reshape(-1)
+    for j, px in enumerate(pixel_sets):
+        cols, rows = np.divmod(px, h)
+        at = rows * w + cols
+        d = z[at][valid[at]]
+        d = d[d > 0]
+        if d.size:
+            out[j] = float(np.median(d))
+    return out
+
+
+def depth_consistent(track_depths: np.ndarray, det_depths: np.ndarray, bound: float) -> np.ndarray:
+    """(tracks, detections) bool: the detection's median depth within ``bound`` (a fraction) of the
+    tracklet's; a pair without a depth on either side passes."""
+    change = np.abs(det_depths[None, :] - track_depths[:, None]) / track_depths[:, None]
+    return ~(change > bound)
+
+
 def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, progress: Progress = False) -> list[Tracklet]:
     """Stage 1 over a whole sequence; tracklets in order of their first frame (``progress``: `host.progress.steps`)."""
     config = config or TrackletConfig()
@@ -187,12 +216,20 @@ def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, prog
             dets = [d for d in detections if d[0] == c]
             warped = [warp_pixels(tr.pixels, flow, height, width, stamp) for tr in tracks]
             iou = mask_iou(warped, [d[4] for d in dets], stack, height)
+            bound = config.max_depth_change(c)
+            if np.isfinite(bound) and dets:
+                det_depths = mask_depths(seq, t, [d[4] for d in dets])
+                if tracks:
+                    # a tracklet does not take over a detection at another depth (a neighbour it overlaps)
+                    iou = np.where(depth_consistent(np.array([tr.depth for tr in tracks]), det_depths, bound), iou, 0.0)
             matched_tracks, matched_dets = set(), set()
             if iou.size:
                 rows, cols = linear_sum_assignment(-iou)
                 for i, j in zip(rows, cols):
                     if iou[i, j] > 0 and iou[i, j] >= config.iou_threshold(c):
                         tracks[i].add(t, dets[j])
+                        if np.isfinite(bound):
+                            tracks[i].depth = det_depths[j]
                         matched_tracks.add(i)
                         matched_dets.add(j)
             for i, tr in enumerate(tracks):
@@ -202,6 +239,8 @@ def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, prog
                     tr = Tracklet(next_id, c)
                     next_id += 1
                     tr.add(t, d)
+                    if np.isfinite(bound):
+                        tr.depth = det_depths[j]
                     still_active.append(tr)
         active = still_active
     finished.extend(active)
