@@ -212,7 +212,7 @@ def test_config_print_round_trips_and_track_resumes(tmp_path):
 def test_a_depth_test_keeps_a_tracklet_from_taking_over_a_neighbour_behind_it():
     """Frame 0: a pedestrian 10 m away; frame 1: it is missed and a second one, 20 m away, stands where
     the first one's mask lands. Without a depth test the tracklet takes the second one's detection;
-    with one, the second starts its own tracklet (a missing depth passes the test)."""
+    with one (the default's), the second starts its own tracklet (a missing depth passes the test)."""
     from motsfusion_jax.host.sequence import Depth
 
     h, w = 60, 80
@@ -224,9 +224,10 @@ def test_a_depth_test_keeps_a_tracklet_from_taking_over_a_neighbour_behind_it():
     depths = [Depth(near, np.ones((h, w), bool)), Depth(far, np.ones((h, w), bool))]
     seq = Sequence.from_arrays("behind", SYNTH_CALIB, np.tile(np.eye(4), (2, 1, 1)), (h, w), detections=[det(), det()],
                                flow_forward=[still, None], flow_backward=[None, still], depth=depths)
-    assert [tr.frames for tr in build_tracklets(seq, ALL_SCORES)] == [[0, 1]]
+    ungated = TrackletConfig(pedestrian_score_threshold=0.0, pedestrian_max_depth_change=float("inf"))
+    assert [tr.frames for tr in build_tracklets(seq, ungated)] == [[0, 1]]
+    assert [tr.frames for tr in build_tracklets(seq, ALL_SCORES)] == [[0], [1]]
     gated = TrackletConfig(pedestrian_score_threshold=0.0, pedestrian_max_depth_change=0.3)
-    assert [tr.frames for tr in build_tracklets(seq, gated)] == [[0], [1]]
     # 20 % deeper passes a 30 % test; a frame without depth passes it too
     depths[1] = Depth(np.full((h, w), 12.0, np.float32), np.ones((h, w), bool))
     seq = Sequence.from_arrays("closer", SYNTH_CALIB, np.tile(np.eye(4), (2, 1, 1)), (h, w), detections=[det(), det()],

@@ -394,6 +394,8 @@ def check_mode_inputs(root: str | Path, name: str, mode: str) -> tuple[list[Prob
     notes = []
     if mode == "2d" and not present["flow"]:
         notes.append(f"{name}: no {layout.flow}/: stage 1 compares masks without warping them by the optical flow")
-    if mode in ("oracle", "2d") and not present["depth"]:
-        notes.append(f"{name}: no depth: mode {mode} does not use it")
+    if mode == "oracle" and not present["depth"]:
+        notes.append(f"{name}: no depth: mode oracle does not use it")
+    if mode == "2d" and not present["depth"]:
+        notes.append(f"{name}: no depth: stage 1 associates without its depth test")
     return problems, notes

@@ -41,8 +41,10 @@ class TrackletConfig:
     min_mask_area: int = 10  # masks of this many pixels or fewer are dropped
     car_iou_threshold: float = 0.0328
     pedestrian_iou_threshold: float = 0.0162
-    car_max_depth_change: float = float("inf")  # a detection continues a tracklet only when its mask's median measured
-    pedestrian_max_depth_change: float = float("inf")  # depth is within this fraction of the tracklet's last mask's (inf: no test)
+    # A detection continues a tracklet only when its mask's median measured depth is within this fraction of
+    # the tracklet's last mask's (inf: no test); chosen by cross-validation, experiments/results/depth_gate.md.
+    car_max_depth_change: float = 0.15
+    pedestrian_max_depth_change: float = 0.15
 
     def score_threshold(self, class_id: int) -> float:
         return {CAR: self.car_score_threshold, PEDESTRIAN: self.pedestrian_score_threshold}[class_id]

@@ -62,16 +62,16 @@ _SCALE = np.array([10.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0])
 #: the fill models `experiments/tune.py` fitted on the fills of all twelve training sequences (simulated
 #: detections), bias first, then one weight per `FILL_INPUTS`
 CAR_FILL_MODEL = (
-    -2.7910807762080316, -2.567455625108278, -3.093971212635361,
-    -2.5265698421176195, 2.0997306102149587, 4.346033190292019,
-    0.007048135650893856, 1.710296867483279, 0.6250681694423122,
-    0.7232582133151446,
+    -2.7006051432375537, -3.0380709651565985, -3.4360208820489526,
+    -2.1048019581732746, 2.41423056631682, 4.273534901102543,
+    0.31556931812346417, 1.9960414877368926, 0.7363187583377419,
+    0.40750161414953345,
 )
 PEDESTRIAN_FILL_MODEL = (
-    0.3467167382105113, -4.785700406933446, -0.6791929150518389,
-    -3.962258917182874, 1.1269812706483247, 3.68257418375509,
-    0.712991924484721, 0.7064346303389043, -0.025069376496166803,
-    0.5202199373971989,
+    -1.2362172062552232, -4.933531344124949, -0.3792405502303548,
+    -3.674235681563728, 1.0453641913176426, 3.8707955511486,
+    1.190945229194828, 1.0335472168557218, 0.02523583848977332,
+    1.3229461016500224,
 )
 
 
@@ -82,7 +82,7 @@ class ConfirmationConfig:
     # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
     # 1 / 0.0 / 1 / NO_GAP_LIMIT / () reports every track and every fill.
     car_min_detections: int = 3
-    pedestrian_min_detections: int = 3
+    pedestrian_min_detections: int = 2
     car_min_mean_score: float = 0.9  # in the detector's score units
     pedestrian_min_mean_score: float = 0.0
     car_min_detections_to_fill: int = 1  # recovered entries need this many detections in their track
