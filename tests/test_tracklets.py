@@ -12,7 +12,7 @@ from motsfusion_jax.scenes import FlowModel, SensorConfig, SimulatedDetector, ge
 from motsfusion_jax.scenes.synth import SYNTH_CALIB
 from motsfusion_jax.scenes.write import occlusion_gaps
 from motsfusion_jax.tracking import TrackletConfig, build_tracklets, load_config, oracle_tracklets, to_tracks
-from motsfusion_jax.tracking.tracklets import flow_targets, warp_pixels
+from motsfusion_jax.tracking.tracklets import flow_targets, mask_depths, warp_pixels
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)
@@ -38,12 +38,18 @@ def test_perfect_inputs_never_switch_identity_inside_a_tracklet(perfect_street):
         assert len(owners) == 1, (tr.id, owners)
 
 
+def _tracklet_at(scene, source, tracklets):
+    return {(gt_track_of(scene, source, t, j), t): tr.id for tr in tracklets for t, j in zip(tr.frames, tr.detections)}
+
+
 def test_never_occluded_objects_keep_one_tracklet_and_every_gap_starts_a_new_one(perfect_street):
-    scene, seq, source, tracklets = perfect_street
-    tracklet_at = {}
-    for tr in tracklets:
-        for t, j in zip(tr.frames, tr.detections):
-            tracklet_at[(gt_track_of(scene, source, t, j), t)] = tr.id
+    """The paper's stage 1 (no depth test); with the default depth test a never-occluded object's
+    tracklet ends exactly where its mask's median depth changes by more than the bound in one frame
+    (a car closing in fast within a few metres), which stage 4 then merges."""
+    scene, seq, source, gated = perfect_street
+    ungated = TrackletConfig(pedestrian_score_threshold=0.0, car_max_depth_change=float("inf"),
+                             pedestrian_max_depth_change=float("inf"))
+    tracklet_at = _tracklet_at(scene, source, build_tracklets(seq, ungated))
     visible, in_view = defaultdict(dict), defaultdict(dict)
     for t in range(seq.num_frames):
         render = source.render(t)
@@ -63,6 +69,14 @@ def test_never_occluded_objects_keep_one_tracklet_and_every_gap_starts_a_new_one
     new_tracklets = sum(tracklet_at[(g["track"], g["last_visible"])] != tracklet_at[(g["track"], g["reappears"])] for g in gaps)
     print(f"synthetic street (seed 0, 100 frames): {len(gaps)} full-occlusion gaps, {new_tracklets} of them start a new 2D tracklet")
     assert len(gaps) >= 10 and new_tracklets == len(gaps)
+    gated_at = _tracklet_at(scene, source, gated)
+    det_of = {(gt_track_of(scene, source, t, j), t): j for t in range(seq.num_frames) for j in range(len(seq.detections(t).scores))}
+    for track in steady:
+        frames = sorted(t for (k, t) in gated_at if k == track)
+        for a, b in zip(frames, frames[1:]):
+            if gated_at[(track, a)] != gated_at[(track, b)]:
+                depths = [mask_depths(seq, t, [rle_pixels(seq.detections(t).masks[det_of[(track, t)]])])[0] for t in (a, b)]
+                assert abs(depths[1] - depths[0]) / depths[0] > ALL_SCORES.car_max_depth_change, (track, a, depths)
 
 
 def _continuous(frames):
