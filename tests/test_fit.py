@@ -365,3 +365,38 @@ def test_points_with_a_bad_information_matrix_are_not_used():
     grad = jax.grad(lambda i: jnp.sum(fit_se2(dirty_src, dst, dirty_valid, information=i).xi))(jnp.asarray(dirty_info))
     assert np.all(np.isfinite(np.asarray(grad)))
     np.testing.assert_array_equal(np.asarray(grad)[0, 30:], 0.0)
+
+
+def compiled_programs(call):
+    """The names of the programs ``call()`` compiles (or loads from the persistent cache)."""
+    import logging
+
+    names = []
+
+    class Catch(logging.Handler):
+        def emit(self, record):
+            message = record.getMessage()
+            if message.startswith("Compiling "):
+                names.append(message.split()[1])
+
+    logger = logging.getLogger("jax._src.interpreters.pxla")
+    handler, level = Catch(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING)
+    try:
+        with jax.log_compiles(True):
+            call()
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    return names
+
+
+def test_numpy_points_compile_only_the_fit_itself():
+    # every program is compiled (or loaded from the persistent cache) again by each process: converting,
+    # slicing or defaulting arrays outside the fit would each add one per shape
+    rng = np.random.default_rng(21)
+    src = rng.normal(size=(3, 23, 3)).astype(np.float32)  # a shape no other test uses
+    valid = np.ones((3, 23), bool)
+    names = compiled_programs(lambda: jax.block_until_ready(fit_se2(src, src + np.float32(0.5), valid).xi))
+    assert names == ["jit(_fit_se2_flat)"]

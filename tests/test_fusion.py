@@ -166,3 +166,27 @@ def test_fusion_reads_each_frames_depth_once_also_for_one_frame_tracklets(fused)
     assert set(reads.values()) == {1} and len(reads) == FRAMES  # more frames than the sequence keeps decoded
     assert len(out[blob.id].points[0]) > 0
     np.testing.assert_array_equal(out[whole.id].xi, motions[whole.id].xi)
+
+
+def test_world_points_use_two_call_sizes_and_equal_one_unpadded_call(monkeypatch):
+    from motsfusion_jax.core import pixels_to_world
+    from motsfusion_jax.tracking import fusion
+
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, 0, 3] = [0.0, 1.0, 2.0]  # a different pose per frame
+    seq = Sequence.from_arrays("d", SYNTH_CALIB, poses, (60, 1200),
+                               depth=[Depth(np.full((60, 1200), 10.0 + t, np.float32), np.ones((60, 1200), bool)) for t in range(3)])
+    sizes = []
+    monkeypatch.setattr(fusion, "pixels_to_world", lambda uv, *rest: sizes.append(len(uv)) or pixels_to_world(uv, *rest))
+    rng = np.random.default_rng(3)
+    for n in (10, 5000, 70000):
+        frames = [0, 2, 1]
+        pixels = [np.sort(rng.choice(60 * 1200, size=n, replace=False)) for _ in frames]
+        got = fusion.world_points_of(seq, frames, pixels)
+        for t, px, (world, ok) in zip(frames, pixels, got):
+            cols, rows = np.divmod(px, 60)
+            want = pixels_to_world(np.stack([cols, rows], -1).astype(np.float32), np.full(len(px), 10.0 + t, np.float32),
+                                   seq.calib.K.astype(np.float32), seq.poses[t].astype(np.float32))
+            np.testing.assert_array_equal(world, np.asarray(want, np.float64))
+            assert ok.all()
+    assert set(sizes) == set(fusion.WORLD_CALL_POINTS)

@@ -225,3 +225,33 @@ def test_bad_input():
         lof_inlier_mask(np.zeros((5, 3)), np.zeros((4, 3)), np.ones(5, bool))
     with pytest.raises(ValueError, match="^selection must be"):
         local_outlier_factor(np.zeros((2, 5, 3)), selection="sort")
+
+
+def test_outside_a_trace_the_host_search_runs_between_two_cacheable_programs():
+    # JAX's persistent cache does not keep a program holding a host callback; the eager host path
+    # compiles none, and gives what the callback inside a trace gives
+    rng = np.random.default_rng(13)
+    sets = [np.round(rng.normal(size=(n, 3)) * 4) / 4 for n in (40, 48, 2)]
+    pts, valid = padded(sets, 3)
+    pts = pts.astype(np.float32)
+    moved = pts[:, ::-1] + np.float32(0.1)
+    eager = np.asarray(lof_inlier_mask(pts, moved, valid, min_points=20, selection="host"))
+    traced = np.asarray(jax.jit(lambda a, b, v: lof_inlier_mask(a, b, v, min_points=20, selection="host"))(pts, moved, valid))
+    np.testing.assert_array_equal(eager, traced)
+    np.testing.assert_array_equal(np.asarray(local_outlier_factor(pts, valid, selection="host")),
+                                  np.asarray(jax.jit(lambda a, v: local_outlier_factor(a, v, selection="host"))(pts, valid)))
+    d_t, d_t1, flat = lof_module._pair_distances(pts, moved, valid)
+    idx = lof_module._nearest_host(np.asarray(d_t), k=20)[1]
+    programs = [lof_module._pair_distances.lower(pts, moved, valid),
+                lof_module._mask_from_neighbours.lower(d_t, d_t1, idx, idx, flat, k=20, min_points=20, min_inliers=10, shape=valid.shape)]
+    assert all("callback" not in p.as_text() for p in programs)
+    assert "callback" in jax.jit(lambda a, b, v: lof_inlier_mask(a, b, v, selection="host")).lower(pts, moved, valid).as_text()
+
+
+def test_numpy_point_sets_compile_only_the_two_programs():
+    from test_fit import compiled_programs
+
+    rng = np.random.default_rng(14)
+    pts = rng.normal(size=(3, 37, 3)).astype(np.float32)  # a shape no other test uses
+    names = compiled_programs(lambda: np.asarray(lof_inlier_mask(pts, pts + np.float32(0.1), np.ones((3, 37), bool), min_points=20)))
+    assert sorted(names) == ["jit(_mask_from_neighbours)", "jit(_pair_distances)"]

@@ -13,6 +13,22 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def as_jax(x) -> jax.Array:
+    """``x`` as a JAX array without compiling anything.
+
+    NumPy data and Python scalars are transferred with ``jax.device_put``
+    (``jnp.asarray`` would compile a program per shape to do it, which every
+    process pays again even with the persistent cache); JAX arrays and tracers
+    pass as they are.  Dtypes are canonicalised as ``jnp.asarray`` does
+    (float64 to float32 unless ``jax_enable_x64``; Python scalars stay weakly typed).
+    """
+    if isinstance(x, (jax.Array, jax.core.Tracer)):
+        return x
+    if isinstance(x, (np.ndarray, np.generic, bool, int, float)):
+        return jax.device_put(x)
+    return jnp.asarray(x)
+
+
 def _describe(shape: Sequence[int | str | None]) -> str:
     parts = ["..."] + ["*" if s is None else str(s) for s in shape]
     return "(" + ", ".join(parts) + ")"
@@ -31,7 +47,11 @@ def real_array(name: str, x, trailing: Sequence[int | None] = (), *, exact_ndim:
     dtype = np.result_type(x) if not hasattr(x, "dtype") else np.dtype(x.dtype)
     if dtype.kind not in "fiu":
         raise ValueError(f"{name} must be a real numeric array, got dtype {dtype}")
-    arr = jnp.asarray(x)
+    if isinstance(x, np.ndarray) and dtype.kind in "iu":
+        x = x.astype(jnp.result_type(float))  # converted here, not by a compiled program
+    elif isinstance(x, np.ndarray) and dtype.itemsize < 4:
+        x = x.astype(np.float32)
+    arr = as_jax(x)
     if not jnp.issubdtype(arr.dtype, jnp.floating):
         arr = arr.astype(jnp.result_type(float))
     elif arr.dtype in (jnp.float16, jnp.bfloat16):
@@ -51,7 +71,7 @@ def real_array(name: str, x, trailing: Sequence[int | None] = (), *, exact_ndim:
 
 def bool_array(name: str, x, shape: tuple[int, ...]) -> jax.Array:
     """``x`` as a boolean JAX array of exactly ``shape``."""
-    arr = jnp.asarray(x)
+    arr = as_jax(x)
     if arr.dtype != jnp.bool_:
         raise ValueError(f"{name} must be a boolean array, got dtype {arr.dtype}")
     if tuple(arr.shape) != tuple(shape):

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .camera import PIXEL_VARIANCE, aligned_poses, stereo_cov, to_camera, to_world
+from .checks import as_jax
 
 
 Points = Float[Array, "*points 3"]
@@ -124,6 +125,6 @@ def depth_model(name: str) -> DepthModel:
         raise ValueError(f"unknown depth model {name!r} (known: {', '.join(DEPTH_MODELS)})") from None
     # the parameters as (weakly typed) arrays: traced, so one compiled program serves any value
     defaults = cls()
-    return cls(**{f: jnp.asarray(getattr(defaults, f)) for f in defaults.__dataclass_fields__})
+    return cls(**{f: as_jax(getattr(defaults, f)) for f in defaults.__dataclass_fields__})
 
 

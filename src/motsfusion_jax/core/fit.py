@@ -36,6 +36,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
@@ -151,13 +152,10 @@ def fit_se2(
     valid = (
         jnp.ones(src.shape[:-1], bool) if valid is None else bool_array("valid", valid, src.shape[:-1])
     )
-    weights = (
-        jnp.ones(src.shape[:-1], src.dtype)
-        if weights is None
-        else real_array("weights", weights, src.shape[-2:-1])
-    )
-    if weights.shape != src.shape[:-1]:
-        raise ValueError(f"weights must have shape {tuple(src.shape[:-1])}, got {tuple(weights.shape)}")
+    if weights is not None:  # None: every point weighs 1 (made inside the compiled fit)
+        weights = real_array("weights", weights, src.shape[-2:-1])
+        if weights.shape != src.shape[:-1]:
+            raise ValueError(f"weights must have shape {tuple(src.shape[:-1])}, got {tuple(weights.shape)}")
     if information is not None:
         information = real_array("information", information, (2, 2))
         if information.shape != src.shape[:-1] + (2, 2):
@@ -170,28 +168,34 @@ def fit_se2(
         raise ValueError(f"init must be 'closed_form' or 'zero', got {init!r}")
     if not robust_scale > 0:
         raise ValueError(f"robust_scale must be positive, got {robust_scale}")
-    dtype = jnp.result_type(src, dst, weights, *(() if information is None else (information,)))
+    dtype = jnp.result_type(src, dst, *(() if weights is None else (weights,)), *(() if information is None else (information,)))
     default_tol = 1e-11 if dtype == jnp.float64 else 1e-5
     rtol = default_tol if rtol is None else rtol
     atol = default_tol if atol is None else atol
-    if src.shape[-1] == 3:
-        src, dst = src[..., ::2], dst[..., ::2]
+    # (x, z) of 3D points are taken and the default weights made inside the compiled fit: done
+    # here, on arrays outside a trace, each would be a program of its own to compile per shape
     flat = lambda a, tail: a.astype(dtype).reshape((-1,) + tail)
     result = _fit_se2_flat(
-        flat(src, (n_points, 2)),
-        flat(dst, (n_points, 2)),
+        flat(src, (n_points, src.shape[-1])),
+        flat(dst, (n_points, src.shape[-1])),
         valid.reshape(-1, n_points),
-        flat(weights, (n_points,)),
+        None if weights is None else flat(weights, (n_points,)),
         None if information is None else flat(information, (n_points, 2, 2)),
-        jnp.asarray(robust_scale, dtype),
-        jnp.asarray(rtol, dtype),
-        jnp.asarray(atol, dtype),
+        *(_scalar(v, dtype) for v in (robust_scale, rtol, atol)),
         robust=robust,
         robust_iterations=int(robust_iterations) if robust else 0,
         max_steps=int(max_steps),
         init=init,
     )
     return jax.tree_util.tree_map(lambda a: a.reshape(batch_shape + a.shape[1:]), result)
+
+
+def _scalar(value, dtype):
+    """A traced parameter of the fit as a 0-d array of ``dtype``: JAX values converted by JAX, other
+    numbers by NumPy (``jnp.asarray`` would compile a conversion program in every process)."""
+    if isinstance(value, (jax.Array, jax.core.Tracer)):
+        return jnp.asarray(value, dtype)
+    return np.asarray(value, dtype)
 
 
 # --------------------------------------------------------------------------- core
@@ -383,6 +387,10 @@ def _solve_weighted(src, dst, w, info, init, max_steps, rtol, atol):
 
 @partial(jax.jit, static_argnames=("robust", "robust_iterations", "max_steps", "init"))
 def _fit_se2_flat(src, dst, valid, weights, information, robust_scale, rtol, atol, *, robust, robust_iterations, max_steps, init):
+    if src.shape[-1] == 3:  # 3D points: their (x, z)
+        src, dst = src[..., ::2], dst[..., ::2]
+    if weights is None:
+        weights = jnp.ones(src.shape[:-1], src.dtype)
     valid = valid & finite_rows(src) & finite_rows(dst) & jnp.isfinite(weights) & (weights > 0)
     info = None
     if information is not None:

@@ -93,7 +93,12 @@ def local_outlier_factor(
     valid = bool_array("valid", valid, points.shape[:-1])
     if not (isinstance(k, int) and k >= 1):
         raise ValueError(f"k must be a positive integer, got {k!r}")
-    return _lof(points, valid, k=min(k, max(points.shape[-2] - 1, 1)), selection=_resolve(selection, points))
+    k = min(k, max(points.shape[-2] - 1, 1))
+    selection = _resolve(selection, points)
+    if selection == "host" and not _traced(points, valid):  # see `lof_inlier_mask`
+        dist, flat_valid = _set_distances(points, valid)
+        return _scores_from_neighbours(dist, _nearest_host(np.asarray(dist), k=k)[1], flat_valid, k=k, shape=valid.shape)
+    return _lof(points, valid, k=k, selection=selection)
 
 
 def _platform(array) -> str:
@@ -180,19 +185,17 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _nearest(dist, k, selection):
-    """``(distances, indices)`` of every point's k nearest, nearest first.
+    """The indices of every point's k nearest, nearest first, inside a trace.
 
-    The indices are found on the distances without their derivatives; the
-    distances returned are gathered from ``dist``, so they carry them.
+    They are found on the distances without their derivatives (`_scores`
+    gathers the distances themselves from ``dist``, so those carry them).
     """
     fixed = jax.lax.stop_gradient(dist)
     if selection == "top_k":
-        idx = jax.lax.top_k(-fixed, k)[1]
-    else:
-        # XLA's CPU top_k takes several times as long as NumPy's sort on these 200-element rows
-        shapes = (jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), dist.dtype), jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), jnp.int32))
-        idx = jax.pure_callback(partial(_nearest_host, k=k), shapes, fixed, vmap_method="expand_dims")[1]
-    return jnp.take_along_axis(dist, idx, axis=-1), idx
+        return jax.lax.top_k(-fixed, k)[1]
+    # XLA's CPU top_k takes several times as long as NumPy's sort on these 200-element rows
+    shapes = (jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), dist.dtype), jax.ShapeDtypeStruct(dist.shape[:-1] + (k,), jnp.int32))
+    return jax.pure_callback(partial(_nearest_host, k=k), shapes, fixed, vmap_method="expand_dims")[1]
 
 
 def _squared_distances(points):
@@ -222,22 +225,24 @@ def _gather_rows(values, idx):
     return values.reshape(-1)[idx + offset]
 
 
-@partial(jax.jit, static_argnames=("k", "selection"))
-def _lof(points, valid, *, k, selection):
-    batch, (m, dim) = points.shape[:-2], points.shape[-2:]
-    points, valid = points.reshape(-1, m, dim), valid.reshape(-1, m)
+def _distances(points, valid):
+    """The sets' pairwise distances, ``(sets, m, m)`` (+inf to itself and to invalid points), and
+    which points are valid (finite ones only); points ``(sets, m, dim)``."""
+    m = points.shape[-2]
     valid = valid & finite_rows(points)
     safe = jnp.where(valid[..., None], points, 0.0)
-    n_valid = jnp.sum(valid, axis=-1)
-    k_eff = jnp.minimum(k, n_valid - 1)  # (sets,)
-
     sq = _squared_distances(safe)
     pair_ok = valid[..., :, None] & valid[..., None, :] & ~jnp.eye(m, dtype=bool)
     positive = pair_ok & (sq > 0)  # no sqrt at 0: its derivative is infinite (duplicates are at distance 0)
     dist = jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
-    dist = jnp.where(pair_ok, dist, jnp.inf)
+    return jnp.where(pair_ok, dist, jnp.inf), valid
 
-    knn_dist, idx = _nearest(dist, k, selection)  # (sets, m, k), nearest first
+
+def _scores(dist, idx, valid, k):
+    """LOF of every point from the distances (`_distances`) and each point's k nearest (``idx``,
+    ``(sets, m, k)``, nearest first); the scores are differentiated through ``dist``."""
+    knn_dist = jnp.take_along_axis(dist, idx, axis=-1)  # (sets, m, k)
+    k_eff = jnp.minimum(k, jnp.sum(valid, axis=-1) - 1)  # (sets,)
     rank = jnp.arange(k)
     in_nbhd = rank < k_eff[..., None, None]  # neighbour slots that count
 
@@ -250,14 +255,36 @@ def _lof(points, valid, *, k, selection):
 
     nbr_kdist = _gather_rows(k_distance, idx)
     reach = jnp.maximum(nbr_kdist, jnp.where(jnp.isfinite(knn_dist), knn_dist, 0.0))
-    count = jnp.maximum(k_eff, 1)[..., None].astype(points.dtype)
+    count = jnp.maximum(k_eff, 1)[..., None].astype(dist.dtype)
     mean_reach = jnp.sum(jnp.where(in_nbhd, reach, 0.0), axis=-1) / count
     lrd = 1.0 / (mean_reach + _REACH_EPS)
 
     nbr_lrd = _gather_rows(lrd, idx)
     lof = jnp.sum(jnp.where(in_nbhd, nbr_lrd, 0.0), axis=-1) / count / lrd
     usable = valid & (k_eff >= 1)[..., None]
-    return jnp.where(usable, lof, jnp.inf).reshape(batch + (m,))
+    return jnp.where(usable, lof, jnp.inf)
+
+
+def _lof_traced(points, valid, k, selection):
+    """`local_outlier_factor` inside a trace: the neighbours by ``top_k``, or by the host search
+    through ``jax.pure_callback``."""
+    batch, (m, dim) = points.shape[:-2], points.shape[-2:]
+    dist, valid = _distances(points.reshape(-1, m, dim), valid.reshape(-1, m))
+    return _scores(dist, _nearest(dist, k, selection), valid, k).reshape(batch + (m,))
+
+
+_lof = partial(jax.jit, static_argnames=("k", "selection"))(_lof_traced)
+
+
+def _filter(scores_t, scores_t1, valid, min_points, min_inliers):
+    """The released filter on both frames' scores: see `lof_inlier_mask`."""
+    keep = valid
+    for score in (scores_t, scores_t1):
+        median = jnp.nanmedian(jnp.where(valid, score, jnp.nan), axis=-1)
+        keep = keep & (score <= median[..., None])
+    n_valid = jnp.sum(valid, axis=-1)
+    use_filter = (n_valid > min_points) & (jnp.sum(keep, axis=-1) > min_inliers)
+    return jnp.where(use_filter[..., None], keep, valid)
 
 
 def lof_inlier_mask(
@@ -288,18 +315,51 @@ def lof_inlier_mask(
         )
     valid = bool_array("valid", valid, points_t.shape[:-1])
     k = min(k, max(points_t.shape[-2] - 1, 1))
-    return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers,
-                            selection=_resolve(selection, points_t))
+    selection = _resolve(selection, points_t)
+    if selection == "host" and not _traced(points_t, points_t1, valid):
+        # outside a trace the host search runs between two compiled programs, not inside one as a
+        # callback: JAX's persistent cache does not keep programs with host callbacks, so the
+        # callback form would be compiled again by every process
+        d_t, d_t1, flat_valid = _pair_distances(points_t, points_t1, valid)
+        return _mask_from_neighbours(d_t, d_t1, _nearest_host(np.asarray(d_t), k=k)[1], _nearest_host(np.asarray(d_t1), k=k)[1],
+                                     flat_valid, k=k, min_points=min_points, min_inliers=min_inliers, shape=valid.shape)
+    return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers, selection=selection)
+
+
+def _traced(*arrays) -> bool:
+    return any(isinstance(a, jax.core.Tracer) for a in arrays)
+
+
+def _flat_sets(points, valid):
+    m, dim = points.shape[-2:]
+    return points.reshape(-1, m, dim), valid.reshape(-1, m)
+
+
+@jax.jit
+def _set_distances(points, valid):
+    return _distances(*_flat_sets(points, valid))
+
+
+@partial(jax.jit, static_argnames=("k", "shape"))
+def _scores_from_neighbours(dist, idx, valid, *, k, shape):
+    return _scores(dist, idx, valid, k).reshape(shape)
+
+
+@jax.jit
+def _pair_distances(points_t, points_t1, valid):
+    valid = valid & finite_rows(points_t) & finite_rows(points_t1)
+    (p_t, flat_valid), (p_t1, _) = _flat_sets(points_t, valid), _flat_sets(points_t1, valid)
+    return _distances(p_t, flat_valid)[0], _distances(p_t1, flat_valid)[0], flat_valid
+
+
+@partial(jax.jit, static_argnames=("k", "min_points", "min_inliers", "shape"))
+def _mask_from_neighbours(d_t, d_t1, idx_t, idx_t1, valid, *, k, min_points, min_inliers, shape):
+    mask = _filter(_scores(d_t, idx_t, valid, k), _scores(d_t1, idx_t1, valid, k), valid, min_points, min_inliers)
+    return mask.reshape(shape)
 
 
 @partial(jax.jit, static_argnames=("k", "min_points", "min_inliers", "selection"))
 def _lof_inlier_mask(points_t, points_t1, valid, *, k, min_points, min_inliers, selection):
     valid = valid & finite_rows(points_t) & finite_rows(points_t1)
-    keep = valid
-    for pts in (points_t, points_t1):
-        score = _lof(pts, valid, k=k, selection=selection)
-        median = jnp.nanmedian(jnp.where(valid, score, jnp.nan), axis=-1)
-        keep = keep & (score <= median[..., None])
-    n_valid = jnp.sum(valid, axis=-1)
-    use_filter = (n_valid > min_points) & (jnp.sum(keep, axis=-1) > min_inliers)
-    return jnp.where(use_filter[..., None], keep, valid)
+    return _filter(_lof_traced(points_t, valid, k, selection), _lof_traced(points_t1, valid, k, selection), valid,
+                   min_points, min_inliers)

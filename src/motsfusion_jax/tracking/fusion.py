@@ -79,7 +79,8 @@ class TrackletMotion:
 
 
 POINT_BUCKET = 1024  # points of one core call are padded to a power of two, at least this
-POSE_BUCKET = 4  # and the poses of `world_points_of`'s frames
+POSE_BUCKET = 16  # the poses of `world_points_of`'s frames are padded to a power of two, at least this
+WORLD_CALL_POINTS = (4096, 32768)  # `world_points_of` makes one call of the first size, or calls of the second (the last padded)
 WORLD_BATCH_POINTS = 16384  # `iter_pair_points` back-projects the pairs of consecutive frames together, about this many points a call
 
 
@@ -116,15 +117,16 @@ def moved_into_many(requests: list[tuple["TrackletMotion", int, list[int], list[
 def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray], depths: dict | None = None
                     ) -> list[tuple[np.ndarray, np.ndarray]]:
     """World points of column-major pixels seen at frames (one entry per frame and pixel set) and which
-    pixels had a valid depth; one `core.pixels_to_world` call for all of them.  ``depths`` (frame ->
-    `Depth`) holds depth maps the caller has already read."""
+    pixels had a valid depth; `core.pixels_to_world` calls of `WORLD_CALL_POINTS` points for all of them.
+    ``depths`` (frame -> `Depth`) holds depth maps the caller has already read."""
     h, w = seq.image_size
     counts = [len(p) for p in pixels]
     n = sum(counts)
     flat = np.concatenate(pixels) if n else np.zeros(0, np.int64)
     cols, rows = np.divmod(flat, h)
     raster = rows * w + cols  # row-major index into the depth maps
-    size = bucket(n, POINT_BUCKET)
+    small, chunk = WORLD_CALL_POINTS
+    size = small if n <= small else -(-n // chunk) * chunk  # two compiled shapes serve every call
     uv = np.zeros((size, 2), np.float32)
     uv[:n, 0], uv[:n, 1] = cols, rows
     depth = np.ones(size, np.float32)
@@ -148,7 +150,10 @@ def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray], 
             depth[start:end] = z
             ok[start:end] = d.valid.reshape(-1)[raster[start:end]] & (z > 0)
         start = end
-    world = np.asarray(pixels_to_world(uv, depth, seq.calib.K.astype(np.float32), poses, index), np.float64)[:n]
+    K = seq.calib.K.astype(np.float32)
+    step = min(size, chunk)
+    world = np.concatenate([np.asarray(pixels_to_world(uv[a:a + step], depth[a:a + step], K, poses, index[a:a + step]), np.float64)
+                            for a in range(0, size, step)])[:n]
     world[~ok] = 0.0
     edges = np.cumsum(counts)[:-1]
     return list(zip(np.split(world, edges), np.split(ok, edges)))
