@@ -190,3 +190,40 @@ def test_world_points_use_two_call_sizes_and_equal_one_unpadded_call(monkeypatch
             np.testing.assert_array_equal(world, np.asarray(want, np.float64))
             assert ok.all()
     assert set(sizes) == set(fusion.WORLD_CALL_POINTS)
+
+
+def test_stages_1_and_3_together_equal_them_in_turn_and_read_each_depth_map_once():
+    from collections import Counter
+
+    from motsfusion_jax.scenes import synth_street
+    from motsfusion_jax.tracking.fusion import fuse_with_tracklets
+
+    memory = generate(synth_street(seed=1, num_frames=30), SensorConfig())[0].in_memory()
+
+    class Counting:  # the in-memory source, counting what the stages ask it for
+        def __init__(self, source):
+            self.source, self.reads = source, Counter()
+
+        def __getattr__(self, name):
+            def read(t):
+                self.reads[name] += 1
+                return getattr(self.source, name)(t)
+            return read
+
+    counted = Sequence(memory.name, memory.num_frames, memory.image_size, memory.calib, memory.poses, Counting(memory.source))
+    config = TrackletConfig()
+    apart = build_tracklets(memory, config)
+    apart_motions = fuse(memory, apart, FusionConfig())
+    together, motions, first, third = fuse_with_tracklets(counted, config, FusionConfig())
+    assert counted.source.reads["depth"] == memory.num_frames  # stage 1's read of a frame serves fusion too
+    assert first > 0 and third > 0
+    assert any(len(tr.frames) == 1 for tr in apart) and len(apart) > 10
+    assert [(tr.id, tr.class_id, tr.frames, tr.masks, tr.depth) for tr in together] == \
+        [(tr.id, tr.class_id, tr.frames, tr.masks, tr.depth) for tr in apart]
+    assert motions.keys() == apart_motions.keys()
+    for k, mo in motions.items():
+        other = apart_motions[k]
+        for name in ("xi", "valid", "centres", "cumulative", "covariance", "centre_covariance"):
+            np.testing.assert_array_equal(getattr(mo, name), getattr(other, name), err_msg=f"{k} {name}")
+        for a, b in zip(mo.points, other.points):
+            np.testing.assert_array_equal(a, b)

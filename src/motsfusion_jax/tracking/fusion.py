@@ -18,6 +18,7 @@ compiled fits serve sequences of every length.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ from ..host.progress import Progress, steps
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import FusionConfig
-from .tracklets import Tracklet, flow_targets
+from .tracklets import Tracklet, TrackletBuilder, flow_targets
 
 PAIR_BUCKET = 256  # pairs are padded to a power of two, at least this: a few compilations serve every sequence
 LOF_CHUNK = 64  # pairs scored by LOF per call (memory: chunk x points^2)
@@ -223,23 +224,13 @@ def pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig) 
     return list(iter_pair_points(seq, tracklets, config))
 
 
-def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig, singles: dict | None = None
-                     ) -> Iterator[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
-    """Every frame pair of every tracklet, one at a time: ``(tracklet, pair index, world points at t, at t+1)``.
-
-    The correspondences of `correspondences` whose pixels have a depth in both
-    frames, at most ``max_points`` of them sampled (seeded per tracklet and frame).
-    Visited frame by frame, so each frame's inputs are decoded once; the pairs of consecutive frames
-    are back-projected together (one `world_points_of` call per about `WORLD_BATCH_POINTS` points).
-    ``singles``, a dict, receives the points of every one-frame tracklet (`_single_frame_points`) in
-    the same pass.
-    """
-    h, w = seq.image_size
-    stamp = np.zeros(h * w, bool)
-    m = config.max_points
+def pair_groups(tracklets: list[Tracklet], singles: bool = False) -> Iterator[tuple[int, list]]:
+    """The tracklets' frame pairs grouped by their first frame, in frame order: ``(t, entries)``, each
+    entry ``(t, tracklet id, tracklet, pair index)`` in order of tracklet id; with ``singles`` also each
+    one-frame tracklet, at its frame, with pair index None."""
     todo = []
     for tr in tracklets:
-        if len(tr.frames) == 1 and singles is not None:
+        if len(tr.frames) == 1 and singles:
             todo.append((tr.start, tr.id, tr, None))
         for i in range(len(tr.frames) - 1):
             t, u = tr.frames[i], tr.frames[i + 1]
@@ -247,6 +238,27 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
                 raise ValueError(f"tracklet {tr.id} skips from frame {t} to {u}: stage-1 tracklets are contiguous")
             todo.append((t, tr.id, tr, i))
     todo.sort(key=lambda e: (e[0], e[1]))
+    for t, group in groupby(todo, key=lambda e: e[0]):
+        yield t, list(group)
+
+
+def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: FusionConfig, singles: dict | None = None, *,
+                     groups: Iterable[tuple[int, list]] | None = None) -> Iterator[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
+    """Every frame pair of every tracklet, one at a time: ``(tracklet, pair index, world points at t, at t+1)``.
+
+    The correspondences of `correspondences` whose pixels have a depth in both
+    frames, at most ``max_points`` of them sampled (seeded per tracklet and frame).
+    Visited frame by frame, so each frame's inputs are decoded once; the pairs of consecutive frames
+    are back-projected together (one `world_points_of` call per about `WORLD_BATCH_POINTS` points).
+    ``singles``, a dict, receives the points of every one-frame tracklet (`_single_frame_points`) in
+    the same pass.  ``groups`` gives the pairs as `pair_groups` does, instead of ``tracklets``
+    (`fuse_with_tracklets` hands them over while stage 1 runs).
+    """
+    h, w = seq.image_size
+    stamp = np.zeros(h * w, bool)
+    m = config.max_points
+    if groups is None:
+        groups = pair_groups(tracklets, singles is not None)
     frames = _FrameCache(seq)
     decoded: dict[int, tuple[int, np.ndarray]] = {}  # tracklet id -> (mask index, its pixels): each mask decoded once
     found: list = []  # pairs gathered but not yet back-projected: (tracklet, pair index, frame, pixels at t, at t+1)
@@ -258,7 +270,7 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet], config: FusionCon
                                 frames.release())
         return [(tr, i, pa, pb) for (tr, i, _, _, _), (pa, _), (pb, _) in zip(found, world[: len(found)], world[len(found):])]
 
-    for t, group in groupby(todo, key=lambda e: e[0]):
+    for t, group in groups:
         u = t + 1
         for _, _, tr, i in group:
             if i is None:
@@ -380,7 +392,63 @@ def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None =
     singles: dict[int, np.ndarray] = {}  # one-frame tracklets' points, read in the same frame-ordered pass
     pairs_iter = steps(iter_pair_points(seq, tracklets, config, singles), desc=f"fusion {seq.name}", unit="pair", progress=progress,
                        total=sum(max(len(tr.frames) - 1, 0) for tr in tracklets), leave=False)
-    pairs, src, dst, inliers = _gather_and_filter(pairs_iter, config)
+    return _fit_and_fuse(seq, tracklets, _gather_and_filter(pairs_iter, config), singles, config, fit)
+
+
+def fuse_with_tracklets(seq: Sequence, tracklet_config=None, config: FusionConfig | None = None, *,
+                        fit: PairFit = batched_fit, progress: Progress = False
+                        ) -> tuple[list[Tracklet], dict[int, TrackletMotion], float, float]:
+    """Stages 1 and 3 frame by frame together: ``(tracklets, motions, stage-1 seconds, fusion seconds)``.
+
+    The same tracklets as `tracklets.build_tracklets` and the same motions as `fuse`, to the bit
+    (tested). A frame pair's points are gathered right after stage 1 has associated its second
+    frame, so fusion reads that frame's depth map while stage 1's read of it is still held (a
+    sequence keeps a few decoded frames), not decoded a second time after stage 1 has gone through
+    the whole sequence. The two stages' seconds are told apart by timing stage 1's steps.
+    """
+    config = config or FusionConfig()
+    builder = TrackletBuilder(seq, tracklet_config)
+    stage1 = 0.0
+    start = time.perf_counter()
+
+    def groups() -> Iterator[tuple[int, list]]:
+        nonlocal stage1
+        previous: list[Tracklet] = []
+        for u in steps(range(seq.num_frames), desc=f"2D tracklets + fusion {seq.name}", unit="frame", progress=progress):
+            clock = time.perf_counter()
+            builder.step(u)
+            stage1 += time.perf_counter() - clock
+            if u > 0:  # every pair starting at u - 1, and every one-frame tracklet of u - 1, is known now
+                yield u - 1, _entries(previous, u - 1)
+            previous = builder.active
+        if previous:
+            yield seq.num_frames - 1, _entries(previous, seq.num_frames - 1)
+
+    singles: dict[int, np.ndarray] = {}
+    gathered = _gather_and_filter(iter_pair_points(seq, None, config, singles, groups=groups()), config)
+    clock = time.perf_counter()
+    tracklets = builder.finish()
+    stage1 += time.perf_counter() - clock
+    motions = _fit_and_fuse(seq, tracklets, gathered, singles, config, fit)
+    return tracklets, motions, stage1, time.perf_counter() - start - stage1
+
+
+def _entries(active: list[Tracklet], t: int) -> list:
+    """`pair_groups`' entries of frame t from the tracklets active at t, once frame t + 1 is associated:
+    a pair for each that went on to t + 1, a one-frame tracklet for each that started and ended at t."""
+    out = []
+    for tr in sorted(active, key=lambda tr: tr.id):
+        if tr.frames[-1] == t + 1:
+            out.append((t, tr.id, tr, len(tr.frames) - 2))
+        elif len(tr.frames) == 1:
+            out.append((t, tr.id, tr, None))
+    return out
+
+
+def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: dict, config: FusionConfig,
+                  fit: PairFit) -> dict[int, TrackletMotion]:
+    """`fuse` after the pairs are gathered and filtered (`_gather_and_filter`): the fit, and every tracklet's motion."""
+    pairs, src, dst, inliers = gathered
     n_pairs = len(pairs)
     padded = len(src)
     info = point_information(seq, pairs, src, dst, inliers, config)

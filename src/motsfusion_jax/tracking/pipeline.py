@@ -27,7 +27,7 @@ from ..host.progress import Progress
 from ..host.sequence import Sequence, Tracks
 from .config import load_config
 from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
-from .fusion import PairFit, TrackletMotion, batched_fit, fuse
+from .fusion import PairFit, TrackletMotion, batched_fit, fuse, fuse_with_tracklets
 from .merging import MergeResult, merge_tracklets
 from .online import track_online
 from .oracle import oracle_tracklets
@@ -89,24 +89,30 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
         clock = now
 
     cache = {} if cache is None else cache
+    fit = batched_fit if fit is None else fit
+    fused = mode in ("nofill", "full", "online")
+    tracklet_key = ("tracklets", seq.name, configs["tracklets"])
+    fusion_key = ("fusion", seq.name, configs["tracklets"], configs["fusion"], fit)
+    if fused and tracklet_key not in cache and fusion_key not in cache:
+        # stages 1 and 3 frame by frame together: each frame's inputs decoded once for both
+        tracklets, motions, first, third = fuse_with_tracklets(seq, configs["tracklets"], configs["fusion"], fit=fit,
+                                                              progress=progress)
+        cache[tracklet_key], cache[fusion_key] = (tracklets, first), (motions, third)
     if mode == "oracle":
         tracklets = oracle_tracklets(seq, configs["tracklets"])
         lap("tracklets")
     else:
-        key = ("tracklets", seq.name, configs["tracklets"])
-        if key not in cache:
-            cache[key] = (build_tracklets(seq, configs["tracklets"], progress=progress), time.perf_counter() - clock)
-        tracklets, seconds["tracklets"] = cache[key]
+        if tracklet_key not in cache:
+            cache[tracklet_key] = (build_tracklets(seq, configs["tracklets"], progress=progress), time.perf_counter() - clock)
+        tracklets, seconds["tracklets"] = cache[tracklet_key]
         clock = time.perf_counter()
     merge = motions = None
     recovered: list[Tracklet] = []
-    if mode in ("nofill", "full", "online"):
-        fit = batched_fit if fit is None else fit
-        key = ("fusion", seq.name, configs["tracklets"], configs["fusion"], fit)
-        if key not in cache:
-            cache[key] = (fuse(seq, tracklets, configs["fusion"], fit=fit, progress=progress),
-                          time.perf_counter() - clock)
-        motions, seconds["fusion"] = cache[key]
+    if fused:
+        if fusion_key not in cache:
+            cache[fusion_key] = (fuse(seq, tracklets, configs["fusion"], fit=fit, progress=progress),
+                                 time.perf_counter() - clock)
+        motions, seconds["fusion"] = cache[fusion_key]
         clock = time.perf_counter()
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], segmenter,

@@ -198,52 +198,75 @@ def depth_consistent(track_depths: np.ndarray, det_depths: np.ndarray, bound: fl
     return ~(change > bound)
 
 
-def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, progress: Progress = False) -> list[Tracklet]:
-    """Stage 1 over a whole sequence; tracklets in order of their first frame (``progress``: `host.progress.steps`)."""
-    config = config or TrackletConfig()
-    height, width = seq.image_size
-    stack = MaskStack(height * width)
-    stamp = np.zeros(height * width, np.int64)
-    finished: list[Tracklet] = []
-    active: list[Tracklet] = []
-    next_id = 1
-    for t in steps(range(seq.num_frames), desc=f"2D tracklets {seq.name}", unit="frame", progress=progress):
+class TrackletBuilder:
+    """Stage 1 one frame at a time: `step` frames 0, 1, ... in turn, then `finish`.
+
+    `build_tracklets` runs it over a whole sequence; `fusion.fuse_with_tracklets`
+    interleaves it with fusion, so both stages read each frame's inputs while they
+    are decoded (in memory bounded by a few frames).
+    """
+
+    def __init__(self, seq: Sequence, config: TrackletConfig | None = None):
+        self.seq, self.config = seq, config or TrackletConfig()
+        height, width = seq.image_size
+        self.stack = MaskStack(height * width)
+        self.stamp = np.zeros(height * width, np.int64)
+        self.finished: list[Tracklet] = []
+        self.active: list[Tracklet] = []  # the tracklets that reached the last frame stepped
+        self.next_id = 1
+
+    def step(self, t: int) -> None:
+        """Associate frame t's detections (frames 0 .. t-1 stepped before)."""
+        seq, config = self.seq, self.config
+        height, width = seq.image_size
         detections = filtered_detections(seq, t, config)
-        flow = seq.flow_forward(t - 1) if t > 0 and active else None
+        flow = seq.flow_forward(t - 1) if t > 0 and self.active else None
         still_active: list[Tracklet] = []
         for c in CLASSES:
-            tracks = [tr for tr in active if tr.class_id == c]
+            tracks = [tr for tr in self.active if tr.class_id == c]
             dets = [d for d in detections if d[0] == c]
-            warped = [warp_pixels(tr.pixels, flow, height, width, stamp) for tr in tracks]
-            iou = mask_iou(warped, [d[4] for d in dets], stack, height)
+            warped = [warp_pixels(tr.pixels, flow, height, width, self.stamp) for tr in tracks]
+            iou = mask_iou(warped, [d[4] for d in dets], self.stack, height)
             bound = config.max_depth_change(c)
-            if np.isfinite(bound) and dets:
-                det_depths = mask_depths(seq, t, [d[4] for d in dets])
-                if tracks:
-                    # a tracklet does not take over a detection at another depth (a neighbour it overlaps)
-                    iou = np.where(depth_consistent(np.array([tr.depth for tr in tracks]), det_depths, bound), iou, 0.0)
+            # the depth test (a finite bound): the detections' median depths, None without the test
+            det_depths = mask_depths(seq, t, [d[4] for d in dets]) if np.isfinite(bound) and dets else None
+            if det_depths is not None and tracks:
+                # a tracklet does not take over a detection at another depth (a neighbour it overlaps)
+                iou = np.where(depth_consistent(np.array([tr.depth for tr in tracks]), det_depths, bound), iou, 0.0)
             matched_tracks, matched_dets = set(), set()
             if iou.size:
                 rows, cols = linear_sum_assignment(-iou)
                 for i, j in zip(rows, cols):
                     if iou[i, j] > 0 and iou[i, j] >= config.iou_threshold(c):
                         tracks[i].add(t, dets[j])
-                        if np.isfinite(bound):
+                        if det_depths is not None:
                             tracks[i].depth = det_depths[j]
                         matched_tracks.add(i)
                         matched_dets.add(j)
             for i, tr in enumerate(tracks):
-                (still_active if i in matched_tracks else finished).append(tr)
+                (still_active if i in matched_tracks else self.finished).append(tr)
             for j, d in enumerate(dets):
                 if j not in matched_dets:
-                    tr = Tracklet(next_id, c)
-                    next_id += 1
+                    tr = Tracklet(self.next_id, c)
+                    self.next_id += 1
                     tr.add(t, d)
-                    if np.isfinite(bound):
+                    if det_depths is not None:
                         tr.depth = det_depths[j]
                     still_active.append(tr)
-        active = still_active
-    finished.extend(active)
-    for tr in finished:
-        tr.pixels = None  # release the last masks' index sets
-    return sorted(finished, key=lambda tr: (tr.start, tr.id))
+        self.active = still_active
+
+    def finish(self) -> list[Tracklet]:
+        """Every tracklet, in order of its first frame."""
+        self.finished.extend(self.active)
+        self.active = []
+        for tr in self.finished:
+            tr.pixels = None  # release the last masks' index sets
+        return sorted(self.finished, key=lambda tr: (tr.start, tr.id))
+
+
+def build_tracklets(seq: Sequence, config: TrackletConfig | None = None, *, progress: Progress = False) -> list[Tracklet]:
+    """Stage 1 over a whole sequence; tracklets in order of their first frame (``progress``: `host.progress.steps`)."""
+    builder = TrackletBuilder(seq, config)
+    for t in steps(range(seq.num_frames), desc=f"2D tracklets {seq.name}", unit="frame", progress=progress):
+        builder.step(t)
+    return builder.finish()
