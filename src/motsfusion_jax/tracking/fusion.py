@@ -260,7 +260,7 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
     if groups is None:
         groups = pair_groups(tracklets, singles is not None)
     frames = _FrameCache(seq)
-    decoded: dict[int, tuple[int, np.ndarray]] = {}  # tracklet id -> (mask index, its pixels): each mask decoded once
+    decoded: dict[int, tuple[int, int, np.ndarray]] = {}  # tracklet id -> (mask index, its frame, its pixels): each mask decoded once
     found: list = []  # pairs gathered but not yet back-projected: (tracklet, pair index, frame, pixels at t, at t+1)
     waiting = 0  # their points
 
@@ -272,14 +272,15 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
 
     for t, group in groups:
         u = t + 1
+        decoded = {k: v for k, v in decoded.items() if v[1] >= t}  # only a mask of frame t can be a pair's first again
         for _, _, tr, i in group:
             if i is None:
                 singles[tr.id] = _single_frame_points(seq, t, tr.masks[0], m, config.seed, tr.id)
                 continue
             last = decoded.get(tr.id)
-            px_t = last[1] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
+            px_t = last[2] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
             px_u = rle_pixels(tr.masks[i + 1])
-            decoded[tr.id] = (i + 1, px_u)
+            decoded[tr.id] = (i + 1, u, px_u)
             a, b = correspondences(seq, t, px_t, px_u, stamp)
             keep = np.flatnonzero(frames.depth_mask(t)[a] & frames.depth_mask(u)[b])
             if keep.size > m:

@@ -244,7 +244,11 @@ class TrackletBuilder:
                         matched_tracks.add(i)
                         matched_dets.add(j)
             for i, tr in enumerate(tracks):
-                (still_active if i in matched_tracks else self.finished).append(tr)
+                if i in matched_tracks:
+                    still_active.append(tr)
+                else:
+                    tr.pixels = None  # an ended tracklet's last mask is not warped again
+                    self.finished.append(tr)
             for j, d in enumerate(dets):
                 if j not in matched_dets:
                     tr = Tracklet(self.next_id, c)
