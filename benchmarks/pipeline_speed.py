@@ -104,10 +104,15 @@ def compare_versions(args, argv, make_scene, source) -> int:
     t = {name: np.array(v) for name, v in times.items()}
     s35 = {name: v[:, 1:].sum(axis=1) for name, v in t.items()}
     ratio = s35["this"] / s35["against"]
+    # stages 1-5 as well: a version that runs stages 1 and 3 frame by frame together splits their time differently
+    s15 = {name: v.sum(axis=1) for name, v in t.items()}
+    ratio_all = s15["this"] / s15["against"]
     report = {"source": source, "against": str(args.against), "repeats": args.repeats,
               "ms_per_frame": {name: dict(zip(stages, np.median(v, axis=0).tolist())) for name, v in t.items()},
               "fusion_merging_recovery_ms_per_frame": {name: float(np.median(v)) for name, v in s35.items()},
               "ratio_this_over_against": {"median": float(np.median(ratio)), "quartiles": np.percentile(ratio, [25, 75]).tolist()},
+              "stages_1_to_5_ms_per_frame": {name: float(np.median(v)) for name, v in s15.items()},
+              "ratio_stages_1_to_5": {"median": float(np.median(ratio_all)), "quartiles": np.percentile(ratio_all, [25, 75]).tolist()},
               "command": command_line(argv)}
     print(f"{source}: median of {args.repeats} alternating runs each, ms per frame")
     print(f"  {'':<10}" + "".join(f"{k:>11}" for k in stages) + f"{'stages 3-5':>12}")
@@ -116,6 +121,9 @@ def compare_versions(args, argv, make_scene, source) -> int:
         print(f"  {name:<10}" + "".join(f"{row[k]:>11.2f}" for k in stages) + f"{report['fusion_merging_recovery_ms_per_frame'][name]:>12.2f}")
     q = report["ratio_this_over_against"]
     print(f"  stages 3-5, this / against, run by run: median {q['median']:.3f} (quartiles {q['quartiles'][0]:.3f}-{q['quartiles'][1]:.3f})")
+    q = report["ratio_stages_1_to_5"]
+    print(f"  stages 1-5 ({report['stages_1_to_5_ms_per_frame']['this']:.2f} against {report['stages_1_to_5_ms_per_frame']['against']:.2f}"
+          f" ms/frame), run by run: median {q['median']:.3f} (quartiles {q['quartiles'][0]:.3f}-{q['quartiles'][1]:.3f})")
     write_report(args.out, report)
     return 0
 
