@@ -141,12 +141,10 @@ def test_the_chunked_filter_on_its_worker_scores_each_set_as_alone():
     assert small.any() and (inliers[: len(pairs)][small].sum(1) == sizes[small]).all()  # small sets keep all
 
 
-def test_fusion_reads_each_frames_depth_once_also_for_one_frame_tracklets(fused):
+def counting_depth_reads(seq):
+    """The same sequence, and a Counter of how often each frame's depth is asked of its source."""
     from collections import Counter
 
-    from motsfusion_jax.tracking.tracklets import Tracklet
-
-    _, seq, tracklets, motions = fused
     reads = Counter()
 
     class Counting:
@@ -157,7 +155,14 @@ def test_fusion_reads_each_frames_depth_once_also_for_one_frame_tracklets(fused)
             reads[t] += 1
             return seq.source.depth(t)
 
-    counted = Sequence(seq.name, seq.num_frames, seq.image_size, seq.calib, seq.poses, Counting())
+    return Sequence(seq.name, seq.num_frames, seq.image_size, seq.calib, seq.poses, Counting()), reads
+
+
+def test_fusion_reads_each_frames_depth_once_also_for_one_frame_tracklets(fused):
+    from motsfusion_jax.tracking.tracklets import Tracklet
+
+    _, seq, tracklets, motions = fused
+    counted, reads = counting_depth_reads(seq)
     whole = tracklets[0]
     blob = Tracklet(whole.id + 1, whole.class_id)  # a one-frame tracklet early in the sequence
     for field in ("frames", "boxes", "scores", "detections", "masks"):
@@ -193,29 +198,16 @@ def test_world_points_use_two_call_sizes_and_equal_one_unpadded_call(monkeypatch
 
 
 def test_stages_1_and_3_together_equal_them_in_turn_and_read_each_depth_map_once():
-    from collections import Counter
-
     from motsfusion_jax.scenes import synth_street
     from motsfusion_jax.tracking.fusion import fuse_with_tracklets
 
     memory = generate(synth_street(seed=1, num_frames=30), SensorConfig())[0].in_memory()
-
-    class Counting:  # the in-memory source, counting what the stages ask it for
-        def __init__(self, source):
-            self.source, self.reads = source, Counter()
-
-        def __getattr__(self, name):
-            def read(t):
-                self.reads[name] += 1
-                return getattr(self.source, name)(t)
-            return read
-
-    counted = Sequence(memory.name, memory.num_frames, memory.image_size, memory.calib, memory.poses, Counting(memory.source))
+    counted, reads = counting_depth_reads(memory)
     config = TrackletConfig()
     apart = build_tracklets(memory, config)
     apart_motions = fuse(memory, apart, FusionConfig())
     together, motions, first, third = fuse_with_tracklets(counted, config, FusionConfig())
-    assert counted.source.reads["depth"] == memory.num_frames  # stage 1's read of a frame serves fusion too
+    assert set(reads.values()) == {1} and len(reads) == memory.num_frames  # stage 1's read of a frame serves fusion too
     assert first > 0 and third > 0
     assert any(len(tr.frames) == 1 for tr in apart) and len(apart) > 10
     assert [(tr.id, tr.class_id, tr.frames, tr.masks, tr.depth) for tr in together] == \

@@ -268,9 +268,8 @@ def _scores(dist, idx, valid, k):
 def _lof_traced(points, valid, k, selection):
     """`local_outlier_factor` inside a trace: the neighbours by ``top_k``, or by the host search
     through ``jax.pure_callback``."""
-    batch, (m, dim) = points.shape[:-2], points.shape[-2:]
-    dist, valid = _distances(points.reshape(-1, m, dim), valid.reshape(-1, m))
-    return _scores(dist, _nearest(dist, k, selection), valid, k).reshape(batch + (m,))
+    dist, valid = _distances(*_flat_sets(points, valid))
+    return _scores(dist, _nearest(dist, k, selection), valid, k).reshape(points.shape[:-1])
 
 
 _lof = partial(jax.jit, static_argnames=("k", "selection"))(_lof_traced)

@@ -261,10 +261,10 @@ class TrackletBuilder:
 
     def finish(self) -> list[Tracklet]:
         """Every tracklet, in order of its first frame."""
+        for tr in self.active:
+            tr.pixels = None  # release the last masks' index sets (ended tracklets released theirs in `step`)
         self.finished.extend(self.active)
         self.active = []
-        for tr in self.finished:
-            tr.pixels = None  # release the last masks' index sets
         return sorted(self.finished, key=lambda tr: (tr.start, tr.id))
 
 
