@@ -191,14 +191,13 @@ def replay_samples(kitti_root: str | Path, seq_name: str, configs: dict | None =
     from ..scenes import replay_kitti
     from ..scenes.generate import generate
     from .config import load_config
-    from .fusion import fuse
-    from .tracklets import build_tracklets
+    from .fusion import fuse_with_tracklets
 
     configs = configs or load_config(None)
     scene = replay_kitti(kitti_root, seq_name, frames=frames)
     seq, source = generate(scene, kitti_root=Path(kitti_root))
-    tracklets = build_tracklets(seq, configs["tracklets"], progress=progress)
-    motions = fuse(seq, tracklets, configs["fusion"], progress=progress)
+    # stages 1 and 3 together: each frame's inputs rendered and read once for both
+    tracklets, motions, _, _ = fuse_with_tracklets(seq, configs["tracklets"], configs["fusion"], progress=progress)
     return sequence_samples(scene, source, seq, tracklets, motions, configs["merging"])
 
 
