@@ -275,18 +275,18 @@ def test_an_interrupt_between_a_sequences_files_leaves_it_unfinished_for_resume(
     out, boxes = tmp_path / "res", tmp_path / "boxes"
     real = textfile.write_bytes_atomic
 
-    def interrupted(path, data):  # the details are written, then Ctrl-C before the boxes
-        if Path(path).parent == boxes:
+    def interrupted(path, data):  # the boxes and the result are written, then Ctrl-C before the details
+        if Path(path).parent.name == "details":
             raise KeyboardInterrupt
         real(path, data)
 
     monkeypatch.setattr(textfile, "write_bytes_atomic", interrupted)
     assert _track(root, out, "--boxes-out", str(boxes)) == 130
     err = capsys.readouterr().err
-    assert "interrupted; 0 of 1 sequence(s) finished, not finished: synth (nothing of synth was written)" in err
+    assert ("interrupted; 0 of 1 sequence(s) finished, not finished: synth (synth: stopped before the details file, "
+            "the mark of a finished sequence, was written)") in err
     assert "--resume" in err and "Traceback" not in err
-    assert not (out / "synth.txt").exists()  # the details were written, but the result (the mark of completion) was not
-    assert (out / "details" / "synth.json").is_file() and not (boxes / "synth.txt").exists()
+    assert (out / "synth.txt").is_file() and (boxes / "synth.txt").is_file() and not (out / "details" / "synth.json").exists()
     monkeypatch.setattr(textfile, "write_bytes_atomic", real)
     assert _track(root, out, "--boxes-out", str(boxes), "--resume") == 0
     assert "skipped" not in capsys.readouterr().out

@@ -20,7 +20,9 @@ Two ID-switch counts, as the paper reports (Table III):
 
 from __future__ import annotations
 
+import functools
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,12 +38,19 @@ REPORTED_BOXES = ("HOTA", "DetA", "AssA", "MOTA", "MOTA*", "MOTP", "IDS", "IDS*"
 
 
 def tracking_results_text(tracks: Tracks) -> str:
-    """A tracker's boxes as the text of a KITTI tracking result file (18 columns, unknown 3D fields)."""
+    """A tracker's boxes as the text of a KITTI tracking result file (18 columns): the 3D box where a record
+    has one (and its observation angle alpha), else KITTI's unknown values (-1 size, -1000 position, -10 angles)."""
     kinds = {1: "Car", 2: "Pedestrian"}
-    return tracking_labels_text([
-        TrackingLabel(r.frame, r.track_id, kinds[r.class_id], -1.0, -1, -10.0, r.box, (-1.0, -1.0, -1.0), (-1000.0, -1000.0, -1000.0), -10.0, r.score)
-        for r in tracks.records
-    ])
+
+    def label(r) -> TrackingLabel:
+        if r.box3d is None:
+            return TrackingLabel(r.frame, r.track_id, kinds[r.class_id], -1.0, -1, -10.0, r.box, (-1.0, -1.0, -1.0),
+                                 (-1000.0, -1000.0, -1000.0), -10.0, r.score)
+        h, w, l, x, y, z, ry = r.box3d
+        alpha = float(np.arctan2(np.sin(ry - np.arctan2(x, z)), np.cos(ry - np.arctan2(x, z))))
+        return TrackingLabel(r.frame, r.track_id, kinds[r.class_id], -1.0, -1, alpha, r.box, (h, w, l), (x, y, z), float(ry), r.score)
+
+    return tracking_labels_text([label(r) for r in tracks.records])
 
 
 def write_tracking_results(path: str | Path, tracks: Tracks) -> None:
@@ -89,39 +98,87 @@ def id_switches(data: dict, threshold: float = 0.5) -> tuple[int, int]:
     return kitti, mot
 
 
-def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: list[str] | None = None, seqmap: str | Path | None = None) -> dict:
-    """KITTI MOT scores per class and overall (results at ``results_dir/SEQ.txt``)."""
+@dataclass
+class BoxSequence:
+    """One sequence's ground truth and results as TrackEval's Kitti2DBox dataset read them (its
+    ``get_raw_seq_data``: boxes, ids, classes, box IoUs); its ``dataset`` preprocesses them per class."""
+
+    raw: dict
+    dataset: object
+
+    @property
+    def tracker_ids(self) -> list[np.ndarray]:
+        """Each frame's result ids, in the order `selected_boxes` keeps them by."""
+        return self.raw["tracker_ids"]
+
+
+def load_box_sequences(gt_root: str | Path, results_dir: str | Path, lengths: dict[str, int]) -> dict[str, BoxSequence]:
+    """Every sequence's `BoxSequence` (results at ``results_dir/SEQ.txt``, ``lengths``: their frame counts),
+    after our readers have checked both files (a broken file is named with its line)."""
+    gt_root, results_dir = Path(gt_root), Path(results_dir)
+    check_results_present(results_dir, lengths)
+    for name, n in lengths.items():
+        read_tracking_labels(gt_root / "label_02" / f"{name}.txt", num_frames=n)
+        read_tracking_labels(results_dir / f"{name}.txt", results=True, num_frames=n)
+    with tempfile.TemporaryDirectory(prefix="motsfusion-eval-") as scratch:
+        dataset = _box_dataset(gt_root, results_dir, lengths, Path(scratch))
+        return {name: BoxSequence(dataset.get_raw_seq_data("results", name), dataset) for name in lengths}
+
+
+def selected_boxes(seq: BoxSequence, keep: list[np.ndarray]) -> BoxSequence:
+    """The sequence with only the result entries ``keep[t]`` marks (a bool per entry of frame ``t``): an
+    output policy scored without reading the results again."""
+    raw = dict(seq.raw)
+    for key in ("tracker_ids", "tracker_classes", "tracker_confidences"):
+        raw[key] = [v[np.asarray(k, bool)] for v, k in zip(seq.raw[key], keep)]
+    raw["tracker_dets"] = [d[np.asarray(k, bool)] for d, k in zip(seq.raw["tracker_dets"], keep)]
+    raw["similarity_scores"] = [s[:, np.asarray(k, bool)] for s, k in zip(seq.raw["similarity_scores"], keep)]
+    return BoxSequence(raw, seq.dataset)
+
+
+@functools.lru_cache(maxsize=1)
+def _box_metrics():
     from trackeval.metrics import CLEAR, HOTA
 
+    return HOTA(), CLEAR({"THRESHOLD": 0.5, "PRINT_CONFIG": False})
+
+
+def box_sequence_metrics(seq: BoxSequence, cls: str) -> dict:
+    """TrackEval's raw HOTA and CLEAR results of one class on one sequence and KITTI's ID switches,
+    to pool with `combined_boxes`."""
+    hota, clear = _box_metrics()
+    data = seq.dataset.get_preprocessed_seq_data(seq.raw, cls)
+    return {"HOTA": hota.eval_sequence(data), "CLEAR": clear.eval_sequence(data), "kitti_ids": id_switches(data)[0]}
+
+
+def combined_boxes(per_sequence: dict[str, dict]) -> dict:
+    """The reported numbers of one class over sequences (``{seq: box_sequence_metrics(...)}``), pooled as TrackEval pools them."""
+    hota, clear = _box_metrics()
+    h = hota.combine_sequences({s: r["HOTA"] for s, r in per_sequence.items()})
+    c = clear.combine_sequences({s: r["CLEAR"] for s, r in per_sequence.items()})
+    return _box_numbers(h, c, sum(r["kitti_ids"] for r in per_sequence.values()))
+
+
+def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: list[str] | None = None, seqmap: str | Path | None = None) -> dict:
+    """KITTI MOT scores per class and overall, and per class and sequence (results at ``results_dir/SEQ.txt``)."""
     gt_root, results_dir = Path(gt_root), Path(results_dir)
     if sequences is None and seqmap is None:
         sequences = sorted(p.stem for p in (gt_root / "label_02").glob("*.txt"))
     lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None)
-    check_results_present(results_dir, lengths)
-    for name, n in lengths.items():  # our readers first: a broken file is named with its line
-        read_tracking_labels(gt_root / "label_02" / f"{name}.txt", num_frames=n)
-        read_tracking_labels(results_dir / f"{name}.txt", results=True, num_frames=n)
-    hota, clear = HOTA(), CLEAR({"THRESHOLD": 0.5, "PRINT_CONFIG": False})
-    per_class, combined, kitti_ids = {}, {}, {}
-    with tempfile.TemporaryDirectory(prefix="motsfusion-eval-") as scratch:
-        dataset = _box_dataset(gt_root, results_dir, lengths, Path(scratch))
-        raw = {name: dataset.get_raw_seq_data("results", name) for name in lengths}
-        for cls in CLASS_NAMES.values():
-            seq_hota, seq_clear, ids = {}, {}, [0, 0]
-            for name in lengths:
-                data = dataset.get_preprocessed_seq_data(raw[name], cls)
-                seq_hota[name], seq_clear[name] = hota.eval_sequence(data), clear.eval_sequence(data)
-                k, m = id_switches(data)
-                ids[0] += k
-                ids[1] += m
-            h, c = hota.combine_sequences(seq_hota), clear.combine_sequences(seq_clear)
-            combined[cls], kitti_ids[cls] = (h, c), ids[0]
-            per_class[cls] = _box_numbers(h, c, ids[0])
+    loaded = load_box_sequences(gt_root, results_dir, lengths)
+    hota, clear = _box_metrics()
+    per_class, per_sequence, pooled = {}, {}, {}
+    for cls in CLASS_NAMES.values():
+        raw = {name: box_sequence_metrics(seq, cls) for name, seq in loaded.items()}
+        per_class[cls] = combined_boxes(raw)
+        per_sequence[cls] = {name: combined_boxes({name: r}) for name, r in raw.items()}
+        pooled[cls] = (hota.combine_sequences({s: r["HOTA"] for s, r in raw.items()}),
+                       clear.combine_sequences({s: r["CLEAR"] for s, r in raw.items()}), sum(r["kitti_ids"] for r in raw.values()))
     # both classes pooled, detection-averaged as TrackEval's cls_comb_det_av (and the MOTS overall row)
-    h = hota.combine_classes_det_averaged({cls: hc[0] for cls, hc in combined.items()})
-    c = clear.combine_classes_det_averaged({cls: hc[1] for cls, hc in combined.items()})
-    overall = _box_numbers(h, c, sum(kitti_ids.values()))
-    return {"sequences": lengths, "per_class": per_class, "overall": overall}
+    h = hota.combine_classes_det_averaged({cls: v[0] for cls, v in pooled.items()})
+    c = clear.combine_classes_det_averaged({cls: v[1] for cls, v in pooled.items()})
+    overall = _box_numbers(h, c, sum(v[2] for v in pooled.values()))
+    return {"sequences": lengths, "per_class": per_class, "overall": overall, "per_sequence": per_sequence}
 
 
 def _box_numbers(h: dict, c: dict, kitti_ids: int) -> dict:

@@ -133,19 +133,25 @@ def _output_folder_problem(path: Path | None, flag: str) -> str | None:
 
 
 def _finished(args, name: str) -> bool:
-    """A sequence is finished when its result file is there and, with --boxes-out, its boxes too."""
-    return (args.out / f"{name}.txt").is_file() and (args.out / "details" / f"{name}.json").is_file() and (
-        args.boxes_out is None or (args.boxes_out / f"{name}.txt").is_file())
+    """A sequence is finished when its details are there (`track` writes them last) and, with --boxes-out, its boxes too."""
+    return (args.out / "details" / f"{name}.json").is_file() and (args.boxes_out is None or (args.boxes_out / f"{name}.txt").is_file())
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
     """Track every sequence of a sequence folder and write KITTI MOTS result files."""
     from ..host.errors import FormatError
+    from ..host.sequence import SequenceFolder, evidence_for
     from ..host.validate import check_mode_inputs, validate_sequences
 
     if args.address and args.executor != "ray":
         print("motsfusion-jax track: --address needs --executor ray", file=sys.stderr)
         return 2
+    if args.out is None and args.boxes_out is None:
+        print("motsfusion-jax track: give --out (KITTI MOTS results), --boxes-out (KITTI tracking results), or both",
+              file=sys.stderr)
+        return 2
+    args.mots = args.out is not None  # without --out: boxes only, the details beside them
+    args.out = args.boxes_out if args.out is None else args.out
     for path, flag in ((args.out, "--out"), (args.boxes_out, "--boxes-out")):
         problem = _output_folder_problem(path, flag)
         if problem:
@@ -164,29 +170,17 @@ def _cmd_track(args: argparse.Namespace) -> int:
         print(f"motsfusion-jax track: no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt, see docs/data.md)",
               file=sys.stderr)
         return 2
-    report = validate_sequences(args.seq_root, names)
-    problems, notes = list(report.problems), []
-    for name in names:
-        missing, said = check_mode_inputs(args.seq_root, name, args.mode)
-        problems += missing
-        notes += said
-    if problems:
-        for problem in problems:
-            print(problem, file=sys.stderr)
-        print(f"motsfusion-jax track: {len(problems)} problem(s) in the input of {len(names)} sequence(s), nothing tracked "
-              f"(motsfusion-jax validate {args.seq_root} checks every file)", file=sys.stderr)
-        return 2
-    for note in notes:
-        print(f"note: {note}", file=sys.stderr)
     try:
         from ..tracking import load_config
         configs = load_config(args.config)
     except FormatError as err:
         print(f"motsfusion-jax track: {err}", file=sys.stderr)
         return 2
-    if args.motion_model is not None:
-        import dataclasses
+    import dataclasses
 
+    if args.evidence is not None:
+        configs["fusion"] = dataclasses.replace(configs["fusion"], evidence=args.evidence)
+    if args.motion_model is not None:
         from ..tracking.merging import motion_model
 
         configs["merging"] = dataclasses.replace(configs["merging"], motion_model=args.motion_model)
@@ -195,7 +189,36 @@ def _cmd_track(args: argparse.Namespace) -> int:
         except ValueError as err:
             print(f"motsfusion-jax track: --motion-model: {err}", file=sys.stderr)
             return 2
+    report = validate_sequences(args.seq_root, names)
+    problems, notes = list(report.problems), []
+    requested = configs["fusion"].evidence
+    inputs = {name: SequenceFolder(args.seq_root, name).inputs() for name in names}
+    boxed = [name for name in names if evidence_for(requested, inputs[name]) == "boxes"]
+    for name in names:
+        missing, said = check_mode_inputs(args.seq_root, name, args.mode, requested)
+        problems += missing
+        notes += said
+    boxes_only = [name for name in boxed if "masks" not in inputs[name]]
+    if boxes_only and args.boxes_out is None:
+        problems.append(f"motsfusion-jax track: {len(boxes_only)} sequence(s) ({_names(boxes_only)}) have 3D detections and no "
+                        "masks, so their tracks are boxes, written as KITTI tracking results: give --boxes-out DIR")
+    if problems:
+        for problem in problems:
+            print(problem, file=sys.stderr)
+        print(f"motsfusion-jax track: {len(problems)} problem(s) in the input of {len(names)} sequence(s), nothing tracked "
+              f"(motsfusion-jax validate {args.seq_root} checks every file)", file=sys.stderr)
+        return 2
+    if boxed:
+        why = "" if requested == "boxes" else ": they lack the masks, flow or depth the paper's fusion reads"
+        notes.append(f"{_names(boxed)}: tracked from their 3D boxes (box evidence{why}; docs/tracking.md)")
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
     return _track_all(args, names, configs)
+
+
+def _names(names: list[str], shown: int = 4) -> str:
+    """``0000, 0001, 0003 and 9 more``."""
+    return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
 def _cmd_train_prior(args: argparse.Namespace) -> int:
@@ -259,27 +282,38 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
     return 0
 
 
-def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool) -> str:
-    """Track one sequence, write its files (the result last) and return the summary line."""
+def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool,
+              mots: bool = True) -> str:
+    """Track one sequence, write its files (the details last) and return the summary line."""
     from ..host.sequence import Sequence
     from ..tracking.pipeline import track_sequence, write_result
 
     seq = Sequence.load(seq_root, name)
     result = track_sequence(seq, mode, configs, progress=progress)
-    write_result(out, result, seq, boxes_out)
-    return summary_line(seq, result, out)
+    write_result(out, result, seq, boxes_out, mots)
+    return summary_line(seq, result, out if mots else None, boxes_out)
 
 
-def summary_line(seq, result, out: Path) -> str:
-    """What `track` prints when a sequence is finished: tracks, merges, fills, speed per stage, the file."""
+def summary_line(seq, result, out: Path | None, boxes_out: Path | None = None) -> str:
+    """What `track` prints when a sequence is finished: tracks, merges, fills (recovered, and reported by the
+    output policy), speed per stage, the file."""
+    from ..tracking.pipeline import fill_entries
+
     seconds = sum(result.seconds.values())
     stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
     links = len(result.merge.links) if result.merge else 0
-    filled = sum(len(tr.frames) for tr in result.recovered)
+    fills = fill_entries(result.recovered, result.track_ids)
+    shown = sum((r.frame, r.track_id) in fills for r in result.tracks.records)
     dropped = len(result.unconfirmed.track_ids()) - len(result.tracks.track_ids())
-    return (f"{seq.name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {filled} recovered, "
-            f"{dropped} unconfirmed tracks not reported), "
-            f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {out / (seq.name + '.txt')}")
+    if out is not None and "masks" in seq.inputs:
+        where = str(out / f"{seq.name}.txt")
+    elif boxes_out is not None:
+        where = str(boxes_out / f"{seq.name}.txt") + ("" if out is None else " (3D detections without masks: no MOTS file)")
+    else:
+        where = str(out / "details" / f"{seq.name}.json")
+    return (f"{seq.name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {len(fills)} "
+            f"recovered, {shown} of them reported, {dropped} unconfirmed tracks not reported; {result.measured_by} evidence), "
+            f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {where}")
 
 
 def _track_all(args, names: list[str], configs) -> int:
@@ -289,7 +323,7 @@ def _track_all(args, names: list[str], configs) -> int:
     todo = []
     for name in names:
         if args.resume and _finished(args, name):
-            print(f"{name}: {args.out / (name + '.txt')} exists, skipped (--resume)")
+            print(f"{name}: {args.out / 'details' / (name + '.json')} exists, skipped (--resume)")
             args.progress["finished"].append(name)
         else:
             todo.append(name)
@@ -302,7 +336,7 @@ def _track_all(args, names: list[str], configs) -> int:
         for name in todo:
             args.progress["current"] = [name]
             try:
-                line = track_one(args.seq_root, name, args.mode, configs, args.out, args.boxes_out, True)
+                line = track_one(args.seq_root, name, args.mode, configs, args.out, args.boxes_out, True, args.mots)
             except (FormatError, ValueError) as err:
                 print(f"motsfusion-jax track: {err}", file=sys.stderr)
                 say_what_is_done(args, "stopped")
@@ -326,7 +360,8 @@ def say_what_is_done(args, how: str) -> None:
     left = [n for n in state["total"] if n not in done]
     if not left:
         return
-    current = f" (nothing of {', '.join(state['current'])} was written)" if state["current"] else ""
+    current = (f" ({', '.join(state['current'])}: stopped before the details file, the mark of a finished sequence, was written)"
+               if state["current"] else "")
     print(f"motsfusion-jax {args.command}: {how}; {len(done)} of {len(state['total'])} sequence(s) finished"
           f"{' (' + ', '.join(done) + ')' if done else ''}, not finished: {', '.join(left)}{current}; "
           f"run the same command with --resume to go on", file=sys.stderr)
@@ -471,7 +506,8 @@ def build_parser() -> argparse.ArgumentParser:
                            "writes OUT/SEQ.txt (KITTI MOTS) and OUT/details/SEQ.json (tracks, merges, recovered frames: what plot draws). "
                            "The result file is written last: --resume skips exactly the sequences that have one.")
     track.add_argument("--seq-root", type=Path, required=True, help="sequence folder (docs/data.md layout)")
-    track.add_argument("--out", type=Path, required=True, help="results folder: one KITTI MOTS file per sequence")
+    track.add_argument("--out", type=Path, help="results folder: one KITTI MOTS file per sequence, and details/ "
+                       "(default with --boxes-out: no MOTS files, the details under --boxes-out)")
     track.add_argument("--mode", choices=MODES, default="full",
                        help="oracle: ground-truth association; 2d: stage-1 tracklets; nofill: + 3D merging; "
                        "full: + missing-detection recovery (default); online: forward-only merging and filling")
@@ -481,7 +517,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="how merging and recovery predict an object's motion: constant-turn (the paper, default), "
                        "stationary, learned (the shipped prior, docs/motion_prior.md), a prior file from train-prior (.eqx), "
                        "or a Python file defining motion_model(config) (docs/core.md)")
-    track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes (MOT mode: without recovered entries) as KITTI tracking results here")
+    track.add_argument("--boxes-out", type=Path, help="also write the tracks' boxes as KITTI tracking results here (depth "
+                       "evidence: without recovered entries, MOT mode); needed for sequences of 3D boxes without masks")
+    track.add_argument("--evidence", choices=("auto", "depth", "boxes", "both"), default=None,
+                       help="what measures objects in 3D: depth (masks through the depth map and the flow, the paper), "
+                       "boxes (the 3D detector's boxes: detections/pointrcnn/), both (the paper's stages, each centre "
+                       "from its detection's 3D box), or auto (boxes where a sequence lacks masks, flow or depth, else "
+                       "depth; the default, [fusion] evidence in --config)")
     track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
     track.add_argument("--workers", type=_at_least(1), default=None,
                        help="sequences tracked in parallel worker processes (default: one per CPU core, at most one per "

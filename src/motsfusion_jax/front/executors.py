@@ -26,10 +26,11 @@ RAY_RETRIES = 3
 POLL_S = 0.5
 
 
-def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxes: bool, out: str,
+def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxes: bool, out: tuple[str | None, str | None],
                          events=None) -> tuple[str, dict[str, bytes]]:
-    """Track one sequence; its summary line (naming ``out``, where the driver will write the files) and
-    its files as `tracking.pipeline.result_files` makes them (relative path -> bytes).
+    """Track one sequence; its summary line (naming ``out``, the folders of MOTS files and of boxes the driver
+    will write the files to, None where it writes none) and its files as `tracking.pipeline.result_files`
+    makes them (relative path -> bytes).
 
     The stages' progress goes to ``events`` (a queue: ``(name, stage, done, total)``), in a worker of
     `host.workers.worker_pool` by default to its pool's queue."""
@@ -42,7 +43,8 @@ def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxe
     progress = False if events is None else (lambda stage, done, total: events.put((name, stage, done, total)))
     seq = Sequence.load(Path(seq_root), name)
     result = track_sequence(seq, mode, configs, progress=progress)
-    return summary_line(seq, result, Path(out)), result_files(result, seq, with_boxes)
+    mots, boxes = (None if folder is None else Path(folder) for folder in out)
+    return summary_line(seq, result, mots, boxes), result_files(result, seq, with_boxes)
 
 
 class LocalExecutor:
@@ -160,7 +162,8 @@ def drive(args, todo: list[str], configs, executor) -> int:
     from .cli import say_what_is_done
 
     print(executor.banner.format(count=len(todo)), file=sys.stderr)
-    jobs = {executor.submit(str(args.seq_root.resolve()), name, args.mode, configs, args.boxes_out is not None, str(args.out)): name
+    where = (str(args.out) if args.mots else None, None if args.boxes_out is None else str(args.boxes_out))
+    jobs = {executor.submit(str(args.seq_root.resolve()), name, args.mode, configs, args.boxes_out is not None, where): name
             for name in todo}
     args.progress["current"] = list(todo)
     failed = None
@@ -182,7 +185,7 @@ def drive(args, todo: list[str], configs, executor) -> int:
                     except (FormatError, ValueError) as err:
                         failed = failed or err
                         continue
-                    write_result_files(files, args.out, args.boxes_out)
+                    write_result_files(files, args.out, args.boxes_out, args.mots)
                     args.progress["finished"].append(name)
                     bar.write(line)
                     bar.update()

@@ -20,9 +20,11 @@ import numpy as np
 
 from .errors import FormatError
 from .formats.dense import read_depth, read_flow
-from .formats.kitti import Calibration, read_calibration, read_poses
+from .formats.kitti import Calibration, PointRcnnDetection, read_calibration, read_pointrcnn, read_poses
 from .formats.mots import (
+    CAR,
     IGNORE_CLASS,
+    PEDESTRIAN,
     DetectionRecord,
     MotsRecord,
     read_detections_txt,
@@ -43,20 +45,28 @@ FRAME_NAME = "{frame:06d}"
 
 @dataclass(frozen=True, eq=False)
 class Detections:
-    """The detections of one frame (n of them)."""
+    """The detections of one frame (n of them): masks, 3D boxes, or both."""
 
     class_ids: np.ndarray  # (n,) int: 1 car, 2 pedestrian
     scores: np.ndarray  # (n,) float
     boxes: np.ndarray  # (n, 4) float: x1, y1, x2, y2 pixels
-    masks: tuple[str, ...]  # n COCO compressed RLE strings
+    masks: tuple[str, ...] | None  # n COCO compressed RLE strings; None: a 3D detector's boxes without masks
     image_size: tuple[int, int]  # (height, width)
+    #: (n, 7) float or None: each detection's 3D box ``h, w, l, x, y, z, rotation_y`` in the left colour camera's
+    #: frame (x y z its bottom centre, KITTI's convention); a row of NaN where a detection has no 3D box
+    boxes3d: np.ndarray | None = None
 
     def __len__(self) -> int:
-        return len(self.masks)
+        return len(self.class_ids)
+
+    @property
+    def has_masks(self) -> bool:
+        return self.masks is not None
 
     @staticmethod
-    def empty(image_size: tuple[int, int]) -> "Detections":
-        return Detections(np.zeros(0, int), np.zeros(0), np.zeros((0, 4)), (), tuple(image_size))
+    def empty(image_size: tuple[int, int], *, masks: bool = True, boxes3d: bool = False) -> "Detections":
+        return Detections(np.zeros(0, int), np.zeros(0), np.zeros((0, 4)), () if masks else None, tuple(image_size),
+                          np.zeros((0, 7)) if boxes3d else None)
 
     @staticmethod
     def from_records(records: list[DetectionRecord], image_size: tuple[int, int]) -> "Detections":
@@ -71,7 +81,48 @@ class Detections:
         )
 
     def rle_objects(self) -> list[dict]:
+        if self.masks is None:
+            raise ValueError("these detections are 3D boxes without masks")
         return [rle_object(m, *self.image_size) for m in self.masks]
+
+
+#: The PointRCNN files a sequence's 3D detections are read from (``detections/pointrcnn/CLASS/SEQ.txt``),
+#: and the KITTI MOTS class of each (PointRCNN's cyclists are not tracked)
+POINTRCNN_CLASSES = {"Car": CAR, "Pedestrian": PEDESTRIAN}
+
+
+def _sigmoid(logit: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(logit, -60.0, 60.0)))
+
+
+def pointrcnn_detections(found: list[tuple[int, PointRcnnDetection]], image_size: tuple[int, int],
+                         offset: np.ndarray) -> Detections:
+    """A frame's 3D detections ``(KITTI MOTS class, PointRCNN line)`` as box detections: the score as the
+    sigmoid of PointRCNN's logit (a probability, like every other source's), the 2D box clipped to the
+    image, the 3D box moved from KITTI's reference frame into the left colour camera's (``offset``,
+    `Calibration.reference_offset`)."""
+    if not found:
+        return Detections.empty(image_size, masks=False, boxes3d=True)
+    h, w = image_size
+    boxes = np.clip(np.array([d.box for _, d in found], float), 0.0, [w, h, w, h])
+    boxes3d = np.array([(*d.dimensions, *d.location, d.rotation_y) for _, d in found], float)
+    boxes3d[:, 3:6] += offset
+    return Detections(np.array([c for c, _ in found], int), _sigmoid(np.array([d.score for _, d in found], float)), boxes,
+                      None, tuple(image_size), boxes3d)
+
+
+def attach_boxes3d(dets: Detections, boxes: Detections) -> Detections:
+    """Mask detections with the 3D box of the box detection of the same class and the same 2D box (to
+    1e-3 px; the replay writes each PointRCNN detection's mask under its clipped 2D box), NaN where none."""
+    out = np.full((len(dets), 7), np.nan)
+    used = np.zeros(len(boxes), bool)
+    for j in range(len(dets)):
+        same = (~used) & (boxes.class_ids == dets.class_ids[j]) & np.all(np.abs(boxes.boxes - dets.boxes[j]) < 1e-3, axis=1)
+        if same.any():
+            k = int(np.argmax(same))
+            used[k] = True
+            out[j] = boxes.boxes3d[k]
+    return Detections(dets.class_ids, dets.scores, dets.boxes, dets.masks, dets.image_size, out)
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,6 +183,19 @@ class FrameSource(Protocol):
     def ground_truth(self, t: int) -> FrameMasks | None: ...
 
 
+#: What depth evidence (the paper's fusion) reads of a sequence (`Sequence.inputs`)
+DEPTH_EVIDENCE_NEEDS = frozenset({"masks", "depth", "flow"})
+
+
+def evidence_for(requested: str, inputs: set[str] | frozenset[str]) -> str:
+    """The evidence a sequence with these inputs (`Sequence.inputs`) is tracked from: ``depth`` or ``boxes``
+    as requested, or for ``auto`` boxes where the detections carry 3D boxes and the sequence lacks something
+    depth evidence needs, else depth (the tracker's ``FusionConfig.evidence``)."""
+    if requested != "auto":
+        return requested
+    return "boxes" if "boxes3d" in inputs and not DEPTH_EVIDENCE_NEEDS <= set(inputs) else "depth"
+
+
 # ------------------------------------------------------------------ sequence
 
 
@@ -180,6 +244,22 @@ class Sequence:
 
     def detections(self, t: int) -> Detections:
         return self.source.detections(self._check(t))
+
+    @property
+    def inputs(self) -> frozenset[str]:
+        """What the sequence has of ``masks`` (detections with masks), ``boxes3d`` (detections with 3D boxes),
+        ``depth`` and ``flow``: its source's ``available()``, else what frames 0 and 1 hold."""
+        available = getattr(self.source, "available", None)
+        if available is not None:
+            return frozenset(available())
+        found = set()
+        for t in range(min(self.num_frames, 2)):
+            dets = self.detections(t)
+            found |= {"masks"} if dets.has_masks and len(dets) else set()
+            found |= {"boxes3d"} if dets.boxes3d is not None else set()
+            found |= {"depth"} if self.depth(t) is not None else set()
+        found |= {"flow"} if self.num_frames > 1 and self.flow_forward(0) is not None else set()
+        return frozenset(found)
 
     def flow_forward(self, t: int) -> Flow | None:
         """Flow from frame t to t+1 (None for the last frame or when there is none)."""
@@ -253,6 +333,15 @@ class _ArraySource:
         self.image_size = image_size
         self._det, self._ff, self._fb, self._depth, self._gt = detections, flow_forward, flow_backward, depth, ground_truth
 
+    def available(self) -> set[str]:
+        found = set()
+        if self._det is not None:
+            found |= {"masks"} if any(d.has_masks and len(d) for d in self._det) else set()
+            found |= {"boxes3d"} if any(d.boxes3d is not None for d in self._det) else set()
+        found |= {"depth"} if self._depth is not None and any(d is not None for d in self._depth) else set()
+        found |= {"flow"} if self._ff is not None and any(f is not None for f in self._ff) else set()
+        return found
+
     def detections(self, t):
         return self._det[t] if self._det is not None else Detections.empty(self.image_size)
 
@@ -325,6 +414,7 @@ class SequenceFolder:
         self.calib = self.root / "calib" / f"{name}.txt"
         self.poses = self.root / "poses" / f"{name}.txt"
         self.detections = self.root / "detections" / f"{name}.txt"
+        self.pointrcnn = {cls: self.root / "detections" / "pointrcnn" / cls / f"{name}.txt" for cls in POINTRCNN_CLASSES}
         self.gt_txt = self.root / "instances_txt" / f"{name}.txt"
         self.gt_png = self.root / "instances" / name
         self.labels = self.root / "label_02" / f"{name}.txt"
@@ -360,6 +450,20 @@ class SequenceFolder:
                         raise FormatError(p, f"frame {frame} has two files, {out[frame].name} and {p.name}: keep one")
                     out[frame] = p
         return out
+
+    def inputs(self) -> set[str]:
+        """What the sequence's folder holds of ``masks`` (a detection file with masks), ``boxes3d`` (PointRCNN
+        files), ``depth`` (a depth or disparity folder) and ``flow`` (a forward flow folder): `Sequence.inputs`."""
+        found = {"masks"} if self.detections.is_file() else set()
+        found |= {"boxes3d"} if self.has_boxes3d else set()
+        found |= {"depth"} if self.depth.is_dir() or self.disparity.is_dir() else set()
+        found |= {"flow"} if self.flow.is_dir() else set()
+        return found
+
+    @property
+    def has_boxes3d(self) -> bool:
+        """Whether the sequence has 3D detections (a PointRCNN file of a tracked class)."""
+        return any(p.is_file() for p in self.pointrcnn.values())
 
     def input_folders(self, kind: str) -> list[Path]:
         """The folders a per-frame input (`FRAME_COVERAGE`) is read from."""
@@ -518,8 +622,29 @@ class _FolderSource:
             grouped[r.frame].append(r)
         return grouped
 
+    def available(self) -> set[str]:
+        return self.layout.inputs()
+
+    @functools.cached_property
+    def _boxes_by_frame(self) -> dict[int, list[tuple[int, PointRcnnDetection]]] | None:
+        """Frame -> its 3D detections ``(KITTI MOTS class, line)`` from the PointRCNN files; None without any."""
+        if not self.layout.has_boxes3d:
+            return None
+        grouped: dict[int, list] = defaultdict(list)
+        for cls, path in self.layout.pointrcnn.items():
+            if path.is_file():
+                for d in read_pointrcnn(path, num_frames=self.num_frames):
+                    grouped[d.frame].append((POINTRCNN_CLASSES[cls], d))
+        return grouped
+
     def detections(self, t):
-        return Detections.from_records(self._detections_by_frame.get(t, []), self.image_size)
+        boxes = self._boxes_by_frame
+        if boxes is not None:
+            found = pointrcnn_detections(boxes.get(t, []), self.image_size, self.calib.reference_offset)
+            if not self.layout.detections.is_file():
+                return found
+        dets = Detections.from_records(self._detections_by_frame.get(t, []), self.image_size)
+        return dets if boxes is None else attach_boxes3d(dets, found)
 
     def _read_flow(self, files, t):
         path = files.get(t)
@@ -573,8 +698,11 @@ class TrackRecord:
     class_id: int
     score: float
     box: tuple[float, float, float, float]  # x1, y1, x2, y2
-    rle: str
+    rle: str | None  # the mask; None for a box without one (box evidence)
     image_size: tuple[int, int]
+    #: the 3D box (h, w, l, x, y, z, rotation_y) in KITTI's reference camera frame, as KITTI files write it;
+    #: None where the tracker has none
+    box3d: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -591,8 +719,15 @@ class Tracks:
     def track_ids(self) -> list[int]:
         return sorted({r.track_id for r in self.records})
 
+    @property
+    def has_masks(self) -> bool:
+        """Whether any record has a mask (a KITTI MOTS file can hold only those)."""
+        return any(r.rle is not None for r in self.records)
+
     def to_mots_records(self) -> list[MotsRecord]:
-        return [MotsRecord(r.frame, r.track_id, r.class_id, r.image_size[0], r.image_size[1], r.rle) for r in self.records]
+        """The records with a mask, as KITTI MOTS lines."""
+        return [MotsRecord(r.frame, r.track_id, r.class_id, r.image_size[0], r.image_size[1], r.rle) for r in self.records
+                if r.rle is not None]
 
     def write_mots(self, path: str | Path) -> None:
         """KITTI MOTS result file (``frame obj_id class_id height width rle``), written atomically."""

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .errors import FormatError
 from .formats import dense, kitti, mots
-from .sequence import FRAME_COVERAGE, SequenceFolder, frame_ranges, path_problem
+from .sequence import POINTRCNN_CLASSES, FRAME_COVERAGE, SequenceFolder, evidence_for, frame_ranges, path_problem
 
 SEQUENCE_PARTS = ("calib", "poses", "label_02", "instances_txt", "detections", "instances", "flow", "depth", "disparity")
 _TEXT_SUFFIXES = {".txt", ""}
@@ -147,8 +147,10 @@ def is_sequence_root(folder: Path) -> bool:
 
 
 def sequence_names(root: Path) -> list[str]:
+    """The sequences of a sequence root: every name with a text file under ``calib/``, ``poses/``,
+    ``label_02/``, ``instances_txt/``, ``detections/`` or ``detections/pointrcnn/CLASS/``."""
     names: set[str] = set()
-    for part in ("calib", "poses", "label_02", "instances_txt", "detections"):
+    for part in ("calib", "poses", "label_02", "instances_txt", "detections", *(f"detections/pointrcnn/{c}" for c in POINTRCNN_CLASSES)):
         folder = root / part
         if folder.is_dir():
             names.update(p.stem for p in folder.glob("*.txt"))
@@ -363,7 +365,7 @@ def _validate_one(path: Path, progress) -> tuple[list[Problem], int]:
     return problems, len(covered)
 
 
-#: What each tracking mode reads (docs/tracking.md); the rest is optional.
+#: What each tracking mode reads from depth evidence (docs/tracking.md); the rest is optional.
 MODE_NEEDS = {
     "oracle": ("ground truth",),
     "2d": ("detections",),
@@ -373,15 +375,26 @@ MODE_NEEDS = {
 }
 
 
-def check_mode_inputs(root: str | Path, name: str, mode: str) -> tuple[list[Problem], list[str]]:
+def check_mode_inputs(root: str | Path, name: str, mode: str, evidence: str = "auto") -> tuple[list[Problem], list[str]]:
     """The inputs ``mode`` needs that sequence ``name`` lacks (problems), and what it will do without an
-    optional one (notes, one line each)."""
+    optional one (notes, one line each), under ``evidence`` (`FusionConfig.evidence`: box evidence reads the
+    3D detections alone)."""
     layout = SequenceFolder(Path(root), name)
+    inputs = layout.inputs()
+    if evidence_for(evidence, inputs) == "boxes":
+        problems = []
+        if not layout.has_boxes3d:
+            problems.append(Problem(str(layout.root / "detections" / "pointrcnn"), None,
+                                    f"missing: box evidence needs the sequence's 3D detections (detections/pointrcnn/CLASS/{name}.txt)"))
+        if mode == "oracle":
+            problems.append(Problem(str(layout.root), None, f"sequence {name}: mode oracle associates masks to the ground "
+                                    "truth's and box evidence has none (choose another mode, or --evidence depth)"))
+        return problems, []
     present = {
         "detections": layout.detections.is_file(),
         "ground truth": layout.gt_txt.is_file() or layout.gt_png.is_dir(),
-        "depth": layout.depth.is_dir() or layout.disparity.is_dir(),
-        "flow": layout.flow.is_dir(),
+        "depth": "depth" in inputs,
+        "flow": "flow" in inputs,
     }
     where = {
         "detections": str(layout.detections),
@@ -391,6 +404,9 @@ def check_mode_inputs(root: str | Path, name: str, mode: str) -> tuple[list[Prob
     }
     problems = [Problem(where[need], None, f"missing: mode {mode} needs the sequence's {need}")
                 for need in MODE_NEEDS[mode] if not present[need]]
+    if evidence == "both" and not layout.has_boxes3d:
+        problems.append(Problem(str(layout.root / "detections" / "pointrcnn"), None,
+                                f"missing: evidence both needs the sequence's 3D detections (detections/pointrcnn/CLASS/{name}.txt)"))
     notes = []
     if mode == "2d" and not present["flow"]:
         notes.append(f"{name}: no {layout.flow}/: stage 1 compares masks without warping them by the optical flow")

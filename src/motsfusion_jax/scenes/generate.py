@@ -54,6 +54,13 @@ class SceneSource:
         self.render = functools.lru_cache(maxsize=6)(self._render)
         self._pointrcnn = self._load_pointrcnn(pointrcnn_root) if config.detections == "pointrcnn" else None
         self.detection_truth: dict[int, list[int]] = {}  # frame -> ground-truth box index per detection (-1 false)
+        self.pointrcnn_used: dict[int, list] = {}  # frame -> the PointRCNN line of each of its detections
+
+    def available(self) -> set[str]:
+        """What the rendered sequence has (`Sequence.inputs`): masks, flow, depth unless its sensor is none, and
+        PointRCNN's 3D boxes with its detections."""
+        found = {"masks", "flow"} | ({"depth"} if self.config.depth.kind != "none" else set())
+        return found | ({"boxes3d"} if self._pointrcnn is not None else set())
 
     def _rng(self, t: int, stream: int) -> np.random.Generator:
         return np.random.default_rng([self.config.seed, self.scene.first_frame + t, stream])
@@ -73,7 +80,14 @@ class SceneSource:
             found = self.config.detector.detect(render, self.classes[t], distances, self._rng(t, _STREAM_DETECT), forced)
         self.detection_truth[t] = [d[4] for d in found]
         records = [DetectionRecord(t, d[2], d[1], d[0], *self.scene.image_size, d[3]) for d in found]
-        return Detections.from_records(records, self.scene.image_size)
+        dets = Detections.from_records(records, self.scene.image_size)
+        if self._pointrcnn is None:
+            return dets
+        lines = [d[5] for d in found]
+        self.pointrcnn_used[t] = lines
+        boxes3d = np.array([(*d.dimensions, *(np.asarray(d.location) + self.scene.camera_offset()), d.rotation_y) for d in lines],
+                           float).reshape(-1, 7)
+        return Detections(dets.class_ids, dets.scores, dets.boxes, dets.masks, dets.image_size, boxes3d)
 
     def _flow(self, t: int, u: int, stream: int) -> Flow:
         render = self.render(t)
@@ -170,7 +184,8 @@ class SceneSource:
             covered = render.instance[mask]
             truth = np.bincount(covered[covered >= 0], minlength=1)
             k = int(np.argmax(truth)) if truth.max() > 0.5 * mask.sum() else -1  # the box it mostly shows
-            out.append((_POINTRCNN_TO_MOTS[det.class_id], float(1.0 / (1.0 + np.exp(-det.score))), (x1, y1, x2, y2), encode_mask(mask), k))
+            out.append((_POINTRCNN_TO_MOTS[det.class_id], float(1.0 / (1.0 + np.exp(-det.score))), (x1, y1, x2, y2), encode_mask(mask), k,
+                        det))
         return out
 
 

@@ -62,4 +62,4 @@ class Scene:
 
     def camera_offset(self) -> np.ndarray:
         """Position of the P2 camera in KITTI's rectified reference frame (label coordinates)."""
-        return np.linalg.solve(self.calib.P2[:, :3], self.calib.P2[:, 3])
+        return self.calib.reference_offset

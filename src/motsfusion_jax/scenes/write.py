@@ -9,6 +9,7 @@ already there) and ``generator/SEQ.json`` (settings and measured statistics).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -22,7 +23,8 @@ import numpy as np
 from tqdm import tqdm
 
 from ..host.formats.dense import write_depth_png, write_disparity_png, write_kitti_flow_png
-from ..host.formats.kitti import SeqmapEntry, read_seqmap, write_calibration, write_poses, write_seqmap, write_tracking_labels
+from ..host.formats.kitti import (POINTRCNN_CLASSES, SeqmapEntry, read_seqmap, write_calibration, write_pointrcnn, write_poses,
+                                  write_seqmap, write_tracking_labels)
 from ..host.formats.mots import CAR, PEDESTRIAN, DetectionRecord, write_detections_txt, write_mots_txt
 from ..host.errors import FormatError
 from ..host.textfile import write_text_atomic
@@ -126,6 +128,16 @@ def _move_into_place(staging: Path, out: Path, name: str) -> None:
     for part in _FRAME_PARTS:  # parts of an older render that this one does not have (another depth model)
         if (out / part / name).exists() and not (staging / part / name).exists():
             shutil.rmtree(out / part / name)
+    boxes = Path("detections") / "pointrcnn"  # one file per class and sequence, beside other sequences' files
+    for cls in POINTRCNN_CLASSES.values():
+        if (out / boxes / cls / f"{name}.txt").exists() and not (staging / boxes / cls / f"{name}.txt").exists():
+            (out / boxes / cls / f"{name}.txt").unlink()  # an older render's 3D boxes (this one has other detections)
+    if (staging / boxes).is_dir():
+        for src in sorted((staging / boxes).glob("*/*.txt")):
+            dest = out / src.relative_to(staging)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dest)
+        shutil.rmtree(staging / boxes)
     entries = sorted((p for part in staging.iterdir() for p in part.iterdir()), key=lambda p: p.parent.name == "generator")
     for src in entries:
         dest = out / src.parent.name / src.name
@@ -190,6 +202,13 @@ def _render(scene: Scene, config: SensorConfig, out: Path, kitti_root: Path | No
                               png_compression)
 
     write_detections_txt(out / "detections" / f"{name}.txt", detections)
+    if config.detections == "pointrcnn":  # the 3D box of every detection written, frames renumbered as the scene's
+        used = defaultdict(list)
+        for t, lines in source.pointrcnn_used.items():
+            for d in lines:
+                used[POINTRCNN_CLASSES[d.class_id]].append(dataclasses.replace(d, frame=t))
+        for cls in ("Car", "Pedestrian"):
+            write_pointrcnn(out / "detections" / "pointrcnn" / cls / f"{name}.txt", used.get(cls, []))
     write_mots_txt(out / "instances_txt" / f"{name}.txt", gt)
     write_tracking_labels(out / "label_02" / f"{name}.txt", labels)
 

@@ -45,6 +45,10 @@ class TrackletConfig:
     # the tracklet's last mask's (inf: no test); chosen by cross-validation, experiments/results/depth_gate.md.
     car_max_depth_change: float = 0.15
     pedestrian_max_depth_change: float = 0.15
+    # Box evidence (3D detections, docs/tracking.md): a detection continues a tracklet when its centre lies within
+    # this many metres (bird's-eye, world) of the tracklet's centre predicted from its last two frames.
+    car_box_distance: float = 1.5
+    pedestrian_box_distance: float = 0.5
 
     def score_threshold(self, class_id: int) -> float:
         return {CAR: self.car_score_threshold, PEDESTRIAN: self.pedestrian_score_threshold}[class_id]
@@ -54,6 +58,9 @@ class TrackletConfig:
 
     def max_depth_change(self, class_id: int) -> float:
         return {CAR: self.car_max_depth_change, PEDESTRIAN: self.pedestrian_max_depth_change}[class_id]
+
+    def box_distance(self, class_id: int) -> float:
+        return {CAR: self.car_box_distance, PEDESTRIAN: self.pedestrian_box_distance}[class_id]
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,31 @@ class FusionConfig(_Choices):
     depth_model: Literal["stereo", "lidar", "mono"] = "stereo"  # the uncertainty of a point from the depth map
     # (core.depth_model): whitened residuals and every centre's covariance; set it to the depth source
     seed: int = 0
+    # What measures an object in 3D (docs/tracking.md, "Evidence"): depth (masks' pixels through the depth map and
+    # the flow, the paper), boxes (a 3D detector's boxes), both (the paper's stages, each centre measured by its
+    # detection's 3D box), or auto: boxes where the detections carry 3D boxes and the sequence lacks the masks,
+    # flow or depth the paper's fusion needs, else depth.
+    evidence: Literal["auto", "depth", "boxes", "both"] = "auto"
+    # Box evidence: whether a box's heading measures the object's turn (else only its centre moves; PointRCNN's
+    # pedestrian headings scatter by about 0.15 rad from frame to frame, its cars' by 0.02).
+    car_box_heading: bool = True
+    pedestrian_box_heading: bool = False
+    # Box evidence: (sigma at 0 m, growth per metre) along the viewing ray, then across it, of a box centre
+    # (core.box_model.RangeBoxNoise; fitted to PointRCNN by experiments/box_noise.py).
+    car_box_noise: tuple[float, ...] = (0.0523, 0.00349, 0.0587, 0.00149)
+    pedestrian_box_noise: tuple[float, ...] = (0.0478, 0.00152, 0.0530, 0.00180)
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("car_box_noise", "pedestrian_box_noise"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 4 or any(v < 0 for v in value) or value[0] + value[2] <= 0:
+                raise ValueError(f"{name} must be four non-negative numbers (sigma at 0 m and per metre along the ray, "
+                                 f"then across it), not all zero at 0 m, got {list(value)}")
+            object.__setattr__(self, name, value)
+
+    def box_heading(self, class_id: int) -> bool:
+        return {CAR: self.car_box_heading, PEDESTRIAN: self.pedestrian_box_heading}[class_id]
 
 
 @dataclass(frozen=True)
@@ -150,18 +182,103 @@ def _sections() -> dict[str, type]:
             "confirmation": ConfirmationConfig}
 
 
+#: The settings box evidence uses instead of the general defaults (a 3D detector's boxes measure an object
+#: far better than a stereo depth map, and PointRCNN's scores and false positives differ from a mask
+#: detector's); chosen on folds of the KITTI training sequences by experiments/box_only.py
+BOX_DEFAULTS: dict[str, dict[str, object]] = {
+    "tracklets": {"car_score_threshold": 0.5, "pedestrian_score_threshold": 0.2},
+    "merging": {"car_threshold": 1.5, "pedestrian_threshold": 0.5},
+    "confirmation": {"score_average": "logit", "car_min_detections": 4, "car_min_mean_score": 0.962,
+                     "pedestrian_min_detections": 6, "pedestrian_min_mean_score": 0.9,
+                     "car_max_fill_gap": 1, "pedestrian_max_fill_gap": 3, "car_fill_model": (), "pedestrian_fill_model": (),
+                     "online_extra_delay": 6},
+}
+
+
+@dataclass(frozen=True)
+class BoxOverlay:
+    """What box evidence sets instead of the stage sections: ``(setting, value)`` pairs per section.
+
+    `load_config` fills it from `BOX_DEFAULTS` and then from the TOML file's ``[boxes.SECTION]``
+    tables; `box_configs` applies it to the stage configurations when a sequence is tracked from
+    3D boxes (``FusionConfig.evidence``)."""
+
+    tracklets: tuple[tuple[str, object], ...] = ()
+    fusion: tuple[tuple[str, object], ...] = ()
+    merging: tuple[tuple[str, object], ...] = ()
+    recovery: tuple[tuple[str, object], ...] = ()
+    confirmation: tuple[tuple[str, object], ...] = ()
+
+    @staticmethod
+    def of(overrides: dict[str, dict[str, object]]) -> "BoxOverlay":
+        return BoxOverlay(**{name: tuple(sorted(values.items())) for name, values in overrides.items()})
+
+    def updated(self, section: str, values: dict[str, object]) -> "BoxOverlay":
+        return dataclasses.replace(self, **{section: tuple(sorted({**dict(getattr(self, section)), **values}.items()))})
+
+
+def box_configs(configs: dict[str, object]) -> dict[str, object]:
+    """The stage configurations box evidence uses: each section with its `BoxOverlay` settings."""
+    overlay = configs.get("boxes", BoxOverlay.of(BOX_DEFAULTS))
+    return {name: dataclasses.replace(cfg, **dict(getattr(overlay, name))) if name in _sections() else cfg
+            for name, cfg in configs.items()}
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple):
+        return "[" + ", ".join(repr(v) for v in value) + "]"
+    return repr(value)
+
+
 def defaults_toml() -> str:
-    """Every setting with its default, as a TOML file `load_config` reads back."""
+    """Every setting with its default, as a TOML file `load_config` reads back; then the settings box
+    evidence uses instead (``[boxes.SECTION]``)."""
     lines = []
     for name, cls in _sections().items():
         lines.append(f"[{name}]")
         doc = (cls.__doc__ or "").strip().splitlines()[0]
         lines.append(f"# {doc}")
         for f in dataclasses.fields(cls):
-            value = getattr(cls(), f.name)
-            lines.append(f"{f.name} = {list(value) if isinstance(value, tuple) else value!r}")
+            lines.append(f"{f.name} = {_toml_value(getattr(cls(), f.name))}")
         lines.append("")
+    for name, values in BOX_DEFAULTS.items():
+        if values:
+            lines.append(f"[boxes.{name}]")
+            lines.append(f"# what box evidence (3D detections) uses instead of [{name}]'s value")
+            lines += [f"{key} = {_toml_value(value)}" for key, value in values.items()]
+            lines.append("")
     return "\n".join(lines)
+
+
+def _checked(path, section: str, cls, values: dict) -> dict:
+    """A TOML table's values for ``cls``'s fields, type-checked (FormatError naming the table and the key)."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    defaults = cls()
+    out = {}
+    for key, value in values.items():
+        if key not in fields:
+            raise FormatError(path, f"[{section}] has no setting {key!r} (known: {', '.join(fields)})")
+        default = getattr(defaults, key)
+        if isinstance(default, tuple):
+            if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+                raise FormatError(path, f"[{section}] {key} must be a list of numbers, got {value!r}")
+            value = tuple(float(v) for v in value)
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise FormatError(path, f"[{section}] {key} must be true or false, got {value!r}")
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise FormatError(path, f"[{section}] {key} must be a string, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)) or (isinstance(default, int) and not isinstance(value, int)):
+            raise FormatError(path, f"[{section}] {key} must be a {type(default).__name__}, got {value!r}")
+        out[key] = value
+    try:
+        dataclasses.replace(defaults, **out)
+    except ValueError as err:
+        raise FormatError(path, f"[{section}] {err}") from None
+    return out
 
 
 def load_config(path: str | Path | None) -> dict[str, object]:
@@ -169,40 +286,36 @@ def load_config(path: str | Path | None) -> dict[str, object]:
 
     ``[tracklets]``, ``[fusion]``, ``[merging]``, ``[recovery]`` and ``[confirmation]``
     set the fields of `TrackletConfig`, `FusionConfig`, `MergeConfig`, `RecoveryConfig`
-    and `ConfirmationConfig`.  Unknown tables or keys and
-    values of the wrong type are FormatErrors naming the file and the key.
+    and `ConfirmationConfig`; ``[boxes.SECTION]`` tables set what box evidence uses
+    instead (``"boxes"``: a `BoxOverlay` on top of `BOX_DEFAULTS`, see `box_configs`).
+    Unknown tables or keys and values of the wrong type are FormatErrors naming the
+    file and the key.
     """
     sections = _sections()
-    configs = {name: cls() for name, cls in sections.items()}
+    configs: dict[str, object] = {name: cls() for name, cls in sections.items()}
+    overlay = BoxOverlay.of(BOX_DEFAULTS)
     if path is None:
-        return configs
+        return {**configs, "boxes": overlay}
     try:
         data = tomllib.loads(Path(path).read_text())
     except OSError as err:
         raise FormatError(path, f"cannot read the file: {err.strerror or err}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise FormatError(path, f"not valid TOML: {err}") from None
+    known = ", ".join([f"[{s}]" for s in sections] + ["[boxes.SECTION]"])
     for section, values in data.items():
+        if section == "boxes" and isinstance(values, dict):
+            for inner, table in values.items():
+                if inner not in sections or not isinstance(table, dict):
+                    raise FormatError(path, f"unknown section [boxes.{inner}] (known: {', '.join(f'[boxes.{s}]' for s in sections)})")
+                overlay = overlay.updated(inner, _checked(path, f"boxes.{inner}", sections[inner], table))
+            continue
         if section not in sections or not isinstance(values, dict):
-            raise FormatError(path, f"unknown section [{section}] (known: {', '.join(f'[{s}]' for s in sections)})")
-        fields = {f.name: f for f in dataclasses.fields(sections[section])}
-        for key, value in values.items():
-            if key not in fields:
-                raise FormatError(path, f"[{section}] has no setting {key!r} (known: {', '.join(fields)})")
-            default = getattr(configs[section], key)
-            if isinstance(default, tuple):
-                if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
-                    raise FormatError(path, f"[{section}] {key} must be a list of numbers, got {value!r}")
-                values[key] = tuple(float(v) for v in value)
-                continue
-            if isinstance(default, str):
-                if not isinstance(value, str):
-                    raise FormatError(path, f"[{section}] {key} must be a string, got {value!r}")
-                continue
-            if isinstance(default, bool) or not isinstance(value, (int, float)) or (isinstance(default, int) and not isinstance(value, int)):
-                raise FormatError(path, f"[{section}] {key} must be a {type(default).__name__}, got {value!r}")
+            raise FormatError(path, f"unknown section [{section}] (known: {known})")
+        configs[section] = dataclasses.replace(configs[section], **_checked(path, section, sections[section], values))
+    for name in sections:  # the overlay on this file's sections must make valid settings too
         try:
-            configs[section] = dataclasses.replace(configs[section], **values)
+            dataclasses.replace(configs[name], **dict(getattr(overlay, name)))
         except ValueError as err:
-            raise FormatError(path, f"[{section}] {err}") from None
-    return configs
+            raise FormatError(path, f"[boxes.{name}] {err}") from None
+    return {**configs, "boxes": overlay}

@@ -41,12 +41,13 @@ entries never count as evidence: they are made from the track itself.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from ..host.formats.mots import CAR, PEDESTRIAN
 from ..host.sequence import Tracks
-from .config import NO_GAP_LIMIT  # ``max_fill_gap`` without a limit (recovery's own reach, ``RecoveryConfig``, bounds the fills)
+from .config import NO_GAP_LIMIT, check_choices  # ``max_fill_gap`` without a limit (recovery's own reach, ``RecoveryConfig``, bounds the fills)
 
 #: what stage 5 records of every fill it makes (`recovery.fill_features`): frames from the track's nearest
 #: detection; bird's-eye metres from the nearest measured centre; the predicted centre's standard deviation
@@ -93,12 +94,22 @@ class ConfirmationConfig:
     pedestrian_fill_model: tuple[float, ...] = PEDESTRIAN_FILL_MODEL
     car_min_fill_confidence: float = 0.5  # a fill is reported when its confidence is at least this
     pedestrian_min_fill_confidence: float = 0.5
+    # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
+    # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
+    # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
+    score_average: Literal["mean", "logit"] = "mean"
+    # Frames the online mode waits beyond ``min_detections - 1`` before it reports a frame: more of the track's
+    # detections judged (its average score above all), for a longer delay.
+    online_extra_delay: int = 0
 
     def __post_init__(self):
+        check_choices(self)
         for name in ("car_min_detections", "pedestrian_min_detections", "car_min_detections_to_fill",
                      "pedestrian_min_detections_to_fill", "car_max_fill_gap", "pedestrian_max_fill_gap"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.online_extra_delay < 0:
+            raise ValueError(f"online_extra_delay must be at least 0, got {self.online_extra_delay}")
         for name in ("car_fill_model", "pedestrian_fill_model"):
             model = tuple(float(v) for v in getattr(self, name))
             if len(model) not in (0, len(FILL_INPUTS) + 1):
@@ -126,7 +137,7 @@ class ConfirmationConfig:
 
     def online_delay(self, class_id: int) -> int:
         """Frames the online mode waits before it reports a frame of this class."""
-        return self.min_detections(class_id) - 1
+        return self.min_detections(class_id) - 1 + self.online_extra_delay
 
 
 @dataclass(frozen=True)
@@ -145,6 +156,12 @@ class TrackEvidence:
     def mean_score(self) -> float:
         return float(self.scores.mean()) if len(self.scores) else 0.0
 
+    def average_score(self, how: str = "mean") -> float:
+        """The scores' average (`ConfirmationConfig.score_average`): their mean, or the probability of their mean log-odds."""
+        if how == "mean":
+            return self.mean_score
+        return float(_logistic(np.mean(log_odds(self.scores)))) if len(self.scores) else 0.0
+
     def gap_to_detection(self, frames: np.ndarray, online: bool = False) -> np.ndarray:
         """Frames from each of ``frames`` to the nearest detection (``online``: the last one at or before it)."""
         if not len(self.frames):
@@ -156,11 +173,20 @@ class TrackEvidence:
         after = np.where(i < len(self.frames), self.frames[np.minimum(i, len(self.frames) - 1)] - frames, NO_GAP_LIMIT + 1)
         return np.minimum(before, after)
 
-    def known_at(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Detections and their mean score counting only the detections up to each of ``frames``."""
+    def known_at(self, frames: np.ndarray, how: str = "mean") -> tuple[np.ndarray, np.ndarray]:
+        """Detections and their average score (`average_score`) counting only the detections up to each of ``frames``."""
         n = np.searchsorted(self.frames, frames, side="right")
-        total = np.concatenate([[0.0], np.cumsum(self.scores)])[n]
-        return n, np.where(n > 0, total / np.maximum(n, 1), 0.0)
+        values = self.scores if how == "mean" else log_odds(self.scores)
+        average = np.concatenate([[0.0], np.cumsum(values)])[n] / np.maximum(n, 1)
+        if how != "mean":
+            average = _logistic(average)
+        return n, np.where(n > 0, average, 0.0)
+
+
+def log_odds(p: np.ndarray) -> np.ndarray:
+    """``log(p / (1 - p))`` of probabilities, clipped to +-36 (float64's last distinguishable odds)."""
+    p = np.clip(np.asarray(p, np.float64), 2.3e-16, 1 - 1.2e-16)
+    return np.clip(np.log(p) - np.log1p(-p), -36.0, 36.0)
 
 
 def fill_inputs(features: np.ndarray, mean_score: np.ndarray, detections: np.ndarray) -> np.ndarray:
@@ -247,9 +273,9 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
         ev = evidence[int(tid)]
         cls = ev.class_id
         if online:
-            n, mean = ev.known_at(frames[at] + config.online_delay(cls))
+            n, mean = ev.known_at(frames[at] + config.online_delay(cls), config.score_average)
         else:
-            n, mean = np.full(len(at), ev.detections), np.full(len(at), ev.mean_score)
+            n, mean = np.full(len(at), ev.detections), np.full(len(at), ev.average_score(config.score_average))
         keep[at] = (n >= config.min_detections(cls)) & (mean >= config.min_mean_score(cls))
         fill = recovered[at]
         if fill.any():

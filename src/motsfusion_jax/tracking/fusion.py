@@ -55,6 +55,9 @@ class TrackletMotion:
     centre_covariance: np.ndarray  # (frames, 3, 3) stereo position covariance at the centre
     points: list[np.ndarray]  # per frame, the filtered world points (k, 3)
     cumulative: np.ndarray  # (frames, 3) `core.cumulative_poses`: (x, z, theta) of the motions composed from frame 0 on
+    #: measured by 3D boxes (`boxes`): each centre is one box's middle and its covariance the box model's, not
+    #: a median of depth points (so merging neither shrinks it by their number nor adds a partial view's noise)
+    from_boxes: bool = False
 
     def moved_into(self, target: int, sources: list[int], points: list[np.ndarray] | None = None) -> list[np.ndarray]:
         """Points of frame indices ``sources`` (their fused points unless ``points`` are given) moved into
@@ -447,8 +450,11 @@ def _entries(active: list[Tracklet], t: int) -> list:
 
 
 def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: dict, config: FusionConfig,
-                  fit: PairFit) -> dict[int, TrackletMotion]:
-    """`fuse` after the pairs are gathered and filtered (`_gather_and_filter`): the fit, and every tracklet's motion."""
+                  fit: PairFit, covariances: Callable[[dict[int, TrackletMotion]], None] | None = None
+                  ) -> dict[int, TrackletMotion]:
+    """`fuse` after the pairs are gathered and filtered (`_gather_and_filter`): the fit, and every tracklet's motion.
+
+    ``covariances`` fills the motions' centre covariances (default: the depth model's at each centre)."""
     pairs, src, dst, inliers = gathered
     n_pairs = len(pairs)
     padded = len(src)
@@ -480,7 +486,10 @@ def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: d
             centres, np.full((len(tr.frames), 3, 3), np.nan), frame_points,
             np.concatenate([np.zeros((1, 3)), cumulative[ks]]) if ks else np.zeros((len(tr.frames), 3)),
         )
-    _centre_covariances(seq, out.values(), config.depth_model)
+    if covariances is None:
+        _centre_covariances(seq, out.values(), config.depth_model)
+    else:
+        covariances(out)
     return out
 
 

@@ -36,7 +36,6 @@ from ..core import bucket, recentre
 from ..core.motion_model import MOTION_MODELS, MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
 from .fusion import TrackletMotion, moved_into_many
 from .config import MergeConfig
-from ..host.rle import mask_area
 from .tracklets import Tracklet
 
 BATCH_BUCKET = 64  # batches are padded to a power of two, at least this: few compilations
@@ -120,7 +119,7 @@ def _clearest_frame(tracklet: Tracklet, motion: TrackletMotion, index: int, inwa
     best, best_area, i = index, -1, index
     for _ in range(count):
         if 0 <= i < len(motion.frames) and np.all(np.isfinite(motion.centres[i])):
-            area = mask_area(tracklet.masks[i])
+            area = tracklet.area(i)
             if area > best_area:
                 best, best_area = i, area
         nxt = i + inward
@@ -143,6 +142,12 @@ def end_covariance(point_covariance: np.ndarray, num_points: int, config: MergeC
     if n_eff > 1:
         cov = cov * (np.pi / 2) / n_eff
     return cov + config.centre_noise ** 2 * np.eye(2)
+
+
+def box_end_covariance(box_covariance: np.ndarray) -> np.ndarray:
+    """The (x, z) covariance of an end's centre measured by a 3D box: the box model's own (`core.box_model`)."""
+    cov = box_covariance[np.ix_([0, 2], [0, 2])]
+    return cov if np.all(np.isfinite(cov)) else np.eye(2)
 
 
 def trusted_pairs(motion: TrackletMotion, config: MergeConfig) -> np.ndarray:
@@ -224,7 +229,8 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
             else:
                 c = end_centre(pts, config.end_centre) if len(pts) else mo.centres[j]
             spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2]))) if len(pts) else 0.0
-            cov = end_covariance(mo.centre_covariance[j], len(mo.points[j]), config)
+            cov = (box_end_covariance(mo.centre_covariance[j]) if mo.from_boxes
+                   else end_covariance(mo.centre_covariance[j], len(mo.points[j]), config))
             found[name] = EndMotion(int(mo.frames[j]), c[[0, 2]].astype(np.float64), float(c[1]), cov, None, run, spread, pts)
         ends[tr.id] = TrackletEnds(tr.id, tr.class_id, found["start"], found["end"])
     if not xi_rows:
@@ -451,10 +457,19 @@ def candidate_pairs(ends: dict[int, TrackletEnds], by_id: dict[int, Tracklet],
                     config: MergeConfig) -> list[tuple[TrackletEnds, TrackletEnds]]:
     """Every (earlier, later) pair merging scores: same class, the later tracklet starting after the
     earlier ends and at most ``config.max_gap`` frames later, its 3D start after the earlier's 3D end."""
+    import bisect
+
+    order = list(ends.values())
+    starts = [by_id[e.tracklet_id].start for e in order]
+    ordered = all(x <= y for x, y in zip(starts, starts[1:]))  # tracklets come ordered by start (stage 1 sorts them)
     pairs = []
-    for a in ends.values():
-        for b in ends.values():
-            ta, tb = by_id[a.tracklet_id], by_id[b.tracklet_id]
+    for a in order:
+        ta = by_id[a.tracklet_id]
+        # the later tracklets start in (a's end, a's end + max_gap]: with the ends ordered by start, a run of them
+        lo, hi = ((bisect.bisect_right(starts, ta.end), bisect.bisect_right(starts, ta.end + config.max_gap)) if ordered
+                  else (0, len(order)))
+        for b in order[lo:hi]:
+            tb = by_id[b.tracklet_id]
             if a.class_id != b.class_id or tb.start <= ta.end or tb.start - ta.end > config.max_gap:
                 continue
             if b.start.frame <= a.end.frame:

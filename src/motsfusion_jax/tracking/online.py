@@ -21,10 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..host.progress import Progress, steps
-from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
-from .merging import (EndMotion, Link, MergeConfig, MergeResult, choose_links, end_covariance, extrapolate_ends,
+from .merging import (EndMotion, Link, MergeConfig, MergeResult, box_end_covariance, choose_links, end_covariance, extrapolate_ends,
                       extrapolation_steps, motion_model, score_candidates, tracklet_ends)
 from .recovery import Recoverer, RecoveryConfig, Segmenter, as_tracklet
 from .tracklets import Tracklet
@@ -41,37 +40,44 @@ class _Track:
 
 
 def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
-                fusion_config: FusionConfig | None = None, model=None):
-    """Tracklet ends as an online tracker knows them: the start side from the first frame only."""
+                fusion_config: FusionConfig | None = None, model=None, first: dict | None = None):
+    """Tracklet ends as an online tracker knows them: the start side from the first frame only.
+
+    ``first`` gives each tracklet's centre, covariance and points at its first frame (default: its first
+    mask's points, `fusion.first_frame_centres`; box evidence: its first box, `boxes.first_frame_boxes`)."""
     ends = tracklet_ends(tracklets, motions, config, model)
-    first = first_frame_centres(seq, tracklets, fusion_config)
+    first = first_frame_centres(seq, tracklets, fusion_config) if first is None else first
     start = {tr.id: tr.start for tr in tracklets}
     for tid, e in ends.items():
         if tid in first:
             c, cov, pts = first[tid]
             spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2])))
-            e.start = EndMotion(start[tid], c[[0, 2]], float(c[1]), end_covariance(cov, len(pts), config), None, None, spread, pts)
+            boxed = motions[tid].from_boxes
+            cov = box_end_covariance(cov) if boxed else end_covariance(cov, len(pts), config)
+            e.start = EndMotion(start[tid], c[[0, 2]], float(c[1]), cov, None, None, spread, pts)
     return {tid: e for tid, e in ends.items() if tid in first}
 
 
 def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
                  recovery: RecoveryConfig | None = None, segmenter: Segmenter | None = None, fill: bool = True,
-                 fusion_config: FusionConfig | None = None, progress: Progress = False, model=None) -> tuple[MergeResult, list[Tracklet]]:
+                 fusion_config: FusionConfig | None = None, progress: Progress = False, model=None,
+                 recoverer=None, first: dict | None = None) -> tuple[MergeResult, list[Tracklet]]:
     """Online merging (and filling of the current frame): the merge result and the recovered tracklets.
 
-    ``progress`` shows a bar over the frames; ``model`` replaces the motion model ``config.motion_model`` names."""
+    ``progress`` shows a bar over the frames; ``model`` replaces the motion model ``config.motion_model`` names.
+    ``recoverer(merge)`` makes the fills' recoverer (default `recovery.Recoverer`; box evidence:
+    `boxes.BoxRecoverer`) and ``first`` the new tracklets' first-frame centres (`online_ends`)."""
     config = config or MergeConfig()
     model = motion_model(config) if model is None else model
-    ends = online_ends(seq, tracklets, motions, config, fusion_config, model)
+    ends = online_ends(seq, tracklets, motions, config, fusion_config, model, first)
     tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension), model)
     merge = MergeResult([], [], ends, {}, tracks_x, model)
-    rec = Recoverer(seq, tracklets, merge, recovery, segmenter)
+    rec = Recoverer(seq, tracklets, merge, recovery, segmenter) if recoverer is None else recoverer(merge)
     by_id = {tr.id: tr for tr in tracklets}
     by_start: dict[int, list[Tracklet]] = {}
     for tr in tracklets:
         by_start.setdefault(tr.start, []).append(tr)
     active: dict[int, _Track] = {}
-    h, w = seq.image_size
     for t in steps(range(seq.num_frames), desc=f"online merging {seq.name}", unit="frame", progress=progress, leave=False):
         new = sorted(by_start.get(t, []), key=lambda tr: tr.id)
         waiting = [tk for tk in active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
@@ -109,7 +115,7 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
             if pixels is None:
                 tk.filling = False
                 continue
-            tk.fills.append((t, box, pixels_to_rle(pixels, h, w), centre, features))
+            tk.fills.append(rec.fill_entry(t, box, pixels, centre, features))
             tk.prev_box = box
     for tr in tracklets:
         merge.track_of.setdefault(tr.id, tr.id)

@@ -17,6 +17,7 @@ MOT (box) results are the same tracks' boxes without the recovered entries
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from ..host.progress import Progress
-from ..host.sequence import Sequence, Tracks
-from .config import load_config
+from ..host.sequence import Sequence, Tracks, evidence_for
+from .config import box_configs, load_config
 from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
 from .fusion import PairFit, TrackletMotion, batched_fit, fuse, fuse_with_tracklets
 from .merging import MergeResult, merge_tracklets
@@ -52,9 +53,14 @@ class TrackingResult:
     evidence: dict[int, TrackEvidence]  # track id -> its detections, what the output policy judged
     unconfirmed: Tracks  # every track, before the output policy
     seconds: dict[str, float] = field(default_factory=dict)  # per stage
+    measured_by: str = "depth"  # the evidence the run used (`FusionConfig.evidence`): "depth", "boxes" or "both"
 
     def box_tracks(self) -> Tracks:
-        """The tracks without recovered entries: what MOT (box) mode reports."""
+        """What MOT (box) mode reports: with depth evidence the tracks without recovered entries (a recovered
+        mask's box is its visible part, KITTI's boxes are amodal); with box evidence every reported entry
+        (a recovered box is the projection of a whole 3D box)."""
+        if self.measured_by == "boxes":
+            return self.tracks
         recovered = fill_entries(self.recovered, self.track_ids)
         kept = tuple(r for r in self.tracks.records if (r.frame, r.track_id) not in recovered)
         return Tracks(self.tracks.sequence, self.tracks.num_frames, kept)
@@ -79,6 +85,9 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
     configs = configs or load_config(None)
+    evidence = resolve_evidence(seq, configs["fusion"].evidence)
+    if evidence == "boxes":
+        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache)
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -92,7 +101,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     fit = batched_fit if fit is None else fit
     fused = mode in ("nofill", "full", "online")
     tracklet_key = ("tracklets", seq.name, configs["tracklets"])
-    fusion_key = ("fusion", seq.name, configs["tracklets"], configs["fusion"], fit)
+    fusion_key = ("fusion", seq.name, configs["tracklets"], dataclasses.replace(configs["fusion"], evidence="depth"), fit)
     if fused and tracklet_key not in cache and fusion_key not in cache:
         # stages 1 and 3 frame by frame together: each frame's inputs decoded once for both
         tracklets, motions, first, third = fuse_with_tracklets(seq, configs["tracklets"], configs["fusion"], fit=fit,
@@ -114,6 +123,12 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
                                  time.perf_counter() - clock)
         motions, seconds["fusion"] = cache[fusion_key]
         clock = time.perf_counter()
+        if evidence == "both":
+            from .boxes import measure_boxes, with_box_centres
+
+            motions = with_box_centres(tracklets, motions, measure_boxes(seq, configs["tracklets"], configs["fusion"]))
+            seconds["fusion"] += time.perf_counter() - clock
+            clock = time.perf_counter()
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], segmenter,
                                             fill=True, fusion_config=configs["fusion"], progress=progress)
@@ -124,16 +139,75 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
             if mode == "full":
                 recovered = recover(seq, tracklets, merge, configs["recovery"], segmenter, progress=progress)
                 lap("recovery")
+    return _result(seq, mode, configs, tracklets, recovered, merge, motions, seconds, lap, evidence)
+
+
+def resolve_evidence(seq: Sequence, requested: str) -> str:
+    """The evidence a sequence is tracked from (`FusionConfig.evidence`; `host.sequence.evidence_for` of its inputs)."""
+    return evidence_for(requested, seq.inputs)
+
+
+def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fit: PairFit | None, cache: dict) -> TrackingResult:
+    """`track_sequence` from 3D boxes (`boxes`): stage 1 by 3D distance, the boxes' motions, merging, box recovery."""
+    from .boxes import BoxRecoverer, build_box_tracklets, first_frame_boxes, fuse_boxes, measure_boxes, recover_boxes
+
+    if mode == "oracle":
+        raise ValueError(f"sequence {seq.name}: mode oracle associates masks to the ground truth's; box evidence has none "
+                         "(track it with --evidence depth, or choose another mode)")
+    seconds: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[name] = now - clock
+        clock = now
+
+    fit = batched_fit if fit is None else fit
+    tracklet_key = ("box tracklets", seq.name, configs["tracklets"], configs["fusion"])
+    if tracklet_key not in cache:
+        frames = measure_boxes(seq, configs["tracklets"], configs["fusion"])
+        tracklets = build_box_tracklets(frames, configs["tracklets"], progress=progress, name=seq.name)
+        cache[tracklet_key] = (frames, tracklets, time.perf_counter() - clock)
+    frames, tracklets, seconds["tracklets"] = cache[tracklet_key]
+    motions = None
+    if mode != "2d":
+        fusion_key = ("box fusion", seq.name, configs["tracklets"], configs["fusion"], fit)
+        if fusion_key not in cache:
+            clock = time.perf_counter()
+            cache[fusion_key] = (fuse_boxes(seq, tracklets, frames, configs["fusion"], fit=fit), time.perf_counter() - clock)
+        motions, seconds["fusion"] = cache[fusion_key]
+    clock = time.perf_counter()
+    merge, recovered = None, []
+    if mode != "2d":
+        if mode == "online":
+            merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], fill=True,
+                                            fusion_config=configs["fusion"], progress=progress, first=first_frame_boxes(motions),
+                                            recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, configs["recovery"], configs["fusion"]))
+            lap("merging+recovery")
+        else:
+            merge = merge_tracklets(tracklets, motions, configs["merging"])
+            lap("merging")
+            if mode == "full":
+                recovered = recover_boxes(seq, tracklets, merge, frames, configs["recovery"], configs["fusion"], progress=progress)
+                lap("recovery")
+    return _result(seq, mode, configs, tracklets, recovered, merge, motions, seconds, lap, "boxes")
+
+
+def _result(seq: Sequence, mode: str, configs: dict, tracklets: list[Tracklet], recovered: list[Tracklet], merge, motions,
+            seconds: dict, lap, measured_by: str) -> TrackingResult:
+    """The result tracks of a run's tracklets (merged and recovered ones included) under the output policy."""
     everything = tracklets + recovered
     track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None
     ids: dict = {}
-    unconfirmed = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids)
+    unconfirmed = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids,
+                            reference_offset=seq.calib.reference_offset)
     track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
     evidence = track_evidence(everything, track_ids)
     tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online",
                               recovered=fill_entries(recovered, track_ids))
     lap("output")
-    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds)
+    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds, measured_by)
 
 
 def details(result: TrackingResult, seq: Sequence) -> dict:
@@ -176,7 +250,8 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
             links.append({"track": result.track_ids[a.id], "earlier": a.id, "later": b.id, "end": a.end, "start": b.start,
                           "distance": link.distance, "kind": link.kind})
     return {
-        "sequence": seq.name, "mode": result.mode, "frames": seq.num_frames, "image_size": list(seq.image_size),
+        "sequence": seq.name, "mode": result.mode, "evidence": result.measured_by, "frames": seq.num_frames,
+        "image_size": list(seq.image_size),
         "seconds": result.seconds,
         "camera": [[float(p[0, 3]), float(p[1, 3]), float(p[2, 3])] for p in seq.poses],
         "tracks": {str(k): v for k, v in sorted(tracks.items())},
@@ -186,35 +261,39 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
 
 def result_files(result: TrackingResult, seq: Sequence, with_boxes: bool = False) -> dict[str, bytes]:
     """The files `track` writes for one sequence, keyed by their path under its results folder, in the
-    order they are written: ``details/NAME.json`` (for `plot`), ``boxes/NAME.txt`` with ``with_boxes``
-    (MOT mode: no recovered entries; written under ``--boxes-out``) and the KITTI MOTS file ``NAME.txt``."""
+    order they are written: ``boxes/NAME.txt`` with ``with_boxes`` (`TrackingResult.box_tracks`, written
+    under ``--boxes-out``), the KITTI MOTS file ``NAME.txt`` where the detections have masks (a sequence
+    of 3D boxes alone has none to write), and last ``details/NAME.json`` (for `plot`, and the mark of a
+    finished sequence)."""
     import json
 
     from ..evaluation.mot import tracking_results_text
     from ..host.formats.mots import mots_text
 
-    files = {f"details/{seq.name}.json": (json.dumps(details(result, seq)) + "\n").encode()}
+    files = {}
     if with_boxes:
         files[f"boxes/{seq.name}.txt"] = tracking_results_text(result.box_tracks()).encode()
-    files[f"{seq.name}.txt"] = mots_text(result.tracks.to_mots_records()).encode()
+    if "masks" in seq.inputs:
+        files[f"{seq.name}.txt"] = mots_text(result.tracks.to_mots_records()).encode()
+    files[f"details/{seq.name}.json"] = (json.dumps(details(result, seq)) + "\n").encode()
     return files
 
 
-def write_result_files(files: dict[str, bytes], out: Path, boxes_out: Path | None = None) -> None:
-    """`result_files` under ``out`` (``boxes/`` under ``boxes_out``), each atomically and the MOTS file
-    last: its presence marks the sequence finished (`track --resume` skips exactly those)."""
+def write_result_files(files: dict[str, bytes], out: Path, boxes_out: Path | None = None, mots: bool = True) -> None:
+    """`result_files` under ``out`` (``boxes/`` under ``boxes_out``; the KITTI MOTS file only with ``mots``), each
+    atomically, in their order: the details JSON last, so its presence marks the sequence finished (`track
+    --resume` skips exactly those)."""
     from ..host.textfile import write_bytes_atomic
 
-    def target(key: str) -> Path:
-        return boxes_out / key.split("/", 1)[1] if key.startswith("boxes/") else out / key
+    for key, data in files.items():
+        if key.startswith("boxes/"):
+            if boxes_out is not None:
+                write_bytes_atomic(boxes_out / key.split("/", 1)[1], data)
+        elif "/" in key or mots:
+            write_bytes_atomic(out / key, data)
 
-    for key in sorted(files, key=lambda k: "/" not in k):  # the MOTS file (no folder) last
-        if key.startswith("boxes/") and boxes_out is None:
-            continue
-        write_bytes_atomic(target(key), files[key])
 
-
-def write_result(out: Path, result: TrackingResult, seq: Sequence, boxes_out: Path | None = None) -> None:
-    """The details JSON, optionally the boxes, and the KITTI MOTS file of one sequence (`result_files`),
-    each written atomically, the MOTS file last."""
-    write_result_files(result_files(result, seq, boxes_out is not None), out, boxes_out)
+def write_result(out: Path, result: TrackingResult, seq: Sequence, boxes_out: Path | None = None, mots: bool = True) -> None:
+    """Optionally the boxes, the KITTI MOTS file where there are masks, and the details JSON of one sequence
+    (`result_files`), each written atomically, the details last."""
+    write_result_files(result_files(result, seq, boxes_out is not None), out, boxes_out, mots)

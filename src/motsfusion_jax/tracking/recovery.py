@@ -397,6 +397,11 @@ class Recoverer:
         features = fill_features(gap, float(np.hypot(*(pred.centre[[0, 2]] - rec.end.centre))), cov, float(moving), quality)
         return box, pixels, pred.centre, features
 
+    def fill_entry(self, frame: int, box, pixels: np.ndarray, centre: np.ndarray, features: np.ndarray) -> tuple:
+        """The fill entry `as_tracklet` takes, of what `extend_one` returned (the mask as its RLE)."""
+        h, w = self.seq.image_size
+        return frame, box, pixels_to_rle(pixels, h, w), centre, features
+
     def extend(self, tracklet: Tracklet, forward: bool) -> Generator[int, None, list]:
         """Frame by frame beyond a track's end (``forward``) or before its start, until a stop rule; a job
         of `run_in_frame_order` like `fill_gap` (its frames go down when not ``forward``)."""
@@ -444,8 +449,12 @@ def run_in_frame_order(jobs: list[Generator[int, None, list]], descending: bool 
 
 
 def as_tracklet(new_id: int, class_id: int, entries) -> Tracklet:
+    """A recovered tracklet of fill entries ``(frame, box, mask, centre, features)``, each with its 3D box
+    after them where box evidence made it (`boxes.BoxRecoverer`)."""
     tr = Tracklet(new_id, class_id, recovered=True)
-    for frame, box, pixels, centre, features in sorted(entries, key=lambda e: e[0]):
+    for frame, box, pixels, centre, features, *box3d in sorted(entries, key=lambda e: e[0]):
+        if box3d:
+            tr.boxes3d.append(box3d[0])
         tr.frames.append(frame)
         tr.fill_features.append(features)
         tr.centres.append([float(v) for v in centre])

@@ -23,7 +23,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..host.formats.mots import CAR, PEDESTRIAN
 from ..host.progress import Progress, steps
-from ..host.rle import rle_pixels
+from ..host.rle import mask_area, rle_pixels
 from ..host.sequence import Flow, Sequence
 from .config import TrackletConfig
 
@@ -46,6 +46,8 @@ class Tracklet:
     recovered: bool = False  # made by stage 5 (missing-detection recovery), not by a detector
     centres: list = field(default_factory=list)  # recovered only: the predicted world centre of each frame
     fill_features: list = field(default_factory=list)  # recovered only: each frame's `confirmation.FILL_FEATURES`
+    #: box evidence only: each entry's 3D box (h, w, l, x, y, z, rotation_y) in its frame's left colour camera
+    boxes3d: list = field(default_factory=list)
 
     @property
     def start(self) -> int:
@@ -54,6 +56,13 @@ class Tracklet:
     @property
     def end(self) -> int:
         return self.frames[-1]
+
+    def area(self, i: int) -> float:
+        """How much of the image entry ``i`` covers: its mask's pixels, or its box's without a mask."""
+        if self.masks[i] is not None:
+            return float(mask_area(self.masks[i]))
+        x1, y1, x2, y2 = self.boxes[i]
+        return float(max(x2 - x1, 0.0) * max(y2 - y1, 0.0))
 
     def add(self, frame: int, detection) -> None:
         """Append one of `filtered_detections`' entries."""

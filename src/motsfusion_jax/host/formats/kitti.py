@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,6 +140,12 @@ class Calibration:
     def right_projection(self) -> np.ndarray:
         """The right colour camera's projection of points in the left colour camera's frame."""
         return np.concatenate([self.P3[:, :3], (self.P3[:, 3] - self.P2[:, 3])[:, None]], axis=1)
+
+    @property
+    def reference_offset(self) -> np.ndarray:
+        """``K^-1 P2[:, 3]``: what a point in KITTI's rectified reference frame (where labels and 3D
+        detections live) adds to become a point of the left colour camera's frame (about 6 cm in x)."""
+        return np.linalg.solve(self.P2[:, :3], self.P2[:, 3])
 
     @property
     def focal(self) -> float:
@@ -286,18 +293,50 @@ class PointRcnnDetection:
     alpha: float
 
 
+#: The largest box side a 3D detection may have (metres): KITTI's longest objects (trams, trucks) are under 20 m.
+MAX_BOX_SIZE = 30.0
+#: A box's yaw must lie within +-2 pi (KITTI writes -pi .. pi).
+MAX_ANGLE = 2 * math.pi
+
+
+def check_box3d(line: Line, dimensions, location, rotation_y: float, first_column: int) -> None:
+    """FormatError (naming the line and the column) for a 3D box a tracker cannot use as a measurement:
+    a size not in (0, `MAX_BOX_SIZE`] metres, a bottom centre at or behind the camera (z <= 0), a yaw
+    beyond +-2 pi.  ``first_column`` is the 0-based column of ``h``; ``x y z`` and ``rotation_y`` follow."""
+    for k, (name, value) in enumerate(zip(("h", "w", "l"), dimensions)):
+        if not 0.0 < value <= MAX_BOX_SIZE:
+            raise line.error(f"column {first_column + k + 1} ({name}, metres) must be in (0, {MAX_BOX_SIZE:g}], got {value:g}: "
+                             "not a 3D box a tracker can use (a 2D-only detection has no 3D fields to give)")
+    if not location[2] > 0.0:
+        raise line.error(f"column {first_column + 6} (z, metres) must be positive: the box's centre is "
+                         f"{'at' if location[2] == 0 else 'behind'} the camera (z = {location[2]:g})")
+    if abs(rotation_y) > MAX_ANGLE:
+        raise line.error(f"column {first_column + 7} (rotation_y, radians) must be within +-2 pi, got {rotation_y:g}")
+
+
+POINTRCNN_COLUMNS = "frame, class, x1, y1, x2, y2, score, h, w, l, x, y, z, rotation_y, alpha"
+
+
 def read_pointrcnn(path: str | Path, *, num_frames: int | None = None) -> list[PointRcnnDetection]:
+    """Read a PointRCNN detection file; every 3D box is checked (`check_box3d`), as is the 2D box's order."""
     out = []
     for number, fields in lines(path, sep=","):
         line = Line(path, number, fields)
-        line.expect_columns(15, what="a PointRCNN line (frame, class, x1, y1, x2, y2, score, h, w, l, x, y, z, rotation_y, alpha)")
+        if 7 <= len(fields) < 15:
+            raise line.error(f"the 3D fields are absent: a PointRCNN line has 15 columns ({POINTRCNN_COLUMNS}), "
+                             f"this one {len(fields)}")
+        line.expect_columns(15, what=f"a PointRCNN line ({POINTRCNN_COLUMNS})")
         frame = line.int(0, "frame", minimum=0)
         class_id = line.int(1, "class")
         if class_id not in POINTRCNN_CLASSES:
             raise line.error(f"column 2 (class) must be 1 (pedestrian), 2 (car) or 3 (cyclist), got {class_id}")
         if num_frames is not None and frame >= num_frames:
             raise line.error(f"frame {frame} is outside the sequence (frames 0..{num_frames - 1})")
-        v = line.floats(2, 13, "value")
+        names = ("x1", "y1", "x2", "y2", "score", "h", "w", "l", "x", "y", "z", "rotation_y", "alpha")
+        v = [line.float(2 + k, name) for k, name in enumerate(names)]
+        if v[2] < v[0] or v[3] < v[1]:
+            raise line.error(f"the 2D box must have x1 <= x2 and y1 <= y2, got ({v[0]:g}, {v[1]:g}, {v[2]:g}, {v[3]:g})")
+        check_box3d(line, v[5:8], v[8:11], v[11], 7)
         out.append(PointRcnnDetection(frame, class_id, tuple(v[0:4]), v[4], tuple(v[5:8]), tuple(v[8:11]), v[11], v[12]))
     return out
 
