@@ -71,11 +71,19 @@ def fold_arguments(description: str, script: str, argv=None):
     which must be the twelve training sequences."""
     p = parser(description)
     p.add_argument("--sources", default="simulated,pointrcnn", help="detection sources (default simulated,pointrcnn)")
+    p.add_argument("--evidence", choices=("auto", "depth", "boxes", "both"), default="auto",
+                   help="what measures the objects (FusionConfig.evidence; default auto: depth where masks, flow and "
+                   "depth are there); results of another than auto go to WORK/results/SOURCE-EVIDENCE-unconfirmed")
     args = p.parse_args(argv)
     seqs = args.seqs.split(",")
     if sorted(seqs) != sorted(TRAINING):
         sys.exit(f"{script} uses the folds of the twelve training sequences; --seqs cannot be changed")
     return args, seqs
+
+
+def unconfirmed_tag(data: Path, evidence: str = "auto") -> str:
+    """The results folder (under WORK/results) of `tune.py`'s runs with the policy off, per source and evidence."""
+    return f"{data.name}{'' if evidence == 'auto' else '-' + evidence}-unconfirmed"
 
 
 def check_root(root: Path, seqs: list[str]) -> None:
@@ -128,6 +136,8 @@ def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, 
     for tag, mode, config in variants:
         overrides = {"confirmation": POLICY_OFF, **(config or {})}
         configs = {k: dataclasses.replace(v, **overrides.get(k, {})) for k, v in load_config(None).items()}
+        # the policy set here holds for box evidence too (its own defaults would report fewer tracks)
+        configs["boxes"] = dataclasses.replace(configs["boxes"], confirmation=())
         result = track_sequence(seq_obj, mode, configs, cache=cache)
         write_result(Path(results) / tag, result, seq_obj, Path(results) / f"{tag}-boxes")
         timings[tag] = {"frames": seq_obj.num_frames, **result.seconds}

@@ -7,7 +7,12 @@ filter as the project's stage 1.  Each detection the peer reports under a
 confirmed id carries its own mask; masks are made non-overlapping as the
 project's own results are (the higher score wins a pixel).  Scores are
 probabilities for both sources (the replay writes PointRCNN's sigmoid), the
-units of the peers' thresholds.
+units of the peers' thresholds.  On PointRCNN's detections AB3DMOT (``ab3dmot.py``,
+``pure-ab-3d-mot`` in the same extra) tracks the 3D box of each mask (the replay
+writes them beside the masks) with its published settings; each entry it matches
+to a detection carries that detection's mask, its predictions of undetected
+objects have none.  Its defaults are its ego-motion correction and its mean-logit
+track filter; it is also tried without either.
 
 Each peer runs with its defaults (``frame_rate=30``, the package's) and with a
 small grid; a fold's setting is chosen on the other folds' sequences (best
@@ -35,18 +40,62 @@ import tune
 PEERS = ("SORTTracker", "ByteTrackTracker", "OCSORTTracker", "BoTSORTTracker", "CBIoUTracker", "McByteTracker")
 # the defaults, and the confirmation length the other peers default to (SORT and OC-SORT wait 3 frames, the rest 2)
 ALTERNATIVE = {"SORTTracker": 2, "OCSORTTracker": 2}
+#: AB3DMOT (``ab3dmot.py``) runs on PointRCNN's 3D boxes, so only where the detections have them
+AB3DMOT = "AB3DMOT"
+SOURCES_3D = ("pointrcnn",)
+
+
+def peers_of(source: str) -> tuple[str, ...]:
+    return PEERS + ((AB3DMOT,) if source in SOURCES_3D else ())
 
 
 def settings(peer: str) -> list[dict]:
-    """The options a peer is tried with: its defaults first."""
+    """The options a peer is tried with: its defaults first (AB3DMOT's: its ego-motion correction and track
+    filter, as published; then without either and without both)."""
+    if peer == AB3DMOT:
+        return [{"ego": True, "thresholds": True}, {"ego": True, "thresholds": False}, {"ego": False, "thresholds": True},
+                {"ego": False, "thresholds": False}]
     return [{}, {"minimum_consecutive_frames": ALTERNATIVE.get(peer, 3)}]
-CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car",)}
+CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car", "pedestrian")}
 REPORTED_MODES = ("nofill", "full", "online")  # the project's rows (tune.py also scores online-nofill)
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 
 
 def setting_name(peer: str, options: dict) -> str:
     return peer.removesuffix("Tracker") + "".join(f"-{k}={v:g}" for k, v in sorted(options.items()))
+
+
+def run_ab3dmot(seq, data: Path, options: dict):
+    """AB3DMOT on the sequence folder's PointRCNN files (the 3D box of each of its masks); each entry AB3DMOT
+    matched to a detection in its frame carries that detection's mask (by class and 2D box), its predictions
+    of undetected objects have none and are not reported.  The result `Tracks` and its track calls' seconds."""
+    import numpy as np
+
+    import ab3dmot
+    from motsfusion_jax.tracking import Tracklet, to_tracks
+    from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS
+
+    h, w = seq.image_size
+    class_id = {"Car": CLASS_IDS[0], "Pedestrian": CLASS_IDS[1]}
+    dets = [seq.detections(t) for t in range(seq.num_frames)]
+    tracklets: dict = {}
+    seconds = 0.0
+    for cls in ab3dmot.SETTINGS:
+        entries, spent, _ = ab3dmot.run_sequence(data, seq.name, cls, options["ego"], options["thresholds"])
+        seconds += spent
+        for e in entries:
+            if e.detection is None:
+                continue
+            d = dets[e.frame]
+            box = np.clip(np.asarray(e.box, float), 0.0, [w, h, w, h])
+            same = np.flatnonzero((d.class_ids == class_id[cls]) & np.all(np.abs(d.boxes - box) < 1e-3, axis=1))
+            if not same.size:
+                continue
+            j = int(same[0])
+            tr = tracklets.setdefault((cls, e.track_id), Tracklet(len(tracklets) + 1, class_id[cls]))
+            if e.frame not in tr.frames:
+                tr.add(e.frame, (class_id[cls], float(d.scores[j]), tuple(d.boxes[j]), d.masks[j], None, j))
+    return to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size), seconds
 
 
 def run_peer(seq, peer: str, options: dict):
@@ -95,9 +144,9 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
     seq = Sequence.load(data, seq_name)
     gaps = common.occlusion_gaps(data, seq_name)
     raw, seconds = {}, {}
-    for peer, options in ((peer, options) for peer in PEERS for options in settings(peer)):
+    for peer, options in ((peer, options) for peer in peers_of(source) for options in settings(peer)):
         name = setting_name(peer, options)
-        tracks, seconds[name] = run_peer(seq, peer, options)
+        tracks, seconds[name] = run_ab3dmot(seq, Path(data), options) if peer == AB3DMOT else run_peer(seq, peer, options)
         path = Path(results) / name / f"{seq_name}.txt"
         tracks.write_mots(path)
         frames = load_sequence(Path(data) / "instances_txt" / f"{seq_name}.txt", path, seq.num_frames)
@@ -109,9 +158,10 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
 
 
 def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[str, dict]:
-    """The gaps the project's result bridges on one sequence under ``picks[(mode, class)]`` (its held-out policy)."""
+    """The gaps the project's result bridges on one sequence under ``picks[(mode, class)]`` (its held-out policy),
+    and its raw metrics there (``(mode, class, "metrics")``)."""
     from motsfusion_jax.evaluation.merges import bridged_gaps
-    from motsfusion_jax.evaluation.mots import CLASS_NAMES
+    from motsfusion_jax.evaluation.mots import CLASS_NAMES, sequence_metrics
 
     class_ids = {name: cid for cid, name in CLASS_NAMES.items()}
     gaps = common.occlusion_gaps(data, seq_name)
@@ -120,8 +170,13 @@ def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[
         _, apply = tune.policy_results(data, results, seq_name, mode)
         for (m, cls), setting in picks.items():
             if m == mode:
-                out[(mode, cls)] = bridged_gaps(apply(cls, setting), gaps, class_ids[cls])
+                frames = apply(cls, setting)
+                out[(mode, cls)] = bridged_gaps(frames, gaps, class_ids[cls])
+                out[(mode, cls, "metrics")] = sequence_metrics(frames, class_ids[cls])
     return seq_name, out
+
+
+SMALL = 100  # a sequence with fewer ground-truth masks of a class is not checked for a collapse (one object, a few frames)
 
 
 def main(argv=None) -> int:
@@ -134,8 +189,8 @@ def main(argv=None) -> int:
         sys.exit("the peers need the `trackers` package: pip install -e '.[peers]'")
     tune_json = args.out / "tune.json"
     common.check_root(args.kitti_root, seqs)
-    report = {"command": common.command_line(), "folds": [list(f) for f in common.FOLDS]}
-    rows = []
+    report = {"command": common.command_line(), "folds": [list(f) for f in common.FOLDS], "collapses": []}
+    rows, seq_rows = [], []
     for source in args.sources.split(","):
         data = common.render(args, seqs, "stereo", source)
         results = args.work / "results" / f"peers-{data.name}"
@@ -154,19 +209,21 @@ def main(argv=None) -> int:
                     for cls in CLASSES[source] for mode in REPORTED_MODES
                     for fold, pick in zip(common.FOLDS, ours[source]["chosen"][cls]["per_fold"]) if s in fold}
                 for s in seqs}
-        unconfirmed = args.work / "results" / f"{data.name}-unconfirmed"
+        unconfirmed = args.work / "results" / common.unconfirmed_tag(data, args.evidence)
         with worker_pool(args.workers) as pool:
             jobs = [pool.submit(_project_gaps, str(data), str(unconfirmed), s, held[s]) for s in seqs]
             project_gaps = dict(job.result() for job in tqdm(jobs, desc=f"project's gaps on {data.name}", unit="seq"))
         report[source] = {}
         for cls in CLASSES[source]:
-            for peer in PEERS:
+            held_peers = {}
+            for peer in peers_of(source):
                 names = [setting_name(peer, o) for o in settings(peer)]
                 ms = 1e3 * sum(t[names[0]] for t in timing.values()) / frames
                 default = combined({s: grid[s][(names[0], cls)] for s in seqs})
                 picks = [common.best_setting(grid, [s for s in seqs if s not in fold], names, lambda n: (n, cls))
                          for fold in common.FOLDS]
                 tuned = common.held_out(grid, picks, lambda n: (n, cls))
+                held_peers[peer] = (tuned, {s: pick for fold, pick in zip(common.FOLDS, picks) for s in fold})
                 gaps_default = [grid[s][(names[0], cls, "gaps")] for s in seqs]
                 gaps_tuned = [grid[s][(pick, cls, "gaps")] for fold, pick in zip(common.FOLDS, picks) for s in fold]
                 report[source].setdefault(cls, {})[peer] = {"defaults": default, "tuned_held_out": tuned, "picks": picks,
@@ -181,6 +238,19 @@ def main(argv=None) -> int:
                 report[source].setdefault(cls, {})[f"project-{mode}"] = {"gaps_held_out": gaps}
                 rows.append([source, cls, f"this project, {mode} (policy chosen on other folds)"] + [m[k] for k in COLUMNS]
                             + [common.gap_cell(gaps), "-"])
+            # per sequence: the default mode against the peer with the best held-out HOTA, each held out
+            best = max(held_peers, key=lambda peer: held_peers[peer][0]["HOTA"])
+            report[source][cls]["per_sequence"] = {}
+            for s in seqs:
+                mine = combined({s: project_gaps[s][(tune.SELECT_MODE, cls, "metrics")]})
+                theirs = combined({s: grid[s][(held_peers[best][1][s], cls)]})
+                truth = mine["TP"] + mine["FN"]
+                report[source][cls]["per_sequence"][s] = {"project": mine, best: theirs, "ground_truth": truth}
+                seq_rows.append([source, cls, s, truth, mine["HOTA"], best.removesuffix("Tracker"), theirs["HOTA"],
+                                 mine["HOTA"] - theirs["HOTA"], mine["sMOTSA"], theirs["sMOTSA"]])
+                if truth >= SMALL and mine["HOTA"] < theirs["HOTA"] - 5:
+                    report["collapses"].append({"source": source, "class": cls, "sequence": s, "HOTA": mine["HOTA"],
+                                                "peer": best, "peer_HOTA": theirs["HOTA"]})
     notes = [f"KITTI replay of the twelve training sequences, stereo depth; the peers see the same detections as the project.",
              f"Command: `{common.command_line()}`.",
              "Held-out: a fold's setting (peers) or output policy (this project) is chosen on the other nine sequences. "
@@ -188,8 +258,15 @@ def main(argv=None) -> int:
              "IDS is TrackEval's CLEAR count (MOTChallenge definition, IDS*), which also counts a switch across a gap. "
              "Gaps bridged: full-occlusion gaps of a ground-truth object (the replay's `generator/SEQ.json`) whose last mask "
              "before and first after the gap the result holds (IoU >= 0.5), and how many of those carry the same id on both sides."]
+    extra = ["", f"## Per sequence: the default mode ({tune.SELECT_MODE}) held out against the peer with the best held-out HOTA", "",
+             "| detections | class | sequence | ground-truth masks | HOTA | peer | peer HOTA | difference | sMOTSA | peer sMOTSA |",
+             "|" + "---|" * 10]
+    extra += ["| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r) + " |" for r in seq_rows]
+    extra += ["", f"Collapses (a sequence with at least {SMALL} ground-truth masks of the class more than 5 HOTA below the peer): "
+              f"{len(report['collapses'])}" + "".join(f"; {c['source']} {c['class']} {c['sequence']}: {c['HOTA']:.2f} against "
+                                                      f"{c['peer']}'s {c['peer_HOTA']:.2f}" for c in report["collapses"])]
     common.write_table(args.out / "peers.md", "Peer trackers on the same detections (KITTI replay)",
-                       ["detections", "class", "tracker", *COLUMNS, "gaps bridged", "ms/frame"], rows, notes)
+                       ["detections", "class", "tracker", *COLUMNS, "gaps bridged", "ms/frame"], rows, notes, extra)
     common.save_json(args.out / "peers.json", report)
     return 0
 

@@ -19,7 +19,8 @@ falling by more than FP rises) ships without fills.
 ``online-nofill`` is the online mode without its fills (``max_extension = 0``):
 what the online mode's recovery is measured against, as ``nofill`` is for ``full``.
 
-Every mode is tracked once with the policy off (``WORK/results/SOURCE-unconfirmed``);
+Every mode is tracked once with the policy off (``WORK/results/SOURCE-unconfirmed``, with ``--evidence``
+other than auto ``SOURCE-EVIDENCE-unconfirmed``);
 a policy is applied to those results exactly as `track_sequence` applies it
 (it only drops result entries), so no policy needs a second tracking run.
 
@@ -55,7 +56,7 @@ MIN_DETECTIONS = {"simulated": (1, 2, 3, 4, 6), "pointrcnn": (1, 2, 3, 4, 6, 8, 
 MIN_MEAN_SCORE = {"simulated": (0.0, 0.6, 0.7, 0.8, 0.9), "pointrcnn": (0.0, 0.6, 0.7, 0.8, 0.9, 0.95)}
 MIN_DETECTIONS_TO_FILL = (1, 5, 10, 20)
 MAX_FILL_GAP = (NO_LIMIT, 10, 5, 2)
-CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car",)}
+CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car", "pedestrian")}
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap", "fill_model", "min_fill_confidence")
 MIN_FILL_CONFIDENCE = 0.5  # a fill more likely right than wrong
@@ -188,8 +189,9 @@ def main(argv=None) -> int:
     rows, fold_rows, chosen_rows, pay_rows = [], [], [], []
     for source in args.sources.split(","):
         data = common.render(args, seqs, "stereo", source)
-        variants = [(mode, VARIANTS[mode][0], {"confirmation": OFF, **VARIANTS[mode][1]}) for mode in MODES]
-        run = common.track(args, data, seqs, variants, f"{data.name}-unconfirmed")
+        variants = [(mode, VARIANTS[mode][0], {"confirmation": OFF, "fusion": {"evidence": args.evidence}, **VARIANTS[mode][1]})
+                    for mode in MODES]
+        run = common.track(args, data, seqs, variants, common.unconfirmed_tag(data, args.evidence))
         classes = CLASSES[source]
         grid: dict = {}
         base = base_settings(source)
