@@ -218,3 +218,19 @@ def test_residual_information_inverts_the_two_points_bird_s_eye_covariances():
     info = np.asarray(residual_information(model, points, P_K, P3, poses, 0.1))
     cov = np.asarray(point_covariances(model, points, P_K, P3, poses))[..., ::2, ::2].sum(axis=0) + 0.01 * np.eye(2)
     np.testing.assert_allclose(info, np.linalg.inv(cov), rtol=1e-10)
+
+
+def test_the_pixel_variance_traces_under_jit_vmap_and_grad():
+    from motsfusion_jax.core import stereo_position_covariance
+    from motsfusion_jax.scenes.synth import SYNTH_CALIB
+
+    points = np.array([[1.0, 0.5, 12.0], [-3.0, 1.0, 40.0]])
+    P2, P3 = SYNTH_CALIB.left_projection, SYNTH_CALIB.right_projection
+    trace = lambda s: jnp.trace(stereo_position_covariance(points, P2, P3, pixel_variance=s), axis1=-2, axis2=-1).sum()
+    eager = trace(0.5)
+    np.testing.assert_allclose(jax.jit(trace)(0.5), eager, rtol=1e-12)
+    np.testing.assert_allclose(jax.vmap(trace)(jnp.array([0.5, 1.0])), [eager, 2 * eager], rtol=1e-12)
+    # the covariance is linear in the pixel variance: d trace / d s = trace / s
+    np.testing.assert_allclose(jax.grad(trace)(0.5), eager / 0.5, rtol=1e-10)
+    with pytest.raises(ValueError, match="pixel_variance must be positive"):
+        stereo_position_covariance(points, P2, P3, pixel_variance=-1.0)

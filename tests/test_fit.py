@@ -394,9 +394,39 @@ def compiled_programs(call):
 
 def test_numpy_points_compile_only_the_fit_itself():
     # every program is compiled (or loaded from the persistent cache) again by each process: converting,
-    # slicing or defaulting arrays outside the fit would each add one per shape
+    # slicing or defaulting arrays outside the fit would each add one per shape (the tracker's batches are
+    # a bucket's size already, so nothing is padded)
     rng = np.random.default_rng(21)
-    src = rng.normal(size=(3, 23, 3)).astype(np.float32)  # a shape no other test uses
-    valid = np.ones((3, 23), bool)
+    src = rng.normal(size=(64, 23, 3)).astype(np.float32)  # a shape no other test uses
+    valid = np.ones((64, 23), bool)
     names = compiled_programs(lambda: jax.block_until_ready(fit_se2(src, src + np.float32(0.5), valid).xi))
     assert names == ["jit(_fit_se2_flat)"]
+
+
+def test_batches_of_any_size_share_one_compiled_fit():
+    rng = np.random.default_rng(22)
+    fits = []
+    for size in (5, 9, 17, 64):  # all padded to 64 pairs
+        src = rng.normal(size=(size, 19, 3)).astype(np.float32)  # 19 points: a shape no other test uses
+        names = compiled_programs(lambda: fits.append(jax.block_until_ready(fit_se2(src, src + np.float32(0.25)))))
+        assert names.count("jit(_fit_se2_flat)") == (1 if size == 5 else 0), (size, names)
+        assert fits[-1].xi.shape == (size, 3)
+        np.testing.assert_allclose(np.asarray(fits[-1].xi), np.tile([0.25, 0.25, 0.0], (size, 1)), atol=1e-5)
+    # a pair's fit does not depend on the padding around it
+    one = fit_se2(src[:1], src[:1] + np.float32(0.25))
+    np.testing.assert_array_equal(np.asarray(one.xi)[0], np.asarray(fits[-1].xi)[0])
+
+
+def test_the_robust_scale_traces_under_jit_vmap_and_grad():
+    rng = np.random.default_rng(23)
+    src = rng.normal(size=(64, PAD, 2)) * 2.0
+    dst = src + np.array([0.5, -0.2]) + rng.normal(size=src.shape) * 0.05
+    dst[:, :4] += 3.0  # gross outliers, so the scale matters
+    loss = lambda scale: jnp.sum(fit_se2(src, dst, robust="huber", robust_scale=scale).xi ** 2)
+    eager = loss(0.3)
+    np.testing.assert_allclose(jax.jit(loss)(0.3), eager, rtol=1e-9)
+    np.testing.assert_allclose(jax.vmap(loss)(jnp.array([0.3, 0.6]))[0], eager, rtol=1e-9)
+    g = jax.grad(loss)(0.3)
+    assert np.isfinite(float(g)) and float(g) == pytest.approx(float(loss(0.3 + 1e-6) - loss(0.3 - 1e-6)) / 2e-6, rel=1e-4)
+    with pytest.raises(ValueError, match="robust_scale must be positive"):
+        fit_se2(src, dst, robust="huber", robust_scale=0.0)

@@ -192,6 +192,42 @@ def test_candidate_distances_are_differentiable_in_the_model_parameters(passing)
     assert float(g_model.process_noise) == pytest.approx(float(grad[0]), rel=1e-5)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_mahalanobis_has_finite_gradients_at_and_near_zero_distance(dtype):
+    import jax
+    import jax.numpy as jnp
+
+    cov = np.eye(2, dtype=dtype) * dtype(0.5)
+    grad = jax.grad(lambda a, b: mahalanobis(a, cov, b, cov), argnums=(0, 1))
+    for offset in (0.0, 1e-20, 1e-30):  # exactly, and under the square of float32's smallest normal number
+        a = np.array([2.0, 3.0], dtype)
+        g = grad(jnp.asarray(a), jnp.asarray(a + dtype(offset)))
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in g), (offset, g)
+    # away from zero: the gradient of sqrt(d^T S^-1 d), S = 1 here: the unit vector along d
+    a, b = np.array([2.0, 3.0], dtype), np.array([2.3, 2.6], dtype)
+    ga, gb = grad(jnp.asarray(a), jnp.asarray(b))
+    d = (a - b) / np.linalg.norm(a - b)
+    np.testing.assert_allclose(np.asarray(ga), d, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(gb), -d, rtol=1e-5)
+
+
+def test_candidate_distances_have_finite_model_gradients_when_ends_coincide():
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from motsfusion_jax.core.motion_model import ConstantTurn, MotionState, candidate_distances
+
+    # two ends at the same place, one moving (a motion of zero) and one standing: every distance is zero
+    centre = np.zeros((2, 2), np.float32)
+    cov = np.tile(np.eye(2, dtype=np.float32) * 0.1, (2, 1, 1))
+    earlier = MotionState(centre, cov, np.zeros((2, 3), np.float32), np.array([True, False]))
+    later = MotionState(centre, cov, np.zeros((2, 3), np.float32), np.array([True, False]))
+    total = lambda m: jnp.sum(candidate_distances(m, earlier, later, np.array([1, 3]), 8)[0])
+    g = eqx.filter_grad(total)(ConstantTurn(jnp.float32(0.3), jnp.float32(1.0)))
+    assert np.isfinite(float(g.process_noise)) and np.isfinite(float(g.turn_weight))
+    assert float(total(ConstantTurn(0.3, 1.0))) == 0.0
+
+
 def test_whitened_fits_with_the_chi2_test_merge_and_separate_the_same(passing, crossing):
     from motsfusion_jax.tracking import FusionConfig
 

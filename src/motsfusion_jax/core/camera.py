@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from .checks import common_float, real_array
+from .checks import check_positive, common_float, real_array
 from .linalg3 import inv_spd3
 
 #: Pixel measurement covariance ``S = diag(0.5, 0.5)`` of the paper (px^2).
@@ -137,8 +137,7 @@ def stereo_position_covariance(
     points = real_array("points", points, (3,))
     P_left = real_array("P_left", P_left, (3, 4), exact_ndim=2)
     P_right = real_array("P_right", P_right, (3, 4), exact_ndim=2)
-    if not pixel_variance > 0:
-        raise ValueError(f"pixel_variance must be positive, got {pixel_variance}")
+    check_positive("pixel_variance", pixel_variance)
     if T_world_cam is None:
         points, P_left, P_right = common_float(points, P_left, P_right)
         return stereo_cov(points, P_left, P_right, pixel_variance)

@@ -88,3 +88,12 @@ def common_float(*arrays: jax.Array) -> list[jax.Array]:
 def finite_rows(points: jax.Array) -> jax.Array:
     """True where every coordinate of a point (last axis) is finite."""
     return jnp.all(jnp.isfinite(points), axis=-1)
+
+
+def check_positive(name: str, value) -> None:
+    """ValueError naming ``name`` where a concrete ``value`` is not positive (every entry of an array);
+    a traced value (under ``jit``, ``vmap`` or ``grad``) is not checked: it has no value yet."""
+    if isinstance(value, jax.core.Tracer):
+        return
+    if not np.all(np.asarray(value) > 0):
+        raise ValueError(f"{name} must be positive, got {value}")

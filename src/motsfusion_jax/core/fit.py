@@ -40,12 +40,16 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from .checks import bool_array, finite_rows, real_array
+from .checks import bool_array, check_positive, finite_rows, real_array
+from .compilation import bucket
 from .linalg3 import add_damping, backward_substitute_transposed, cholesky_small, forward_substitute, inv_spd3, solve_spd3, spd_pivots_ok
 from .se2 import SE2
 
 #: A pair needs at least this many valid points to be fitted.
 MIN_POINTS = 3
+#: `fit_se2` called outside a trace pads its pairs to a power of two, at least this many (64, 128, 256, ...):
+#: a user's batches of every size share a few compiled fits (each costs seconds to compile on a CPU).
+FIT_BUCKET = 64
 
 RobustLoss = Literal["huber", "cauchy"] | None
 Init = Literal["closed_form", "zero"]
@@ -121,7 +125,9 @@ def fit_se2(
             ``"cauchy"`` for iteratively reweighted least squares
             (``robust_iterations`` rounds; differentiated through every round).
         robust_scale: scale of the robust loss, metres of point distance
-            (with ``information``: standard deviations, the Mahalanobis length).
+            (with ``information``: standard deviations, the Mahalanobis length);
+            traced like ``rtol`` and ``atol``, so it may be a ``jit``, ``vmap``
+            or ``grad`` argument (checked positive only when concrete).
         robust_iterations: reweighting rounds after the initial plain fit.
         max_steps: Gauss-Newton step limit for each whitened solve.
         rtol, atol: Gauss-Newton termination tolerances on xi (metres and
@@ -137,6 +143,11 @@ def fit_se2(
     Returns:
         An `Se2Fit` with the pairs' batch shape.  Pairs with fewer than 3 valid
         points return the identity with ``valid=False``; no output is NaN.
+
+    Called outside a trace, the pairs are padded to the next of 64, 128, 256,
+    ... (`FIT_BUCKET`) and the padding cut off again, so batches of every size
+    share a few compiled fits; inside a caller's ``jit`` or ``vmap`` the fit
+    compiles with the caller's shapes.
     """
     src = real_array("points_src", points_src, (None, None))
     dst = real_array("points_dst", points_dst, (None, None))
@@ -166,8 +177,7 @@ def fit_se2(
         raise ValueError(f"robust must be None, 'huber' or 'cauchy', got {robust!r}")
     if init not in ("closed_form", "zero"):
         raise ValueError(f"init must be 'closed_form' or 'zero', got {init!r}")
-    if not robust_scale > 0:
-        raise ValueError(f"robust_scale must be positive, got {robust_scale}")
+    check_positive("robust_scale", robust_scale)
     dtype = jnp.result_type(src, dst, *(() if weights is None else (weights,)), *(() if information is None else (information,)))
     default_tol = 1e-11 if dtype == jnp.float64 else 1e-5
     rtol = default_tol if rtol is None else rtol
@@ -175,19 +185,26 @@ def fit_se2(
     # (x, z) of 3D points are taken and the default weights made inside the compiled fit: done
     # here, on arrays outside a trace, each would be a program of its own to compile per shape
     flat = lambda a, tail: a.astype(dtype).reshape((-1,) + tail)
+    n_pairs = int(np.prod(batch_shape, dtype=np.int64))
+    # outside a trace the pairs are padded to a power of two (`FIT_BUCKET`), so that batches of any size
+    # share a few compiled fits; padding has no valid point and is cut off again
+    traced = any(isinstance(a, jax.core.Tracer) for a in (src, dst, valid, weights, information))
+    rows = n_pairs if traced else bucket(n_pairs, FIT_BUCKET)
+    grow = lambda a: a if a is None or rows == n_pairs else jnp.concatenate([a, jnp.zeros((rows - n_pairs,) + a.shape[1:], a.dtype)])
     result = _fit_se2_flat(
-        flat(src, (n_points, src.shape[-1])),
-        flat(dst, (n_points, src.shape[-1])),
-        valid.reshape(-1, n_points),
-        None if weights is None else flat(weights, (n_points,)),
-        None if information is None else flat(information, (n_points, 2, 2)),
+        grow(flat(src, (n_points, src.shape[-1]))),
+        grow(flat(dst, (n_points, src.shape[-1]))),
+        grow(valid.reshape(-1, n_points)),
+        grow(None if weights is None else flat(weights, (n_points,))),
+        grow(None if information is None else flat(information, (n_points, 2, 2))),
         *(_scalar(v, dtype) for v in (robust_scale, rtol, atol)),
         robust=robust,
         robust_iterations=int(robust_iterations) if robust else 0,
         max_steps=int(max_steps),
         init=init,
     )
-    return jax.tree_util.tree_map(lambda a: a.reshape(batch_shape + a.shape[1:]), result)
+    cut = (lambda a: a) if rows == n_pairs else (lambda a: a[:n_pairs])
+    return jax.tree_util.tree_map(lambda a: cut(a).reshape(batch_shape + a.shape[1:]), result)
 
 
 def _scalar(value, dtype):

@@ -76,6 +76,11 @@ def inverse_quadratic(d: Float[Array, "*b 2"], s: Float[Array, "*b 2 2"]) -> tup
 def mahalanobis(
     a: Float[Array, "*b 2"], cov_a: Float[Array, "*b 2 2"], b: Float[Array, "*b 2"], cov_b: Float[Array, "*b 2 2"]
 ) -> Float[Array, "*b"]:
-    """Mahalanobis distance of two uncertain positions: ``sqrt(d^T (S_a + S_b)^-1 d)``."""
+    """Mahalanobis distance of two uncertain positions: ``sqrt(d^T (S_a + S_b)^-1 d)``.
+
+    Differentiable everywhere: at (or numerically at) zero distance the square root's derivative is
+    infinite, so there the distance is 0 with gradient 0 (a subgradient), never NaN; ``q`` under the
+    smallest normal number of its dtype counts as zero."""
     q, _ = inverse_quadratic(a - b, cov_a + cov_b)
-    return jnp.sqrt(jnp.maximum(q, 0.0))
+    positive = q > jnp.finfo(q.dtype).tiny
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, q, 1.0)), 0.0)
