@@ -399,3 +399,16 @@ def test_a_bound_on_stationary_links_keeps_a_long_unexplained_gap_apart():
             assert all(link.kind == "stationary" for link in merge.links)
     # the pedestrians' bound leaves cars alone
     assert len(set(merge_tracklets(tracklets, motions, MergeConfig(pedestrian_max_stationary_gap=1)).track_of.values())) == 1
+
+
+def test_a_motion_model_object_stands_where_its_name_would(passing):
+    from motsfusion_jax.core.motion_model import ConstantTurn
+
+    seq, tracklets, motions = passing
+    named = merge_tracklets(tracklets, motions, MergeConfig(process_noise=0.2, turn_weight=0.5))
+    given = merge_tracklets(tracklets, motions, MergeConfig(motion_model=ConstantTurn(0.2, 0.5)))
+    assert [(c.earlier, c.later, c.distance) for c in given.candidates] == [(c.earlier, c.later, c.distance) for c in named.candidates]
+    result = track_sequence(seq, "nofill", model=ConstantTurn(0.2, 0.5))
+    assert result.merge.model == ConstantTurn(0.2, 0.5)
+    with pytest.raises(ValueError, match="motion_model must be a name, a file or a MotionModel"):
+        merge_tracklets(tracklets, motions, MergeConfig(motion_model=3))

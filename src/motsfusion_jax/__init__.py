@@ -14,3 +14,15 @@ try:
     __version__ = version("motsfusion-jax")
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0+unknown"
+
+
+def __getattr__(name: str):
+    # the streaming tracker at the top level, imported on first use (importing the package imports no JAX)
+    if name == "OnlineTracker":
+        from .tracking.stream import OnlineTracker
+
+        return OnlineTracker
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["OnlineTracker", "__version__"]

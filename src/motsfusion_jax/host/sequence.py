@@ -80,6 +80,61 @@ class Detections:
             tuple(image_size),
         )
 
+    @staticmethod
+    def of(masks, class_ids, scores, image_size: tuple[int, int], *, boxes=None, boxes3d=None, where: str = "") -> "Detections":
+        """Detections from plain arrays, checked: ``masks`` an ``(n, h, w)`` boolean array, or n COCO RLE strings or
+        ``(h, w)`` boolean arrays (None: 3D boxes without masks); ``class_ids`` ``(n,)`` integers; ``scores`` ``(n,)``
+        finite; ``boxes`` ``(n, 4)`` (default: the masks' boxes); ``boxes3d`` ``(n, 7)`` camera-frame KITTI boxes.
+        ValueError naming the argument (after ``where``, e.g. ``"frame 3: "``) for anything else."""
+        from .rle import RleError, check_rle, encode_mask, rle_box
+
+        h, w = image_size
+        class_ids = np.asarray(class_ids)
+        if class_ids.ndim != 1 or (len(class_ids) and not np.issubdtype(class_ids.dtype, np.integer)):
+            raise ValueError(f"{where}class_ids must be a 1-D array of integers (1 car, 2 pedestrian), got {class_ids!r:.80}")
+        n = len(class_ids)
+        scores = np.asarray(scores, float)
+        if scores.shape != (n,) or not np.all(np.isfinite(scores)):
+            raise ValueError(f"{where}scores must be {n} finite numbers (one per class id), got shape {scores.shape}")
+        rles = None
+        if isinstance(masks, np.ndarray) and masks.dtype == bool:
+            if masks.shape != (n, h, w):
+                raise ValueError(f"{where}masks must be a ({n}, {h}, {w}) boolean array (one {h}x{w} mask per detection), "
+                                 f"got shape {masks.shape}")
+            rles = tuple(encode_mask(m) for m in masks)
+        elif masks is not None:
+            masks = list(masks)
+            if len(masks) != n:
+                raise ValueError(f"{where}masks has {len(masks)} entries, class_ids {n}")
+            rles = []
+            for j, m in enumerate(masks):
+                if isinstance(m, str):
+                    try:
+                        check_rle(m, h, w)
+                    except RleError as err:
+                        raise ValueError(f"{where}masks[{j}] is not an RLE of a {h}x{w} mask: {err}") from None
+                    rles.append(m)
+                elif isinstance(m, np.ndarray) and m.dtype == bool and m.shape == (h, w):
+                    rles.append(encode_mask(m))
+                else:
+                    shape = getattr(m, "shape", None)
+                    raise ValueError(f"{where}masks[{j}] must be an RLE string or a ({h}, {w}) boolean array, got "
+                                     f"{type(m).__name__}{'' if shape is None else ' of shape ' + str(shape)}")
+            rles = tuple(rles)
+        if boxes is None:
+            if rles is None:
+                raise ValueError(f"{where}boxes are needed without masks")
+            boxes = np.array([rle_box(m, h, w) for m in rles], float).reshape(-1, 4)
+        else:
+            boxes = np.asarray(boxes, float)
+            if boxes.shape != (n, 4) or not np.all(np.isfinite(boxes)):
+                raise ValueError(f"{where}boxes must be ({n}, 4) finite x1, y1, x2, y2, got shape {boxes.shape}")
+        if boxes3d is not None:
+            boxes3d = np.asarray(boxes3d, float)
+            if boxes3d.shape != (n, 7):
+                raise ValueError(f"{where}boxes3d must be ({n}, 7) h, w, l, x, y, z, rotation_y, got shape {boxes3d.shape}")
+        return Detections(class_ids.astype(int), scores, boxes, rles, (h, w), boxes3d)
+
     def rle_objects(self) -> list[dict]:
         if self.masks is None:
             raise ValueError("these detections are 3D boxes without masks")
@@ -289,7 +344,8 @@ class Sequence:
         depth: list[Depth | None] | None = None,
         ground_truth: list[FrameMasks] | None = None,
     ) -> "Sequence":
-        """A sequence held in memory (e.g. straight from the scene generator)."""
+        """A sequence held in memory (e.g. straight from the scene generator); each frame's detections from
+        plain arrays (boolean masks, class ids, scores) by `Detections.of`."""
         poses = np.asarray(poses, float)
         n = len(poses)
         for label, items in (("detections", detections), ("flow_forward", flow_forward), ("flow_backward", flow_backward), ("depth", depth), ("ground_truth", ground_truth)):

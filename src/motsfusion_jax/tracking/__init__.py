@@ -41,6 +41,7 @@ _HOME = {
     "RecoveryConfig": "config",
     "Segmenter": "recovery",
     "recover": "recovery",
+    "OnlineTracker": "stream",
     "Tracklet": "tracklets",
     "build_tracklets": "tracklets",
 }
@@ -62,6 +63,7 @@ __all__ = [
     "MODES",
     "MergeConfig",
     "MergeResult",
+    "OnlineTracker",
     "Prediction",
     "ReconstructionSegmenter",
     "RecoveryConfig",

@@ -318,18 +318,18 @@ class _LofChunks:
     all); each set's result depends on that set alone, not on its chunk.
     """
 
-    def __init__(self, config: FusionConfig, worker: ThreadPoolExecutor):
-        self.config, self.worker, self.waiting, self.running = config, worker, [], []
+    def __init__(self, config: FusionConfig, worker: ThreadPoolExecutor, chunk: int = LOF_CHUNK):
+        self.config, self.worker, self.chunk, self.waiting, self.running = config, worker, chunk, [], []
 
     def add(self, row: int, points_t: np.ndarray, points_u: np.ndarray) -> None:
         if len(points_t) > self.config.lof_min_points:
             self.waiting.append((row, points_t, points_u))
-            if len(self.waiting) == LOF_CHUNK:
+            if len(self.waiting) == self.chunk:
                 self._dispatch()
 
     def _dispatch(self) -> None:
         c = self.config
-        src, dst, valid = pad_point_sets([(a, b) for _, a, b in self.waiting], LOF_CHUNK, c.max_points)  # one compilation
+        src, dst, valid = pad_point_sets([(a, b) for _, a, b in self.waiting], self.chunk, c.max_points)  # one compilation
         job = self.worker.submit(lambda: np.asarray(lof_inlier_mask(
             src, dst, valid, k=c.lof_neighbours, min_points=c.lof_min_points, min_inliers=c.lof_min_inliers)))
         self.running.append(([row for row, _, _ in self.waiting], job))
@@ -344,15 +344,18 @@ class _LofChunks:
         self.running = []
 
 
-def _gather_and_filter(pairs: Iterable, config: FusionConfig) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
-    """``(pairs, src, dst, inliers)``: the pairs as a list, padded as `padded_pairs` says, LOF-filtered as they come."""
+def _gather_and_filter(pairs: Iterable, config: FusionConfig, lof_chunk: int = LOF_CHUNK, pair_bucket: int = PAIR_BUCKET
+                       ) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
+    """``(pairs, src, dst, inliers)``: the pairs as a list, padded as `padded_pairs` says, LOF-filtered as they come
+    (in chunks of ``lof_chunk`` sets; the pairs padded to a power of two, at least ``pair_bucket``).  A set's
+    inliers and a pair's fit do not depend on the chunk or the padding around them (`stream` relies on it)."""
     with ThreadPoolExecutor(1, thread_name_prefix="lof") as worker:
-        chunks = _LofChunks(config, worker)
+        chunks = _LofChunks(config, worker, lof_chunk)
         kept = []
         for pair in pairs:
             chunks.add(len(kept), pair[2], pair[3])
             kept.append(pair)
-        padded = bucket(len(kept), PAIR_BUCKET)
+        padded = bucket(len(kept), pair_bucket)
         src, dst, valid = pad_point_sets([(pa, pb) for _, _, pa, pb in kept], padded, config.max_points)
         inliers = valid.copy()
         chunks.apply(inliers)

@@ -271,7 +271,8 @@ def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
 
 
 def motion_model(config: MergeConfig) -> MotionModel:
-    """The motion model ``config.motion_model`` names, with the config's parameters.
+    """The motion model ``config.motion_model`` names, with the config's parameters (or that model itself,
+    where it is a `core.motion_model.MotionModel` object).
 
     A name of `core.motion_model.MOTION_MODELS` (``constant-turn``, the
     paper's, or ``stationary``), ``learned`` (the prior trained on the KITTI
@@ -280,6 +281,10 @@ def motion_model(config: MergeConfig) -> MotionModel:
     whose ``motion_model(config)`` returns a `core.motion_model.MotionModel`.
     """
     name = config.motion_model
+    if isinstance(name, MotionModel):  # a model object (MergeConfig(motion_model=ConstantTurn(0.2, 0.5)))
+        return name
+    if not isinstance(name, str):
+        raise ValueError(f"motion_model must be a name, a file or a MotionModel (summarise and predict), got {type(name).__name__}")
     if name in MOTION_MODELS:
         return MOTION_MODELS[name](config)
     if name == "learned":

@@ -39,6 +39,15 @@ class _Track:
     members: list = field(default_factory=list)  # its real tracklets so far
 
 
+def first_frame_end(start: int, centre: np.ndarray, covariance: np.ndarray, points: np.ndarray, config: MergeConfig,
+                    from_boxes: bool = False) -> EndMotion:
+    """A tracklet's start side as an online tracker knows it at its first frame: that frame's centre, covariance
+    and points (a box's covariance as it is, depth points' as `merging.end_covariance` makes it)."""
+    spread = float(np.median(np.hypot(points[:, 0] - centre[0], points[:, 2] - centre[2])))
+    cov = box_end_covariance(covariance) if from_boxes else end_covariance(covariance, len(points), config)
+    return EndMotion(start, centre[[0, 2]], float(centre[1]), cov, None, None, spread, points)
+
+
 def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
                 fusion_config: FusionConfig | None = None, model=None, first: dict | None = None):
     """Tracklet ends as an online tracker knows them: the start side from the first frame only.
@@ -50,12 +59,83 @@ def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tra
     start = {tr.id: tr.start for tr in tracklets}
     for tid, e in ends.items():
         if tid in first:
-            c, cov, pts = first[tid]
-            spread = float(np.median(np.hypot(pts[:, 0] - c[0], pts[:, 2] - c[2])))
-            boxed = motions[tid].from_boxes
-            cov = box_end_covariance(cov) if boxed else end_covariance(cov, len(pts), config)
-            e.start = EndMotion(start[tid], c[[0, 2]], float(c[1]), cov, None, None, spread, pts)
+            e.start = first_frame_end(start[tid], *first[tid], config, motions[tid].from_boxes)
     return {tid: e for tid, e in ends.items() if tid in first}
+
+
+class OnlineMerger:
+    """The online variant of stages 4 and 5, one frame at a time (`step` frames 0, 1, ... in turn, then `finish`).
+
+    ``merge.ends`` must hold, by frame t, the end of every tracklet that ended before t (both sides,
+    its start as `online_ends` makes it) and the start of every tracklet starting at t;
+    ``merge.extrapolations`` the forward predictions of those ends.  `track_online` gives them all
+    at once; `stream.OnlineTracker` adds them as the frames come."""
+
+    def __init__(self, merge: MergeResult, config: MergeConfig, recoverer, fill: bool = True):
+        self.merge, self.config, self.rec, self.fill = merge, config, recoverer, fill
+        self.active: dict[int, _Track] = {}
+
+    def step(self, t: int, new: list[Tracklet]) -> list[tuple[_Track, tuple]]:
+        """Frame t: link the tracklets starting at t to the waiting tracks, then fill every track not seen at t;
+        the fills made at t, as ``(track, fill entry)``."""
+        config, merge, ends, rec = self.config, self.merge, self.merge.ends, self.rec
+        new = sorted(new, key=lambda tr: tr.id)
+        waiting = [tk for tk in self.active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
+        pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new
+                 if tk.last.class_id == b.class_id and tk.last.id in ends and b.id in ends]
+        scored = score_candidates(pairs, config, extrapolation_steps(config), one_sided_later=True, model=merge.model)
+        merge.candidates += scored
+        end_of = {tk.last.id: tk.last.end for tk in waiting}
+        gaps = {(c.earlier, c.later): t - end_of[c.earlier] for c in scored}
+        links = choose_links(scored, lambda c: config.link_threshold(ends[c.earlier].class_id, c.kind, gaps[(c.earlier, c.later)]),
+                             gaps, config.link_rule)
+        root_of_last = {tk.last.id: tk for tk in waiting}
+        continued = set()
+        for link in links:
+            tk = root_of_last[link.earlier]
+            merge.links.append(Link(tk.last.id, link.later, link.distance, link.kind))
+            merge.track_of[link.later] = tk.root
+            tk.last, tk.filling, tk.prev_box = next(b for b in new if b.id == link.later), True, None
+            tk.members.append(tk.last)
+            continued.add(link.later)
+        for b in new:
+            if b.id not in continued:
+                merge.track_of[b.id] = b.id
+                self.active[b.id] = _Track(b.id, b, members=[b])
+        made = []
+        if not self.fill:
+            return made
+        for tk in self.active.values():
+            last = tk.last
+            if last.end >= t or not tk.filling or last.id not in ends or not rec.config.fills(tk.members) or not rec.config.extends(last):
+                continue
+            if t - last.end > rec.config.max_extension:
+                tk.filling = False
+                continue
+            prev = tk.prev_box if tk.prev_box is not None else last.boxes[-1]
+            box, pixels, centre, features = rec.extend_one(last, t - 1, t, prev, last.boxes[-1])
+            if pixels is None:
+                tk.filling = False
+                continue
+            entry = rec.fill_entry(t, box, pixels, centre, features)
+            tk.fills.append(entry)
+            tk.prev_box = box
+            made.append((tk, entry))
+        return made
+
+    def finish(self, tracklets: list[Tracklet], next_id: int) -> list[Tracklet]:
+        """Every track's fills as one recovered tracklet each (ids from ``next_id`` on, in order of the tracks'
+        roots), added to ``merge.track_of``; every tracklet of ``tracklets`` not linked is a track of its own."""
+        for tr in tracklets:
+            self.merge.track_of.setdefault(tr.id, tr.id)
+        recovered = []
+        for tk in sorted(self.active.values(), key=lambda t: t.root):
+            if tk.fills:
+                tr = as_tracklet(next_id, tk.last.class_id, tk.fills)
+                self.merge.track_of[tr.id] = tk.root
+                recovered.append(tr)
+                next_id += 1
+        return recovered
 
 
 def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
@@ -73,58 +153,10 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
     tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension), model)
     merge = MergeResult([], [], ends, {}, tracks_x, model)
     rec = Recoverer(seq, tracklets, merge, recovery, segmenter) if recoverer is None else recoverer(merge)
-    by_id = {tr.id: tr for tr in tracklets}
+    merger = OnlineMerger(merge, config, rec, fill)
     by_start: dict[int, list[Tracklet]] = {}
     for tr in tracklets:
         by_start.setdefault(tr.start, []).append(tr)
-    active: dict[int, _Track] = {}
     for t in steps(range(seq.num_frames), desc=f"online merging {seq.name}", unit="frame", progress=progress, leave=False):
-        new = sorted(by_start.get(t, []), key=lambda tr: tr.id)
-        waiting = [tk for tk in active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
-        pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new
-                 if tk.last.class_id == b.class_id and tk.last.id in ends and b.id in ends]
-        scored = score_candidates(pairs, config, extrapolation_steps(config), one_sided_later=True, model=model)
-        merge.candidates += scored
-        gaps = {(c.earlier, c.later): t - by_id[c.earlier].end for c in scored}
-        links = choose_links(scored, lambda c: config.link_threshold(ends[c.earlier].class_id, c.kind, gaps[(c.earlier, c.later)]),
-                             gaps, config.link_rule)
-        root_of_last = {tk.last.id: tk for tk in waiting}
-        continued = set()
-        for link in links:
-            tk = root_of_last[link.earlier]
-            merge.links.append(Link(tk.last.id, link.later, link.distance, link.kind))
-            merge.track_of[link.later] = tk.root
-            tk.last, tk.filling, tk.prev_box = next(b for b in new if b.id == link.later), True, None
-            tk.members.append(tk.last)
-            continued.add(link.later)
-        for b in new:
-            if b.id not in continued:
-                merge.track_of[b.id] = b.id
-                active[b.id] = _Track(b.id, b, members=[b])
-        if not fill:
-            continue
-        for tk in active.values():
-            last = tk.last
-            if last.end >= t or not tk.filling or last.id not in ends or not rec.config.fills(tk.members) or not rec.config.extends(last):
-                continue
-            if t - last.end > rec.config.max_extension:
-                tk.filling = False
-                continue
-            prev = tk.prev_box if tk.prev_box is not None else last.boxes[-1]
-            box, pixels, centre, features = rec.extend_one(last, t - 1, t, prev, last.boxes[-1])
-            if pixels is None:
-                tk.filling = False
-                continue
-            tk.fills.append(rec.fill_entry(t, box, pixels, centre, features))
-            tk.prev_box = box
-    for tr in tracklets:
-        merge.track_of.setdefault(tr.id, tr.id)
-    recovered = []
-    next_id = max((tr.id for tr in tracklets), default=0) + 1
-    for tk in sorted(active.values(), key=lambda t: t.root):
-        if tk.fills:
-            tr = as_tracklet(next_id, tk.last.class_id, tk.fills)
-            merge.track_of[tr.id] = tk.root
-            recovered.append(tr)
-            next_id += 1
-    return merge, recovered
+        merger.step(t, by_start.get(t, []))
+    return merge, merger.finish(tracklets, max((tr.id for tr in tracklets), default=0) + 1)

@@ -72,8 +72,12 @@ def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> dict[t
 
 
 def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
-                   progress: Progress = False, fit: PairFit | None = None, cache: dict | None = None) -> TrackingResult:
+                   progress: Progress = False, fit: PairFit | None = None, cache: dict | None = None, model=None) -> TrackingResult:
     """Run one mode on one sequence.  ``configs`` is `load_config`'s dict (defaults when None).
+
+    Objects may stand where the configuration names: ``segmenter`` (`recovery.Segmenter`) makes the
+    recovered masks, ``model`` (a `core.motion_model.MotionModel`) predicts the ends' motions instead
+    of ``[merging] motion_model``'s, ``fit`` fits the frame pairs.
 
     ``fit`` replaces the batched se(2) fit (`fusion.fuse`; `benchmarks/pipeline_speed.py`
     passes the released per-pair scipy loop).
@@ -87,7 +91,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     configs = configs or load_config(None)
     evidence = resolve_evidence(seq, configs["fusion"].evidence)
     if evidence == "boxes":
-        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache)
+        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache, model)
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -131,10 +135,10 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
             clock = time.perf_counter()
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], segmenter,
-                                            fill=True, fusion_config=configs["fusion"], progress=progress)
+                                            fill=True, fusion_config=configs["fusion"], progress=progress, model=model)
             lap("merging+recovery")
         else:
-            merge = merge_tracklets(tracklets, motions, configs["merging"])
+            merge = merge_tracklets(tracklets, motions, configs["merging"], model)
             lap("merging")
             if mode == "full":
                 recovered = recover(seq, tracklets, merge, configs["recovery"], segmenter, progress=progress)
@@ -147,7 +151,8 @@ def resolve_evidence(seq: Sequence, requested: str) -> str:
     return evidence_for(requested, seq.inputs)
 
 
-def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fit: PairFit | None, cache: dict) -> TrackingResult:
+def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fit: PairFit | None, cache: dict,
+                 model=None) -> TrackingResult:
     """`track_sequence` from 3D boxes (`boxes`): stage 1 by 3D distance, the boxes' motions, merging, box recovery."""
     from .boxes import BoxRecoverer, build_box_tracklets, first_frame_boxes, fuse_boxes, measure_boxes, recover_boxes
 
@@ -182,11 +187,11 @@ def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fi
     if mode != "2d":
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], fill=True,
-                                            fusion_config=configs["fusion"], progress=progress, first=first_frame_boxes(motions),
+                                            fusion_config=configs["fusion"], progress=progress, first=first_frame_boxes(motions), model=model,
                                             recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, configs["recovery"], configs["fusion"]))
             lap("merging+recovery")
         else:
-            merge = merge_tracklets(tracklets, motions, configs["merging"])
+            merge = merge_tracklets(tracklets, motions, configs["merging"], model)
             lap("merging")
             if mode == "full":
                 recovered = recover_boxes(seq, tracklets, merge, frames, configs["recovery"], configs["fusion"], progress=progress)

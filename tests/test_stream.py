@@ -1,0 +1,99 @@
+"""The streaming tracker: frames in as plain arrays, the online mode's records out, frame by frame."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from motsfusion_jax import OnlineTracker
+from motsfusion_jax.host.formats.mots import mots_text
+from motsfusion_jax.host.sequence import Sequence, Tracks
+from motsfusion_jax.scenes import SensorConfig, generate, synth_street, write_sequence
+from motsfusion_jax.tracking import track_sequence
+
+ROOT = Path(__file__).resolve().parents[1]
+FRAMES = 40
+
+
+def frame_arrays(seq, t: int) -> tuple[tuple, dict]:
+    """``step``'s arguments for frame t of a sequence, as plain arrays (NaN where a depth or flow is unknown)."""
+    dets, depth = seq.detections(t), seq.depth(t)
+    flow = seq.flow_forward(t - 1) if t > 0 else None
+    back = seq.flow_backward(t) if t > 0 else None
+    nan_where = lambda f: None if f is None else np.where(f.valid[..., None], f.uv, np.nan)
+    return (list(dets.masks), dets.class_ids, dets.scores, seq.poses[t]), {
+        "boxes": dets.boxes, "depth": None if depth is None else np.where(depth.valid, depth.depth, np.nan),
+        "flow": nan_where(flow), "flow_backward": nan_where(back)}
+
+
+@pytest.fixture(scope="module")
+def street():
+    seq, _ = generate(synth_street(num_frames=FRAMES), SensorConfig())
+    return seq.in_memory()
+
+
+def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
+    batch = track_sequence(street, "online")
+    tracker = OnlineTracker(street.calib, street.image_size, name=street.name)
+    records, seen = [], []
+    for t in range(street.num_frames):
+        args, kwargs = frame_arrays(street, t)
+        out = tracker.step(*args, **kwargs)
+        assert all(r.frame <= t - tracker.delay for r in out)  # a frame is reported once d more are seen
+        seen += sorted({r.frame for r in out})
+        records += out
+    records += tracker.finish()
+    assert tracker.delay >= 1 and seen == sorted(seen)
+    expected = mots_text(batch.tracks.to_mots_records())
+    assert mots_text(Tracks(street.name, FRAMES, tuple(records)).to_mots_records()) == expected
+    assert len(expected.splitlines()) > 100 and batch.recovered  # the street has merges and fills to get right
+    with pytest.raises(ValueError, match="frame 40: the tracker has finished"):
+        tracker.step(*frame_arrays(street, 0)[0])
+
+
+def test_the_example_writes_the_file_track_writes(tmp_path):
+    write_sequence(synth_street(num_frames=12), SensorConfig(), tmp_path / "data", progress=False)
+    from motsfusion_jax.front.cli import main
+
+    assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(tmp_path / "track"), "--mode", "online",
+                 "--workers", "1"]) == 0
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / "online_stream.py"), str(tmp_path / "data"), "synth",
+                           str(tmp_path / "stream")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "stream" / "synth.txt").read_bytes() == (tmp_path / "track" / "synth.txt").read_bytes()
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda a, k, h, w: ((np.zeros((len(a[1]), h, w + 1), bool),) + a[1:], k), r"frame 0: masks must be a \(\d+, 375, 1242\) boolean array"),
+    (lambda a, k, h, w: ((["not rle"] * len(a[1]),) + a[1:], k), r"frame 0: masks\[0\] is not an RLE of a 375x1242 mask"),
+    (lambda a, k, h, w: ((a[0], a[1].astype(float) + 0.5) + a[2:], k), "frame 0: class_ids must be a 1-D array of integers"),
+    (lambda a, k, h, w: (a[:2] + (a[2][:-1],) + a[3:], k), r"frame 0: scores must be \d+ finite numbers"),
+    (lambda a, k, h, w: (a[:3] + (np.full((4, 4), np.nan),), k), "frame 0: pose must be a finite"),
+    (lambda a, k, h, w: (a[:3] + (np.eye(4) * 2,), k), "frame 0: pose's 3x3 block is not a rotation"),
+    (lambda a, k, h, w: (a, {**k, "depth": np.zeros((h, w // 2))}), r"frame 0: depth must be a \(375, 1242\) float array"),
+    (lambda a, k, h, w: (a, {**k, "flow": np.zeros((h, w, 2))}), "frame 0: the first frame has no previous frame for flow"),
+    (lambda a, k, h, w: (a, {**k, "disparity": np.ones((h, w))}), "frame 0: give depth or disparity, not both"),
+])
+def test_bad_arrays_are_one_value_error_naming_the_argument_and_the_frame(street, change, message):
+    tracker = OnlineTracker(street.calib, street.image_size)
+    args, kwargs = frame_arrays(street, 0)
+    args, kwargs = change(tuple(args), kwargs, *street.image_size)
+    with pytest.raises(ValueError, match=message):
+        tracker.step(*args, **kwargs)
+
+
+def test_boolean_masks_and_disparity_are_the_same_frame(street):
+    h, w = street.image_size
+    from motsfusion_jax.host.rle import decode_rle
+
+    a, b = OnlineTracker(street.calib, street.image_size), OnlineTracker(street.calib, street.image_size)
+    for t in range(6):
+        args, kwargs = frame_arrays(street, t)
+        masks = np.stack([decode_rle(m, h, w) for m in args[0]]) if args[0] else np.zeros((0, h, w), bool)
+        depth = kwargs.pop("depth")
+        disparity = np.where(np.isfinite(depth), street.calib.focal * street.calib.baseline / np.where(np.isfinite(depth), depth, 1), 0.0)
+        got_a = a.step(*args, depth=depth, **kwargs)
+        got_b = b.step(masks, *args[1:], disparity=disparity, **kwargs)
+        assert [(r.frame, r.track_id, r.rle) for r in got_a] == [(r.frame, r.track_id, r.rle) for r in got_b]
