@@ -4,6 +4,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 from motsfusion_jax.front.cli import main
 
 
@@ -30,7 +32,12 @@ def test_tracking_in_worker_processes_and_ray_tasks_writes_the_same_files(tmp_pa
     for name, seed in (("a", 1), ("b", 2)):
         write_sequence(synth_street(seed=seed, num_frames=5, name=name), SensorConfig(seed=seed), root, progress=False)
     outs, said = {}, {}
-    for run in ("1", "2", "ray"):
+    try:
+        import ray  # noqa: F401  (the [ray] extra, not the [test] one)
+        runs = ("1", "2", "ray")
+    except ImportError:
+        runs = ("1", "2")
+    for run in runs:
         out = tmp_path / f"w{run}"
         how = ["--executor", "ray", "--workers", "2", "--boxes-out", str(tmp_path / "ray-boxes")] if run == "ray" else [
             "--workers", run, "--boxes-out", str(tmp_path / f"w{run}-boxes")]
@@ -38,11 +45,15 @@ def test_tracking_in_worker_processes_and_ray_tasks_writes_the_same_files(tmp_pa
                                "--mode", "full", *how], capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
         outs[run], said[run] = out, done
-    assert "in 2 worker processes" in said["2"].stderr and "as Ray tasks" in said["ray"].stderr
-    for run in ("2", "ray"):  # the workers' stages reach the driver's bar
+    assert "in 2 worker processes" in said["2"].stderr
+    for run in runs[1:]:  # the workers' stages reach the driver's bar
         assert re.search(r"(2D tracklets|fusion|recovery) [ab] \d+/\d+", said[run].stderr), said[run].stderr
     for name in ("a", "b"):
         assert (outs["1"] / f"{name}.txt").read_bytes() == (outs["2"] / f"{name}.txt").read_bytes()
+    if "ray" not in runs:
+        pytest.skip("Ray is not installed (pip install -e '.[ray]'): worker processes checked, Ray tasks not")
+    assert "as Ray tasks" in said["ray"].stderr
+    for name in ("a", "b"):
         assert (outs["1"] / f"{name}.txt").read_bytes() == (outs["ray"] / f"{name}.txt").read_bytes()
         assert (tmp_path / "w1-boxes" / f"{name}.txt").read_bytes() == (tmp_path / "ray-boxes" / f"{name}.txt").read_bytes()
         assert (outs["ray"] / "details" / f"{name}.json").is_file()
