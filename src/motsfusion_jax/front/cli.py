@@ -386,6 +386,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print(f"motsfusion-jax eval: {err}", file=sys.stderr)
         return 2
     print(f"{len(result['sequences'])} sequence(s), {sum(result['sequences'].values())} frames: {args.results}")
+    for line in _provenance_lines(args.results, result["sequences"]):
+        print(line)
     if args.boxes:
         print(f"{'class':<12}" + "".join(f"{k:>8}" for k in REPORTED_BOXES))
         for name, r in [*result["per_class"].items(), ("overall", result["overall"])]:
@@ -396,6 +398,27 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
+
+
+def _provenance_lines(results: Path, names) -> list[str]:
+    """What made the results being scored, from the details `track` wrote beside them (RESULTS/details/SEQ.json):
+    one line per distinct provenance with the sequences it covers, and the sequences without details."""
+    import json
+
+    from ..tracking.provenance import summary
+
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        path = Path(results) / "details" / f"{name}.json"
+        try:
+            found = json.loads(path.read_text()).get("provenance")
+        except (OSError, ValueError):
+            found = None
+        groups.setdefault(summary(found) if found else "", []).append(name)
+    lines = [f"made by {key} ({_names(seqs)})" for key, seqs in groups.items() if key]
+    if "" in groups:
+        lines.append(f"provenance unknown for {_names(groups[''])}: no details/SEQ.json with a provenance beside the results")
+    return lines
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:

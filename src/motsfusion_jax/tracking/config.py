@@ -229,7 +229,9 @@ def _toml_value(value) -> str:
         return "true" if value else "false"
     if isinstance(value, tuple):
         return "[" + ", ".join(repr(v) for v in value) + "]"
-    return repr(value)
+    if isinstance(value, (int, float, str)):
+        return repr(value)
+    return repr(f"<{type(value).__name__} object>")  # a motion model given as an object: named, not written out
 
 
 def defaults_toml() -> str:
@@ -247,6 +249,24 @@ def defaults_toml() -> str:
         if values:
             lines.append(f"[boxes.{name}]")
             lines.append(f"# what box evidence (3D detections) uses instead of [{name}]'s value")
+            lines += [f"{key} = {_toml_value(value)}" for key, value in values.items()]
+            lines.append("")
+    return "\n".join(lines)
+
+
+def config_toml(configs: dict[str, object]) -> str:
+    """The effective configuration (`load_config`'s dict) as a TOML file that `load_config` reads back: every
+    section's settings, then the ``[boxes.SECTION]`` settings box evidence uses instead."""
+    lines = []
+    for name, cls in _sections().items():
+        lines.append(f"[{name}]")
+        lines += [f"{f.name} = {_toml_value(getattr(configs[name], f.name))}" for f in dataclasses.fields(cls)]
+        lines.append("")
+    overlay = configs.get("boxes", BoxOverlay.of(BOX_DEFAULTS))
+    for name in _sections():
+        values = dict(getattr(overlay, name))
+        if values:
+            lines.append(f"[boxes.{name}]")
             lines += [f"{key} = {_toml_value(value)}" for key, value in values.items()]
             lines.append("")
     return "\n".join(lines)

@@ -54,6 +54,7 @@ class TrackingResult:
     unconfirmed: Tracks  # every track, before the output policy
     seconds: dict[str, float] = field(default_factory=dict)  # per stage
     measured_by: str = "depth"  # the evidence the run used (`FusionConfig.evidence`): "depth", "boxes" or "both"
+    provenance: dict | None = None  # what made it (`provenance.provenance`): version, git, configuration, mode, inputs
 
     def box_tracks(self) -> Tracks:
         """What MOT (box) mode reports: with depth evidence the tracks without recovered entries (a recovered
@@ -212,7 +213,12 @@ def _result(seq: Sequence, mode: str, configs: dict, tracklets: list[Tracklet], 
     tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online",
                               recovered=fill_entries(recovered, track_ids))
     lap("output")
-    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds, measured_by)
+    from .provenance import provenance
+
+    layout = getattr(seq.source, "layout", None)  # a sequence read from a folder knows its root
+    made = provenance(configs, mode, measured_by, None if layout is None else layout.root)
+    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds, measured_by,
+                          made)
 
 
 def details(result: TrackingResult, seq: Sequence) -> dict:
@@ -255,7 +261,8 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
             links.append({"track": result.track_ids[a.id], "earlier": a.id, "later": b.id, "end": a.end, "start": b.start,
                           "distance": link.distance, "kind": link.kind})
     return {
-        "sequence": seq.name, "mode": result.mode, "evidence": result.measured_by, "frames": seq.num_frames,
+        "sequence": seq.name, "mode": result.mode, "evidence": result.measured_by, "provenance": result.provenance,
+        "frames": seq.num_frames,
         "image_size": list(seq.image_size),
         "seconds": result.seconds,
         "camera": [[float(p[0, 3]), float(p[1, 3]), float(p[2, 3])] for p in seq.poses],

@@ -1,0 +1,58 @@
+"""What made a result: the package version, its git checkout, the effective configuration, the mode and the inputs.
+
+Every details file `track` writes (``details/SEQ.json``) carries a ``provenance`` object
+(`provenance`); ``motsfusion-jax eval`` prints the provenance of the results it scores.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import subprocess
+from pathlib import Path
+
+from .. import __version__
+from .config import config_toml
+
+
+@functools.cache
+def git_describe() -> str | None:
+    """``git describe --always --dirty --tags`` of the checkout the package runs from; None outside one (an
+    installed wheel) or without git."""
+    here = Path(__file__).resolve().parent
+    try:
+        done = subprocess.run(["git", "-C", str(here), "describe", "--always", "--dirty", "--tags"], capture_output=True,
+                              text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (done.stdout.strip() or None) if done.returncode == 0 else None
+
+
+def motion_model_of(value) -> dict:
+    """The motion model a configuration names: ``{"name": ...}``, ``{"file": ..., "sha256": ...}`` for a prior
+    or a Python file, ``{"object": type name}`` for a model given as an object."""
+    if not isinstance(value, str):
+        return {"object": type(value).__name__}
+    path = Path(value)
+    if value.endswith((".py", ".eqx")) and path.is_file():
+        return {"file": str(path.resolve()), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    return {"name": value}
+
+
+def provenance(configs: dict, mode: str, evidence: str, input_root: str | Path | None = None) -> dict:
+    """What made a result: ``version``, ``git`` (None outside a checkout), ``config`` (the full effective
+    configuration as TOML text, `config.config_toml`), ``mode``, ``evidence``, ``motion_model``
+    (`motion_model_of`) and ``input_root`` (the sequence folder, None for a sequence in memory)."""
+    return {"version": __version__, "git": git_describe(), "config": config_toml(configs), "mode": mode, "evidence": evidence,
+            "motion_model": motion_model_of(configs["merging"].motion_model),
+            "input_root": None if input_root is None else str(Path(input_root).resolve())}
+
+
+def summary(found: dict) -> str:
+    """One line of a provenance object (the configuration by its sha256)."""
+    config = hashlib.sha256(found.get("config", "").encode()).hexdigest()[:12]
+    model = found.get("motion_model", {})
+    model = model.get("name") or (f"{model['file']} (sha256 {model['sha256'][:12]})" if "file" in model else model.get("object", "?"))
+    git = f" (git {found['git']})" if found.get("git") else ""
+    return (f"motsfusion-jax {found.get('version', '?')}{git}, mode {found.get('mode', '?')}, {found.get('evidence', '?')} evidence, "
+            f"motion model {model}, configuration sha256 {config}, inputs {found.get('input_root') or 'in memory'}")
