@@ -11,7 +11,7 @@ import pytest
 from motsfusion_jax.core.learned_prior import load_prior, new_prior, save_prior
 from motsfusion_jax.core.motion import constant_turn_path
 from motsfusion_jax.core.motion_model import ConstantTurn
-from motsfusion_jax.tracking.prior_data import HISTORY, PriorSamples, samples_folder
+from motsfusion_jax.tracking.prior_data import HISTORY, PriorSamples, samples_file, samples_folder
 from motsfusion_jax.tracking.prior_training import TrainConfig, evaluate, prediction_errors, predictions, train_prior
 from test_merging import passing  # noqa: F401  (the fixture: a car passing behind a wall)
 
@@ -170,13 +170,14 @@ def test_train_prior_command_trains_on_kept_samples_and_refuses_bad_arguments(tm
 
     folder = samples_folder(tmp_path / "samples")
     folder.mkdir(parents=True)
-    _constant_turn_samples(n=40).save(folder / "0000.npz")
-    _constant_turn_samples(n=40, seed=1).save(folder / "0001.npz")
+    _constant_turn_samples(n=40).save(samples_file(folder, KITTI, "0000"))
+    _constant_turn_samples(n=40, seed=1).save(samples_file(folder, KITTI, "0001"))
     common = ["train-prior", "--kitti-root", str(KITTI), "--samples", str(tmp_path / "samples"), "--epochs", "3", "--width", "8"]
     out = tmp_path / "p.eqx"
     assert main(common + ["--seqs", "0000", "--val-seqs", "0001", "--out", str(out)]) == 0
     said = capsys.readouterr()
     assert "40 tracklet ends from 1 sequence(s) for training, 40 from 1 for validation" in said.err
+    assert "warning: only 40 tracklet ends to train on" in said.err
     assert "NLL per (end, frame), validation" in said.out and out.is_file() and out.with_suffix(".png").is_file()
     assert load_prior(out).details["trained_on"] == ["0000"]
     assert main(common + ["--seqs", "0000", "--val-seqs", "0000", "--out", str(out)]) == 2
@@ -185,3 +186,19 @@ def test_train_prior_command_trains_on_kept_samples_and_refuses_bad_arguments(tm
     assert "is a folder" in capsys.readouterr().err
     assert main(common + ["--seqs", "9999", "--out", str(out)]) == 2
     assert "no KITTI sequence 9999" in capsys.readouterr().err
+
+
+def test_kept_samples_are_those_of_the_same_input_files(tmp_path):
+    import shutil
+
+    for part in ("calib", "poses", "label_02"):
+        (tmp_path / part).mkdir()
+        (tmp_path / part / "0007.txt").write_text(f"{part} as it was\n")
+    folder = samples_folder(tmp_path / "samples")
+    before = samples_file(folder, tmp_path, "0007")
+    assert samples_file(folder, tmp_path, "0007") == before and before.name.startswith("0007-")
+    other = tmp_path / "copy"
+    shutil.copytree(tmp_path, other, ignore=shutil.ignore_patterns("copy", "samples"))
+    assert samples_file(folder, other, "0007") == before  # the same data under another root: the same samples
+    (tmp_path / "label_02" / "0007.txt").write_text("labels changed\n")
+    assert samples_file(folder, tmp_path, "0007") != before  # changed labels are replayed again, never reused

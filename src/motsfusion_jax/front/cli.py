@@ -16,6 +16,8 @@ from pathlib import Path
 from .. import __version__
 
 MODES = ("oracle", "2d", "nofill", "full", "online")  # tracking.pipeline.MODES, without importing JAX
+#: train-prior warns below this many tracklet ends (one KITTI sequence gives about 100 to 900)
+MIN_PRIOR_SAMPLES = 200
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -256,6 +258,9 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
     samples = collect_samples(args.kitti_root, training + held_out, folder, workers, fresh=args.fresh)
     train = PriorSamples.concatenate([samples[s] for s in training])
     val = PriorSamples.concatenate([samples[s] for s in held_out]) if held_out else None
+    if len(train) < MIN_PRIOR_SAMPLES:
+        print(f"motsfusion-jax train-prior: warning: only {len(train)} tracklet ends to train on (fewer than "
+              f"{MIN_PRIOR_SAMPLES}): the prior will fit these few ends, not motion; train on more sequences", file=sys.stderr)
     print(f"{len(train)} tracklet ends from {len(training)} sequence(s) for training"
           + (f", {len(val)} from {len(held_out)} for validation" if val is not None else "") + f" (samples in {folder})",
           file=sys.stderr)

@@ -203,7 +203,8 @@ def replay_samples(kitti_root: str | Path, seq_name: str, configs: dict | None =
 
 def samples_folder(root: str | Path | None = None) -> Path:
     """Where `collect_samples` keeps each sequence's samples: ``root``, else the user's cache
-    (``$XDG_CACHE_HOME/motsfusion-jax/prior-samples``), one subfolder per tracker version and settings."""
+    (``$XDG_CACHE_HOME/motsfusion-jax/prior-samples``), one subfolder per tracker version and settings (and
+    in it one file per sequence and input data, `samples_file`)."""
     import hashlib
     import os
 
@@ -223,6 +224,22 @@ def _samples_job(kitti_root: str, name: str, path: str) -> tuple[str, int]:
     return name, len(samples)
 
 
+#: What a sequence's samples are made from (`replay_samples` reads these files and nothing else)
+SAMPLE_INPUTS = ("calib", "poses", "label_02")
+
+
+def samples_file(folder: Path, kitti_root: str | Path, name: str) -> Path:
+    """The file of one sequence's samples in ``folder``: named by the sequence and a hash of the input files it is
+    made from (`SAMPLE_INPUTS`), so that changed labels, poses or calibration are replayed again, never reused."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for part in SAMPLE_INPUTS:
+        path = Path(kitti_root) / part / f"{name}.txt"
+        digest.update(part.encode() + b"\0" + (path.read_bytes() if path.is_file() else b"") + b"\0")
+    return folder / f"{name}-{digest.hexdigest()[:16]}.npz"
+
+
 def collect_samples(kitti_root: str | Path, names: list[str], folder: Path, workers: int = 1,
                     progress: bool = True, fresh: bool = False) -> dict[str, PriorSamples]:
     """Every sequence's samples, computed in ``workers`` processes (a fresh interpreter each) for the
@@ -234,19 +251,20 @@ def collect_samples(kitti_root: str | Path, names: list[str], folder: Path, work
     from ..host.workers import worker_pool
 
     folder.mkdir(parents=True, exist_ok=True)
-    todo = [n for n in names if fresh or not (folder / f"{n}.npz").is_file()]
+    files = {n: samples_file(folder, kitti_root, n) for n in names}
+    todo = [n for n in names if fresh or not files[n].is_file()]
     if todo:
         bar = tqdm(total=len(todo), desc="replaying and tracking (stages 1-3)", unit="seq", disable=not progress)
         if workers <= 1:
             for n in todo:
-                _samples_job(str(kitti_root), n, str(folder / f"{n}.npz"))
+                _samples_job(str(kitti_root), n, str(files[n]))
                 bar.update()
         else:
             with worker_pool(min(workers, len(todo))) as pool:
-                jobs = [pool.submit(_samples_job, str(kitti_root), n, str(folder / f"{n}.npz")) for n in todo]
+                jobs = [pool.submit(_samples_job, str(kitti_root), n, str(files[n])) for n in todo]
                 for job in as_completed(jobs):
                     name, _ = job.result()
                     bar.set_postfix_str(name)
                     bar.update()
         bar.close()
-    return {n: PriorSamples.load(folder / f"{n}.npz") for n in names}
+    return {n: PriorSamples.load(files[n]) for n in names}
