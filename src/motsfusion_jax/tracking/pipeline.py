@@ -54,6 +54,7 @@ class TrackingResult:
     unconfirmed: Tracks  # every track, before the output policy
     seconds: dict[str, float] = field(default_factory=dict)  # per stage
     measured_by: str = "depth"  # the evidence the run used (`FusionConfig.evidence`): "depth", "boxes" or "both"
+    provenance: dict | None = None  # what made it (`provenance.provenance`): version, git, configuration, mode, inputs
 
     def box_tracks(self) -> Tracks:
         """What MOT (box) mode reports: with depth evidence the tracks without recovered entries (a recovered
@@ -72,8 +73,12 @@ def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> dict[t
 
 
 def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
-                   progress: Progress = False, fit: PairFit | None = None, cache: dict | None = None) -> TrackingResult:
+                   progress: Progress = False, fit: PairFit | None = None, cache: dict | None = None, model=None) -> TrackingResult:
     """Run one mode on one sequence.  ``configs`` is `load_config`'s dict (defaults when None).
+
+    Objects may stand where the configuration names: ``segmenter`` (`recovery.Segmenter`) makes the
+    recovered masks, ``model`` (a `core.motion_model.MotionModel`) predicts the ends' motions instead
+    of ``[merging] motion_model``'s, ``fit`` fits the frame pairs.
 
     ``fit`` replaces the batched se(2) fit (`fusion.fuse`; `benchmarks/pipeline_speed.py`
     passes the released per-pair scipy loop).
@@ -87,7 +92,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     configs = configs or load_config(None)
     evidence = resolve_evidence(seq, configs["fusion"].evidence)
     if evidence == "boxes":
-        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache)
+        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache, model)
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -131,10 +136,10 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
             clock = time.perf_counter()
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], segmenter,
-                                            fill=True, fusion_config=configs["fusion"], progress=progress)
+                                            fill=True, fusion_config=configs["fusion"], progress=progress, model=model)
             lap("merging+recovery")
         else:
-            merge = merge_tracklets(tracklets, motions, configs["merging"])
+            merge = merge_tracklets(tracklets, motions, configs["merging"], model)
             lap("merging")
             if mode == "full":
                 recovered = recover(seq, tracklets, merge, configs["recovery"], segmenter, progress=progress)
@@ -147,7 +152,8 @@ def resolve_evidence(seq: Sequence, requested: str) -> str:
     return evidence_for(requested, seq.inputs)
 
 
-def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fit: PairFit | None, cache: dict) -> TrackingResult:
+def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fit: PairFit | None, cache: dict,
+                 model=None) -> TrackingResult:
     """`track_sequence` from 3D boxes (`boxes`): stage 1 by 3D distance, the boxes' motions, merging, box recovery."""
     from .boxes import BoxRecoverer, build_box_tracklets, first_frame_boxes, fuse_boxes, measure_boxes, recover_boxes
 
@@ -182,11 +188,11 @@ def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fi
     if mode != "2d":
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], fill=True,
-                                            fusion_config=configs["fusion"], progress=progress, first=first_frame_boxes(motions),
+                                            fusion_config=configs["fusion"], progress=progress, first=first_frame_boxes(motions), model=model,
                                             recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, configs["recovery"], configs["fusion"]))
             lap("merging+recovery")
         else:
-            merge = merge_tracklets(tracklets, motions, configs["merging"])
+            merge = merge_tracklets(tracklets, motions, configs["merging"], model)
             lap("merging")
             if mode == "full":
                 recovered = recover_boxes(seq, tracklets, merge, frames, configs["recovery"], configs["fusion"], progress=progress)
@@ -207,7 +213,12 @@ def _result(seq: Sequence, mode: str, configs: dict, tracklets: list[Tracklet], 
     tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online",
                               recovered=fill_entries(recovered, track_ids))
     lap("output")
-    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds, measured_by)
+    from .provenance import provenance
+
+    layout = getattr(seq.source, "layout", None)  # a sequence read from a folder knows its root
+    made = provenance(configs, mode, measured_by, None if layout is None else layout.root)
+    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds, measured_by,
+                          made)
 
 
 def details(result: TrackingResult, seq: Sequence) -> dict:
@@ -250,7 +261,8 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
             links.append({"track": result.track_ids[a.id], "earlier": a.id, "later": b.id, "end": a.end, "start": b.start,
                           "distance": link.distance, "kind": link.kind})
     return {
-        "sequence": seq.name, "mode": result.mode, "evidence": result.measured_by, "frames": seq.num_frames,
+        "sequence": seq.name, "mode": result.mode, "evidence": result.measured_by, "provenance": result.provenance,
+        "frames": seq.num_frames,
         "image_size": list(seq.image_size),
         "seconds": result.seconds,
         "camera": [[float(p[0, 3]), float(p[1, 3]), float(p[2, 3])] for p in seq.poses],
