@@ -76,8 +76,12 @@ def baseline_fit_pairs(src: np.ndarray, dst: np.ndarray, valid: np.ndarray,
 
 
 def scipy_fit(src: np.ndarray, dst: np.ndarray, valid: np.ndarray, information: np.ndarray | None = None,
-              robust: str | None = None) -> dict[str, np.ndarray]:
-    """`baseline_fit_pairs` in the shape of `tracking.fusion.fuse`'s ``fit`` argument (no robust loss)."""
-    if robust is not None:
+              config=None):
+    """`baseline_fit_pairs` in the shape of `tracking.fusion.fuse`'s ``fit`` argument: a `core.Se2Fit` (no robust
+    loss; ``converged`` where valid: scipy's BFGS reports no per-pair test the tracker reads)."""
+    from motsfusion_jax.core import Se2Fit
+
+    if config is not None and config.robust is not None:
         raise ValueError("the released per-pair fit has no robust loss")
-    return baseline_fit_pairs(src, dst, valid, information)
+    f = baseline_fit_pairs(src, dst, valid, information)
+    return Se2Fit(f["xi"], f["rms"], f["residual_norm"], f["reduced_chi2"], f["num_points"], f["covariance"], f["valid"], f["valid"])

@@ -15,7 +15,7 @@ alternating so that the machine's drift falls on both:
 
 Per pair of warm runs the ratio of the wall times; medians over the pairs.
 
-    python benchmarks/box_speed.py --kitti-root ../shared/kitti [--repeats 3] [--out FILE | --update-results]
+    python benchmarks/box_speed.py --kitti-root DIR [--repeats 3] [--out FILE | --update-results]
 """
 
 from __future__ import annotations

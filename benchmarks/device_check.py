@@ -8,7 +8,7 @@ On the default JAX device (``jax.default_backend()``; ``pip install -e '.[cuda]'
 2. the LOF filter (`core.lof_inlier_mask`, lof_speed.py's street point sets, the device's own
    neighbour selection): milliseconds per chunk;
 3. the tracker (``full`` mode) on KITTI replay 0001 frames 0-100 (the synthetic street without
-   ``../shared/kitti``), rendered to a scratch folder and read back into memory: ms per frame per
+   a KITTI folder: ``--kitti-root`` or ``$MOTSFUSION_KITTI_ROOT``), rendered to a scratch folder and read back into memory: ms per frame per
    stage (median of ``--repeats``), the result scored with TrackEval's metrics.
 
 On an accelerator, step 3 runs again in a CPU-only process (``JAX_PLATFORMS=cpu``) and the two
@@ -41,8 +41,8 @@ METRICS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 def fit_timings(sizes: list[int], repeats: int, seed: int = 0) -> dict:
     """Microseconds per pair of `fit_se2` at each size, plain and whitened."""
     import jax.numpy as jnp
-
     from fit_speed import information_matrices, make_pairs, time_batched
+
     from motsfusion_jax.core import fit_se2
 
     base = min(max(sizes), 10_000)
@@ -67,8 +67,8 @@ def fit_timings(sizes: list[int], repeats: int, seed: int = 0) -> dict:
 
 def lof_timing(frames: int, repeats: int) -> dict:
     import jax
-
     from lof_speed import street_sets
+
     from motsfusion_jax.core import lof_inlier_mask
     from motsfusion_jax.tracking import FusionConfig
 
@@ -99,14 +99,14 @@ def tracker_run(kitti_root: Path, seq_name: str, frames: str, repeats: int, work
     from motsfusion_jax.tracking import load_config, track_sequence
 
     root = work / "sequence"
-    if (kitti_root / "poses" / f"{seq_name}.txt").is_file():
+    if kitti_root and (kitti_root / "poses" / f"{seq_name}.txt").is_file():
         span = parse_frame_range(frames, len(read_poses(kitti_root / "poses" / f"{seq_name}.txt")))
         scene, source = replay_kitti(kitti_root, seq_name, frames=span), f"KITTI replay {seq_name} frames {span[0]}-{span[1]}"
     else:
         scene, source = synth_street(seed=0, num_frames=int(frames.split(":")[1]) - int(frames.split(":")[0])), \
             "synthetic street (no KITTI folder found)"
     if not (root / "generator" / f"{scene.name}.json").is_file():
-        write_sequence(scene, SensorConfig(), root, kitti_root=kitti_root if kitti_root.is_dir() else None, progress=False)
+        write_sequence(scene, SensorConfig(), root, kitti_root=kitti_root if kitti_root and kitti_root.is_dir() else None, progress=False)
     seq = Sequence.load(root, scene.name).in_memory()
     configs = load_config(None)
     start = time.perf_counter()
@@ -143,7 +143,8 @@ def main(argv=None) -> int:
                    "10000,100000 on the CPU)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--lof-frames", type=int, default=40, help="street frames for the LOF point sets (default 40)")
-    p.add_argument("--kitti-root", type=Path, default=HERE.parents[1] / "shared" / "kitti")
+    p.add_argument("--kitti-root", type=Path, default=os.environ.get("MOTSFUSION_KITTI_ROOT"),
+                   help="KITTI tracking folder (default $MOTSFUSION_KITTI_ROOT; without one: the synthetic street only)")
     p.add_argument("--seq", default="0001")
     p.add_argument("--frames", default="0:100", help="frame range A:B of the replay (default 0:100)")
     p.add_argument("--work", type=Path, help="scratch folder for the rendered sequence (default: a temporary one)")
@@ -174,7 +175,8 @@ def main(argv=None) -> int:
             print("  the same tracker run on the CPU (JAX_PLATFORMS=cpu) ...", flush=True)
             reference = work / "cpu.json"
             done = subprocess.run([sys.executable, __file__, "--tracker-only", "--repeats", str(args.repeats),
-                                   "--kitti-root", str(args.kitti_root), "--seq", args.seq, "--frames", args.frames,
+                                   *(["--kitti-root", str(args.kitti_root)] if args.kitti_root else []),
+                                   "--seq", args.seq, "--frames", args.frames,
                                    "--work", str(work), "--out", str(reference)],
                                   env={**os.environ, "JAX_PLATFORMS": "cpu"})
             if done.returncode != 0:

@@ -18,7 +18,7 @@ rendering only (every sensor's output of every frame, nothing encoded) against `
 (render, encode the PNGs in threads, write, move into place), wall and CPU per frame and bytes
 per frame.
 
-    python benchmarks/e2e_speed.py --seq-root /tmp/motsfusion-experiments/sim-stereo --seq 0001 [--kitti-root ../shared/kitti] [--out FILE | --update-results]
+    python benchmarks/e2e_speed.py --seq-root /tmp/motsfusion-experiments/sim-stereo --seq 0001 --kitti-root DIR [--out FILE | --update-results]
 """
 
 from __future__ import annotations

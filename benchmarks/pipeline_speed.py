@@ -1,7 +1,7 @@
 """Speed of every tracking stage per frame, inputs in memory, and the batched fit against the scipy loop.
 
 On a KITTI-replay sequence (default 0001, frames 0-100, stereo depth,
-simulated detections; the synthetic street when ../shared/kitti is absent):
+simulated detections; the synthetic street without a KITTI folder: --kitti-root or $MOTSFUSION_KITTI_ROOT):
 
 - stage 1 (2D tracklets) and the result masks;
 - stage 3 fusion, stage 4 merging, stage 5 recovery with the batched se(2) fit
@@ -19,23 +19,24 @@ imported under another name, both render the same sequence, and their runs
 alternate, so the machine's drift falls on both alike; it reports each
 version's per-stage medians and the median of the run-by-run ratios.
 
-    python benchmarks/pipeline_speed.py [--kitti-root ../shared/kitti] [--seq 0001] [--frames 0:100] [--repeats 3] [--against CHECKOUT]
+    python benchmarks/pipeline_speed.py [--kitti-root DIR] [--seq 0001] [--frames 0:100] [--repeats 3] [--against CHECKOUT]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from motsfusion_jax.host.sequence import Sequence
 from motsfusion_jax import scenes as this_scenes
+from motsfusion_jax.host.formats.kitti import read_poses
+from motsfusion_jax.host.sequence import Sequence
 from motsfusion_jax.scenes import generate
 from motsfusion_jax.scenes.replay import parse_frame_range
-from motsfusion_jax.host.formats.kitti import read_poses
 from motsfusion_jax.tracking import load_config, track_sequence
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -130,7 +131,8 @@ def compare_versions(args, argv, make_scene, source) -> int:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--kitti-root", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "kitti")
+    parser.add_argument("--kitti-root", type=Path, default=os.environ.get("MOTSFUSION_KITTI_ROOT"),
+                        help="KITTI tracking folder (default $MOTSFUSION_KITTI_ROOT; without one: the synthetic street only)")
     parser.add_argument("--seq", default="0001")
     parser.add_argument("--frames", default="0:100", help="frame range A:B of the replay (default 0:100)")
     parser.add_argument("--repeats", type=int, default=3)
@@ -141,7 +143,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     args.out = output_path(args, "pipeline_speed")
 
-    if (args.kitti_root / "poses" / f"{args.seq}.txt").is_file():
+    if args.kitti_root and (Path(args.kitti_root) / "poses" / f"{args.seq}.txt").is_file():
         frames = parse_frame_range(args.frames, len(read_poses(args.kitti_root / "poses" / f"{args.seq}.txt")))
         make_scene = lambda scenes: scenes.replay_kitti(args.kitti_root, args.seq, frames=frames)  # noqa: E731
         source = f"KITTI replay {args.seq} frames {frames[0]}-{frames[1]}"

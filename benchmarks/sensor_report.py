@@ -1,16 +1,17 @@
 """Measure the scene generator's sensor models, like the paper's depth table.
 
-For the synthetic street (and, when ../shared/kitti is present, a KITTI replay):
+For the synthetic street (and, given a KITTI folder, a KITTI replay):
 each depth model's mean absolute depth error against the exact depth (pixels
 closer than 80 m, where a LiDAR measures) and its density, and the simulated
 detector's recall and precision per class.
 
-    python benchmarks/sensor_report.py [--frames 40] [--kitti-root ../shared/kitti] [--seq 0001]
+    python benchmarks/sensor_report.py [--frames 40] [--kitti-root DIR] [--seq 0001]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -57,13 +58,14 @@ def measure(scene, frames: int) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=40)
-    parser.add_argument("--kitti-root", type=Path, default=Path("../shared/kitti"))
+    parser.add_argument("--kitti-root", type=Path, default=os.environ.get("MOTSFUSION_KITTI_ROOT"),
+                        help="KITTI tracking folder (default $MOTSFUSION_KITTI_ROOT; without one: the synthetic street only)")
     parser.add_argument("--seq", default="0001")
     add_output_options(parser, "sensor_report")
     args = parser.parse_args(argv)
     args.out = output_path(args, "sensor_report")
     report = {"synth (seed 0)": measure(synth_street(seed=0, num_frames=args.frames), args.frames)}
-    if (args.kitti_root / "poses" / f"{args.seq}.txt").is_file():
+    if args.kitti_root and (Path(args.kitti_root) / "poses" / f"{args.seq}.txt").is_file():
         report[f"KITTI replay {args.seq}"] = measure(replay_kitti(args.kitti_root, args.seq, frames=(0, args.frames)), args.frames)
     else:
         print(f"(no KITTI data at {args.kitti_root}: synthetic street only)")

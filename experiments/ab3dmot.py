@@ -15,7 +15,7 @@ they came from (``None`` where AB3DMOT reports its prediction of an object it
 did not detect in that frame); `result_labels` writes them as KITTI tracking
 results, and the MOTS peer (``peers.py``) takes each detected entry's mask.
 
-    python experiments/ab3dmot.py --kitti-root ../shared/kitti --out DIR [--ego] [--thresholds]
+    python experiments/ab3dmot.py --kitti-root DIR --out DIR [--ego] [--thresholds]
 """
 
 from __future__ import annotations

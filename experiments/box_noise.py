@@ -10,18 +10,18 @@ detection more than 1 m off is a wrong match or a gross error, not noise).
 The heading error (modulo pi: a box is symmetric) is reported too.  The fitted
 ``(a, b)`` pairs are `FusionConfig.car_box_noise` and ``pedestrian_box_noise``.
 
-    python experiments/box_noise.py [--kitti-root ../shared/kitti] [--update-results]
+    python experiments/box_noise.py --kitti-root DIR [--update-results]
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
+import common
 import numpy as np
 from scipy.optimize import linear_sum_assignment, minimize
-
-import common
 
 KINDS = {"car": ("Car", "Car"), "pedestrian": ("Pedestrian", "Pedestrian")}  # label type, PointRCNN file
 BINS = (0, 10, 20, 30, 40, 50, 60, 80)
@@ -70,7 +70,8 @@ def fit_sigma(r: np.ndarray, e: np.ndarray) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     p = common.output_parser(__doc__.split("\n\n")[0])
-    p.add_argument("--kitti-root", type=Path, default=common.HERE.parent.parent / "shared" / "kitti")
+    p.add_argument("--kitti-root", type=Path, default=os.environ.get("MOTSFUSION_KITTI_ROOT"),
+                   required=os.environ.get("MOTSFUSION_KITTI_ROOT") is None, help="KITTI tracking folder (default $MOTSFUSION_KITTI_ROOT)")
     args = p.parse_args(argv)
     seqs = list(common.TRAINING)
     common.check_root(args.kitti_root, seqs)

@@ -23,7 +23,7 @@ sequences, is the peer each held-out row is compared with, overall and per
 sequence (a collapse: a sequence where the default mode loses more than 5 HOTA
 to it).
 
-    python experiments/box_only.py [--kitti-root ../shared/kitti] [--workers 2] [--update-results]
+    python experiments/box_only.py --kitti-root DIR [--workers 2] [--update-results]
 """
 
 from __future__ import annotations
@@ -34,11 +34,11 @@ import sys
 import time
 from pathlib import Path
 
+import common
 from tqdm import tqdm
 
-import common
 from motsfusion_jax.host.workers import worker_pool
-from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
+from motsfusion_jax.tracking.config import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
 
 MODES = ("nofill", "full", "online")
 CLASSES = {"car": 1, "pedestrian": 2}
@@ -164,6 +164,7 @@ def _score_one(kitti_root: str, out: str, seq_name: str, wanted: dict) -> tuple[
 def _peer_one(kitti_root: str, out: str, seq_name: str) -> tuple[str, dict, dict]:
     """AB3DMOT's four variants on one sequence: raw per-class metrics and the seconds of its track calls."""
     import ab3dmot
+
     from motsfusion_jax.evaluation.mot import box_sequence_metrics, load_box_sequences
     from motsfusion_jax.host.formats.kitti import write_tracking_labels
 

@@ -4,7 +4,7 @@ MOT mode: the tracks' boxes without recovered entries (KITTI boxes are
 amodal), for the 2D tracklets and 3D merging, simulated and PointRCNN
 detections, cars.  Writes ``experiments/results/box_tracking.md`` and ``.json``.
 
-    python experiments/box_tracking.py [--kitti-root ../shared/kitti] [--seqs ...] [--workers 2]
+    python experiments/box_tracking.py --kitti-root DIR [--seqs ...] [--workers 2]
 """
 
 from __future__ import annotations

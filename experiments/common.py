@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from concurrent.futures import as_completed
@@ -56,7 +57,8 @@ def output_parser(description: str) -> argparse.ArgumentParser:
 
 def parser(description: str) -> argparse.ArgumentParser:
     p = output_parser(description)
-    p.add_argument("--kitti-root", type=Path, default=HERE.parent.parent / "shared" / "kitti", help="KITTI folder (default ../shared/kitti)")
+    p.add_argument("--kitti-root", type=Path, default=os.environ.get("MOTSFUSION_KITTI_ROOT"), required=os.environ.get("MOTSFUSION_KITTI_ROOT") is None,
+                   help="KITTI tracking folder (default $MOTSFUSION_KITTI_ROOT)")
     p.add_argument("--seqs", default=",".join(TRAINING), help="comma-separated sequences (default: every training sequence)")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes (default 2)")
     p.add_argument("--work", type=Path, default=WORK, help=f"rendered inputs and result files (default {WORK})")
@@ -126,9 +128,9 @@ def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simu
 def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, dict]:
     import dataclasses
 
-    from motsfusion_jax.tracking.pipeline import write_result
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.tracking import load_config, track_sequence
+    from motsfusion_jax.tracking.pipeline import write_result
 
     seq_obj = Sequence.load(data, seq)
     cache: dict = {}  # variants with equal stage-1 and fusion settings share those stages

@@ -3,7 +3,7 @@
 Simulated detections, cars, 3D merging without and with recovery ("none" has
 no 3D: it is the 2D tracklets).  Writes ``experiments/results/depth_ablation.md`` and ``.json``.
 
-    python experiments/depth_ablation.py [--kitti-root ../shared/kitti] [--seqs ...] [--workers 2]
+    python experiments/depth_ablation.py --kitti-root DIR [--seqs ...] [--workers 2]
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Simulated detections, stereo depth, cars.  The 2D-tracklet level is the dashed
 line.  Writes ``experiments/results/gap_ablation.md``, ``.json`` and ``.png``.
 
-    python experiments/gap_ablation.py [--kitti-root ../shared/kitti] [--seqs ...] [--workers 2] [--gaps 1,5,10,...]
+    python experiments/gap_ablation.py --kitti-root DIR [--seqs ...] [--workers 2] [--gaps 1,5,10,...]
 """
 
 from __future__ import annotations

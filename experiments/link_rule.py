@@ -21,7 +21,8 @@ import sys
 
 import bound_study
 import common
-from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
+
+from motsfusion_jax.tracking.config import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
 
 BOUNDS = (NO_LIMIT, 12, 8, 5, 3)
 

@@ -4,7 +4,7 @@ Simulated detections with stereo depth (cars and pedestrians), and PointRCNN
 detections (cars; masks from their boxes) with stereo depth.  Writes
 ``experiments/results/method_ablation.md`` and ``.json``.
 
-    python experiments/method_ablation.py [--kitti-root ../shared/kitti] [--seqs 0000,0001] [--workers 2]
+    python experiments/method_ablation.py --kitti-root DIR [--seqs 0000,0001] [--workers 2]
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The twelve training sequences are replayed (simulated detections, stereo
 depth), stages 1-3 run on them as ``track`` runs them, and every tracklet end
 with a trusted motion region becomes a sample with its true future
-(`motsfusion_jax.tracking.prior_data`).  Four folds of three sequences: for
+(`motsfusion_jax.prior.data`).  Four folds of three sequences: for
 each fold every model is fitted on the other nine sequences only and
 scored on the fold's three, so every number below is on sequences the model
 (and its settings) never saw.
@@ -33,65 +33,14 @@ ends show one object), false links and the true pairs left unlinked.
 
 from __future__ import annotations
 
-
+import common
 import numpy as np
 
-import common
 from motsfusion_jax.host.workers import worker_pool
+from motsfusion_jax.prior.evaluation import CT_NOISE, KF_ACCEL, KF_MEAS, kalman_predictions, mean_nll
 
 HORIZONS = (5, 10, 20)
-CT_NOISE = (0.05, 0.1, 0.2, 0.3, 0.5, 0.8)
-KF_ACCEL = (0.003, 0.01, 0.03, 0.1, 0.3)
-KF_MEAS = (0.5, 1.0, 2.0)
 THRESHOLDS = {1: (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0), 2: (0.3, 0.5, 0.7, 1.0, 1.5, 2.0, 3.0)}
-
-
-def kalman_predictions(samples, accel: float, meas: float):
-    """Constant-velocity Kalman filter over each end's history, then predicted 1 .. H frames on."""
-    n, horizon = len(samples), samples.targets.shape[1]
-    F = np.eye(4)
-    F[0, 2] = F[1, 3] = 1.0
-    Q = accel**2 * np.block([[np.eye(2) / 3, np.eye(2) / 2], [np.eye(2) / 2, np.eye(2)]])
-    H = np.hstack([np.eye(2), np.zeros((2, 2))])
-    R = meas * samples.covariance
-    x = np.zeros((n, 4))
-    P = np.tile(np.diag([100.0, 100.0, 4.0, 4.0]), (n, 1, 1))
-    started = np.zeros(n, bool)
-    for t in range(samples.history.shape[1]):
-        z = samples.history[:, t].astype(np.float64)
-        seen = np.all(np.isfinite(z), axis=1)
-        x = np.where(started[:, None], x @ F.T, x)
-        P = np.where(started[:, None, None], F @ P @ F.T + Q, P)
-        first = seen & ~started
-        x[first, :2] = z[first]
-        upd = seen & started
-        if upd.any():
-            S = H @ P[upd] @ H.T + R[upd]
-            K = P[upd] @ H.T @ np.linalg.inv(S)
-            x[upd] = x[upd] + np.einsum("nij,nj->ni", K, z[upd] - x[upd, :2])
-            P[upd] = (np.eye(4) - K @ H) @ P[upd]
-        started |= seen
-    # the filter ends at the end's last measured centre; predictions start from the end's own centre
-    x[:, :2] = samples.centre
-    centres = np.zeros((n, horizon, 2))
-    covariances = np.zeros((n, horizon, 2, 2))
-    for k in range(horizon):
-        x = x @ F.T
-        P = F @ P @ F.T + Q
-        centres[:, k] = x[:, :2]
-        covariances[:, k] = P[:, :2, :2]
-    return centres, covariances
-
-
-def mean_nll(centres, covariances, samples) -> float:
-    """The training criterion of the priors (each entry's NLL softly capped at 10 nats), per entry."""
-    import jax.numpy as jnp
-
-    from motsfusion_jax.tracking.prior_training import gaussian_nll, soft_cap
-
-    nll = soft_cap(gaussian_nll(jnp.asarray(centres), jnp.asarray(covariances), jnp.asarray(samples.targets),
-                                jnp.asarray(samples.target_valid)), 10.0)
-    return float(np.where(samples.target_valid, np.asarray(nll), 0.0).sum() / max(samples.target_valid.sum(), 1))
 
 
 def links(model, samples, thresholds: dict[int, float]):
@@ -99,8 +48,8 @@ def links(model, samples, thresholds: dict[int, float]):
     import jax.numpy as jnp
 
     from motsfusion_jax.core.motion_model import candidate_distances
+    from motsfusion_jax.prior.training import _rows, summarise
     from motsfusion_jax.tracking.merging import Link, choose_links
-    from motsfusion_jax.tracking.prior_training import _rows, summarise
 
     if not len(samples.pairs):
         return 0, 0, 0
@@ -152,10 +101,9 @@ def main(argv=None) -> int:
 
 def predict_folds(args) -> None:
     """The prediction and merge-decision tables (module text); each fold's learned prior saved under WORK/priors."""
-    from motsfusion_jax.core.learned_prior import save_prior
     from motsfusion_jax.core.motion_model import ConstantTurn
-    from motsfusion_jax.tracking.prior_data import PriorSamples, collect_samples, samples_folder
-    from motsfusion_jax.tracking.prior_training import TrainConfig, prediction_errors, predictions, train_prior
+    from motsfusion_jax.prior.data import PriorSamples, collect_samples, samples_folder
+    from motsfusion_jax.prior.training import TrainConfig, prediction_errors, predictions, save_prior, train_prior
 
     seqs = common.TRAINING
     done = common.timed("samples")
@@ -326,7 +274,7 @@ def write(args, report, per_fold, link_counts, chosen, everything, pooled) -> No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from motsfusion_jax.tracking.prior_training import prediction_errors
+    from motsfusion_jax.prior.training import prediction_errors
 
     models = list(report)
     header = ["class", "model"] + [f"{m}@{h}" for h in HORIZONS for m in ("ADE", "FDE", "NLL")]

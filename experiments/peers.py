@@ -31,11 +31,11 @@ import sys
 import time
 from pathlib import Path
 
+import common
+import tune
 from tqdm import tqdm
 
-import common
 from motsfusion_jax.host.workers import worker_pool
-import tune
 
 PEERS = ("SORTTracker", "ByteTrackTracker", "OCSORTTracker", "BoTSORTTracker", "CBIoUTracker", "McByteTracker")
 # the defaults, and the confirmation length the other peers default to (SORT and OC-SORT wait 3 frames, the rest 2)
@@ -69,9 +69,9 @@ def run_ab3dmot(seq, data: Path, options: dict):
     """AB3DMOT on the sequence folder's PointRCNN files (the 3D box of each of its masks); each entry AB3DMOT
     matched to a detection in its frame carries that detection's mask (by class and 2D box), its predictions
     of undetected objects have none and are not reported.  The result `Tracks` and its track calls' seconds."""
+    import ab3dmot
     import numpy as np
 
-    import ab3dmot
     from motsfusion_jax.tracking import Tracklet, to_tracks
     from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS
 
@@ -106,8 +106,9 @@ def run_peer(seq, peer: str, options: dict):
     import supervision as sv
     import trackers
 
-    from motsfusion_jax.tracking import TrackletConfig, Tracklet, to_tracks
-    from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS, filtered_detections
+    from motsfusion_jax.tracking import Tracklet, TrackletConfig, to_tracks
+    from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS
+    from motsfusion_jax.tracking.tracklets import filtered_detections
 
     config = TrackletConfig()
     per_frame = [filtered_detections(seq, t, config) for t in range(seq.num_frames)]
@@ -251,7 +252,7 @@ def main(argv=None) -> int:
                 if truth >= SMALL and mine["HOTA"] < theirs["HOTA"] - 5:
                     report["collapses"].append({"source": source, "class": cls, "sequence": s, "HOTA": mine["HOTA"],
                                                 "peer": best, "peer_HOTA": theirs["HOTA"]})
-    notes = [f"KITTI replay of the twelve training sequences, stereo depth; the peers see the same detections as the project.",
+    notes = ["KITTI replay of the twelve training sequences, stereo depth; the peers see the same detections as the project.",
              f"Command: `{common.command_line()}`.",
              "Held-out: a fold's setting (peers) or output policy (this project) is chosen on the other nine sequences. "
              "ms/frame: the peers' update calls with their default settings, both classes (this project's seconds per frame are in method_ablation.md). "

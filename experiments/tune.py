@@ -34,12 +34,12 @@ import json
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 import common
 import fill_audit
+from tqdm import tqdm
+
 from motsfusion_jax.host.workers import worker_pool
-from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
+from motsfusion_jax.tracking.config import NO_GAP_LIMIT as NO_LIMIT  # imports no JAX
 
 MODES = ("nofill", "full", "online", "online-nofill")
 #: each mode's tracking mode and settings besides the policy (off)

@@ -91,6 +91,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", CASES)
 def test_annotations_hold_at_run_time(name):
     fn, args, kwargs = CASES[name]

@@ -13,6 +13,7 @@ def test_the_page_has_its_examples():
     assert len(BLOCKS) == 3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", range(len(BLOCKS)))
 def test_each_example_runs(k, capsys):
     exec(compile(BLOCKS[k], f"docs/api.md, example {k + 1}", "exec"), {})

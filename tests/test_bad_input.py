@@ -221,6 +221,104 @@ def test_eval_refuses_result_masks_of_another_size_and_names_every_missing_resul
     assert "no result file for 2 of 2 sequence(s): other.txt, synth.txt" in capsys.readouterr().err
 
 
+def _results_of(root: Path, tmp_path: Path, kind: str) -> Path:
+    """A result folder that eval accepts: the ground truth itself as MOTS results, or as KITTI tracking results."""
+    res = tmp_path / f"res-{kind}"
+    res.mkdir()
+    if kind == "mots":
+        (res / "synth.txt").write_text((root / "instances_txt" / "synth.txt").read_text())
+    else:
+        rows = [line.split() for line in (root / "label_02" / "synth.txt").read_text().splitlines()]
+        (res / "synth.txt").write_text("".join(" ".join(r[:17] + ["1.0"]) + "\n" for r in rows if r[1] != "-1"))
+    return res
+
+
+@pytest.mark.parametrize("kind", ["mots", "boxes"])
+@pytest.mark.parametrize("where", ["ground truth", "results"])
+@pytest.mark.parametrize("damage, message", [
+    (lambda text: "\ufeff" + text, ":1: starts with a UTF-8 byte-order mark, which TrackEval cannot read"),
+    (lambda text: text + "\n\n", "blank line, which TrackEval cannot read"),
+    (lambda text: "\n" + text, ":1: blank line, which TrackEval cannot read"),
+])
+def test_eval_names_what_trackeval_cannot_read_and_prints_none_of_its_own(street, tmp_path, capfd, kind, where, damage, message):
+    root = _copy(street, tmp_path)
+    res = _results_of(root, tmp_path, kind)
+    boxes = ["--boxes"] if kind == "boxes" else []
+    assert main(["eval", "--gt", str(root), "--results", str(res), *boxes]) == 0
+    capfd.readouterr()
+    target = (root / ("instances_txt" if kind == "mots" else "label_02") / "synth.txt") if where == "ground truth" else res / "synth.txt"
+    target.write_text(damage(target.read_text()), encoding="utf-8")
+    assert main(["eval", "--gt", str(root), "--results", str(res), *boxes]) == 2
+    out, err = capfd.readouterr()
+    assert f"{target}{message if message.startswith(':') else ''}" in err and message in err
+    assert "Traceback" not in out + err and "TrackEval" not in out.replace("TrackEval cannot", "")
+
+
+@pytest.mark.parametrize("kind", ["mots", "boxes"])
+@pytest.mark.parametrize("make, message", [
+    (lambda p: p.mkdir(), "a folder, where a file should be"),
+    (lambda p: p.symlink_to(p.name), "a symbolic link loop"),
+])
+def test_eval_names_a_result_path_that_is_not_a_file(street, tmp_path, capsys, kind, make, message):
+    root = _copy(street, tmp_path)
+    res = _results_of(root, tmp_path, kind)
+    (res / "synth.txt").unlink()
+    make(res / "synth.txt")
+    assert main(["eval", "--gt", str(root), "--results", str(res), *(["--boxes"] if kind == "boxes" else [])]) == 2
+    assert f"{res / 'synth.txt'}: {message} (the result file of sequence synth)" in capsys.readouterr().err
+
+
+def test_an_empty_seqmap_is_named_by_track_and_eval(street, tmp_path, capsys):
+    root, seqmap = _copy(street, tmp_path), tmp_path / "empty.seqmap"
+    seqmap.write_text("")
+    assert _track(root, tmp_path / "out", "--seqmap", str(seqmap)) == 2
+    assert f"{seqmap}: the seqmap lists no sequence" in capsys.readouterr().err
+    assert main(["eval", "--gt", str(root), "--results", str(root), "--seqmap", str(seqmap)]) == 2
+    assert f"{seqmap}: the seqmap lists no sequence" in capsys.readouterr().err
+
+
+def _with_extra_pose(root: Path, copies: int):
+    poses = (root / "poses" / "synth.txt").read_text().splitlines(keepends=True)
+    (root / "poses" / "synth.txt").write_text("".join(poses + poses[-1:] * copies))
+
+
+def _calib_value(line: int, column: int, value: str):
+    def damage(root: Path):
+        path = root / "calib" / "synth.txt"
+        rows = [r.split() for r in path.read_text().splitlines()]
+        key = next(k for k, r in enumerate(rows) if r[0] == ("P2:" if line == 2 else "P3:"))
+        rows[key][column] = value
+        path.write_text("".join(" ".join(r) + "\n" for r in rows))
+        return key + 1
+    return damage
+
+
+@pytest.mark.parametrize("damage, where, message", [
+    (lambda root: _with_extra_pose(root, 1), "poses/synth.txt:5", "5 poses, but the per-frame inputs"),
+    (lambda root: _with_extra_pose(root, FRAMES), "poses/synth.txt:5", f"{2 * FRAMES} poses, but the per-frame inputs"),
+    (_calib_value(2, 1, "0"), "calib/synth.txt:", "P2 must have positive focal lengths"),
+    (_calib_value(3, 4, "400"), "calib/synth.txt:", "P3 must be to the right of P2"),
+])
+def test_track_and_validate_name_the_line_of_an_implausible_calibration_or_pose_count(street, tmp_path, capsys, damage, where, message):
+    root = _copy(street, tmp_path)
+    damage(root)
+    problems = [str(p) for p in validate([root]).problems]
+    assert any(where in p and message in p for p in problems), problems
+    assert _track(root, tmp_path / "res") == 2
+    err = capsys.readouterr().err
+    assert where in err and message in err
+
+
+def test_track_refuses_a_3d_detection_file_that_cannot_be_read(street, tmp_path, capsys):
+    root = _copy(street, tmp_path)
+    folder = root / "detections" / "pointrcnn" / "Pedestrian"
+    folder.mkdir(parents=True)
+    (folder / "synth.txt").symlink_to("synth.txt")
+    assert not validate([root]).ok
+    assert _track(root, tmp_path / "res") == 2
+    assert f"{folder / 'synth.txt'}: a symbolic link loop (the Pedestrian 3D detections of sequence synth)" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------- track agrees with validate, before any work
 
 
@@ -243,7 +341,7 @@ def test_track_checks_its_output_paths_and_every_listed_sequence_first(street, t
 
 
 @pytest.mark.parametrize("damage, message", [
-    (lambda root: (root / "flow" / "synth" / "000001.png").unlink(), "flow/synth: no file for frame(s) 1"),
+    (lambda root: (root / "flow" / "synth" / "000001.png").unlink(), "flow/synth/000001.png: missing: flow needs a file for each of frames 0..2"),
     (lambda root: shutil.rmtree(root / "poses"), "poses/synth.txt: missing: sequence synth needs its camera poses"),
     (lambda root: (root / "detections" / "synth.txt").unlink(), "detections/synth.txt: missing: mode 2d needs the sequence's detections"),
 ])
@@ -265,7 +363,7 @@ def test_an_interrupted_render_is_refused(street, tmp_path, capsys):
         (root / "disparity" / "synth" / f"{t:06d}.png").unlink()
     assert not validate([root]).ok
     assert _track(root, tmp_path / "res") == 2
-    assert "no file for frame(s) 2-3" in capsys.readouterr().err
+    assert "disparity/synth/000002.png: missing: depth needs a file" in capsys.readouterr().err
 
 
 def test_an_interrupt_between_a_sequences_files_leaves_it_unfinished_for_resume(street, tmp_path, capsys, monkeypatch):

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -43,6 +44,7 @@ def test_baseline_recovers_a_noise_free_motion():
     np.testing.assert_allclose(bench.baseline_fit(src, dst), true, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_benchmark_writes_its_report(tmp_path):
     bench = load_benchmark()
     out = tmp_path / "fit.json"
@@ -65,9 +67,11 @@ def test_benchmark_writes_its_report(tmp_path):
         assert row["median_centre_difference_to_baseline_m"] < 0.02, (name, row)
 
 
+@pytest.mark.slow
 def test_whitened_baseline_reaches_the_batched_information_fit():
-    from motsfusion_jax.core import fit_se2
     from baseline import baseline_fit_pairs
+
+    from motsfusion_jax.core import fit_se2
 
     rng = np.random.default_rng(1)
     n = 40
@@ -96,6 +100,7 @@ def test_lof_benchmark_writes_its_report(tmp_path):
     assert report["speedup"] == report["top_k_ms_per_chunk"] / report["host_ms_per_chunk"]
 
 
+@pytest.mark.slow
 def test_device_check_runs_and_compares_against_a_cpu_process(tmp_path):
     """The GPU check at a tiny size on the CPU, the comparison forced: a CPU process against itself
     must give the same records and metrics."""
@@ -112,6 +117,7 @@ def test_device_check_runs_and_compares_against_a_cpu_process(tmp_path):
     assert c["identical_metrics"] and c["only_on_device"] == c["only_on_cpu"] == 0 and c["records"][0] > 0
 
 
+@pytest.mark.slow
 def test_scaling_benchmark_runs_track_per_setting_and_estimates_a_cluster(tmp_path):
     from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
 
@@ -133,6 +139,7 @@ def test_scaling_benchmark_runs_track_per_setting_and_estimates_a_cluster(tmp_pa
     assert abs(minutes[-1] * 60 - longest) < 1e-6 * longest + 1e-9
 
 
+@pytest.mark.slow
 def test_e2e_benchmark_times_decoding_track_and_replay_side_by_side(tmp_path):
     from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
 

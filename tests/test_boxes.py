@@ -16,8 +16,16 @@ import pytest
 from motsfusion_jax.core.box_model import RangeBoxNoise, box_measurements, heading_to_rotation_y
 from motsfusion_jax.front.cli import main
 from motsfusion_jax.host.errors import FormatError
-from motsfusion_jax.host.formats.kitti import (PointRcnnDetection, TrackingLabel, read_pointrcnn, read_tracking_labels,
-                                               write_calibration, write_pointrcnn, write_poses, write_tracking_labels)
+from motsfusion_jax.host.formats.kitti import (
+    PointRcnnDetection,
+    TrackingLabel,
+    read_pointrcnn,
+    read_tracking_labels,
+    write_calibration,
+    write_pointrcnn,
+    write_poses,
+    write_tracking_labels,
+)
 from motsfusion_jax.host.sequence import Sequence, evidence_for
 from motsfusion_jax.host.validate import validate
 from motsfusion_jax.scenes.synth import SYNTH_CALIB
@@ -153,7 +161,7 @@ def test_box_evidence_splits_at_the_gap_merges_and_fills_it(tracked):
 
 
 def test_the_box_results_carry_3d_boxes_in_kittis_frame(tracked, tmp_path):
-    from motsfusion_jax.evaluation.mot import write_tracking_results
+    from motsfusion_jax.host.results import write_tracking_results
 
     seq, result = tracked
     write_tracking_results(tmp_path / "road.txt", result.box_tracks())

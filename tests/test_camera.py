@@ -8,13 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from motsfusion_jax.core import (
-    back_project,
-    project,
-    projection_jacobian,
-    stereo_position_covariance,
-    transform_points,
-)
+from motsfusion_jax.core import back_project, project, projection_jacobian, stereo_position_covariance, transform_points
 
 # A KITTI-like stereo pair (made-up numbers of the usual size): f = 720 px, baseline 0.54 m,
 # both cameras offset from the reference frame as KITTI's colour cameras are.
@@ -220,6 +214,7 @@ def test_residual_information_inverts_the_two_points_bird_s_eye_covariances():
     np.testing.assert_allclose(info, np.linalg.inv(cov), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_the_pixel_variance_traces_under_jit_vmap_and_grad():
     from motsfusion_jax.core import stereo_position_covariance
     from motsfusion_jax.scenes.synth import SYNTH_CALIB

@@ -25,6 +25,7 @@ def test_module_entry_point_runs():
     assert done.returncode == 0 and done.stdout.startswith("motsfusion-jax ")
 
 
+@pytest.mark.slow
 def test_tracking_in_worker_processes_and_ray_tasks_writes_the_same_files(tmp_path):
     from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
 
@@ -72,14 +73,15 @@ def _compile_something(env_extra, tmp_path):
 
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "MOTSFUSION_CACHE", "XDG_CACHE_HOME")}
     env.update(env_extra)
-    code = ("import numpy as np\nfrom motsfusion_jax.core import cache_folder, recentre\n"
-            "recentre(np.zeros((3, 3), np.float32), np.ones((3, 2), np.float32)).block_until_ready()\n"
+    code = ("import numpy as np\nfrom motsfusion_jax.core import cache_folder, enable_compilation_cache, recentre\n"
+            "enable_compilation_cache()\nrecentre(np.zeros((3, 3), np.float32), np.ones((3, 2), np.float32)).block_until_ready()\n"
             "print(cache_folder())\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     return done.stdout.strip()
 
 
+@pytest.mark.slow
 def test_persistent_compilation_cache_folder_follows_the_environment(tmp_path):
     ours, theirs, home = tmp_path / "ours", tmp_path / "theirs", tmp_path / "xdg"
     assert _compile_something({"MOTSFUSION_CACHE": str(ours)}, tmp_path) == str(ours)

@@ -8,7 +8,8 @@ import pytest
 
 from motsfusion_jax.host.errors import FormatError
 from motsfusion_jax.tracking import ConfirmationConfig, TrackEvidence, load_config, reported
-from motsfusion_jax.tracking.confirmation import NO_GAP_LIMIT, track_evidence
+from motsfusion_jax.tracking.config import NO_GAP_LIMIT
+from motsfusion_jax.tracking.confirmation import track_evidence
 from motsfusion_jax.tracking.tracklets import Tracklet
 
 CAR, PED = 1, 2
@@ -193,6 +194,7 @@ def _load_experiment(name):
     return module
 
 
+@pytest.mark.slow
 def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_would(tmp_path):
     """End to end on a short street: the policy drops tracks from the result file, details name them,
     and the tuning experiment's score of that policy (applied to the unconfirmed result) is the score

@@ -11,9 +11,9 @@ import pytest
 from motsfusion_jax.evaluation import evaluate_mots
 from motsfusion_jax.host.formats import MotsRecord, SeqmapEntry, write_mots_txt, write_seqmap
 from motsfusion_jax.host.rle import encode_mask
+from motsfusion_jax.host.sequence import Sequence
 from motsfusion_jax.scenes import SensorConfig, synth_street, write_sequence
 from motsfusion_jax.tracking import build_tracklets, oracle_tracklets, to_tracks
-from motsfusion_jax.host.sequence import Sequence
 
 trackeval = pytest.importorskip("trackeval")
 
@@ -46,6 +46,7 @@ def trackeval_kitti_mots(gt_root: Path, trackers: Path, tracker: str, out: Path)
     return results["KittiMOTS"][tracker]["COMBINED_SEQ"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tracker", ["2d", "oracle"])
 def test_numbers_equal_trackevals_own_kitti_mots_evaluation(scored, tracker, tmp_path):
     root, trackers = scored

@@ -207,6 +207,7 @@ def objective_options(objective, shape):
     return options
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", OBJECTIVES)
 def test_gradients_match_finite_differences(objective):
     rng = np.random.default_rng(9)
@@ -232,6 +233,7 @@ def test_gradients_match_finite_differences(objective):
             np.testing.assert_array_equal(grad[1, 12:], 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", OBJECTIVES)
 def test_float32_gradients_agree_with_float64(objective):
     rng = np.random.default_rng(19)
@@ -347,6 +349,7 @@ def test_whitening_recovers_the_turn_that_ray_noise_hides_from_the_plain_fit():
     assert np.median(whitened) < 0.2 * np.median(plain)
 
 
+@pytest.mark.slow
 def test_points_with_a_bad_information_matrix_are_not_used():
     rng = np.random.default_rng(15)
     pairs, info = ray_noise_pairs(rng, 1, 30, np.array([0.3, 0.1, 0.02]))
@@ -417,6 +420,7 @@ def test_batches_of_any_size_share_one_compiled_fit():
     np.testing.assert_array_equal(np.asarray(one.xi)[0], np.asarray(fits[-1].xi)[0])
 
 
+@pytest.mark.slow
 def test_the_robust_scale_traces_under_jit_vmap_and_grad():
     rng = np.random.default_rng(23)
     src = rng.normal(size=(64, PAD, 2)) * 2.0

@@ -19,6 +19,7 @@ def demo(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_demo_writes_results_metrics_table_and_pictures(demo):
     metrics = json.loads((demo / "metrics.json").read_text())
     assert list(metrics) == ["oracle", "2d", "nofill", "full", "online"]
@@ -38,7 +39,7 @@ def test_demo_writes_results_metrics_table_and_pictures(demo):
 
 
 def test_overlay_colours_masks_by_track(demo):
-    from motsfusion_jax.front.plots import overlay, track_colour
+    from motsfusion_jax.front.plots import LEGEND_HEIGHT, overlay, track_colour
     from motsfusion_jax.host.formats.mots import read_mots_txt
     from motsfusion_jax.host.rle import decode_rle
     from motsfusion_jax.host.sequence import Sequence
@@ -47,6 +48,8 @@ def test_overlay_colours_masks_by_track(demo):
     records = [r for r in read_mots_txt(demo / "results" / "full" / "synth.txt") if r.frame == 5]
     assert records
     image = overlay(seq, 5, records, set())
+    assert image.shape[:2] == (seq.image_size[0] + LEGEND_HEIGHT, seq.image_size[1])  # the legend band under the frame
+    image = image[: seq.image_size[0]]
     r = max(records, key=lambda r: decode_rle(r.rle, *seq.image_size).sum())
     mask = decode_rle(r.rle, *seq.image_size).astype(bool)
     inside = image[mask].astype(float).mean(axis=0)
@@ -55,6 +58,7 @@ def test_overlay_colours_masks_by_track(demo):
     assert np.linalg.norm(inside - colour) < np.linalg.norm(grey - colour)  # the mask is tinted with its track's colour
 
 
+@pytest.mark.slow
 def test_plot_command_draws_any_result_folder(demo, tmp_path):
     assert main(["plot", "--seq-root", str(demo / "data"), "--results", str(demo / "results" / "online"),
                  "--out", str(tmp_path), "--no-video", "--reconstruct", "1"]) == 0
@@ -75,6 +79,7 @@ def test_track_stops_before_any_work_on_bad_input(tmp_path, capsys):
     assert not (tmp_path / "res").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["nofill", "online"])
 def test_track_cli_runs_the_3d_modes(tmp_path, mode):
     root = tmp_path / "root"
@@ -85,6 +90,7 @@ def test_track_cli_runs_the_3d_modes(tmp_path, mode):
     assert "merges" in done.stdout and (tmp_path / "res" / "synth.txt").is_file() and (tmp_path / "boxes" / "synth.txt").is_file()
 
 
+@pytest.mark.slow
 def test_track_motion_model_by_name_by_file_and_refused(tmp_path, capsys):
     root = tmp_path / "root"
     write_sequence(synth_street(seed=3, num_frames=12), SensorConfig(seed=3), root, progress=False)
@@ -111,7 +117,8 @@ def test_track_motion_model_by_name_by_file_and_refused(tmp_path, capsys):
     # paper's paths, so it merges what the default merges), and a file that is not a prior
     import jax
 
-    from motsfusion_jax.core.learned_prior import new_prior, save_prior
+    from motsfusion_jax.core.learned_prior import new_prior
+    from motsfusion_jax.prior.training import save_prior
 
     fresh = tmp_path / "fresh.eqx"
     save_prior(new_prior(jax.random.key(0)), fresh)
@@ -151,3 +158,15 @@ def test_track_labels_of_nearby_objects_do_not_overlap(tmp_path):
               for k, p in enumerate(starts)}
     details = {"sequence": "x", "mode": "full", "camera": [[0, 0, 0], [0, 0, 5]], "tracks": tracks, "links": []}
     assert birds_eye(details, tmp_path / "bev.png").stat().st_size > 0
+
+
+def test_a_reconstruction_names_the_frames_whose_points_are_not_the_object():
+    from motsfusion_jax.front.plots import stray_points
+
+    rng = np.random.default_rng(0)
+    car = [rng.normal(0, 0.8, (100, 3)) for _ in range(5)]
+    assert stray_points(car) == (0.0, [])
+    background = car[:3] + [np.vstack([car[3], rng.normal(0, 0.5, (20, 3)) + [30, 0, 40]])] + car[4:]
+    share, frames = stray_points(background)
+    assert share == pytest.approx(20 / 520) and frames == [3]
+    assert stray_points([np.zeros((0, 3))]) == (0.0, [])

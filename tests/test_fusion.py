@@ -197,6 +197,7 @@ def test_world_points_use_two_call_sizes_and_equal_one_unpadded_call(monkeypatch
     assert set(sizes) == set(fusion.WORLD_CALL_POINTS)
 
 
+@pytest.mark.slow
 def test_stages_1_and_3_together_equal_them_in_turn_and_read_each_depth_map_once():
     from motsfusion_jax.scenes import synth_street
     from motsfusion_jax.tracking.fusion import fuse_with_tracklets

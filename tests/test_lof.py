@@ -8,8 +8,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from sklearn.neighbors import LocalOutlierFactor
 
-from motsfusion_jax.core import lof as lof_module
 from motsfusion_jax.core import local_outlier_factor, lof_inlier_mask
+from motsfusion_jax.core import lof as lof_module
 
 PAD = 48  # every test set is padded to this length, so the kernel compiles once per k
 
@@ -192,6 +192,7 @@ def test_distances_per_coordinate_equal_the_plain_reduction():
                                   np.sort(np.argsort(exact, -1)[..., :20], -1))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("selection", ["host", "top_k"])
 def test_scores_are_differentiable_with_either_selection(selection):
     rng = np.random.default_rng(12)

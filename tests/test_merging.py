@@ -18,9 +18,17 @@ from motsfusion_jax.scenes import Box3D, FlowModel, SensorConfig, SimulatedDetec
 from motsfusion_jax.scenes.render import CAMERA_HEIGHT
 from motsfusion_jax.scenes.scene import Scene
 from motsfusion_jax.scenes.synth import CAR_DIMS, SYNTH_CALIB
+from motsfusion_jax.tracking import (
+    MergeConfig,
+    TrackletConfig,
+    build_tracklets,
+    fuse,
+    merge_tracklets,
+    recover,
+    track_online,
+    track_sequence,
+)
 from motsfusion_jax.tracking.pipeline import fill_entries
-from motsfusion_jax.tracking import (MergeConfig, TrackletConfig, build_tracklets, fuse, merge_tracklets, recover,
-                                     track_online, track_sequence)
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=True)
@@ -130,6 +138,7 @@ def test_two_cars_crossing_behind_a_wall_keep_their_own_tracks(crossing):
     assert wrong and all(c.distance > MergeConfig().car_threshold for c in wrong)
 
 
+@pytest.mark.slow
 def test_a_stationary_motion_model_loses_the_merges_that_need_motion(crossing):
     from motsfusion_jax.core.motion_model import ConstantTurn, Stationary
 
@@ -154,6 +163,7 @@ def test_a_stationary_motion_model_loses_the_merges_that_need_motion(crossing):
         merge_tracklets(tracklets, motions, MergeConfig(motion_model="constant-velocity"))
 
 
+@pytest.mark.slow
 def test_candidate_distances_are_differentiable_in_the_model_parameters(passing):
     import equinox as eqx
     import jax
@@ -311,6 +321,7 @@ def _truncated(seq, n):
     )
 
 
+@pytest.mark.slow
 def test_online_mode_never_reads_a_future_frame():
     """What the online mode reports for frame t depends on frames up to t + its confirmation delay alone."""
     from motsfusion_jax.tracking import load_config
@@ -337,6 +348,7 @@ def test_online_merges_the_reappearing_car(passing):
     assert 20 in filled and not filled & hidden and not filled & {3, 4}
 
 
+@pytest.mark.slow
 def test_a_track_of_one_frame_tracklets_is_not_filled():
     """A parked car detected only every other frame: one-frame tracklets, chained by the stationary
     fall-back.  Such chains are what false-positive blobs on the background make, so they are not filled

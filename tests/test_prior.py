@@ -7,13 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_merging import passing  # noqa: F401  (the fixture: a car passing behind a wall)
 
-from motsfusion_jax.core.learned_prior import load_prior, new_prior, save_prior
+from motsfusion_jax.core.learned_prior import load_prior, new_prior
 from motsfusion_jax.core.motion import constant_turn_path
 from motsfusion_jax.core.motion_model import ConstantTurn
-from motsfusion_jax.tracking.prior_data import HISTORY, PriorSamples, samples_file, samples_folder
-from motsfusion_jax.tracking.prior_training import TrainConfig, evaluate, prediction_errors, predictions, train_prior
-from test_merging import passing  # noqa: F401  (the fixture: a car passing behind a wall)
+from motsfusion_jax.prior.data import HISTORY, PriorSamples, samples_file, samples_folder
+from motsfusion_jax.prior.training import TrainConfig, evaluate, prediction_errors, predictions, save_prior, train_prior
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti"
 
@@ -56,6 +56,7 @@ def trained(synthetic):
                        progress=False)
 
 
+@pytest.mark.slow
 def test_an_untrained_prior_predicts_the_constant_turn_model(synthetic):
     prior = new_prior(jax.random.key(0))
     ours, paper = predictions(prior, synthetic), predictions(ConstantTurn(0.3, 1.0), synthetic)
@@ -63,6 +64,7 @@ def test_an_untrained_prior_predicts_the_constant_turn_model(synthetic):
     np.testing.assert_allclose(ours[1], paper[1], atol=0.01)  # the initial rho: about 3e-4 m^2 per frame
 
 
+@pytest.mark.slow
 def test_training_on_constant_turn_paths_recovers_them(synthetic, trained):
     held_out = _constant_turn_samples(seed=1)
     assert trained.train_loss[-1] < trained.train_loss[0] - 1.0
@@ -76,6 +78,7 @@ def test_training_on_constant_turn_paths_recovers_them(synthetic, trained):
     assert evaluate(trained.prior, held_out) < evaluate(ConstantTurn(), held_out)
 
 
+@pytest.mark.slow
 def test_the_prior_round_trips_through_its_file(tmp_path, synthetic, trained):
     path = tmp_path / "prior.eqx"
     save_prior(trained.prior, path)
@@ -102,12 +105,13 @@ def test_samples_select_and_concatenate_keep_the_pairs(synthetic):
     assert part.pairs.tolist() == [[0, 1]] and part.same.tolist() == [True]
 
 
+@pytest.mark.slow
 def test_samples_of_a_car_behind_a_wall_have_its_true_future():
-    from test_merging import MISSED, PERFECT, SPEED, TRACKLETS, _scene, _car
+    from test_merging import MISSED, PERFECT, SPEED, TRACKLETS, _car, _scene
 
+    from motsfusion_jax.prior.data import sequence_samples
     from motsfusion_jax.scenes import FlowModel, SensorConfig, generate
     from motsfusion_jax.tracking import build_tracklets, fuse
-    from motsfusion_jax.tracking.prior_data import sequence_samples
 
     scene = _scene("pass", lambda t: [_car(1, -10.0 + SPEED * t)], {t: {1} for t in MISSED})
     seq, source = generate(scene, SensorConfig(detector=PERFECT, flow=FlowModel(exact=True)))
@@ -124,6 +128,7 @@ def test_samples_of_a_car_behind_a_wall_have_its_true_future():
     assert samples.same.any()
 
 
+@pytest.mark.slow
 def test_candidate_scores_are_differentiable_in_the_prior_weights(passing):
     import equinox as eqx
 
@@ -164,6 +169,7 @@ def test_candidate_scores_are_differentiable_in_the_prior_weights(passing):
     assert along == pytest.approx(fd, rel=1e-4, abs=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (KITTI / "poses" / "0000.txt").is_file(), reason="needs ../shared/kitti")
 def test_train_prior_command_trains_on_kept_samples_and_refuses_bad_arguments(tmp_path, capsys):
     from motsfusion_jax.front.cli import main
@@ -202,3 +208,82 @@ def test_kept_samples_are_those_of_the_same_input_files(tmp_path):
     assert samples_file(folder, other, "0007") == before  # the same data under another root: the same samples
     (tmp_path / "label_02" / "0007.txt").write_text("labels changed\n")
     assert samples_file(folder, tmp_path, "0007") != before  # changed labels are replayed again, never reused
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _fake_root(tmp_path: Path, names=("0007", "0008")) -> Path:
+    """A KITTI folder whose files only key the kept samples (the commands below replay nothing)."""
+    root = tmp_path / "kitti"
+    for part in ("calib", "poses", "label_02"):
+        (root / part).mkdir(parents=True)
+        for name in names:
+            (root / part / f"{name}.txt").write_text(f"{part} {name}\n")
+    folder = samples_folder(tmp_path / "samples")
+    folder.mkdir(parents=True)
+    for k, name in enumerate(names):
+        _constant_turn_samples(n=60, seed=k).save(samples_file(folder, root, name))
+    return root
+
+
+@pytest.mark.slow
+def test_a_model_file_of_your_own_trains_saves_and_tracks_as_a_file(tmp_path, synthetic):
+    from motsfusion_jax.front.cli import _model_file
+    from motsfusion_jax.prior.training import save_model, train_model
+    from motsfusion_jax.tracking.config import MergeConfig
+    from motsfusion_jax.tracking.merging import motion_model
+
+    module, model = _model_file(EXAMPLES / "gain_prior.py")
+    result = train_model(model, synthetic, None, TrainConfig(epochs=60, learning_rate=3e-2), progress=False)
+    # the samples' measured steps overstate the true speed by 1 / 0.7: the learned car gain finds it
+    assert float(jnp.exp(result.prior.log_gain[1])) == pytest.approx(0.7, abs=0.03)
+    assert evaluate(result.prior, synthetic) < evaluate(model, synthetic) - 1.0
+    path = tmp_path / "gain.eqx"
+    save_model(result.prior, path, EXAMPLES / "gain_prior.py", MergeConfig(), {"epochs": 60})
+    back = motion_model(MergeConfig(motion_model=str(path)))  # as track --motion-model gain.eqx
+    for a, b in zip(predictions(result.prior, synthetic), predictions(back, synthetic)):
+        np.testing.assert_array_equal(a, b)
+    (tmp_path / "short.eqx").write_bytes(path.read_bytes()[:-20])
+    with pytest.raises(ValueError, match="short.eqx: the model's weights cannot be read"):
+        motion_model(MergeConfig(motion_model=str(tmp_path / "short.eqx")))
+
+
+@pytest.mark.slow
+def test_the_built_in_prior_as_a_model_file_trains_what_train_prior_trains(synthetic):
+    from motsfusion_jax.front.cli import _model_file
+    from motsfusion_jax.prior.training import train_model
+
+    config = TrainConfig(epochs=2)
+    _, model = _model_file(EXAMPLES / "mlp_prior.py")
+    ours, builtin = train_model(model, synthetic, None, config, progress=False), train_prior(synthetic, None, config, progress=False)
+    for a, b in zip(predictions(ours.prior, synthetic), predictions(builtin.prior, synthetic)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_train_prior_with_a_model_file_and_eval_prior_and_export_commands(tmp_path, capsys):
+    from motsfusion_jax.front.cli import main
+
+    root = _fake_root(tmp_path)
+    common = ["--kitti-root", str(root), "--samples", str(tmp_path / "samples")]
+    out = tmp_path / "gain.eqx"
+    assert main(["train-prior", *common, "--seqs", "0007", "--val-seqs", "0008", "--epochs", "5",
+                 "--model", str(EXAMPLES / "gain_prior.py"), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["eval-prior", *common, "--seqs", "0008", "--model", str(out), "--horizons", "5,10",
+                 "--json", str(tmp_path / "e.json")]) == 0
+    said = capsys.readouterr().out
+    assert "60 tracklet ends of 0008" in said and "constant turn (" in said and "Kalman CV" in said and "straight line" in said
+    errors = json.loads((tmp_path / "e.json").read_text())["errors"]
+    assert set(errors[str(out)]["cars"]) == {"5", "10"} and errors[str(out)]["cars"]["10"]["ends"] == 60
+    assert main(["eval-prior", *common, "--seqs", "0008", "--horizons", "50"]) == 2
+    assert "reaches past it" in capsys.readouterr().err
+    npz = tmp_path / "ends.npz"
+    assert main(["export-prior-data", *common, "--seqs", "0007,0008", "--out", str(npz)]) == 0
+    with np.load(npz) as data:
+        assert data["features"].shape[0] == 120 and list(data["feature_names"])[0] == "speed"
+        assert set(data["sequence"]) == {"syn"} and data["targets"].shape == (120, 12, 2)
+    assert main(["train-prior", *common, "--seqs", "0007", "--model", str(tmp_path / "none.py"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--model {tmp_path / 'none.py'}: no such file" in err

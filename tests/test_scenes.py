@@ -1,6 +1,7 @@
 """The scene generator: geometry, flow, sensors, determinism, and the KITTI replay's proofs."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,9 +13,19 @@ from hypothesis import strategies as st
 
 from motsfusion_jax.host.formats import read_tracking_labels
 from motsfusion_jax.host.validate import validate
-from motsfusion_jax.scenes import Box3D, DepthModel, FlowModel, PinholeCamera, SensorConfig, generate, render_frame, replay_kitti, scene_flow, synth_street
+from motsfusion_jax.scenes import (
+    Box3D,
+    DepthModel,
+    FlowModel,
+    PinholeCamera,
+    SensorConfig,
+    generate,
+    render_frame,
+    replay_kitti,
+    scene_flow,
+    synth_street,
+)
 from motsfusion_jax.scenes.render import box_depth_in_crop, image_crop, ray_box_depth
-
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti"
 needs_kitti = pytest.mark.skipif(not KITTI.is_dir(), reason=f"real KITTI files not found at {KITTI}")
@@ -142,6 +153,7 @@ def test_frames_do_not_depend_on_the_order_they_are_asked_for(street):
     np.testing.assert_array_equal(a.depth(30).depth, b.depth(30).depth)
 
 
+@pytest.mark.slow
 def test_simulated_detector_defaults_give_about_the_promised_recall_and_precision(street):
     seq, source = generate(street)
     tp = fp = visible = 0
@@ -200,6 +212,7 @@ def test_in_memory_sequence_has_everything_the_tracker_reads(street):
     np.testing.assert_allclose(seq.poses[0], np.eye(4), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_synth_and_replay_commands_write_valid_folders(tmp_path):
     run = lambda *a: subprocess.run([sys.executable, "-m", "motsfusion_jax", *a], capture_output=True, text=True)
     done = run("synth", "--out", str(tmp_path / "s"), "--frames", "3", "--depth", "lidar")
@@ -209,8 +222,18 @@ def test_synth_and_replay_commands_write_valid_folders(tmp_path):
     assert validate([tmp_path / "s"]).ok
     bad = run("replay", "--kitti-root", str(tmp_path / "nowhere"), "--seq", "0001", "--out", str(tmp_path / "r"))
     assert bad.returncode == 2 and "no sequence 0001" in bad.stderr
+    # no default folder: without --kitti-root the environment's MOTSFUSION_KITTI_ROOT, else a clear line
+    env = {k: v for k, v in os.environ.items() if k != "MOTSFUSION_KITTI_ROOT"}
+    unset = subprocess.run([sys.executable, "-m", "motsfusion_jax", "replay", "--seq", "0001", "--out", str(tmp_path / "r")],
+                           capture_output=True, text=True, env=env)
+    assert unset.returncode == 2 and "--kitti-root DIR or MOTSFUSION_KITTI_ROOT=DIR" in unset.stderr
+    env["MOTSFUSION_KITTI_ROOT"] = str(tmp_path / "nowhere")
+    from_env = subprocess.run([sys.executable, "-m", "motsfusion_jax", "replay", "--seq", "0001", "--out", str(tmp_path / "r")],
+                              capture_output=True, text=True, env=env)
+    assert from_env.returncode == 2 and f"under {tmp_path / 'nowhere'}" in from_env.stderr
 
 
+@pytest.mark.slow
 @needs_kitti
 def test_replay_command_with_pointrcnn_detections(tmp_path):
     done = subprocess.run([sys.executable, "-m", "motsfusion_jax", "replay", "--kitti-root", str(KITTI), "--seq", "0003",
@@ -270,6 +293,7 @@ def test_poses_are_camera_to_world():
     assert len(static) >= 5, static
 
 
+@pytest.mark.slow
 def test_an_interrupted_render_leaves_the_previous_sequence_whole(tmp_path, monkeypatch):
     import motsfusion_jax.scenes.write as write
 

@@ -140,6 +140,7 @@ def test_validate_command_exit_codes(tmp_path):
     assert bad.stdout.strip() == f"{root / 'poses' / '0007.txt'}:1: expected 12 columns for a pose (the row-major 3x4 camera-to-world matrix), got 11"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not KITTI.is_dir(), reason=f"real KITTI files not found at {KITTI}")
 def test_every_shared_kitti_file_validates_cleanly():
     report = validate([KITTI])

@@ -9,7 +9,7 @@ import pytest
 
 from motsfusion_jax import OnlineTracker
 from motsfusion_jax.host.formats.mots import mots_text
-from motsfusion_jax.host.sequence import Sequence, Tracks
+from motsfusion_jax.host.sequence import Tracks
 from motsfusion_jax.scenes import SensorConfig, generate, synth_street, write_sequence
 from motsfusion_jax.tracking import track_sequence
 
@@ -34,6 +34,7 @@ def street():
     return seq.in_memory()
 
 
+@pytest.mark.slow
 def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
     batch = track_sequence(street, "online")
     tracker = OnlineTracker(street.calib, street.image_size, name=street.name)
@@ -53,6 +54,7 @@ def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
         tracker.step(*frame_arrays(street, 0)[0])
 
 
+@pytest.mark.slow
 def test_the_example_writes_the_file_track_writes(tmp_path):
     write_sequence(synth_street(num_frames=12), SensorConfig(), tmp_path / "data", progress=False)
     from motsfusion_jax.front.cli import main

@@ -5,9 +5,9 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
+from motsfusion_jax.host.formats.mots import DetectionRecord
 from motsfusion_jax.host.rle import encode_mask, rle_pixels
 from motsfusion_jax.host.sequence import Detections, Flow, Sequence
-from motsfusion_jax.host.formats.mots import DetectionRecord
 from motsfusion_jax.scenes import FlowModel, SensorConfig, SimulatedDetector, generate, synth_street
 from motsfusion_jax.scenes.synth import SYNTH_CALIB
 from motsfusion_jax.scenes.write import occlusion_gaps
@@ -31,6 +31,7 @@ def gt_track_of(scene, source, t, detection_index):
     return scene.boxes[t][source.detection_truth[t][detection_index]].track_id
 
 
+@pytest.mark.slow
 def test_perfect_inputs_never_switch_identity_inside_a_tracklet(perfect_street):
     scene, seq, source, tracklets = perfect_street
     for tr in tracklets:
@@ -42,6 +43,7 @@ def _tracklet_at(scene, source, tracklets):
     return {(gt_track_of(scene, source, t, j), t): tr.id for tr in tracklets for t, j in zip(tr.frames, tr.detections)}
 
 
+@pytest.mark.slow
 def test_never_occluded_objects_keep_one_tracklet_and_every_gap_starts_a_new_one(perfect_street):
     """The paper's stage 1 (no depth test); with the default depth test a never-occluded object's
     tracklet ends exactly where its mask's median depth changes by more than the bound in one frame
@@ -150,6 +152,7 @@ def test_thresholds_drop_weak_and_tiny_detections():
     assert [tr.frames for tr in build_tracklets(seq, ALL_SCORES)] == [[0]]  # the 6-pixel mask is dropped
 
 
+@pytest.mark.slow
 def test_oracle_follows_the_ground_truth_through_gaps(perfect_street):
     scene, seq, source, _ = perfect_street
     oracle = oracle_tracklets(seq, ALL_SCORES)
@@ -191,8 +194,8 @@ def test_config_file(tmp_path):
 def test_pixel_set_iou_equals_pycocotools_mask_iou():
     from pycocotools import mask as mask_utils
 
+    from motsfusion_jax.host.masks import MaskStack, mask_iou
     from motsfusion_jax.host.rle import rle_object
-    from motsfusion_jax.tracking.tracklets import MaskStack, mask_iou
 
     rng = np.random.default_rng(4)
     h, w = 30, 40
@@ -202,6 +205,7 @@ def test_pixel_set_iou_equals_pycocotools_mask_iou():
     np.testing.assert_allclose(ours, theirs, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_config_print_round_trips_and_track_resumes(tmp_path):
     import subprocess
     import sys

@@ -1,19 +1,17 @@
 """motsfusion-jax: MOTSFusion multi-object tracking and segmentation on a JAX geometry core.
 
-The package has three layers, each importing only downwards:
+Its layers import only downwards (tests/test_layers.py checks it):
 
-* `motsfusion_jax.core`: the JAX core (se(2) geometry, camera model, LOF,
-  batched Gauss-Newton fitting);
-* the NumPy host layer (association, bookkeeping, I/O);
-* `motsfusion_jax.front`: the command line.
+* `core` (the JAX geometry: se(2), the camera, LOF, the batched fits, the motion, depth and box
+  models) and `host` (the NumPy host layer: file formats, the sequence model, masks, workers)
+  import no other part of the package;
+* `scenes` (the scene generator), `tracking` (the tracker's stages) and `evaluation` (TrackEval's
+  metrics on our files) import only `core` and `host`;
+* `prior` (the learned motion prior's data and training) renders scenes and runs the tracker;
+* `front` (the command line, its executors, the demo, the pictures) sits on top.
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("motsfusion-jax")
-except PackageNotFoundError:  # running from a source tree without installation
-    __version__ = "0+unknown"
+from .version import __version__
 
 
 def __getattr__(name: str):

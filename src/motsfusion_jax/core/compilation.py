@@ -37,7 +37,7 @@ def cache_folder() -> Path | None:
 
 
 def enable_compilation_cache() -> Path | None:
-    """Point JAX's persistent compilation cache at `cache_folder` (called when `motsfusion_jax.core` is imported).
+    """Point JAX's persistent compilation cache at `cache_folder` (the tracker's entry points call it; importing the core does not).
 
     Every program is kept, however fast it compiled: the tracker compiles
     several dozen small programs per process, and together they cost more than

@@ -29,6 +29,8 @@ which is linear, so the covariance maps back exactly too.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from functools import partial
 from typing import Literal
 
@@ -42,7 +44,15 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .checks import bool_array, check_positive, finite_rows, real_array
 from .compilation import bucket
-from .linalg3 import add_damping, backward_substitute_transposed, cholesky_small, forward_substitute, inv_spd3, solve_spd3, spd_pivots_ok
+from .linalg3 import (
+    add_damping,
+    backward_substitute_transposed,
+    cholesky_small,
+    forward_substitute,
+    inv_spd3,
+    solve_spd3,
+    spd_pivots_ok,
+)
 from .se2 import SE2
 
 #: A pair needs at least this many valid points to be fitted.
@@ -88,6 +98,24 @@ class Se2Fit(eqx.Module):
     @property
     def transform(self) -> SE2:
         return SE2.exp(self.xi)
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """How `fit_se2` fits: its settings as one typed value (`tracking.config.FusionConfig.fit_config` builds
+    it from ``[fusion]``), each field the `fit_se2` keyword of its name."""
+
+    robust: RobustLoss = None  # None: plain least squares (the paper); "huber" or "cauchy": reweighted
+    robust_scale: float = 0.3  # metres of point distance (whitened: standard deviations)
+    robust_iterations: int = 4  # reweighting rounds after the first plain fit
+    max_steps: int = 20  # Gauss-Newton steps per whitened solve
+    rtol: float | None = None  # Gauss-Newton tolerances on xi (None: 1e-5 in float32, 1e-11 in float64)
+    atol: float | None = None
+    init: Init = "closed_form"  # the whitened solve's start: the plain fit's motion, or "zero"
+
+    def fit(self, points_src, points_dst, valid=None, weights=None, information=None) -> Se2Fit:
+        """`fit_se2` with these settings."""
+        return fit_se2(points_src, points_dst, valid, weights, information, **dataclasses.asdict(self))
 
 
 def fit_se2(

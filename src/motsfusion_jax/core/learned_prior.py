@@ -22,7 +22,7 @@ moving ends.  Everything is pure JAX: ``jax.grad`` of a loss on the
 predictions (or on `motion_model.candidate_distances`) reaches the weights.
 
 A prior is saved as one line of JSON (its sizes and how it was trained), then
-equinox's serialised leaves (`save_prior`, `load_prior`).
+equinox's serialised leaves (`prior_bytes`, `load_prior`).
 """
 
 from __future__ import annotations
@@ -181,21 +181,19 @@ def new_prior(key: PRNGKeyArray, width: int = 32, depth: int = 2, process_noise:
     return LearnedPrior(mlp, float(process_noise), json.dumps(dict(info or {}, width=width, depth=depth), sort_keys=True))
 
 
-def save_prior(prior: LearnedPrior, path: str | Path) -> None:
-    """Write the prior atomically: a JSON header line, then its leaves."""
+def prior_bytes(prior: LearnedPrior) -> bytes:
+    """The prior as its file holds it: a JSON header line, then its leaves (`prior.training.save_prior` writes it)."""
     import io
-
-    from ..host.textfile import write_bytes_atomic
 
     header = {"format": FORMAT, "version": VERSION, "features": list(FEATURES), "process_noise": prior.process_noise, **prior.details}
     buf = io.BytesIO()
     buf.write((json.dumps(header) + "\n").encode())
     eqx.tree_serialise_leaves(buf, prior)
-    write_bytes_atomic(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def load_prior(path: str | Path) -> LearnedPrior:
-    """Read a prior written by `save_prior` (a `ValueError` naming the file if it is not one)."""
+    """Read a prior file (`prior_bytes`; a `ValueError` naming the file if it is not one)."""
     path = Path(path)
     try:
         with path.open("rb") as f:

@@ -1,6 +1,6 @@
 """Closed-form small symmetric positive-definite linear algebra (3x3, and n x n for the 4x4 fit).
 
-Every pair fit, every stereo covariance and the optimistix block solver need a
+Every pair fit and every stereo covariance need a
 solve or an inverse of a 3x3 SPD matrix, thousands at a time.  Written out as
 elementwise arithmetic these vectorise over any batch shape and run the same on
 CPU and GPU, where a batched LAPACK call would loop over tiny matrices.

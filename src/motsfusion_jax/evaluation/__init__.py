@@ -1,4 +1,4 @@
-"""Scoring tracker output (host layer): loaders read files, metrics are TrackEval's.
+"""Scoring tracker output (imports only `core` and `host`): loaders read files, metrics are TrackEval's.
 
 `evaluate_mots` scores KITTI MOTS results (sMOTSA, MOTSA, MOTSP, TP, FP, FN,
 IDS, HOTA, DetA, AssA, LocA, IDF1) per class, with the ground truth's ignore
@@ -7,7 +7,8 @@ CLEAR and Identity metric classes.  `evaluate_boxes` scores KITTI MOT box
 results (MOTA with KITTI's and MOTChallenge's ID switches, MOTP, HOTA).
 """
 
-from .mot import evaluate_boxes, write_tracking_results
+from ..host.results import write_tracking_results
+from .mot import evaluate_boxes
 from .mots import CLASS_NAMES, evaluate_mots, summary_table
 
 __all__ = ["CLASS_NAMES", "evaluate_boxes", "evaluate_mots", "summary_table", "write_tracking_results"]

@@ -16,9 +16,9 @@ from collections import Counter
 
 import numpy as np
 
+from ..host.masks import MaskStack, mask_iou
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
-from ..tracking.tracklets import MaskStack, mask_iou
 
 
 def detection_identities(seq: Sequence, tracklets, min_iou: float = 0.5) -> dict[tuple[int, int], int]:

@@ -28,34 +28,12 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..host.formats.kitti import TrackingLabel, read_tracking_labels, tracking_labels_text
-from ..host.textfile import write_text_atomic
-from ..host.sequence import Tracks
-from .mots import CLASS_NAMES, check_results_present, sequence_lengths
+from ..host.formats.kitti import read_tracking_labels
+from ..host.textfile import check_strict_lines
+from .mots import CLASS_NAMES, check_results_present, quiet, sequence_lengths
 
 _EPS = np.finfo("float").eps
 REPORTED_BOXES = ("HOTA", "DetA", "AssA", "MOTA", "MOTA*", "MOTP", "IDS", "IDS*", "TP", "FP", "FN")
-
-
-def tracking_results_text(tracks: Tracks) -> str:
-    """A tracker's boxes as the text of a KITTI tracking result file (18 columns): the 3D box where a record
-    has one (and its observation angle alpha), else KITTI's unknown values (-1 size, -1000 position, -10 angles)."""
-    kinds = {1: "Car", 2: "Pedestrian"}
-
-    def label(r) -> TrackingLabel:
-        if r.box3d is None:
-            return TrackingLabel(r.frame, r.track_id, kinds[r.class_id], -1.0, -1, -10.0, r.box, (-1.0, -1.0, -1.0),
-                                 (-1000.0, -1000.0, -1000.0), -10.0, r.score)
-        h, w, l, x, y, z, ry = r.box3d
-        alpha = float(np.arctan2(np.sin(ry - np.arctan2(x, z)), np.cos(ry - np.arctan2(x, z))))
-        return TrackingLabel(r.frame, r.track_id, kinds[r.class_id], -1.0, -1, alpha, r.box, (h, w, l), (x, y, z), float(ry), r.score)
-
-    return tracking_labels_text([label(r) for r in tracks.records])
-
-
-def write_tracking_results(path: str | Path, tracks: Tracks) -> None:
-    """`tracking_results_text`, written atomically."""
-    write_text_atomic(path, tracking_results_text(tracks))
 
 
 def _box_dataset(gt_root: Path, results_dir: Path, lengths: dict[str, int], scratch: Path):
@@ -120,7 +98,9 @@ def load_box_sequences(gt_root: str | Path, results_dir: str | Path, lengths: di
     for name, n in lengths.items():
         read_tracking_labels(gt_root / "label_02" / f"{name}.txt", num_frames=n)
         read_tracking_labels(results_dir / f"{name}.txt", results=True, num_frames=n)
-    with tempfile.TemporaryDirectory(prefix="motsfusion-eval-") as scratch:
+        check_strict_lines(gt_root / "label_02" / f"{name}.txt")
+        check_strict_lines(results_dir / f"{name}.txt")
+    with tempfile.TemporaryDirectory(prefix="motsfusion-eval-") as scratch, quiet():
         dataset = _box_dataset(gt_root, results_dir, lengths, Path(scratch))
         return {name: BoxSequence(dataset.get_raw_seq_data("results", name), dataset) for name in lengths}
 

@@ -13,7 +13,9 @@ frame-count handling of this project's folders.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,9 +25,10 @@ from trackeval.utils import TrackEvalException
 
 from ..host.errors import FormatError
 from ..host.formats.kitti import read_poses, read_seqmap
-from ..host.formats.mots import read_mots_txt
+from ..host.formats.mots import ObjectClass, read_mots_txt
+from ..host.textfile import check_strict_lines
 
-CLASS_NAMES = {1: "car", 2: "pedestrian"}
+CLASS_NAMES = {c.value: c.label for c in ObjectClass}
 #: The numbers reported per class (percentages 0-100, counts as integers).
 REPORTED = ("HOTA", "DetA", "AssA", "LocA", "sMOTSA", "MOTSA", "MOTSP", "IDF1", "TP", "FP", "FN", "IDS")
 
@@ -47,11 +50,24 @@ class _Frame:
 
 def check_results_present(results_dir: Path, names) -> None:
     """FormatError naming every sequence whose result file is missing (not just the first)."""
+    from ..host.sequence import path_problem
+
     names = list(names)
+    for name in names:  # something there that is not a readable file: named on its own
+        problem = path_problem(Path(results_dir) / f"{name}.txt")
+        if problem:
+            raise FormatError(Path(results_dir) / f"{name}.txt", f"{problem} (the result file of sequence {name})")
     missing = [f"{name}.txt" for name in names if not (Path(results_dir) / f"{name}.txt").is_file()]
     if missing:
         raise FormatError(results_dir, f"missing: no result file for {len(missing)} of {len(names)} sequence(s): "
                                        + ", ".join(missing))
+
+
+@contextlib.contextmanager
+def quiet():
+    """TrackEval's own prints (a traceback before it raises, its progress lines) kept from the user."""
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        yield
 
 
 def _braces(path: Path) -> str:
@@ -72,6 +88,8 @@ def load_sequence(gt_file: Path, results_file: Path, num_frames: int) -> list[_F
         raise FormatError(results_file, "missing: no results for this sequence")
     image_size = (gt_records[0].height, gt_records[0].width) if gt_records else None
     read_mots_txt(results_file, ground_truth=False, num_frames=num_frames, check_overlap=True, image_size=image_size)
+    check_strict_lines(gt_file)
+    check_strict_lines(results_file)
     seq, tracker = results_file.stem, results_file.parent.name
     dataset = KittiMOTS({
         "GT_FOLDER": str(gt_file.parent), "GT_LOC_FORMAT": _braces(gt_file),
@@ -79,7 +97,8 @@ def load_sequence(gt_file: Path, results_file: Path, num_frames: int) -> list[_F
         "OUTPUT_FOLDER": str(results_file.parent.parent), "SEQ_INFO": {seq: num_frames}, "PRINT_CONFIG": False,
     })
     try:
-        raw = dataset.get_raw_seq_data(tracker, seq)
+        with quiet():  # TrackEval prints a traceback before raising; the FormatError below says it once
+            raw = dataset.get_raw_seq_data(tracker, seq)
     except TrackEvalException as err:  # what our readers let through and TrackEval refuses (overlapping ground truth)
         raise FormatError(gt_file, f"TrackEval refuses it with {results_file.name}: {err}") from None
     return [_Frame(raw["gt_ids"][t], raw["gt_classes"][t], raw["gt_dets"][t], raw["gt_ignore_region"][t],
@@ -121,7 +140,10 @@ def _report(res: dict) -> dict:
 def sequence_lengths(gt_root: Path, names: list[str] | None, seqmap: Path | None) -> dict[str, int]:
     """Sequences to score and their frame counts: from the seqmap, else poses, else the ground truth."""
     if seqmap is not None:
-        return {e.name: e.num_frames for e in read_seqmap(seqmap)}
+        entries = read_seqmap(seqmap)
+        if not entries:
+            raise FormatError(seqmap, "the seqmap lists no sequence")
+        return {e.name: e.num_frames for e in entries}
     if names is None:
         names = sorted(p.stem for p in (gt_root / "instances_txt").glob("*.txt"))
     out = {}

@@ -1,1 +1,1 @@
-"""Layer 3: the front (command line; later configuration, pictures, experiments)."""
+"""The top layer: the command line (`cli`), its executors (worker processes, Ray), the demo and the pictures."""

@@ -7,15 +7,16 @@ Each subcommand lives in a function ``_cmd_<name>(args) -> int`` registered in
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .. import __version__
+from ..tracking.config import MODES  # imports no JAX
+from ..version import __version__
 
-MODES = ("oracle", "2d", "nofill", "full", "online")  # tracking.pipeline.MODES, without importing JAX
 #: train-prior warns below this many tracklet ends (one KITTI sequence gives about 100 to 900)
 MIN_PRIOR_SAMPLES = 200
 
@@ -87,6 +88,25 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+KITTI_ROOT_VARIABLE = "MOTSFUSION_KITTI_ROOT"
+
+
+def _add_kitti_root(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--kitti-root", type=Path, default=None,
+                        help=f"KITTI tracking folder with calib/, poses/, label_02/ (default: ${KITTI_ROOT_VARIABLE}; "
+                        "docs/data.md says where to get it)")
+
+
+def _kitti_root(args: argparse.Namespace, command: str) -> Path | None:
+    """``--kitti-root``, else the environment's ``MOTSFUSION_KITTI_ROOT``; None (and a line saying so) if neither."""
+    root = args.kitti_root or os.environ.get(KITTI_ROOT_VARIABLE)
+    if not root:
+        print(f"motsfusion-jax {command}: give the KITTI tracking folder with --kitti-root DIR or {KITTI_ROOT_VARIABLE}=DIR "
+              "(calib/, poses/, label_02/; docs/data.md says where to get it)", file=sys.stderr)
+        return None
+    return Path(root)
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     """Render a real KITTI sequence's trajectories into a sequence folder."""
     from ..host.errors import FormatError
@@ -94,7 +114,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from ..scenes import replay_kitti, write_sequence
     from ..scenes.replay import parse_frame_range
 
-    root = Path(args.kitti_root)
+    root = _kitti_root(args, "replay")
+    if root is None:
+        return 2
     poses = root / "poses" / f"{args.seq}.txt"
     if not poses.is_file():
         print(f"motsfusion-jax replay: no sequence {args.seq} under {root} ({poses} is missing)", file=sys.stderr)
@@ -169,8 +191,9 @@ def _cmd_track(args: argparse.Namespace) -> int:
         print(f"motsfusion-jax track: {err}", file=sys.stderr)
         return 2
     if not names:
-        print(f"motsfusion-jax track: no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt, see docs/data.md)",
-              file=sys.stderr)
+        where = (f"{args.seqmap}: the seqmap lists no sequence" if args.seqmap else
+                 f"no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt, see docs/data.md)")
+        print(f"motsfusion-jax track: {where}", file=sys.stderr)
         return 2
     try:
         from ..tracking import load_config
@@ -225,6 +248,9 @@ def _names(names: list[str], shown: int = 4) -> str:
 
 def _cmd_train_prior(args: argparse.Namespace) -> int:
     """Replay KITTI sequences, collect the tracker's tracklet ends with their true futures, train a motion prior."""
+    args.kitti_root = _kitti_root(args, "train-prior")
+    if args.kitti_root is None:
+        return 2
     training = [s for s in args.seqs.split(",") if s]
     held_out = [s for s in (args.val_seqs or "").split(",") if s]
     both = sorted(set(training) & set(held_out))
@@ -243,15 +269,20 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
         problems.append(f"--out {args.out} is a folder; give the prior's file name, e.g. {args.out / 'prior.eqx'}")
     elif args.out.suffix != ".eqx":
         problems.append(f"--out {args.out}: a motion prior file ends in .eqx (track --motion-model tells them by that)")
+    module = model = None
+    if args.model is not None and not problems:
+        try:
+            module, model = _model_file(args.model)
+        except (OSError, ValueError, SyntaxError) as err:
+            problems.append(str(err))
     if problems:
         for problem in problems:
             print(f"motsfusion-jax train-prior: {problem}", file=sys.stderr)
         return 2
 
-    from ..core.learned_prior import save_prior
     from ..core.motion_model import ConstantTurn
-    from ..tracking.prior_data import PriorSamples, collect_samples, samples_folder
-    from ..tracking.prior_training import TrainConfig, evaluate, loss_curve, train_prior
+    from ..prior.data import PriorSamples, collect_samples, samples_folder
+    from ..prior.training import TrainConfig, evaluate, loss_curve, save_model, save_prior, train_model, train_prior
 
     folder = samples_folder(args.samples)
     workers = args.workers or min(os.cpu_count() or 1, len(training + held_out))
@@ -270,8 +301,12 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
     command = "motsfusion-jax " + shlex.join(args.argv)
     info = {"trained_on": training, "validated_on": held_out, "epochs": args.epochs, "merge_weight": args.merge_weight,
             "seed": args.seed, "command": command}
-    result = train_prior(train, val, config, info=info)
-    save_prior(result.prior, args.out)
+    if args.model is None:
+        result = train_prior(train, val, config, info=info)
+        save_prior(result.prior, args.out)
+    else:
+        result = train_model(model, train, val, config, loss=getattr(module, "loss", None))
+        save_model(result.prior, args.out, args.model, config.merge, info)
     curve = args.out.with_suffix(".png")
     loss_curve(result, curve, f"motion prior: {len(training)} training sequence(s)")
     baseline = ConstantTurn()
@@ -287,42 +322,9 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
     return 0
 
 
-def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool,
-              mots: bool = True) -> str:
-    """Track one sequence, write its files (the details last) and return the summary line."""
-    from ..host.sequence import Sequence
-    from ..tracking.pipeline import track_sequence, write_result
-
-    seq = Sequence.load(seq_root, name)
-    result = track_sequence(seq, mode, configs, progress=progress)
-    write_result(out, result, seq, boxes_out, mots)
-    return summary_line(seq, result, out if mots else None, boxes_out)
-
-
-def summary_line(seq, result, out: Path | None, boxes_out: Path | None = None) -> str:
-    """What `track` prints when a sequence is finished: tracks, merges, fills (recovered, and reported by the
-    output policy), speed per stage, the file."""
-    from ..tracking.pipeline import fill_entries
-
-    seconds = sum(result.seconds.values())
-    stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
-    links = len(result.merge.links) if result.merge else 0
-    fills = fill_entries(result.recovered, result.track_ids)
-    shown = sum((r.frame, r.track_id) in fills for r in result.tracks.records)
-    dropped = len(result.unconfirmed.track_ids()) - len(result.tracks.track_ids())
-    if out is not None and "masks" in seq.inputs:
-        where = str(out / f"{seq.name}.txt")
-    elif boxes_out is not None:
-        where = str(boxes_out / f"{seq.name}.txt") + ("" if out is None else " (3D detections without masks: no MOTS file)")
-    else:
-        where = str(out / "details" / f"{seq.name}.json")
-    return (f"{seq.name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {len(fills)} "
-            f"recovered, {shown} of them reported, {dropped} unconfirmed tracks not reported; {result.measured_by} evidence), "
-            f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {where}")
-
-
 def _track_all(args, names: list[str], configs) -> int:
     from ..host.errors import FormatError
+    from .executors import say_what_is_done, track_one
 
     args.progress = {"total": names, "finished": [], "current": []}
     todo = []
@@ -355,21 +357,105 @@ def _track_all(args, names: list[str], configs) -> int:
     return drive(args, todo, configs, LocalExecutor(workers))
 
 
-def say_what_is_done(args, how: str) -> None:
-    """One line: which sequences are finished, which are not, and how to go on."""
-    state = getattr(args, "progress", None)
-    if not state:
-        print(f"motsfusion-jax {args.command}: {how} before any result was written", file=sys.stderr)
-        return
-    done = state["finished"]
-    left = [n for n in state["total"] if n not in done]
-    if not left:
-        return
-    current = (f" ({', '.join(state['current'])}: stopped before the details file, the mark of a finished sequence, was written)"
-               if state["current"] else "")
-    print(f"motsfusion-jax {args.command}: {how}; {len(done)} of {len(state['total'])} sequence(s) finished"
-          f"{' (' + ', '.join(done) + ')' if done else ''}, not finished: {', '.join(left)}{current}; "
-          f"run the same command with --resume to go on", file=sys.stderr)
+def _model_file(path: Path):
+    """The module of a ``--model`` file and its untrained model (a ValueError saying what is wrong)."""
+    import equinox as eqx
+
+    from ..core.motion_model import MotionModel
+    from ..tracking.config import MergeConfig
+    from ..tracking.model_files import module_from_source
+
+    if not path.is_file():
+        raise ValueError(f"--model {path}: no such file")
+    module = module_from_source(path.read_text(), str(path))
+    model = module.motion_model(MergeConfig())
+    if not isinstance(model, MotionModel) or not isinstance(model, eqx.Module):
+        raise ValueError(f"{path}: motion_model(config) returned {type(model).__name__}, not an equinox module with summarise and predict")
+    if not any(eqx.is_inexact_array(leaf) for leaf in jax_leaves(model)):
+        raise ValueError(f"{path}: the model has no floating-point array to train (parameters are jnp arrays, not Python floats)")
+    return module, model
+
+
+def jax_leaves(tree) -> list:
+    import jax
+
+    return jax.tree_util.tree_leaves(tree)
+
+
+def _prior_samples(args, command: str, names: list[str]):
+    """The kept (or newly made) samples of ``names``, or None after saying why not."""
+    args.kitti_root = _kitti_root(args, command)
+    if args.kitti_root is None:
+        return None
+    missing = [s for s in names if not all((Path(args.kitti_root) / d / f"{s}.txt").is_file() for d in ("calib", "poses", "label_02"))]
+    if not names or missing:
+        print(f"motsfusion-jax {command}: " + (f"no KITTI sequence {', '.join(missing)} under {args.kitti_root} (need calib/, "
+              "poses/, label_02/; see docs/data.md)" if missing else "--seqs names no sequence"), file=sys.stderr)
+        return None
+    from ..prior.data import collect_samples, samples_folder
+
+    workers = args.workers or min(os.cpu_count() or 1, len(names))
+    return collect_samples(args.kitti_root, names, samples_folder(args.samples), workers)
+
+
+def _cmd_eval_prior(args: argparse.Namespace) -> int:
+    """A motion model's FDE and NLL at fixed horizons against the baselines, on replayed KITTI sequences."""
+    names = [s for s in args.seqs.split(",") if s]
+    fit = [s for s in args.fit_seqs.split(",") if s]
+    try:
+        horizons = tuple(int(h) for h in args.horizons.split(","))
+    except ValueError:
+        horizons = ()
+    if not horizons or min(horizons) < 1:
+        print(f"motsfusion-jax eval-prior: --horizons must be positive frame counts, e.g. 5,10,20; got {args.horizons!r}", file=sys.stderr)
+        return 2
+    from ..tracking.config import MergeConfig
+    from ..tracking.merging import motion_model
+
+    try:
+        model = motion_model(MergeConfig(motion_model=args.model))
+    except ValueError as err:
+        print(f"motsfusion-jax eval-prior: {err}", file=sys.stderr)
+        return 2
+    samples = _prior_samples(args, "eval-prior", names + [s for s in fit if s not in names])
+    if samples is None:
+        return 2
+    from ..prior.data import PriorSamples
+    from ..prior.evaluation import compare, comparison_table
+
+    test = PriorSamples.concatenate([samples[s] for s in names])
+    longest = test.targets.shape[1]
+    if max(horizons) > longest:
+        print(f"motsfusion-jax eval-prior: the samples hold {longest} frames of each end's future; --horizons {args.horizons} "
+              "reaches past it", file=sys.stderr)
+        return 2
+    fit_on = PriorSamples.concatenate([samples[s] for s in fit]) if fit else None
+    errors = compare(model, f"{args.model}", test, fit_on, horizons)
+    print(f"{len(test)} tracklet ends of {', '.join(names)}; baselines' noise chosen on {', '.join(fit) if fit else 'the same sequences'}")
+    print(comparison_table(errors))
+    if args.json:
+        from ..host.textfile import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps({"sequences": names, "fit_on": fit or names, "horizons": list(horizons),
+                                                 "errors": errors}, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_export_prior_data(args: argparse.Namespace) -> int:
+    """The tracklet-end samples of some replayed KITTI sequences, with the built-in prior's features, as one .npz."""
+    if args.out.suffix != ".npz" or args.out.is_dir():
+        print(f"motsfusion-jax export-prior-data: --out {args.out}: give a file name ending in .npz", file=sys.stderr)
+        return 2
+    names = [s for s in args.seqs.split(",") if s]
+    samples = _prior_samples(args, "export-prior-data", names)
+    if samples is None:
+        return 2
+    from ..prior.data import export_samples
+
+    n = export_samples(samples, names, args.out)
+    print(f"wrote {args.out}: {n} tracklet ends of {len(names)} sequence(s)")
+    return 0
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -377,10 +463,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     import json
 
     from ..evaluation import evaluate_mots, summary_table
+    from ..evaluation.mot import REPORTED_BOXES, evaluate_boxes
     from ..host.errors import FormatError
     from ..host.textfile import write_text_atomic
-
-    from ..evaluation.mot import REPORTED_BOXES, evaluate_boxes
 
     try:
         if args.boxes:
@@ -523,7 +608,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     replay = sub.add_parser("replay", help="render a real KITTI sequence (labels, poses, calibration) into a sequence folder",
                             description="Replay the real trajectories, occlusions and ego-motion of a KITTI sequence.")
-    replay.add_argument("--kitti-root", default="../shared/kitti", help="KITTI folder with calib/, poses/, label_02/ (default ../shared/kitti)")
+    _add_kitti_root(replay)
     replay.add_argument("--seq", required=True, help="sequence, e.g. 0001")
     replay.add_argument("--frames", help="frame range A:B (B exclusive), default all")
     _add_sensor_options(replay, ["simulated", "pointrcnn"])
@@ -569,10 +654,9 @@ def build_parser() -> argparse.ArgumentParser:
                            "on them, and train a motion prior on the tracklet ends against the ground-truth futures "
                            "(docs/motion_prior.md). Writes OUT (the prior, for track --motion-model OUT) and OUT with .png "
                            "(the loss curve). The samples of each sequence are kept (--samples) and reused.")
-    prior.add_argument("--kitti-root", type=Path, default=Path("../shared/kitti"),
-                       help="KITTI folder with calib/, poses/, label_02/ (default ../shared/kitti)")
+    _add_kitti_root(prior)
     prior.add_argument("--seqs", default="0000,0001,0003,0004,0005,0009,0011,0012,0015,0017,0019,0020",
-                       help="comma-separated training sequences (default the twelve of ../shared/kitti)")
+                       help="comma-separated training sequences (default the twelve KITTI training sequences with PointRCNN detections)")
     prior.add_argument("--val-seqs", default="", help="comma-separated held-out sequences: the validation loss per "
                        "epoch, and the epoch whose weights are kept (default none: the last epoch)")
     prior.add_argument("--out", type=Path, required=True, help="the prior file to write (.eqx)")
@@ -587,7 +671,39 @@ def build_parser() -> argparse.ArgumentParser:
     prior.add_argument("--samples", type=Path, default=None,
                        help="folder for the per-sequence samples (default ~/.cache/motsfusion-jax/prior-samples)")
     prior.add_argument("--fresh", action="store_true", help="replay and track every sequence again, ignoring kept samples")
+    prior.add_argument("--model", type=Path, metavar="FILE.py",
+                       help="train your own model instead of the built-in MLP: a Python file whose motion_model(config) "
+                       "returns an equinox module with summarise and predict (and optionally loss(model, state, targets, "
+                       "mask, backward)); its floating-point arrays are trained (docs/motion_prior.md; examples/*_prior.py)")
     prior.set_defaults(func=_cmd_train_prior)
+
+    def sample_options(p, what: str):
+        _add_kitti_root(p)
+        p.add_argument("--seqs", required=True, help=f"comma-separated KITTI sequences {what}")
+        p.add_argument("--workers", type=_at_least(1), default=None, help="sequences replayed in parallel processes (default one per core)")
+        p.add_argument("--samples", type=Path, default=None,
+                       help="folder of the kept per-sequence samples (default ~/.cache/motsfusion-jax/prior-samples, as train-prior)")
+
+    ev_prior = sub.add_parser("eval-prior", help="how well a motion model predicts, against constant turn, straight line and a Kalman filter",
+                              description="Final displacement error (m) and NLL at fixed horizons of a motion model's predictions "
+                              "for the tracklet ends of replayed KITTI sequences, beside the paper's constant turn, a straight "
+                              "line and a constant-velocity Kalman filter, their noise chosen on --fit-seqs (default: the "
+                              "evaluated sequences themselves, in the baselines' favour).")
+    sample_options(ev_prior, "to evaluate on")
+    ev_prior.add_argument("--model", default="learned", metavar="NAME|FILE",
+                          help="as track --motion-model: learned (default), constant-turn, a .eqx from train-prior, a .py file")
+    ev_prior.add_argument("--fit-seqs", default="", help="sequences the baselines' noise is chosen on (default: --seqs)")
+    ev_prior.add_argument("--horizons", default="5,10,20", help="frames ahead (default 5,10,20)")
+    ev_prior.add_argument("--json", type=Path, help="also write every number to this JSON file")
+    ev_prior.set_defaults(func=_cmd_eval_prior)
+
+    export = sub.add_parser("export-prior-data", help="write the tracklet-end samples of replayed KITTI sequences as .npz",
+                            description="The samples train-prior learns from, for other frameworks: per tracklet end its trusted "
+                            "object-centric steps, measured centre and covariance, the built-in prior's features, class, "
+                            "direction, sequence, frame and true future centres (docs/motion_prior.md lists the arrays).")
+    sample_options(export, "to export")
+    export.add_argument("--out", type=Path, required=True, help="the .npz file to write")
+    export.set_defaults(func=_cmd_export_prior_data)
 
     evaluate = sub.add_parser("eval", help="score KITTI MOTS results (HOTA, sMOTSA, MOTSA, IDS, ...)",
                               description="Ground truth at GT/instances_txt/SEQ.txt, results at RESULTS/SEQ.txt; metrics from TrackEval.")
@@ -639,6 +755,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         # every file is written atomically, so what is there is whole; say what is not
         if args.command == "track":
+            from .executors import say_what_is_done
+
             say_what_is_done(args, "interrupted")
         elif args.command in ("replay", "synth"):
             print(f"motsfusion-jax {args.command}: interrupted; nothing of this sequence was moved into {args.out} (an earlier "

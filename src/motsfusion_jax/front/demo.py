@@ -18,7 +18,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-DEMO_MODES = ("oracle", "2d", "nofill", "full", "online")
+from ..tracking.config import MODES
+
+DEMO_MODES = MODES  # every mode, in the ablation's order
 MODE_NAMES = {"oracle": "oracle association", "2d": "2D tracklets", "nofill": "+ 3D merging (no fill)",
               "full": "+ recovery (full)", "online": "online"}
 COLUMNS = ("sMOTSA", "MOTSA", "HOTA", "AssA", "IDS", "FP", "FN")

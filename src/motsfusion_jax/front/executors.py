@@ -37,7 +37,6 @@ def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxe
     from ..host.sequence import Sequence
     from ..host.workers import worker_events
     from ..tracking.pipeline import result_files, track_sequence
-    from .cli import summary_line
 
     events = worker_events() if events is None else events
     progress = False if events is None else (lambda stage, done, total: events.put((name, stage, done, total)))
@@ -159,7 +158,6 @@ def drive(args, todo: list[str], configs, executor) -> int:
 
     from ..host.errors import FormatError
     from ..tracking.pipeline import write_result_files
-    from .cli import say_what_is_done
 
     print(executor.banner.format(count=len(todo)), file=sys.stderr)
     where = (str(args.out) if args.mots else None, None if args.boxes_out is None else str(args.boxes_out))
@@ -203,3 +201,54 @@ def drive(args, todo: list[str], configs, executor) -> int:
         say_what_is_done(args, "stopped")
         return 2
     return 0
+
+
+def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool,
+              mots: bool = True) -> str:
+    """Track one sequence, write its files (the details last) and return the summary line."""
+    from ..host.sequence import Sequence
+    from ..tracking.pipeline import track_sequence, write_result
+
+    seq = Sequence.load(seq_root, name)
+    result = track_sequence(seq, mode, configs, progress=progress)
+    write_result(out, result, seq, boxes_out, mots)
+    return summary_line(seq, result, out if mots else None, boxes_out)
+
+
+def summary_line(seq, result, out: Path | None, boxes_out: Path | None = None) -> str:
+    """What `track` prints when a sequence is finished: tracks, merges, fills (recovered, and reported by the
+    output policy), speed per stage, the file."""
+    from ..tracking.pipeline import fill_entries
+
+    seconds = sum(result.seconds.values())
+    stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())
+    links = len(result.merge.links) if result.merge else 0
+    fills = fill_entries(result.recovered, result.track_ids)
+    shown = sum((r.frame, r.track_id) in fills for r in result.tracks.records)
+    dropped = len(result.unconfirmed.track_ids()) - len(result.tracks.track_ids())
+    if out is not None and "masks" in seq.inputs:
+        where = str(out / f"{seq.name}.txt")
+    elif boxes_out is not None:
+        where = str(boxes_out / f"{seq.name}.txt") + ("" if out is None else " (3D detections without masks: no MOTS file)")
+    else:
+        where = str(out / "details" / f"{seq.name}.json")
+    return (f"{seq.name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {len(fills)} "
+            f"recovered, {shown} of them reported, {dropped} unconfirmed tracks not reported; {result.measured_by} evidence), "
+            f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {where}")
+
+
+def say_what_is_done(args, how: str) -> None:
+    """One line: which sequences are finished, which are not, and how to go on."""
+    state = getattr(args, "progress", None)
+    if not state:
+        print(f"motsfusion-jax {args.command}: {how} before any result was written", file=sys.stderr)
+        return
+    done = state["finished"]
+    left = [n for n in state["total"] if n not in done]
+    if not left:
+        return
+    current = (f" ({', '.join(state['current'])}: stopped before the details file, the mark of a finished sequence, was written)"
+               if state["current"] else "")
+    print(f"motsfusion-jax {args.command}: {how}; {len(done)} of {len(state['total'])} sequence(s) finished"
+          f"{' (' + ', '.join(done) + ')' if done else ''}, not finished: {', '.join(left)}{current}; "
+          f"run the same command with --resume to go on", file=sys.stderr)

@@ -37,13 +37,70 @@ def depth_image(seq: Sequence, frame: int) -> np.ndarray:
     if depth is None:
         return np.zeros((h, w, 3), np.uint8)
     inv = np.where(depth.valid & (depth.depth > 0), 1.0 / np.maximum(depth.depth, 1e-3), 0.0)
-    grey = np.clip(inv / 0.25 * 255, 0, 255).astype(np.uint8)  # 4 m and nearer is white
-    grey = cv2.dilate(grey, np.ones((3, 3), np.uint8)) if depth.valid.mean() < 0.5 else grey  # sparse LiDAR: visible dots
+    grey = np.clip(inv / NEAR_INVERSE * 255, 0, 255).astype(np.uint8)  # 4 m and nearer is white, linear in 1 / depth
+    if depth.valid.mean() < 0.5:  # sparse LiDAR: visible dots
+        grey = cv2.dilate(grey, np.ones((3, 3), np.uint8))
+    else:  # dense stereo or mono: its per-pixel noise and holes smoothed away, edges kept
+        grey = cv2.medianBlur(grey, 5)
     return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
 
 
+#: the depth rendering's white point: 1 / 4 m
+NEAR_INVERSE = 0.25
+#: height of the band under each overlay: the depth scale and what the outlines mean
+LEGEND_HEIGHT = 34
+
+
+def legend_band(width: int) -> np.ndarray:
+    """The strip under an overlay: a depth colour bar with its metres, and the key to outlines, hatching and ``F``."""
+    band = np.full((LEGEND_HEIGHT, width, 3), 255, np.uint8)
+    x0, bar = 16, min(260, width // 3)
+    ramp = np.linspace(255, 0, bar).astype(np.uint8)  # grey falls linearly with 1 / depth
+    band[4:16, x0:x0 + bar] = ramp[None, :, None]
+    cv2.rectangle(band, (x0, 4), (x0 + bar - 1, 15), (0, 0, 0), 1)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for metres in (4, 8, 16, 40):
+        x = x0 + int(round((1 - 4.0 / metres) * (bar - 1)))
+        cv2.line(band, (x, 15), (x, 19), (0, 0, 0), 1)
+        cv2.putText(band, f"{metres} m", (max(x - 10, 0), 30), font, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(band, "depth (black: none)", (x0 + bar + 8, 14), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    x = x0 + bar + 170
+    cv2.rectangle(band, (x, 5), (x + 22, 25), (200, 120, 40), 2)
+    cv2.putText(band, "7  detected mask (id)", (x + 28, 21), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    x += 210
+    hatch = ((np.add.outer(np.arange(20), np.arange(22)) // 4) % 2).astype(bool)
+    band[5:25, x:x + 22][hatch] = (200, 120, 40)
+    for k in range(0, 22, 6):
+        cv2.line(band, (x + k, 5), (x + min(k + 3, 21), 5), (200, 120, 40), 2)
+        cv2.line(band, (x + k, 25), (x + min(k + 3, 21), 25), (200, 120, 40), 2)
+    cv2.putText(band, "7 F  recovered (filled in), hatched, dashed", (x + 28, 21), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return band
+
+
+def _free_spot(size: tuple[int, int], box: tuple[int, int, int, int], taken: list, shape: tuple[int, int]) -> tuple[int, int]:
+    """Where a label of ``size`` (w, h) goes for a mask with bounding box ``box`` (x0, y0, x1, y1): above it, below
+    it, inside its top, or further up, the first spot inside the image that overlaps no label in ``taken``."""
+    tw, th = size
+    x0, y0, x1, y1 = box
+    h, w = shape
+    candidates = [(x0, y0 - 4), (x0, y1 + th + 4), (x0 + 2, y0 + th + 2), (x1 - tw, y0 - 4)]
+    candidates += [(x0, y0 - 4 - k * (th + 3)) for k in range(1, 6)]
+    best = None
+    for cx, cy in candidates:
+        cx, cy = int(min(max(cx, 0), w - tw)), int(min(max(cy, th + 1), h - 2))
+        rect = (cx, cy - th, cx + tw, cy + 2)
+        overlap = sum(max(0, min(rect[2], r[2]) - max(rect[0], r[0])) * max(0, min(rect[3], r[3]) - max(rect[1], r[1])) for r in taken)
+        if best is None or overlap < best[0]:
+            best = (overlap, (cx, cy), rect)
+        if overlap == 0:
+            break
+    taken.append(best[2])
+    return best[1]
+
+
 def overlay(seq: Sequence, frame: int, records, recovered: set[tuple[int, int]]) -> np.ndarray:
-    """One frame: masks coloured by track id over the depth rendering; filled-in masks hatched."""
+    """One frame: masks coloured by track id over the depth rendering, filled-in masks hatched, labels placed
+    where they overlap no other; the legend band (`legend_band`) under it."""
     h, w = seq.image_size
     image = depth_image(seq, frame)
     tint = image.copy()
@@ -59,6 +116,7 @@ def overlay(seq: Sequence, frame: int, records, recovered: set[tuple[int, int]])
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         labels.append((r.obj_id, colour, filled, contours, mask))
     image = cv2.addWeighted(tint, 0.55, image, 0.45, 0)
+    taken = [(0, 0, 110, 26)]  # the frame number's corner
     for track_id, colour, filled, contours, mask in labels:
         for c in contours:
             if filled:
@@ -68,11 +126,12 @@ def overlay(seq: Sequence, frame: int, records, recovered: set[tuple[int, int]])
                 cv2.drawContours(image, [c], -1, colour, 2)
         ys, xs = np.nonzero(mask)
         text = f"{track_id}{' F' if filled else ''}"
-        org = (int(xs.min()), max(int(ys.min()) - 4, 12))
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 3)
+        org = _free_spot((tw, th), (int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())), taken, (h, w))
         cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
     cv2.putText(image, f"frame {frame}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
-    return image
+    return np.vstack([image, legend_band(w)])
 
 
 def _load(results: Path, seq_name: str):
@@ -118,7 +177,7 @@ def overlays(seq: Sequence, results: Path, out: Path, frames: list[int] | None =
 
         frames_iter = (overlay(seq, f, by_frame.get(f, []), recovered)
                        for f in tqdm(range(seq.num_frames), desc=f"video of {seq.name}", unit="frame", leave=False))
-        path = write_video(out / f"overlay_{seq.name}", frames_iter, seq.image_size)
+        path = write_video(out / f"overlay_{seq.name}", frames_iter, (seq.image_size[0] + LEGEND_HEIGHT, seq.image_size[1]))
         if path is not None:
             written.append(path)
     return written
@@ -275,6 +334,24 @@ def place_labels(ax, labels: list[tuple[str, tuple[float, float], object]], font
     return extents
 
 
+#: metres from a fused object's middle beyond which a point is not the object's (a car is under 5 m long)
+STRAY_DISTANCE = 6.0
+
+
+def stray_points(fused: list[np.ndarray]) -> tuple[float, list[int]]:
+    """Of an object-centric cloud (one array per frame): the share of points over `STRAY_DISTANCE` from the
+    median of all, in the bird's-eye view, and the frames (indices into ``fused``) that hold most of them."""
+    sizes = [len(p) for p in fused]
+    if not any(sizes):
+        return 0.0, []
+    points = np.concatenate([p[:, [0, 2]] for p in fused if len(p)])
+    far = np.hypot(*(points - np.median(points, axis=0)).T) > STRAY_DISTANCE
+    owner = np.repeat(np.arange(len(fused)), sizes)
+    counts = np.bincount(owner[far], minlength=len(fused))
+    worst = [int(j) for j in np.argsort(-counts)[:3] if counts[j] > 0]
+    return float(far.mean()), sorted(worst)
+
+
 def reconstruction(motion, out: Path, title: str = "") -> Path:
     """One object's points of every frame in world space beside the object-centric fusion (the paper's Fig. 2)."""
     import matplotlib
@@ -292,8 +369,20 @@ def reconstruction(motion, out: Path, title: str = "") -> Path:
         colour = cmap(j / max(n - 1, 1))
         axes[0].scatter(world[:, 0], world[:, 2], s=2, color=colour)
         axes[1].scatter(centric[:, 0], centric[:, 2], s=2, color=colour)
-    axes[0].set_title(f"world space: frames {motion.frames[0]}-{motion.frames[-1]} (colour = time)")
-    axes[1].set_title(f"object-centric: all frames moved into frame {motion.frames[-1]}")
+    axes[0].set_title(f"world space: frames {motion.frames[0]}-{motion.frames[-1]}")
+    centric_title = f"object-centric: all frames moved into frame {motion.frames[-1]}"
+    share, frames = stray_points(fused)
+    if share > 0.01:
+        # a fused object is a few metres across: points far from it are background inside its masks, or a drifted fit
+        where = ", ".join(str(motion.frames[j]) for j in frames)
+        note = (f"{100 * share:.0f} % of these points lie over {STRAY_DISTANCE:g} m from the object, most from frame(s) {where}:\n"
+                "background inside those masks (a box's visible part slipping off the object, depth errors at range)\n"
+                "or a frame-pair fit that drifted; they are not the object's shape")
+        axes[1].text(0.5, -0.13, note, transform=axes[1].transAxes, ha="center", va="top", fontsize=9, color="firebrick")
+    axes[1].set_title(centric_title)
+    bar = fig.colorbar(plt.cm.ScalarMappable(norm=matplotlib.colors.Normalize(motion.frames[0], motion.frames[-1]), cmap=cmap),
+                       ax=axes, fraction=0.025, pad=0.02)
+    bar.set_label("frame (colour = time)")
     for ax in axes:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("z (m)")

@@ -1,4 +1,5 @@
-"""Layer 2: the NumPy host layer (file formats, the sequence model; later association and bookkeeping).
+"""The NumPy host layer (file formats, the sequence model, masks, result files, worker pools); it imports no
+other part of the package.
 
 It never computes geometry itself: it gathers work into padded arrays for
 `motsfusion_jax.core` and reads and writes what the user brings.

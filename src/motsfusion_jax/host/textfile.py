@@ -8,7 +8,6 @@ from pathlib import Path
 
 from .errors import FormatError
 
-
 #: Integers in any column must fit a signed 32-bit value (ids, classes, frames, sizes all do).
 INT_LIMIT = 2**31
 
@@ -23,6 +22,17 @@ def read_text(path: str | Path) -> str:
         return data.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as err:
         raise FormatError(path, f"not UTF-8 text (byte {err.start})") from None
+
+
+def check_strict_lines(path: str | Path) -> None:
+    """FormatError at the first thing TrackEval's text reader cannot read although our readers accept it:
+    a leading byte-order mark, or a blank line (its reader fails on either, with a traceback and no line number)."""
+    data = Path(path).read_bytes()
+    if data.startswith(b"\xef\xbb\xbf"):
+        raise FormatError(path, "starts with a UTF-8 byte-order mark, which TrackEval cannot read: save the file without one", 1)
+    for number, text in enumerate(data.splitlines(), start=1):
+        if not text.strip():
+            raise FormatError(path, "blank line, which TrackEval cannot read: remove it", number)
 
 
 def lines(path: str | Path, sep: str | None = None) -> Iterator[tuple[int, list[str]]]:

@@ -1,7 +1,7 @@
 """Check files and whole sequence folders; every problem as ``FILE:LINE: message``.
 
 A file's format follows from its extension and the folder it sits in (the
-layout of docs/data.md and of ../shared/kitti); a ``.txt`` file elsewhere is
+layout of docs/data.md, which is KITTI tracking's own); a ``.txt`` file elsewhere is
 recognised from its first line.  A folder that holds sequence sub-folders
 (``calib/``, ``poses/``, ``instances_txt/`` ...) is checked sequence by
 sequence, with cross-checks: frame counts of labels against poses, mask sizes
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .errors import FormatError
 from .formats import dense, kitti, mots
-from .sequence import POINTRCNN_CLASSES, FRAME_COVERAGE, SequenceFolder, evidence_for, frame_ranges, path_problem
+from .sequence import FRAME_COVERAGE, POINTRCNN_CLASSES, SequenceFolder, evidence_for, frame_ranges, path_problem
 
 SEQUENCE_PARTS = ("calib", "poses", "label_02", "instances_txt", "detections", "instances", "flow", "depth", "disparity")
 _TEXT_SUFFIXES = {".txt", ""}
@@ -167,6 +167,33 @@ def _present(path: Path, problems: list[Problem], covered: set[Path], want: str 
     return path.is_file() if want == "file" else path.is_dir()
 
 
+def _missing_frame_problems(layout: SequenceFolder, num_frames: int, missing: dict[str, list[int]]) -> list[Problem]:
+    """Per-frame inputs without a file for some frames, each named by the file that should be there; where every
+    per-frame input stops short of the poses by the same frames, the poses file has rows to spare (its first extra row)."""
+    ends = {kind: num_frames + FRAME_COVERAGE[kind][1] for kind in missing}
+    tails = {kind: absent for kind, absent in missing.items() if absent == list(range(absent[0], ends[kind]))}
+    spare = {ends[k] - absent[0] for k, absent in tails.items()}
+    present = [k for k in FRAME_COVERAGE if any(f.is_dir() for f in layout.input_folders(k))]
+    if missing and len(tails) == len(present) and len(spare) == 1:
+        extra = spare.pop()
+        first = num_frames - extra
+        return [Problem(str(layout.poses), first + 1, f"{num_frames} poses, but the per-frame inputs "
+                        f"({', '.join(missing)}) stop {extra} frame(s) short: one pose per frame, so rows {first + 1}.."
+                        f"{num_frames} have no frame (a pose repeated, or the file of another sequence?)")]
+    problems = []
+    for kind, absent in missing.items():
+        first, last = FRAME_COVERAGE[kind]
+        folders = [f for f in layout.input_folders(kind) if f.is_dir()]
+        suffix = next((q.suffix for f in folders for q in sorted(f.iterdir()) if q.is_file()), ".png")
+        for frame in absent[:3]:
+            problems.append(Problem(str(folders[0] / f"{frame:06d}{suffix}"), None,
+                                    f"missing: {kind} needs a file for each of frames {first}..{num_frames - 1 + last} "
+                                    f"({num_frames} poses)"))
+        if len(absent) > 3:
+            problems.append(Problem(str(folders[0]), None, f"also no {kind} file for frame(s) {frame_ranges(absent[3:])}"))
+    return problems
+
+
 def _first_line_from(path: Path, frame: int) -> int | None:
     """The line of the first record (frame in the first column) at or past ``frame``."""
     from .textfile import lines
@@ -239,11 +266,7 @@ def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "al
             problems += check_file(path, num_frames=num_frames, image_size=image_size, calib=calib)
     if num_frames is not None:
         missing = _guard(problems, lambda: layout.missing_frames(num_frames)) or {}
-        for kind, absent in missing.items():
-            first, last = FRAME_COVERAGE[kind]
-            folders = " or ".join(str(f) for f in layout.input_folders(kind) if f.is_dir())
-            problems.append(Problem(folders, None, f"no file for frame(s) {frame_ranges(absent)} ({kind} covers frames "
-                                    f"{first}..{num_frames - 1 + last} of the {num_frames} poses)"))
+        problems += _missing_frame_problems(layout, num_frames, missing)
     pointrcnn = root / "detections" / "pointrcnn"
     for path in sorted(pointrcnn.glob(f"*/{name}.txt")) if pointrcnn.is_dir() else []:
         if _present(path, problems, covered):
@@ -381,8 +404,11 @@ def check_mode_inputs(root: str | Path, name: str, mode: str, evidence: str = "a
     3D detections alone)."""
     layout = SequenceFolder(Path(root), name)
     inputs = layout.inputs()
+    # a 3D-detection file that is there but cannot be read (a symlink loop, a folder) would silently drop a class
+    broken = [Problem(str(path), None, f"{problem} (the {cls} 3D detections of sequence {name})")
+              for cls, path in layout.pointrcnn.items() if (problem := path_problem(path))]
     if evidence_for(evidence, inputs) == "boxes":
-        problems = []
+        problems = broken
         if not layout.has_boxes3d:
             problems.append(Problem(str(layout.root / "detections" / "pointrcnn"), None,
                                     f"missing: box evidence needs the sequence's 3D detections (detections/pointrcnn/CLASS/{name}.txt)"))
@@ -402,8 +428,8 @@ def check_mode_inputs(root: str | Path, name: str, mode: str, evidence: str = "a
         "depth": f"{layout.depth}/ or {layout.disparity}/",
         "flow": f"{layout.flow}/ (fusion follows points from frame to frame by it)",
     }
-    problems = [Problem(where[need], None, f"missing: mode {mode} needs the sequence's {need}")
-                for need in MODE_NEEDS[mode] if not present[need]]
+    problems = broken + [Problem(where[need], None, f"missing: mode {mode} needs the sequence's {need}")
+                         for need in MODE_NEEDS[mode] if not present[need]]
     if evidence == "both" and not layout.has_boxes3d:
         problems.append(Problem(str(layout.root / "detections" / "pointrcnn"), None,
                                 f"missing: evidence both needs the sequence's 3D detections (detections/pointrcnn/CLASS/{name}.txt)"))

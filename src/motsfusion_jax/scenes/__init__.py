@@ -1,4 +1,4 @@
-"""Scenes to track, rendered: the synthetic street and the KITTI replay (host layer, NumPy).
+"""Scenes to track, rendered: the synthetic street and the KITTI replay (NumPy; imports only `core` and `host`).
 
 There are no camera images here, so the tracker's inputs (depth, flow,
 detections with masks, ego-motion, ground truth) are ray-cast from 3D boxes:

@@ -1,4 +1,4 @@
-"""The KITTI replay: real trajectories, occlusions and ego-motion from ../shared/kitti.
+"""The KITTI replay: real trajectories, occlusions and ego-motion from a KITTI tracking folder.
 
 Reads a sequence's ``label_02`` boxes, ORB-SLAM3 ``poses`` and ``calib``
 (research-only data: read at run time, never copied).  Labels are in KITTI's
@@ -20,8 +20,6 @@ from .scene import Scene
 
 #: The KITTI tracking image size most sequences have (the files store none).
 KITTI_IMAGE_SIZE = (375, 1242)
-#: Shared KITTI data, relative to the project root.
-DEFAULT_KITTI_ROOT = Path("../shared/kitti")
 _GROUND_KINDS = ("Car", "Van", "Pedestrian", "Truck", "Cyclist")
 
 

@@ -1,4 +1,4 @@
-"""The tracker's stages (host layer: NumPy bookkeeping around the JAX core).
+"""The tracker's stages (NumPy bookkeeping around the JAX core; imports only `core` and `host`).
 
 Stage 1 (`build_tracklets`): short 2D tracklets from flow-warped mask IoU and
 Hungarian assignment.  Stage 3 (`fuse`): every tracklet's per-frame-pair 3D
@@ -33,7 +33,8 @@ _HOME = {
     "track_online": "online",
     "oracle_tracklets": "oracle",
     "to_tracks": "output",
-    "MODES": "pipeline",
+    "MODES": "config",
+    "Mode": "config",
     "TrackingResult": "pipeline",
     "track_sequence": "pipeline",
     "Prediction": "recovery",
@@ -61,6 +62,7 @@ __all__ = [
     "track_evidence",
     "FusionConfig",
     "MODES",
+    "Mode",
     "MergeConfig",
     "MergeResult",
     "OnlineTracker",

@@ -5,16 +5,35 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, get_args, get_origin, get_type_hints
+from typing import Literal, Protocol, get_args, get_origin, get_type_hints
 
 from ..host.errors import FormatError
 from ..host.formats.mots import CAR, PEDESTRIAN
 
-if TYPE_CHECKING:
-    from .tracklets import Tracklet
+
+class Tracklet(Protocol):
+    """What recovery's settings judge of a tracklet (`tracklets.Tracklet` is one)."""
+
+    start: int
+    end: int
+    frames: list[int]
 
 NO_GAP_LIMIT = 1_000_000  # a gap bound that never binds
+
+
+class Mode(StrEnum):
+    """The tracking modes (a str wherever a str is expected: ``track --mode``, file names, JSON)."""
+
+    ORACLE = "oracle"  # ground-truth association (an upper bound)
+    TRACKLETS_2D = "2d"  # stage 1's 2D tracklets
+    NOFILL = "nofill"  # + 3D merging
+    FULL = "full"  # + recovery of missed detections (the default)
+    ONLINE = "online"  # forward-only merging and filling
+
+
+MODES = tuple(m.value for m in Mode)
 
 
 def check_choices(config) -> None:
@@ -72,6 +91,10 @@ class FusionConfig(_Choices):
     lof_min_points: int = 100
     lof_min_inliers: int = 10
     robust: Literal["none", "huber", "cauchy"] = "none"  # none (the paper: plain least squares), huber or cauchy
+    robust_scale: float = 0.3  # the robust loss's scale: metres of point distance (stereo-whitened: standard deviations)
+    robust_iterations: int = 4  # its reweighting rounds after the first plain fit
+    max_steps: int = 20  # Gauss-Newton steps per pair of the stereo-whitened fit
+    fit_init: Literal["closed_form", "zero"] = "closed_form"  # where that fit starts: the plain fit's motion, or the identity
     point_weighting: Literal["none", "stereo"] = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
     # stereo covariances (better turns of far objects, but measured no better for merging: docs/tracking.md)
     point_noise: float = 0.05  # metres (each axis) added to a point's stereo std: flow and mask-edge error
@@ -94,12 +117,24 @@ class FusionConfig(_Choices):
 
     def __post_init__(self):
         super().__post_init__()
+        if not self.robust_scale > 0:
+            raise ValueError(f"robust_scale must be positive, got {self.robust_scale}")
+        for name in ("robust_iterations", "max_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         for name in ("car_box_noise", "pedestrian_box_noise"):
             value = tuple(float(v) for v in getattr(self, name))
             if len(value) != 4 or any(v < 0 for v in value) or value[0] + value[2] <= 0:
                 raise ValueError(f"{name} must be four non-negative numbers (sigma at 0 m and per metre along the ray, "
                                  f"then across it), not all zero at 0 m, got {list(value)}")
             object.__setattr__(self, name, value)
+
+    def fit_config(self):
+        """The `core.FitConfig` of these settings (what `fusion.fuse` hands the pair fit)."""
+        from ..core.fit import FitConfig
+
+        return FitConfig(None if self.robust == "none" else self.robust, self.robust_scale, self.robust_iterations,
+                         self.max_steps, init=self.fit_init)
 
     def box_heading(self, class_id: int) -> bool:
         return {CAR: self.car_box_heading, PEDESTRIAN: self.pedestrian_box_heading}[class_id]
@@ -132,7 +167,7 @@ class MergeConfig(_Choices):
     # or a Python file whose motion_model(config) returns one (docs/core.md, "The motion-model seam")
 
     def threshold(self, class_id: int) -> float:
-        return self.car_threshold if class_id == 1 else self.pedestrian_threshold
+        return self.car_threshold if class_id == CAR else self.pedestrian_threshold
 
     def link_threshold(self, class_id: int, kind: str, gap: int) -> float:
         """The distance a candidate of this class, kind (`merging.KINDS`) and gap (frames from the end to
@@ -175,9 +210,91 @@ class RecoveryConfig:
                 and max((tr.end - tr.start + 1 for tr in tracklets), default=0) >= self.min_tracklet_length)
 
 
-def _sections() -> dict[str, type]:
-    from .confirmation import ConfirmationConfig
+#: the logistic model's inputs: the fill's features, scaled to about unit range, and its track's evidence
+FILL_INPUTS = ("gap / 10", "reach / 5 m", "sigma / 1 m", "moving", "visible", "check", "agreement", "mean score",
+               "log(detections) / 3")
+#: the fill models `experiments/tune.py` fitted on the fills of all twelve training sequences (simulated
+#: detections), bias first, then one weight per `FILL_INPUTS`
+CAR_FILL_MODEL = (
+    -2.7006051432375537, -3.0380709651565985, -3.4360208820489526,
+    -2.1048019581732746, 2.41423056631682, 4.273534901102543,
+    0.31556931812346417, 1.9960414877368926, 0.7363187583377419,
+    0.40750161414953345,
+)
+PEDESTRIAN_FILL_MODEL = (
+    -1.2362172062552232, -4.933531344124949, -0.3792405502303548,
+    -3.674235681563728, 1.0453641913176426, 3.8707955511486,
+    1.190945229194828, 1.0335472168557218, 0.02523583848977332,
+    1.3229461016500224,
+)
 
+
+@dataclass(frozen=True)
+class ConfirmationConfig:
+    """Output policy: which tracks are reported (chosen by cross-validation, docs/tracking.md)."""
+
+    # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
+    # 1 / 0.0 / 1 / NO_GAP_LIMIT / () reports every track and every fill.
+    car_min_detections: int = 3
+    pedestrian_min_detections: int = 2
+    car_min_mean_score: float = 0.9  # in the detector's score units
+    pedestrian_min_mean_score: float = 0.0
+    car_min_detections_to_fill: int = 1  # recovered entries need this many detections in their track
+    pedestrian_min_detections_to_fill: int = 1
+    car_max_fill_gap: int = NO_GAP_LIMIT  # frames from a recovered entry to the track's nearest detection
+    pedestrian_max_fill_gap: int = NO_GAP_LIMIT  # (the fill model judges the distance, among the rest)
+    car_fill_model: tuple[float, ...] = CAR_FILL_MODEL  # logistic weights, bias first, over FILL_INPUTS; (): confidence 1
+    pedestrian_fill_model: tuple[float, ...] = PEDESTRIAN_FILL_MODEL
+    car_min_fill_confidence: float = 0.5  # a fill is reported when its confidence is at least this
+    pedestrian_min_fill_confidence: float = 0.5
+    # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
+    # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
+    # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
+    score_average: Literal["mean", "logit"] = "mean"
+    # Frames the online mode waits beyond ``min_detections - 1`` before it reports a frame: more of the track's
+    # detections judged (its average score above all), for a longer delay.
+    online_extra_delay: int = 0
+
+    def __post_init__(self):
+        check_choices(self)
+        for name in ("car_min_detections", "pedestrian_min_detections", "car_min_detections_to_fill",
+                     "pedestrian_min_detections_to_fill", "car_max_fill_gap", "pedestrian_max_fill_gap"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.online_extra_delay < 0:
+            raise ValueError(f"online_extra_delay must be at least 0, got {self.online_extra_delay}")
+        for name in ("car_fill_model", "pedestrian_fill_model"):
+            model = tuple(float(v) for v in getattr(self, name))
+            if len(model) not in (0, len(FILL_INPUTS) + 1):
+                raise ValueError(f"{name} must hold {len(FILL_INPUTS) + 1} weights (bias, then {', '.join(FILL_INPUTS)}) "
+                                 f"or none, got {len(model)}")
+            object.__setattr__(self, name, model)
+
+    def min_detections(self, class_id: int) -> int:
+        return {CAR: self.car_min_detections, PEDESTRIAN: self.pedestrian_min_detections}[class_id]
+
+    def min_mean_score(self, class_id: int) -> float:
+        return {CAR: self.car_min_mean_score, PEDESTRIAN: self.pedestrian_min_mean_score}[class_id]
+
+    def min_detections_to_fill(self, class_id: int) -> int:
+        return {CAR: self.car_min_detections_to_fill, PEDESTRIAN: self.pedestrian_min_detections_to_fill}[class_id]
+
+    def max_fill_gap(self, class_id: int) -> int:
+        return {CAR: self.car_max_fill_gap, PEDESTRIAN: self.pedestrian_max_fill_gap}[class_id]
+
+    def fill_model(self, class_id: int) -> tuple[float, ...]:
+        return {CAR: self.car_fill_model, PEDESTRIAN: self.pedestrian_fill_model}[class_id]
+
+    def min_fill_confidence(self, class_id: int) -> float:
+        return {CAR: self.car_min_fill_confidence, PEDESTRIAN: self.pedestrian_min_fill_confidence}[class_id]
+
+    def online_delay(self, class_id: int) -> int:
+        """Frames the online mode waits before it reports a frame of this class."""
+        return self.min_detections(class_id) - 1 + self.online_extra_delay
+
+
+
+def _sections() -> dict[str, type]:
     return {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig,
             "confirmation": ConfirmationConfig}
 

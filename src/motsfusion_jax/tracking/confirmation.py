@@ -41,13 +41,13 @@ entries never count as evidence: they are made from the track itself.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-from ..host.formats.mots import CAR, PEDESTRIAN
 from ..host.sequence import Tracks
-from .config import NO_GAP_LIMIT, check_choices  # ``max_fill_gap`` without a limit (recovery's own reach, ``RecoveryConfig``, bounds the fills)
+
+# the output policy's settings live with every other setting; named here too, where they are used
+from .config import CAR_FILL_MODEL, FILL_INPUTS, NO_GAP_LIMIT, PEDESTRIAN_FILL_MODEL, ConfirmationConfig  # noqa: F401
 
 #: what stage 5 records of every fill it makes (`recovery.fill_features`): frames from the track's nearest
 #: detection; bird's-eye metres from the nearest measured centre; the predicted centre's standard deviation
@@ -55,90 +55,7 @@ from .config import NO_GAP_LIMIT, check_choices  # ``max_fill_gap`` without a li
 #: stationary fall-back (0); the mask's share of its box; the depth check's distance over its limit; the
 #: IoU of the projected 3D box with the interpolated / flow-warped box
 FILL_FEATURES = ("gap", "reach", "sigma", "moving", "visible", "check", "agreement")
-#: the logistic model's inputs: the fill's features, scaled to about unit range, and its track's evidence
-FILL_INPUTS = ("gap / 10", "reach / 5 m", "sigma / 1 m", "moving", "visible", "check", "agreement", "mean score",
-               "log(detections) / 3")
 _SCALE = np.array([10.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0])
-
-#: the fill models `experiments/tune.py` fitted on the fills of all twelve training sequences (simulated
-#: detections), bias first, then one weight per `FILL_INPUTS`
-CAR_FILL_MODEL = (
-    -2.7006051432375537, -3.0380709651565985, -3.4360208820489526,
-    -2.1048019581732746, 2.41423056631682, 4.273534901102543,
-    0.31556931812346417, 1.9960414877368926, 0.7363187583377419,
-    0.40750161414953345,
-)
-PEDESTRIAN_FILL_MODEL = (
-    -1.2362172062552232, -4.933531344124949, -0.3792405502303548,
-    -3.674235681563728, 1.0453641913176426, 3.8707955511486,
-    1.190945229194828, 1.0335472168557218, 0.02523583848977332,
-    1.3229461016500224,
-)
-
-
-@dataclass(frozen=True)
-class ConfirmationConfig:
-    """Output policy: which tracks are reported (chosen by cross-validation, docs/tracking.md)."""
-
-    # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
-    # 1 / 0.0 / 1 / NO_GAP_LIMIT / () reports every track and every fill.
-    car_min_detections: int = 3
-    pedestrian_min_detections: int = 2
-    car_min_mean_score: float = 0.9  # in the detector's score units
-    pedestrian_min_mean_score: float = 0.0
-    car_min_detections_to_fill: int = 1  # recovered entries need this many detections in their track
-    pedestrian_min_detections_to_fill: int = 1
-    car_max_fill_gap: int = NO_GAP_LIMIT  # frames from a recovered entry to the track's nearest detection
-    pedestrian_max_fill_gap: int = NO_GAP_LIMIT  # (the fill model judges the distance, among the rest)
-    car_fill_model: tuple[float, ...] = CAR_FILL_MODEL  # logistic weights, bias first, over FILL_INPUTS; (): confidence 1
-    pedestrian_fill_model: tuple[float, ...] = PEDESTRIAN_FILL_MODEL
-    car_min_fill_confidence: float = 0.5  # a fill is reported when its confidence is at least this
-    pedestrian_min_fill_confidence: float = 0.5
-    # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
-    # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
-    # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
-    score_average: Literal["mean", "logit"] = "mean"
-    # Frames the online mode waits beyond ``min_detections - 1`` before it reports a frame: more of the track's
-    # detections judged (its average score above all), for a longer delay.
-    online_extra_delay: int = 0
-
-    def __post_init__(self):
-        check_choices(self)
-        for name in ("car_min_detections", "pedestrian_min_detections", "car_min_detections_to_fill",
-                     "pedestrian_min_detections_to_fill", "car_max_fill_gap", "pedestrian_max_fill_gap"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.online_extra_delay < 0:
-            raise ValueError(f"online_extra_delay must be at least 0, got {self.online_extra_delay}")
-        for name in ("car_fill_model", "pedestrian_fill_model"):
-            model = tuple(float(v) for v in getattr(self, name))
-            if len(model) not in (0, len(FILL_INPUTS) + 1):
-                raise ValueError(f"{name} must hold {len(FILL_INPUTS) + 1} weights (bias, then {', '.join(FILL_INPUTS)}) "
-                                 f"or none, got {len(model)}")
-            object.__setattr__(self, name, model)
-
-    def min_detections(self, class_id: int) -> int:
-        return {CAR: self.car_min_detections, PEDESTRIAN: self.pedestrian_min_detections}[class_id]
-
-    def min_mean_score(self, class_id: int) -> float:
-        return {CAR: self.car_min_mean_score, PEDESTRIAN: self.pedestrian_min_mean_score}[class_id]
-
-    def min_detections_to_fill(self, class_id: int) -> int:
-        return {CAR: self.car_min_detections_to_fill, PEDESTRIAN: self.pedestrian_min_detections_to_fill}[class_id]
-
-    def max_fill_gap(self, class_id: int) -> int:
-        return {CAR: self.car_max_fill_gap, PEDESTRIAN: self.pedestrian_max_fill_gap}[class_id]
-
-    def fill_model(self, class_id: int) -> tuple[float, ...]:
-        return {CAR: self.car_fill_model, PEDESTRIAN: self.pedestrian_fill_model}[class_id]
-
-    def min_fill_confidence(self, class_id: int) -> float:
-        return {CAR: self.car_min_fill_confidence, PEDESTRIAN: self.pedestrian_min_fill_confidence}[class_id]
-
-    def online_delay(self, class_id: int) -> int:
-        """Frames the online mode waits before it reports a frame of this class."""
-        return self.min_detections(class_id) - 1 + self.online_extra_delay
-
 
 @dataclass(frozen=True)
 class TrackEvidence:

@@ -24,9 +24,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import groupby
 
+import jax
 import numpy as np
 
-from ..core import bucket, cumulative_poses, fit_se2, lof_inlier_mask, pixels_to_world, transfer
+from ..core import FitConfig, Se2Fit, bucket, cumulative_poses, lof_inlier_mask, pixels_to_world, transfer
 from ..core.depth_model import depth_model, point_covariances, residual_information
 from ..host.progress import Progress, steps
 from ..host.rle import rle_pixels
@@ -372,17 +373,15 @@ def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, n
     return _gather_and_filter(pairs, config)[1:]
 
 
-FIT_FIELDS = ("xi", "rms", "residual_norm", "reduced_chi2", "num_points", "covariance", "valid")
-
-#: ``fit(src, dst, valid, information, robust) -> {field: (pairs, ...) array}`` with the `FIT_FIELDS`
-#: of `core.Se2Fit`: how `fuse` fits the pairs' motions.
-PairFit = Callable[[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None", "str | None"], dict]
+#: ``fit(src, dst, valid, information, config) -> core.Se2Fit`` (``config`` a `core.FitConfig`): how `fuse`
+#: fits the pairs' motions.
+PairFit = Callable[[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None", FitConfig], Se2Fit]
 
 
-def batched_fit(src, dst, valid, information=None, robust=None) -> dict[str, np.ndarray]:
-    """Every pair in one `core.fit_se2` call (the tracker's fit), as host arrays."""
-    fit = fit_se2(src, dst, valid, information=information, robust=robust)
-    return {name: np.asarray(getattr(fit, name)) for name in FIT_FIELDS}
+def batched_fit(src, dst, valid, information=None, config: FitConfig | None = None) -> Se2Fit:
+    """Every pair in one `core.fit_se2` call (the tracker's fit), its fields as host arrays."""
+    fit = (config or FitConfig()).fit(src, dst, valid, information=information)
+    return jax.tree_util.tree_map(np.asarray, fit)
 
 
 def fuse(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None, *,
@@ -462,13 +461,12 @@ def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: d
     n_pairs = len(pairs)
     padded = len(src)
     info = point_information(seq, pairs, src, dst, inliers, config)
-    robust = None if config.robust == "none" else config.robust
     # the padded pairs (a power-of-two bucket: a few compilations serve every sequence; padding has no valid points)
-    fit = {k: v[:n_pairs] for k, v in fit(src, dst, inliers, info, robust).items()}
+    fit = jax.tree_util.tree_map(lambda v: np.asarray(v)[:n_pairs], fit(src, dst, inliers, info, config.fit_config()))
     by_tracklet: dict[int, list[int]] = {}  # tracklet id -> its pairs' rows, in frame order
     for k, (tr, i, _, _) in enumerate(pairs):
         by_tracklet.setdefault(tr.id, []).append(k)
-    cumulative = _cumulative(list(by_tracklet.values()), fit["xi"], padded)
+    cumulative = _cumulative(list(by_tracklet.values()), fit.xi, padded)
     out = {}
     for tr in tracklets:
         ks = by_tracklet.get(tr.id, [])
@@ -482,7 +480,7 @@ def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: d
                 pts = singles[tr.id]
             frame_points.append(pts)
         centres = np.array([np.median(p, axis=0) if len(p) else np.full(3, np.nan) for p in frame_points]).reshape(-1, 3)
-        pick = lambda name, shape: fit[name][ks] if ks else np.zeros(shape)
+        pick = lambda name, shape: getattr(fit, name)[ks] if ks else np.zeros(shape)
         out[tr.id] = TrackletMotion(
             tr.id, list(tr.frames), pick("xi", (0, 3)), pick("rms", (0,)), pick("residual_norm", (0,)), pick("reduced_chi2", (0,)),
             pick("num_points", (0,)).astype(int), pick("covariance", (0, 3, 3)), pick("valid", (0,)).astype(bool),

@@ -34,8 +34,8 @@ from scipy.optimize import linear_sum_assignment
 
 from ..core import bucket, recentre
 from ..core.motion_model import MOTION_MODELS, MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
-from .fusion import TrackletMotion, moved_into_many
 from .config import MergeConfig
+from .fusion import TrackletMotion, moved_into_many
 from .tracklets import Tracklet
 
 BATCH_BUCKET = 64  # batches are padded to a power of two, at least this: few compilations
@@ -291,10 +291,12 @@ def motion_model(config: MergeConfig) -> MotionModel:
         return _shipped_prior()
     if name.endswith(".eqx"):
         from ..core.learned_prior import load_prior
+        from .model_files import FORMAT, load_model_file, read_header
 
         if not Path(name).is_file():
             raise ValueError(f"motion prior file {name} does not exist")
-        return load_prior(name)
+        header = read_header(name)
+        return load_model_file(name) if header and header.get("format") == FORMAT else load_prior(name)
     if name.endswith(".py"):
         return _model_from_file(name, config)
     raise ValueError(f"unknown motion model {name!r} (known: {', '.join(MOTION_MODELS)}, learned; "

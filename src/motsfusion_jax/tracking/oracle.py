@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from scipy.optimize import linear_sum_assignment
 
+from ..host.formats.mots import CAR, PEDESTRIAN
+from ..host.masks import MaskStack, mask_iou
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import TrackletConfig
-from .tracklets import MaskStack, Tracklet, filtered_detections, mask_iou
+from .tracklets import Tracklet, filtered_detections
 
 
 def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> list[Tracklet]:
@@ -28,7 +30,7 @@ def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> lis
             raise ValueError(f"the oracle needs ground truth, and sequence {seq.name} has none for frame {t}")
         dets = filtered_detections(seq, t, config)
         owner = [None] * len(dets)
-        for c in (1, 2):
+        for c in (CAR, PEDESTRIAN):
             di = [j for j, d in enumerate(dets) if d[0] == c]
             gi = [k for k in range(len(gt)) if gt.class_ids[k] == c]
             if not di or not gi:

@@ -24,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.compilation import enable_compilation_cache
 from ..host.progress import Progress
 from ..host.sequence import Sequence, Tracks, evidence_for
-from .config import box_configs, load_config
+from .config import MODES, box_configs, load_config
 from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
 from .fusion import PairFit, TrackletMotion, batched_fit, fuse, fuse_with_tracklets
 from .merging import MergeResult, merge_tracklets
@@ -35,8 +36,6 @@ from .oracle import oracle_tracklets
 from .output import to_tracks
 from .recovery import Segmenter, recover
 from .tracklets import Tracklet, build_tracklets
-
-MODES = ("oracle", "2d", "nofill", "full", "online")
 
 
 @dataclass
@@ -87,6 +86,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     for equal settings); a reused stage reports the seconds it took when it ran,
     so every mode's timings are those of running it alone.
     """
+    enable_compilation_cache()  # before anything compiles: no-op when already on or turned off
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
     configs = configs or load_config(None)
@@ -279,8 +279,8 @@ def result_files(result: TrackingResult, seq: Sequence, with_boxes: bool = False
     finished sequence)."""
     import json
 
-    from ..evaluation.mot import tracking_results_text
     from ..host.formats.mots import mots_text
+    from ..host.results import tracking_results_text
 
     files = {}
     if with_boxes:

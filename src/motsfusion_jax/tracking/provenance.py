@@ -11,7 +11,7 @@ import hashlib
 import subprocess
 from pathlib import Path
 
-from .. import __version__
+from ..version import __version__
 from .config import config_toml
 
 

@@ -24,15 +24,26 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import jax
 import numpy as np
 
+from ..core.compilation import enable_compilation_cache
 from ..host.formats.kitti import ROTATION_TOLERANCE, Calibration
 from ..host.rle import pixels_to_rle, rle_pixels
 from ..host.sequence import DEFAULT_IMAGE_SIZE, Depth, Detections, Flow, TrackRecord
 from .config import load_config
 from .confirmation import FILL_FEATURES, TrackEvidence, reported
-from .fusion import (PAIR_BUCKET, _entries, _fit_and_fuse, _gather_and_filter, batched_fit, bucket, first_frame_centres,
-                     iter_pair_points, point_information)
+from .fusion import (
+    PAIR_BUCKET,
+    _entries,
+    _fit_and_fuse,
+    _gather_and_filter,
+    batched_fit,
+    bucket,
+    first_frame_centres,
+    iter_pair_points,
+    point_information,
+)
 from .merging import MergeResult, extrapolate_ends, extrapolation_steps, motion_model, tracklet_ends
 from .online import OnlineMerger, first_frame_end
 from .recovery import Recoverer, Segmenter
@@ -135,6 +146,7 @@ class OnlineTracker:
 
     def __init__(self, calib: Calibration, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE, configs: dict | None = None, *,
                  name: str = "stream", segmenter: Segmenter | None = None, model=None):
+        enable_compilation_cache()
         configs = configs or load_config(None)
         if configs["fusion"].evidence not in ("auto", "depth"):
             raise ValueError(f"OnlineTracker tracks from depth evidence; [fusion] evidence is {configs['fusion'].evidence!r} "
@@ -262,8 +274,8 @@ class OnlineTracker:
         lof = sum(len(p[2]) > fusion.lof_min_points for p in pairs)
         kept, src, dst, inliers = _gather_and_filter(pairs, fusion, bucket(max(lof, 1), STREAM_LOF), STREAM_PAIRS)
         info = point_information(self.stream, kept, src, dst, inliers, fusion)
-        fit = batched_fit(src, dst, inliers, info, None if fusion.robust == "none" else fusion.robust)
-        return [(pair, {name: values[k] for name, values in fit.items()}, src[k], dst[k], inliers[k]) for k, pair in enumerate(kept)]
+        fit = batched_fit(src, dst, inliers, info, fusion.fit_config())
+        return [(pair, jax.tree_util.tree_map(lambda v: v[k], fit), src[k], dst[k], inliers[k]) for k, pair in enumerate(kept)]
 
     def _ended(self, ended: list[Tracklet]) -> None:
         """The fused motions and ends of the tracklets that ended, and their forward predictions."""
@@ -280,11 +292,11 @@ class OnlineTracker:
         max_points = self.configs["fusion"].max_points
         src, dst, inliers = (np.zeros((padded, max_points, 3), np.float32), np.zeros((padded, max_points, 3), np.float32),
                              np.zeros((padded, max_points), bool))
-        fit = {name: np.zeros((padded,) + np.shape(value), np.asarray(value).dtype) for name, value in rows[0][1].items()} if rows else {}
-        for k, (_, row, a, b, keep) in enumerate(rows):
+        for k, (_, _, a, b, keep) in enumerate(rows):
             src[k], dst[k], inliers[k] = a, b, keep
-            for name, value in row.items():
-                fit[name][k] = value
+        # the rows' fits (each pair fitted when its second frame came) stacked as one padded `Se2Fit`
+        pad = lambda *values: np.concatenate([np.stack(values), np.zeros((padded - n,) + np.shape(values[0]), np.asarray(values[0]).dtype)])
+        fit = jax.tree_util.tree_map(pad, *[r[1] for r in rows]) if rows else None
         stored = lambda *args: fit
         motions = _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.configs["fusion"],
                                 stored if rows else batched_fit)

@@ -172,6 +172,7 @@ class Calibration:
 def read_calibration(path: str | Path) -> Calibration:
     """Read a KITTI tracking calibration file; P2 and P3 are required."""
     values: dict[str, np.ndarray] = {}
+    where: dict[str, int] = {}
     for number, fields in lines(path):
         line = Line(path, number, fields)
         key = fields[0].rstrip(":")
@@ -184,14 +185,16 @@ def read_calibration(path: str | Path) -> Calibration:
             raise line.error(f"{key} is given twice")
         numbers = np.array(line.floats(1, count, key))
         values[name] = numbers.reshape(3, 3) if count == 9 else numbers.reshape(3, 4)
+        where[name] = number
     for required in ("P2", "P3"):
         if required not in values:
             raise FormatError(path, f"calibration has no {required}")
     P2, P3 = values.pop("P2"), values.pop("P3")
     if not P2[0, 0] > 0 or not P2[1, 1] > 0:
-        raise FormatError(path, f"P2 must have positive focal lengths, got fx={P2[0, 0]}, fy={P2[1, 1]}")
+        raise FormatError(path, f"P2 must have positive focal lengths (columns 2 and 7), got fx={P2[0, 0]}, fy={P2[1, 1]}", where["P2"])
     if not (P2[0, 3] - P3[0, 3]) > 0:
-        raise FormatError(path, "P3 must be to the right of P2 (positive baseline)")
+        raise FormatError(path, f"P3 must be to the right of P2 (a positive baseline: P2's column 5 above P3's), got "
+                          f"P2 {P2[0, 3]} and P3 {P3[0, 3]}", where["P3"])
     return Calibration(P2, P3, values)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass
+from enum import IntEnum
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,20 @@ from ..rle import RleError, check_rle, decode_rle, encode_mask, rle_object
 from ..textfile import Line, format_number, lines, write_text_atomic
 from .dense import read_png, write_png
 
-CAR, PEDESTRIAN = 1, 2
+
+class ObjectClass(IntEnum):
+    """The KITTI MOTS class ids (an int wherever an int is expected: in files, arrays and dictionary keys)."""
+
+    CAR = 1
+    PEDESTRIAN = 2
+
+    @property
+    def label(self) -> str:
+        """``"car"`` / ``"pedestrian"``: the name TrackEval and the configuration's ``car_`` / ``pedestrian_`` keys use."""
+        return self.name.lower()
+
+
+CAR, PEDESTRIAN = ObjectClass.CAR, ObjectClass.PEDESTRIAN
 IGNORE_CLASS = 10
 IGNORE_ID = 10000
 EVALUATED_CLASSES = (CAR, PEDESTRIAN)

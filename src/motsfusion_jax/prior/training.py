@@ -1,4 +1,4 @@
-"""Training a `core.learned_prior.LearnedPrior` on `prior_data.PriorSamples` (docs/motion_prior.md).
+"""Training a `core.learned_prior.LearnedPrior` on `prior.data.PriorSamples` (docs/motion_prior.md).
 
 The loss is the Gaussian negative log-likelihood of the true centres
 1 .. horizon frames away under the prior's predicted centre and covariance,
@@ -22,27 +22,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.learned_prior import LearnedPrior, new_prior
+from ..core.learned_prior import LearnedPrior, new_prior, prior_bytes
 from ..core.motion import inverse_quadratic
 from ..core.motion_model import MotionModel, MotionState, candidate_distances
-from .config import MergeConfig
-from .prior_data import PriorSamples
+from ..host.formats.mots import CAR
+from ..tracking.config import MergeConfig
+from .data import PriorSamples
 
 LOG_2PI = math.log(2 * math.pi)
-
-
-class _Ends(eqx.Module):
-    """Summarised ends of one direction, with their targets."""
-
-    state: MotionState
-    targets: jax.Array  # (n, horizon, 2)
-    mask: jax.Array  # (n, horizon)
 
 
 def summarise(model: MotionModel, samples: PriorSamples) -> MotionState:
@@ -97,7 +91,7 @@ class TrainConfig:
 
 @dataclass
 class TrainResult:
-    prior: LearnedPrior
+    prior: MotionModel  # the trained model (a `LearnedPrior` from `train_prior`)
     train_loss: list[float]  # per epoch, capped NLL per entry (the merge term excluded)
     val_loss: list[float]  # per epoch, the same on the validation samples; empty without them
     best_epoch: int
@@ -108,12 +102,15 @@ def _split(samples: PriorSamples):
     return {backward: np.flatnonzero(samples.backward == backward) for backward in (False, True)}
 
 
-def _loss_terms(model, states, targets, mask, rows_of, pairs, pair_keep, gaps, same, thresholds, config: TrainConfig):
-    """(the loss, its NLL part); ``rows_of[backward] = (rows, keep)``, padded minibatch rows and which are real."""
+def _loss_terms(model, states, targets, mask, rows_of, pairs, pair_keep, gaps, same, thresholds, config: TrainConfig,
+                loss=None):
+    """(the loss, its prediction part); ``rows_of[backward] = (rows, keep)``, padded minibatch rows and which are
+    real; ``loss(model, state, targets, mask, backward) -> (sum, count)`` replaces the capped NLL where given."""
     total, count = 0.0, 0.0
     for backward in (False, True):
         rows, keep = rows_of[backward]
-        s, n = prediction_nll(model, _rows(states, rows), targets[rows], mask[rows] & keep[:, None], backward, config.nll_cap)
+        args = (model, _rows(states, rows), targets[rows], mask[rows] & keep[:, None], backward)
+        s, n = loss(*args) if loss is not None else prediction_nll(*args, config.nll_cap)
         total, count = total + s, count + n
     nll = total / jnp.maximum(count, 1.0)
     if config.merge_weight == 0.0 or pairs.shape[0] == 0:
@@ -141,29 +138,43 @@ def evaluate(model: MotionModel, samples: PriorSamples, cap: float | None = None
 
 def train_prior(train: PriorSamples, val: PriorSamples | None = None, config: TrainConfig | None = None,
                 progress: bool = True, info: dict | None = None) -> TrainResult:
-    """Fit a new prior to ``train``; ``val`` (held-out sequences) picks the epoch whose weights are kept
-    (the lowest capped NLL)."""
+    """Fit a new built-in prior (`core.learned_prior`, ``config.width`` x ``config.depth``) to ``train``; ``val``
+    (held-out sequences) picks the epoch whose weights are kept (the lowest capped NLL)."""
+    config = config or TrainConfig()
+    prior = new_prior(jax.random.key(config.seed), config.width, config.depth, config.merge.process_noise, info)
+    return train_model(prior, train, val, config, progress=progress)
+
+
+def train_model(model, train: PriorSamples, val: PriorSamples | None = None, config: TrainConfig | None = None, *,
+                loss=None, progress: bool = True) -> TrainResult:
+    """Fit any motion model that is an equinox module (its floating-point array leaves are the parameters) to
+    ``train`` with optax AdamW, as `train_prior` fits the built-in one (``config.width``, ``depth`` and ``seed``
+    aside). ``loss(model, state, targets, mask, backward)`` returns a summed loss and its entry count for one
+    direction's ends (default: each (end, frame)'s Gaussian NLL, softly capped at ``config.nll_cap``); ``val``
+    picks the epoch whose weights are kept, by the capped NLL."""
+    from ..core.compilation import enable_compilation_cache
+
+    enable_compilation_cache()
     import optax
     from tqdm import tqdm
 
     config = config or TrainConfig()
-    key = jax.random.key(config.seed)
-    prior = new_prior(key, config.width, config.depth, config.merge.process_noise, info)
+    prior = model
     states = summarise(prior, train)
     targets = jnp.asarray(train.targets, jnp.float32)
     mask = jnp.asarray(train.target_valid)
-    thresholds_all = np.where(train.class_id == 1, config.merge.car_threshold, config.merge.pedestrian_threshold)
+    thresholds_all = np.where(train.class_id == CAR, config.merge.car_threshold, config.merge.pedestrian_threshold)
     params, static = eqx.partition(prior, eqx.is_inexact_array)
     optimiser = optax.adamw(config.learning_rate, weight_decay=config.weight_decay)
     opt_state = optimiser.init(params)
 
     @eqx.filter_jit
     def step(params, opt_state, fw, bw, pairs, pair_keep, gaps, same, thresholds):
-        def loss(p):
+        def objective(p):
             return _loss_terms(eqx.combine(p, static), states, targets, mask, {False: fw, True: bw},
-                               pairs, pair_keep, gaps, same, thresholds, config)
+                               pairs, pair_keep, gaps, same, thresholds, config, loss)
 
-        (value, nll), grads = jax.value_and_grad(loss, has_aux=True)(params)
+        (value, nll), grads = jax.value_and_grad(objective, has_aux=True)(params)
         updates, opt_state = optimiser.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, nll
 
@@ -174,7 +185,7 @@ def train_prior(train: PriorSamples, val: PriorSamples | None = None, config: Tr
     # pairs are drawn in proportion, so each minibatch carries its share of the merge term
     pair_batch = max(1, len(train.pairs) // batches) if len(train.pairs) else 0
     train_loss, val_loss, best, best_params, best_epoch = [], [], math.inf, params, 0
-    bar = tqdm(range(config.epochs), desc="training the prior", unit="epoch", disable=not progress)
+    bar = tqdm(range(config.epochs), desc="training the motion model", unit="epoch", disable=not progress)
     for epoch in bar:
         order = rng.permutation(n)
         pair_order = rng.permutation(len(train.pairs)) if pair_batch else np.zeros(0, int)
@@ -279,3 +290,19 @@ def prediction_errors(centres: np.ndarray, covariances: np.ndarray, samples: Pri
                 "nll": float(np.mean((nll[rows, :h] * m).sum(1) / count)) if rows.any() else float("nan"),
             }
     return out
+
+
+def save_prior(prior: LearnedPrior, path: str | Path) -> None:
+    """Write the prior file atomically (`core.learned_prior.load_prior` reads it)."""
+    from ..host.textfile import write_bytes_atomic
+
+    write_bytes_atomic(path, prior_bytes(prior))
+
+
+def save_model(model, path: str | Path, model_file: str | Path, config: MergeConfig, info: dict | None = None) -> None:
+    """Write a model trained from ``model_file`` (``train-prior --model``) as a motion-model file, atomically
+    (`tracking.model_files`; ``track --motion-model PATH`` loads it)."""
+    from ..host.textfile import write_bytes_atomic
+    from ..tracking.model_files import model_file_bytes
+
+    write_bytes_atomic(path, model_file_bytes(model, Path(model_file).read_text(), str(model_file), config, info))

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import MergeConfig
+from ..host.formats.mots import CAR, PEDESTRIAN
+from ..tracking.config import MergeConfig
 
 HORIZON = 20  # frames predicted: merging's largest gap
 HISTORY = 10  # measured centres kept per end for the Kalman baseline
@@ -107,7 +108,7 @@ def ground_truth_centres(scene) -> dict[int, dict[int, np.ndarray]]:
     for t, boxes in enumerate(scene.boxes):
         pose = scene.poses[t]
         for box in boxes:
-            if box.is_background or class_of(box.kind) not in (1, 2):
+            if box.is_background or class_of(box.kind) not in (CAR, PEDESTRIAN):
                 continue
             centre = np.asarray(box.location, float) - np.array([0.0, box.dimensions[0] / 2, 0.0])
             world = pose[:3, :3] @ centre + pose[:3, 3]
@@ -132,7 +133,7 @@ def sequence_samples(scene, source, seq, tracklets, motions, config: MergeConfig
                      horizon: int = HORIZON) -> PriorSamples:
     """The samples of one tracked sequence (`module text`); ``source`` is the `scenes.generate` source
     the sequence was rendered from (its ``detection_truth`` matches detections to objects)."""
-    from .merging import candidate_pairs, end_geometry
+    from ..tracking.merging import candidate_pairs, end_geometry
 
     config = config or MergeConfig()
     ends, trusted = end_geometry(tracklets, motions, config)
@@ -188,10 +189,13 @@ def replay_samples(kitti_root: str | Path, seq_name: str, configs: dict | None =
                    progress: bool = False) -> PriorSamples:
     """Replay one KITTI sequence in memory (simulated detections, stereo depth: what ``replay``
     writes), run stages 1 and 3 on it and return its samples."""
+    from ..core.compilation import enable_compilation_cache
+
+    enable_compilation_cache()
     from ..scenes import replay_kitti
     from ..scenes.generate import generate
-    from .config import load_config
-    from .fusion import fuse_with_tracklets
+    from ..tracking.config import load_config
+    from ..tracking.fusion import fuse_with_tracklets
 
     configs = configs or load_config(None)
     scene = replay_kitti(kitti_root, seq_name, frames=frames)
@@ -208,8 +212,8 @@ def samples_folder(root: str | Path | None = None) -> Path:
     import hashlib
     import os
 
-    from .. import __version__
-    from .config import load_config
+    from ..tracking.config import load_config
+    from ..version import __version__
 
     if root is None:
         base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
@@ -238,6 +242,28 @@ def samples_file(folder: Path, kitti_root: str | Path, name: str) -> Path:
         path = Path(kitti_root) / part / f"{name}.txt"
         digest.update(part.encode() + b"\0" + (path.read_bytes() if path.is_file() else b"") + b"\0")
     return folder / f"{name}-{digest.hexdigest()[:16]}.npz"
+
+
+def export_samples(samples: dict[str, PriorSamples], names: list[str], path: str | Path) -> int:
+    """``names``' samples as one ``.npz`` for other frameworks: every `PriorSamples` array (one row per tracklet
+    end; ``pairs``, ``gap``, ``same`` per merge candidate), ``features`` (the built-in prior's inputs,
+    `core.learned_prior.end_features`) and ``feature_names``; written atomically. Returns the number of ends."""
+    import io
+
+    import jax.numpy as jnp
+
+    from ..core.learned_prior import FEATURES, end_features
+    from ..host.textfile import write_bytes_atomic
+
+    rows = PriorSamples.concatenate([samples[n] for n in names])
+    features = np.asarray(end_features(jnp.asarray(rows.steps, jnp.float32), jnp.asarray(rows.valid),
+                                       jnp.asarray(rows.covariance, jnp.float32), jnp.asarray(rows.class_id, jnp.int32)))
+    arrays = {f.name: getattr(rows, f.name) for f in fields(rows)}
+    arrays["sequence"] = arrays["sequence"].astype(str)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays, features=features, feature_names=np.array(FEATURES))
+    write_bytes_atomic(path, buf.getvalue())
+    return len(rows)
 
 
 def collect_samples(kitti_root: str | Path, names: list[str], folder: Path, workers: int = 1,

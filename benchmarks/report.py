@@ -1,0 +1,299 @@
+"""docs/results.md and the README's headline table, made from the committed results JSON.
+
+Every figure in those two places comes from a file under ``benchmarks/results`` or
+``experiments/results`` (each made by the command the section names), so a document cannot
+disagree with what was measured.
+
+    python benchmarks/report.py            # rewrite docs/results.md and the README's headline table
+    python benchmarks/report.py --check    # exit 1 (and say where) when either differs from what the JSON makes
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH, EXPER = ROOT / "benchmarks" / "results", ROOT / "experiments" / "results"
+RESULTS_MD, README = ROOT / "docs" / "results.md", ROOT / "README.md"
+BEGIN, END = "<!-- headline: made by benchmarks/report.py -->", "<!-- end of headline -->"
+
+MACHINE = ("Every figure was measured on one machine: 2 CPU cores (x86-64), 24 GiB of memory, no GPU, "
+           "Python 3.11, JAX's CPU build, float32. Its speed drifts by up to a fifth within an hour, so the "
+           "benchmarks time the fast path and its baseline in turn in one process and report medians and ratios.")
+SOURCES = {"simulated": "simulated detector", "pointrcnn": "PointRCNN"}
+CLASSES = ("car", "pedestrian")
+MODES = {"nofill": "no fill", "full": "full (the default)", "online": "online"}
+
+
+def load(folder: Path, name: str) -> dict:
+    path = folder / f"{name}.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        sys.exit(f"{path}: missing (run the command its section of docs/results.md names)")
+
+
+def f2(v) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def yes(v: bool) -> str:
+    return "yes" if v else "no"
+
+
+def table(header: list[str], rows: list[list]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return out + ["| " + " | ".join(f2(v) for v in r) + " |" for r in rows]
+
+
+def peer_name(key: str) -> str:
+    return key.removesuffix("Tracker")
+
+
+def best_peer(peers: dict, cls: str, source: str) -> tuple[str, dict]:
+    """The peer with the best held-out HOTA (its setting chosen on the other folds)."""
+    rows = {k: v["tuned_held_out"] for k, v in peers[source][cls].items() if "tuned_held_out" in v}
+    name = max(rows, key=lambda k: rows[k]["HOTA"])
+    return name, rows[name]
+
+
+# ---------------------------------------------------------------- headline (README)
+
+def headline() -> list[str]:
+    tune, peers, boxes = load(EXPER, "tune"), load(EXPER, "peers"), load(EXPER, "box_only")
+    rows = []
+    for source in SOURCES:
+        for cls in CLASSES:
+            if cls not in peers.get(source, {}) or cls not in tune.get(source, {}).get("held_out", {}):
+                continue
+            name, peer = best_peer(peers, cls, source)
+            full, online = (tune[source]["held_out"][cls][m] for m in ("full", "online"))
+            rows.append([f"{SOURCES[source]}, {cls}s (masks)", f"{full['HOTA']:.1f} / {full['sMOTSA']:.1f}",
+                         f"{online['HOTA']:.1f} / {online['sMOTSA']:.1f}",
+                         f"{peer['HOTA']:.1f} / {peer['sMOTSA']:.1f} ({peer_name(name)})"])
+    for cls in CLASSES:
+        full, online = (boxes["held_out"][cls][m] for m in ("full", "online"))
+        best = boxes["peers"][cls]["best"]
+        peer = boxes["peers"][cls]["pooled"][best]
+        rows.append([f"PointRCNN, {cls}s (3D boxes alone; box HOTA / MOTA)", f"{full['HOTA']:.1f} / {full['MOTA']:.1f}",
+                     f"{online['HOTA']:.1f} / {online['MOTA']:.1f}", f"{peer['HOTA']:.1f} / {peer['MOTA']:.1f} ({best})"])
+    return [BEGIN, *table(["KITTI training sequences, held out", "this project, full: HOTA / sMOTSA",
+                           "online", "best peer, held out"], rows), END]
+
+
+# ---------------------------------------------------------------- docs/results.md
+
+def section_peers() -> list[str]:
+    tune, peers = load(EXPER, "tune"), load(EXPER, "peers")
+    out = ["## Against the peers, held out (MOTS)", "",
+           "The KITTI replay of the twelve training sequences (stereo depth; masks from the simulated detector, "
+           "or the visible parts of PointRCNN's 3D boxes); every tracker sees the same detections and is scored "
+           "by TrackEval. Held out: the peers' setting and this project's output policy are chosen on three "
+           "folds and scored on the fourth (four folds of three sequences). Peers: the `trackers` package "
+           "(SORT, ByteTrack, OC-SORT, BoT-SORT, C-BIoU, McByte) and, on PointRCNN, AB3DMOT on the 3D boxes "
+           "(its masks the same detections' masks). IDS is TrackEval's CLEAR count.",
+           "", f"Commands: `{tune['command']}`, then `{peers['command']}`. Every setting, the defaults and the "
+           "gaps bridged: [experiments/results/peers.md](../experiments/results/peers.md); the policies "
+           "chosen: [experiments/results/tune.md](../experiments/results/tune.md).", ""]
+    cols = ("HOTA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
+    rows = []
+    for source in SOURCES:
+        for cls in CLASSES:
+            if cls not in peers.get(source, {}) or cls not in tune[source]["held_out"]:
+                continue
+            for key, v in peers[source][cls].items():
+                if "tuned_held_out" in v:
+                    rows.append([SOURCES[source], cls, peer_name(key)] + [v["tuned_held_out"][c] for c in cols])
+            for mode, label in MODES.items():
+                m = tune[source]["held_out"][cls][mode]
+                rows.append([SOURCES[source], cls, f"**this project, {label}**"] + [m[c] for c in cols])
+    out += table(["detections", "class", "tracker", *cols], rows)
+    per_seq = [(source, cls, peers[source][cls]["per_sequence"]) for source in SOURCES for cls in CLASSES
+               if "per_sequence" in peers.get(source, {}).get(cls, {})]
+    if per_seq:
+        out += ["", "### Per sequence", "",
+                "The default mode against the peer with the best held-out HOTA, each sequence scored under the "
+                "setting chosen without it. A sequence with fewer than 100 ground-truth masks of the class says "
+                "little (a HOTA of 0 there is often no object of the class at all).", ""]
+        rows = []
+        for source, cls, seqs in per_seq:
+            for s, v in seqs.items():
+                peer = next(k for k in v if k not in ("project", "ground_truth"))
+                rows.append([SOURCES[source], cls, s, v["ground_truth"], v["project"]["HOTA"], peer_name(peer),
+                             v[peer]["HOTA"], v["project"]["HOTA"] - v[peer]["HOTA"]])
+        out += table(["detections", "class", "sequence", "ground-truth masks", "HOTA", "peer", "peer HOTA", "difference"], rows)
+        collapses = peers.get("collapses", [])
+        out += ["", f"Collapses (at least 100 ground-truth masks, more than 5 HOTA below the peer): {len(collapses)}"
+                + "".join(f"; {c['source']} {c['class']} {c['sequence']}" for c in collapses) + "."]
+    return out
+
+
+def section_boxes() -> list[str]:
+    b = load(EXPER, "box_only")
+    out = ["## Tracking from 3D boxes alone", "",
+           "PointRCNN's boxes on the twelve KITTI training sequences, with no images, masks, flow or depth, scored "
+           "against KITTI's labels by TrackEval's Kitti2DBox; the output policy held out as above. AB3DMOT runs "
+           "its own code (`pure-ab-3d-mot`) on the same files, in four variants (with and without ego-motion "
+           "correction, with and without its score filter); its best is shown.", "",
+           f"Command: `{b['command']}` ([experiments/results/box_only.md](../experiments/results/box_only.md), "
+           "with every variant and sequence).", ""]
+    cols = ("HOTA", "AssA", "MOTA", "IDS*", "FP", "FN")
+    rows = []
+    for cls in CLASSES:
+        for name, m in b["peers"][cls]["pooled"].items():
+            rows.append([cls, name] + [m[c] for c in cols])
+        for mode, label in MODES.items():
+            rows.append([cls, f"**this project, {label}**"] + [b["held_out"][cls][mode][c] for c in cols])
+    out += table(["class", "tracker", *cols], rows)
+    collapses = b.get("collapses", [])
+    out += ["", f"Collapses per sequence (more than 5 HOTA below the best AB3DMOT variant, at least 100 "
+                f"ground-truth boxes): {len(collapses)}."]
+    s = load(BENCH, "box_speed")
+    out += ["", "As a user runs it, from disk, all twelve sequences in one `motsfusion-jax track` process "
+            f"(`{s['command']}`): {s['track_cold_ms_per_frame']:.2f} ms/frame cold (empty compilation cache), "
+            f"{s['track_warm_median_ms_per_frame']:.2f} warm (median of {len(s['track_warm_ms_per_frame'])}), "
+            f"against AB3DMOT's {s['ab3dmot_median_ms_per_frame']:.2f} on the same files "
+            f"(ratio {s['warm_over_ab3dmot_median']:.3f}); the result files of every run identical: "
+            f"{yes(s['identical_result_files'])}."]
+    return out
+
+
+def section_ablation() -> list[str]:
+    m = load(EXPER, "method_ablation")
+    out = ["## The paper's ablation (Table I) on the KITTI replay", "",
+           "Every track reported (no output policy), as in the paper; 2D tracklets, then 3D merging, then "
+           "recovery, the online variant and oracle association.", "",
+           f"Command: `{m['command']}` ([experiments/results/method_ablation.md](../experiments/results/method_ablation.md)).", ""]
+    names = {"2d": "2D tracklets", "nofill": "+ 3D merging (no fill)", "full": "+ recovery (full)",
+             "online": "online", "oracle": "oracle association"}
+    rows = []
+    for source in SOURCES:
+        if source not in m:
+            continue
+        for cls in CLASSES:
+            for variant, label in names.items():
+                r = m[source].get(variant, {}).get("per_class", {}).get(cls)
+                if r and r["TP"] + r["FN"] > 0:
+                    rows.append([SOURCES[source], cls, label, r["sMOTSA"], r["HOTA"], r["IDS"], r["FP"], r["FN"]])
+    return out + table(["detections", "class", "variant", "sMOTSA", "HOTA", "IDS", "FP", "FN"], rows)
+
+
+def section_speed() -> list[str]:
+    fit, pipe = load(BENCH, "fit_speed"), load(BENCH, "pipeline_speed")
+    out = ["## Speed", "", "### Fitting every frame pair's motion", "",
+           f"`python benchmarks/fit_speed.py`: realistic pairs ({fit['pairs']} for `fit_se2`, up to "
+           f"{fit['points_per_pair_max']} points each, 10 % gross outliers), each objective against "
+           f"`scipy.optimize.minimize` per pair on the same objective ({fit['baseline_pairs']} pairs; for the plain "
+           f"fit that is the released code), median of {fit['repeats']} runs.", ""]
+    work = {"plain": "closed-form weighted Procrustes, vectorised", "whitened": "optimistix Gauss-Newton under `vmap`",
+            "huber": "reweighted closed form in a `lax` loop", "whitened+huber": "reweighted Gauss-Newton"}
+    rows = [[name, work.get(name, ""), f"{o['baseline_us_per_pair']:.0f}", o["us_per_pair"], f"{o['speedup']:.0f}",
+             f"{o['converged_fraction']:.3f}", f"{o['baseline_median_trans_err_m']:.4f}", f"{o['median_trans_err_m_subset']:.4f}"]
+            for name, o in fit["objectives"].items()]
+    out += table(["objective", "what does the work", "scipy µs/pair", "fit_se2 µs/pair", "speed-up", "converged",
+                  "centre error (m), scipy", "ours"], rows)
+    out += ["", "### The stages, inputs in memory", "",
+            f"`{pipe['command']}`: {pipe['source']}, {pipe['detections_per_frame']:.1f} detections per frame, "
+            f"median of {pipe['repeats']}; the baseline is the same tracker with the released code's per-pair scipy fit.", ""]
+    stages = list(pipe["ms_per_frame"])
+    out += table(["ms per frame", *stages],
+                 [["JAX core", *(pipe["ms_per_frame"][k] for k in stages)],
+                  ["scipy per pair", *(pipe["scipy_baseline_ms_per_frame"][k] for k in stages)]])
+    out += ["", f"Fusion {pipe['speedup_fusion']:.1f}x faster; {pipe['difference']['identical_records_fraction']:.3f} "
+            f"of the records identical, links {pipe['difference']['common_links']} of {pipe['difference']['links'][0]} in common."]
+    e2e = load(BENCH, "e2e_speed")
+    ms = e2e["ms_per_frame"]
+    out += ["", "### What a user waits for: `track` from disk", "",
+            f"`{e2e['command']}`: sequence {e2e['sequence']} ({e2e['frames']} frames).", ""]
+    out += table(["ms per frame", "value"], [["decoding the inputs, one thread", ms["decode_one_thread"]],
+                                             ["decoding, two threads", ms["decode_two_threads"]],
+                                             ["track, first process", ms["track_first"]],
+                                             ["track, warm (median)", ms["track_warm"]],
+                                             ["the stages alone, inputs in memory", ms["stages_in_memory"]]])
+    read = load(BENCH, "read_speed")
+    out += ["", f"Reading ahead in a thread pool while tracking (`{read['command']}`): "
+            f"{read['ms_per_frame']['ahead']['wall']:.1f} against {read['ms_per_frame']['in turn']['wall']:.1f} ms/frame "
+            f"in turn ({read['speed_up_wall']:.2f}x), results identical: {yes(read['identical_results'])}."]
+    stream = BENCH / "stream_speed.json"
+    if stream.is_file():
+        st = json.loads(stream.read_text())
+        out += ["", f"The streaming API (`{st['command']}`): `OnlineTracker.step` frame by frame against "
+                f"`track_sequence(..., \"online\")` on the same frames held in memory, {st['stream_median']:.1f} against "
+                f"{st['online_median']:.1f} ms/frame (median of the per-round ratios {st['stream_over_online_median']:.2f}); records identical: "
+                f"{yes(st['identical_records'])}."]
+    lof = load(BENCH, "lof_speed")
+    out += ["", f"LOF outlier removal (`python benchmarks/lof_speed.py`): {lof['top_k_ms_per_chunk']:.1f} ms per chunk of "
+            f"{lof['sets_per_chunk']} point sets in the JAX top-k against {lof['host_ms_per_chunk']:.1f} on the host "
+            f"({lof['host_threads']} threads), masks identical: {yes(lof['identical_masks'])}; `auto` (the default) takes the host path on a CPU."]
+    sc = load(BENCH, "scaling")
+    runs = sc["runs"]
+    out += ["", "### Batches", "",
+            f"`python benchmarks/scaling.py`: {sc['sequences']} sequences, {sc['frames']} frames, {sc['cpu_cores']} cores.", ""]
+    out += table(["run", "wall (s)", "peak memory (GB)", "files identical to one worker"],
+                 [[k, v["wall_s"], v["peak_rss_gb"], v.get("identical_files", "-")] for k, v in runs.items()])
+    rs, sr = load(BENCH, "render_speed"), load(BENCH, "sensor_report")
+    out += ["", "### Scene generator", "",
+            f"One {rs['image_size'][1]} x {rs['image_size'][0]} frame with {rs['objects']} objects (depth, instance map, "
+            f"both flows): {1e3 * rs['frame_total_s']:.0f} ms (`{rs['command']}`). Depth models on the street "
+            f"(`{sr['command']}`), end-point error:"]
+    street = sr["synth (seed 0)"]["depth"]
+    out += [""] + table(["depth", *street], [["EPE (m)", *(v.get("epe_m", "-") for v in street.values())]])
+    dc = load(BENCH, "device_check")
+    out += ["", "### On an accelerator", "",
+            f"`{dc['command']}` on backend `{dc['backend']}` (JAX {dc['jax_version']}): tracker "
+            f"{dc['tracker']['total_ms_per_frame']:.1f} ms/frame on {dc['tracker']['source']}; the fit "
+            f"{dc['fit']['100000']['plain_us_per_pair']:.2f} µs/pair plain, {dc['fit']['100000']['whitened_us_per_pair']:.1f} "
+            "whitened, on 100000 pairs." + (" No accelerator has been available to run it on; these are the CPU's figures."
+                                            if dc["backend"] == "cpu" else "")]
+    return out
+
+
+def section_more() -> list[str]:
+    return ["## The other tables", "",
+            "Each made by its script in `experiments/` (`--update-results` rewrites it); "
+            "[experiments/README.md](../experiments/README.md) says what each measures.", ""] + [
+        f"- [{p.stem}](../experiments/results/{p.name})" for p in sorted(EXPER.glob("*.md"))]
+
+
+def results_md() -> str:
+    parts = [["# Results", "",
+              "Made by `python benchmarks/report.py` from `benchmarks/results/*.json` and "
+              "`experiments/results/*.json`; edit those (by rerunning their commands), not this file.", "", MACHINE]]
+    parts += [section_peers(), section_boxes(), section_ablation(), section_speed(), section_more()]
+    return "\n\n".join("\n".join(p) for p in parts) + "\n"
+
+
+def readme_with_headline(text: str) -> str:
+    if BEGIN not in text or END not in text:
+        sys.exit(f"{README}: no headline block ({BEGIN} ... {END})")
+    head, rest = text.split(BEGIN, 1)
+    return head + "\n".join(headline()) + rest.split(END, 1)[1]
+
+
+def _shown(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--check", action="store_true", help="change nothing; exit 1 when a document is not what the JSON makes")
+    args = p.parse_args(argv)
+    wanted = {RESULTS_MD: results_md(), README: readme_with_headline(README.read_text())}
+    stale = [path for path, text in wanted.items() if not path.is_file() or path.read_text() != text]
+    if args.check:
+        for path in stale:
+            print(f"{_shown(path)}: differs from what the results JSON makes; run python benchmarks/report.py")
+        return 1 if stale else 0
+    for path in stale:
+        path.write_text(wanted[path])
+        print(f"wrote {_shown(path)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
