@@ -227,16 +227,20 @@ class OnlineTracker:
             with np.errstate(divide="ignore"):
                 depth = np.where(d > 0, self.stream.calib.focal * self.stream.calib.baseline / np.where(d > 0, d, 1), 0.0)
         depth = self._dense(t, "depth", depth, 1)
-        depth = None if depth is None else Depth(np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32),
-                                                 np.isfinite(depth) & (depth > 0))
+        if depth is not None:
+            known = depth > 0  # False where NaN
+            depth = Depth(np.where(known & np.isfinite(depth), depth, 0).astype(np.float32, copy=False), known & np.isfinite(depth))
         flows = []
         for name, value in (("flow", flow), ("flow_backward", flow_backward)):
             value = self._dense(t, name, value, 2)
             if value is not None and t == 0:
                 raise ValueError(f"frame {t}: the first frame has no previous frame for {name}")
             if value is not None:
-                ok = np.all(np.isfinite(value), axis=-1)
-                value = Flow(np.where(ok[..., None], value, 0.0).astype(np.float32), ok)
+                # the two channels tested apart: a reduction over a last axis of 2 is many times slower in NumPy
+                ok = np.isfinite(value[..., 0]) & np.isfinite(value[..., 1])
+                uv = value.astype(np.float32, copy=True)
+                uv[~ok] = 0.0
+                value = Flow(uv, ok)
             flows.append(value)
         previous = list(self.builder.active)
         self.stream.add(detections, pose, depth, *flows)
