@@ -8,7 +8,7 @@ the standard deviation ``sigma(r) = a + b r`` of the range ``r`` is fitted by
 maximum likelihood (a zero-mean normal error) to the errors under 1 m (a
 detection more than 1 m off is a wrong match or a gross error, not noise).
 The heading error (modulo pi: a box is symmetric) is reported too.  The fitted
-``(a, b)`` pairs are `FusionConfig.car_box_noise` and ``pedestrian_box_noise``.
+``(a, b)`` pairs are `FusionConfig.box_noise` (per class).
 
     python experiments/box_noise.py --kitti-root DIR [--update-results]
 """
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     notes = ["PointRCNN's 3D detections against KITTI's labels, the twelve training sequences.",
              f"Command: `{common.command_line()}`.",
              "sigma(r) = a + b r fitted by maximum likelihood to the errors under 1 m (the rest: gross errors and wrong "
-             "matches); `FusionConfig.car_box_noise` / `pedestrian_box_noise` are (a, b) along the ray, then across it.",
+             "matches); `FusionConfig.box_noise` (car, pedestrian) is (a, b) along the ray, then across it.",
              "", "| class | noise (a, b along; a, b across) | heading error (MAD, rad) |", "|---|---|---|"]
     notes += [f"| {cls} | ({', '.join(f'{v:.4f}' for v in report[cls]['box_noise'])}) | {report[cls]['heading_mad']:.3f} |" for cls in KINDS]
     extra = ["", "## Measured spread per range", "", "| class | range | matched | std along | std across | heading MAD |",

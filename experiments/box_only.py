@@ -72,7 +72,7 @@ VARIANT_NAMES = [variant_name(k) for k in range(len(VARIANTS))]
 def variant_configs(k: int) -> dict:
     """The stage settings of variant ``k`` (both classes; the output policy off)."""
     a, b, c, d = VARIANTS[k]
-    per_class = lambda table, i, name: {f"{cls}_{name}": table[cls][i] for cls in CLASSES}
+    per_class = lambda table, i, name: {name: common.PerClass(**{cls: table[cls][i] for cls in CLASSES})}
     return {"tracklets": {**per_class(SCORE, a, "score_threshold"), **per_class(DISTANCE, b, "box_distance")},
             "merging": {**per_class(MERGE, c, "threshold"), **per_class(STATIONARY_GAP, d, "max_stationary_gap")},
             "fusion": {"evidence": "boxes"}}
@@ -91,9 +91,11 @@ def policy(cls: str, base: tuple, gap: int, delay: int = 0):
     from motsfusion_jax.tracking import ConfirmationConfig
 
     need, floor = base
-    fills = {f"{cls}_max_fill_gap": gap} if gap != NO_FILLS else {f"{cls}_min_detections_to_fill": NO_LIMIT}
-    return ConfirmationConfig(**{**common.POLICY_OFF, "score_average": "logit", f"{cls}_min_detections": need,
-                                 f"{cls}_min_mean_score": floor, "online_extra_delay": delay, **fills})
+    off = common.POLICY_OFF
+    fills = {"max_fill_gap": off["max_fill_gap"].replace(cls, gap)} if gap != NO_FILLS else {
+        "min_detections_to_fill": off["min_detections_to_fill"].replace(cls, NO_LIMIT)}
+    return ConfirmationConfig(**{**off, "score_average": "logit", "min_detections": off["min_detections"].replace(cls, need),
+                                 "min_mean_score": off["min_mean_score"].replace(cls, floor), "online_extra_delay": delay, **fills})
 
 
 def _track_one(kitti_root: str, seq_name: str, out: str) -> tuple[str, dict]:

@@ -21,14 +21,14 @@ from pathlib import Path
 from tqdm import tqdm
 
 from motsfusion_jax.host.workers import worker_pool
+from motsfusion_jax.tracking.config import PerClass  # imports no JAX
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TRAINING = ("0000", "0001", "0003", "0004", "0005", "0009", "0011", "0012", "0015", "0017", "0019", "0020")
 #: the output policy off: every track reported, as in the paper's tables (tune.py measures the policy)
-POLICY_OFF = {"car_min_detections": 1, "pedestrian_min_detections": 1, "car_min_mean_score": 0.0, "pedestrian_min_mean_score": 0.0,
-              "car_min_detections_to_fill": 1, "pedestrian_min_detections_to_fill": 1, "car_max_fill_gap": 1_000_000,
-              "pedestrian_max_fill_gap": 1_000_000, "car_fill_model": (), "pedestrian_fill_model": ()}
+POLICY_OFF = {"min_detections": PerClass(1, 1), "min_mean_score": PerClass(0.0, 0.0), "min_detections_to_fill": PerClass(1, 1),
+              "max_fill_gap": PerClass(1_000_000, 1_000_000), "fill_model": PerClass((), ())}
 #: leave-sequences-out folds: four of three sequences, each training sequence in exactly one
 FOLDS = tuple(TRAINING[k::4] for k in range(4))
 

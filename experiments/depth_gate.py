@@ -3,8 +3,7 @@
 Most identity switches of the KITTI replay's pedestrians happen inside a 2D
 tracklet: it takes over the detection of a neighbour it overlaps in the image.
 The two masks' median measured depths tell them apart far better than the
-fused 3D centres do.  ``TrackletConfig.car_max_depth_change`` and
-``pedestrian_max_depth_change`` let a detection continue a tracklet only when
+fused 3D centres do.  ``TrackletConfig.max_depth_change`` (per class) lets a detection continue a tracklet only when
 its mask's median depth is within that fraction of the tracklet's last mask's.
 This script tracks every training sequence in the default mode once per
 candidate bound (the output policy off), then for each fold of `common.FOLDS`
@@ -35,7 +34,7 @@ def main(argv=None) -> int:
         args, seqs, name="depth_gate", title="A depth test in 2D association (cross-validated)",
         rows_note="a bound on the relative change of a tracklet's masks' median depth from one detection to the next",
         column="largest relative depth change", tag="depth-gate", bounds=BOUNDS, variant=variant,
-        overrides=lambda b: {"tracklets": {"car_max_depth_change": b, "pedestrian_max_depth_change": b}})
+        overrides=lambda b: {"tracklets": {"max_depth_change": b}})  # one value: both classes
 
 
 if __name__ == "__main__":

@@ -153,7 +153,7 @@ def fold_rows(variant: str, fills_of: dict[str, list[dict]]) -> list[list]:
     classes = sorted({f["class"] for fills in fills_of.values() for f in fills})
     for cls in classes:
         cid = {v: k for k, v in CLASS_NAMES.items()}[cls]
-        base = (config.min_detections(cid), config.min_mean_score(cid))
+        base = (config.min_detections[cid], config.min_mean_score[cid])
         for k, fold in enumerate(common.FOLDS):
             model = fit_models(fills_of, [s for s in common.TRAINING if s not in fold], cls, *base)
             held = [f for s in fold for f in reportable(fills_of[s], cls, *base)]

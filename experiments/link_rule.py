@@ -4,8 +4,7 @@ A link whose two ends both lack a Trusted Motion Region compares the ends as
 stationary objects (`merging`, kind ``stationary``), and the prediction's
 covariance grows with the gap, so over a long gap such a link reaches any
 object near the end: in the KITTI replay most wrong pedestrian links are of
-that kind.  ``MergeConfig.car_max_stationary_gap`` and
-``pedestrian_max_stationary_gap`` bound the frames such a link may bridge.
+that kind.  ``MergeConfig.max_stationary_gap`` (per class) bounds the frames such a link may bridge.
 This script tracks every training sequence in the default mode once per
 candidate bound (the output policy off, stages 1-3 shared), then for each fold
 of `common.FOLDS` chooses the bound on the other nine sequences (HOTA + sMOTSA
@@ -37,7 +36,7 @@ def main(argv=None) -> int:
         args, seqs, name="link_rule", title="Stationary links: how long a gap they may bridge (cross-validated)",
         rows_note="a bound on the frames a link between two ends without trusted motion (`stationary` kind) may bridge",
         column="stationary links bridge at most", tag="link-rule", bounds=BOUNDS, variant=variant,
-        overrides=lambda b: {"merging": {"car_max_stationary_gap": b, "pedestrian_max_stationary_gap": b}})
+        overrides=lambda b: {"merging": {"max_stationary_gap": b}})  # one value: both classes
 
 
 if __name__ == "__main__":

@@ -166,7 +166,7 @@ def _variants(k: int) -> list:
                    for f in range(len(common.FOLDS))]
         for tag, model, modes in models:
             for mode in modes:
-                merging = {"motion_model": model, "car_threshold": car, "pedestrian_threshold": ped,
+                merging = {"motion_model": model, "threshold": {"car": car, "pedestrian": ped},
                            "turn_weight": 0.0 if tag == "straight" else 1.0}
                 out.append((f"{tag}-{mode}-{j}", mode, {"confirmation": {}, "merging": merging}))
     return out

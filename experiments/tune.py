@@ -29,6 +29,7 @@ a policy is applied to those results exactly as `track_sequence` applies it
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import sys
@@ -94,7 +95,8 @@ def setting_from_json(pick: list) -> tuple:
 def policy(cls: str, setting: tuple):
     from motsfusion_jax.tracking import ConfirmationConfig
 
-    return ConfirmationConfig(**{**OFF, **{f"{cls}_{name}": value for name, value in zip(FIELDS, setting)}})
+    off = ConfirmationConfig(**OFF)
+    return dataclasses.replace(off, **{name: getattr(off, name).replace(cls, value) for name, value in zip(FIELDS, setting)})
 
 
 def policy_results(data: str, results: str, seq: str, mode: str):

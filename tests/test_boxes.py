@@ -91,7 +91,7 @@ def folder(tmp_path_factory):
     return root
 
 
-POLICY_OFF = {"car_min_detections": 1, "pedestrian_min_detections": 1, "car_min_mean_score": 0.0, "pedestrian_min_mean_score": 0.0}
+POLICY_OFF = {"min_detections": 1, "min_mean_score": 0.0}  # one value: both classes
 
 
 def _configs(**sections):
@@ -232,19 +232,19 @@ def test_box_settings_are_their_own_toml_tables(tmp_path):
     from motsfusion_jax.tracking.config import BOX_DEFAULTS, box_configs
 
     path = tmp_path / "my.toml"
-    path.write_text("[merging]\ncar_threshold = 2.5\nmax_gap = 15\n[boxes.merging]\ncar_threshold = 9.0\n"
-                    "[fusion]\npedestrian_box_heading = true\n[boxes.confirmation]\nscore_average = 'mean'\n")
+    path.write_text("[merging]\nthreshold = {car = 2.5}\nmax_gap = 15\n[boxes.merging]\nthreshold = {car = 9.0}\n"
+                    "[fusion]\nbox_heading = {pedestrian = true}\n[boxes.confirmation]\nscore_average = 'mean'\n")
     configs = load_config(path)
-    assert configs["merging"].car_threshold == 2.5 and configs["fusion"].pedestrian_box_heading is True
+    assert configs["merging"].threshold.car == 2.5 and configs["fusion"].box_heading.pedestrian is True
     boxed = box_configs(configs)
     # the file's [boxes.merging] over box evidence's defaults over the file's [merging]
-    assert boxed["merging"].car_threshold == 9.0 and boxed["confirmation"].score_average == "mean"
-    assert boxed["merging"].pedestrian_threshold == BOX_DEFAULTS["merging"]["pedestrian_threshold"] != configs["merging"].pedestrian_threshold
-    assert boxed["merging"].max_gap == 15 and boxed["fusion"].pedestrian_box_heading is True
-    assert box_configs(load_config(None))["confirmation"].car_min_detections == BOX_DEFAULTS["confirmation"]["car_min_detections"]
-    for bad, message in (("[boxes.merge]\ncar_threshold = 1.0\n", r"unknown section \[boxes.merge\]"),
-                         ("[boxes.merging]\ncar_treshold = 1.0\n", "has no setting 'car_treshold'"),
-                         ("[fusion]\ncar_box_heading = 1\n", "must be true or false"),
+    assert boxed["merging"].threshold.car == 9.0 and boxed["confirmation"].score_average == "mean"
+    assert boxed["merging"].threshold.pedestrian == BOX_DEFAULTS["merging"]["threshold"].pedestrian != configs["merging"].threshold.pedestrian
+    assert boxed["merging"].max_gap == 15 and boxed["fusion"].box_heading[2] is True
+    assert box_configs(load_config(None))["confirmation"].min_detections == BOX_DEFAULTS["confirmation"]["min_detections"]
+    for bad, message in (("[boxes.merge]\nthreshold = 1.0\n", r"unknown section \[boxes.merge\]"),
+                         ("[boxes.merging]\ntreshold = 1.0\n", "has no setting 'treshold'"),
+                         ("[fusion]\nbox_heading = {car = 1}\n", "box_heading.car must be true or false"),
                          ("[boxes.confirmation]\nscore_average = 'median'\n", "score_average must be one of")):
         path.write_text(bad)
         with pytest.raises(FormatError, match=message):
@@ -306,13 +306,13 @@ def test_scores_averaged_as_log_odds_and_the_online_delay():
     assert ev.average_score("mean") == pytest.approx(ev.scores.mean())
     n, average = ev.known_at(np.array([1, 4]), "logit")
     assert list(n) == [2, 5] and average[1] == pytest.approx(ev.average_score("logit"))
-    config = ConfirmationConfig(car_min_detections=2, car_min_mean_score=0.0, online_extra_delay=3)
+    config = ConfirmationConfig(min_detections={"car": 2}, min_mean_score={"car": 0.0}, online_extra_delay=3)
     assert config.online_delay(1) == 4
     frames = np.arange(5)
     # online, frame t is judged on the detections up to t + 4: two detections are known for every frame
     short = TrackEvidence(1, np.array([3, 4]), np.array([0.9, 0.9]))
     assert reported(frames, np.ones(5, int), {1: short}, config, online=True).tolist() == [True] * 5
-    assert reported(frames, np.ones(5, int), {1: short}, ConfirmationConfig(car_min_detections=2, car_min_mean_score=0.0),
+    assert reported(frames, np.ones(5, int), {1: short}, ConfirmationConfig(min_detections={"car": 2}, min_mean_score={"car": 0.0}),
                     online=True).tolist() == [False, False, False, True, True]
     with pytest.raises(ValueError, match="online_extra_delay"):
         ConfirmationConfig(online_extra_delay=-1)

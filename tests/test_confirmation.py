@@ -8,19 +8,21 @@ import pytest
 
 from motsfusion_jax.host.errors import FormatError
 from motsfusion_jax.tracking import ConfirmationConfig, TrackEvidence, load_config, reported
-from motsfusion_jax.tracking.config import NO_GAP_LIMIT
+from motsfusion_jax.tracking.config import NO_GAP_LIMIT, PerClass
 from motsfusion_jax.tracking.confirmation import track_evidence
 from motsfusion_jax.tracking.tracklets import Tracklet
 
 CAR, PED = 1, 2
-OFF = ConfirmationConfig(car_min_detections=1, pedestrian_min_detections=1, car_min_mean_score=0.0, pedestrian_min_mean_score=0.0,
-                         car_min_detections_to_fill=1, pedestrian_min_detections_to_fill=1,
-                         car_max_fill_gap=NO_GAP_LIMIT, pedestrian_max_fill_gap=NO_GAP_LIMIT, car_fill_model=(), pedestrian_fill_model=())
+OFF = ConfirmationConfig(min_detections=1, min_mean_score=0.0, min_detections_to_fill=1, max_fill_gap=NO_GAP_LIMIT, fill_model=())
 
 
 def policy(**thresholds) -> ConfirmationConfig:
-    """The policy off, but for ``thresholds``."""
-    return dataclasses.replace(OFF, **thresholds)
+    """The policy off, but for ``thresholds`` (``car_NAME=value``: the per-class setting NAME of one class)."""
+    config = OFF
+    for key, value in thresholds.items():
+        cls, _, name = key.partition("_")
+        config = dataclasses.replace(config, **{name: getattr(config, name).replace(cls, value)})
+    return config
 
 
 def _evidence():
@@ -114,8 +116,8 @@ def test_the_fill_model_is_a_logistic_regression_fitted_by_newton():
     model = fit_fill_model(x, y, ridge=1e-3)
     np.testing.assert_allclose(model, true, atol=0.1)
     assert (fill_confidence((), x) == 1).all()
-    with pytest.raises(ValueError, match="car_fill_model must hold 10 weights"):
-        ConfirmationConfig(car_fill_model=(1.0, 2.0))
+    with pytest.raises(ValueError, match="fill_model's car must hold 10 weights"):
+        ConfirmationConfig(fill_model={"car": (1.0, 2.0)})
 
 
 def test_a_confident_fill_is_kept_and_an_unconfident_one_is_not():
@@ -125,18 +127,18 @@ def test_a_confident_fill_is_kept_and_an_unconfident_one_is_not():
     from motsfusion_jax.tracking.confirmation import FILL_FEATURES, fill_confidence, fill_inputs
 
     config = ConfirmationConfig()
-    assert len(config.car_fill_model) == 10
+    assert len(config.fill_model.car) == 10 and config.fill_model[CAR] == config.fill_model.car
     ev = {1: TrackEvidence(CAR, np.arange(30), np.full(30, 0.97))}
     confident = dict(gap=1, reach=1.0, sigma=0.4, moving=1.0, visible=0.7, check=0.2, agreement=0.8)
     unsure = dict(gap=18, reach=15.0, sigma=5.0, moving=0.0, visible=0.1, check=0.9, agreement=0.05)
     features = np.array([[x[k] for k in FILL_FEATURES] for x in (confident, unsure)])
-    p = fill_confidence(config.car_fill_model, fill_inputs(features, np.full(2, 0.97), np.full(2, 30)))
+    p = fill_confidence(config.fill_model.car, fill_inputs(features, np.full(2, 0.97), np.full(2, 30)))
     assert p[0] > 0.5 > p[1]
     frames, ids = np.array([30, 47]), np.ones(2, int)
-    keep = reported(frames, ids, ev, dataclasses.replace(config, car_max_fill_gap=NO_GAP_LIMIT), recovered=np.ones(2, bool),
+    keep = reported(frames, ids, ev, dataclasses.replace(config, max_fill_gap=NO_GAP_LIMIT), recovered=np.ones(2, bool),
                     features=features)
     assert keep.tolist() == [True, False]
-    off = dataclasses.replace(config, car_fill_model=(), car_max_fill_gap=NO_GAP_LIMIT)
+    off = dataclasses.replace(config, fill_model=config.fill_model.replace(CAR, ()), max_fill_gap=NO_GAP_LIMIT)
     assert reported(frames, ids, ev, off, recovered=np.ones(2, bool), features=features).all()
     with pytest.raises(ValueError, match="needs the fills' features"):
         reported(frames, ids, ev, config, recovered=np.ones(2, bool))
@@ -153,13 +155,20 @@ def test_evidence_ignores_recovered_entries():
 
 def test_config_reads_a_fill_model_as_a_list(tmp_path):
     path = tmp_path / "model.toml"
-    path.write_text("[confirmation]\ncar_fill_model = [1, 0, 0, 0, 0, 0, 0, 0, 0, -1.5]\n")
-    assert load_config(path)["confirmation"].car_fill_model == (1.0,) + (0.0,) * 8 + (-1.5,)
-    path.write_text("[confirmation]\ncar_fill_model = 0.5\n")
-    with pytest.raises(FormatError, match=r"car_fill_model must be a list of numbers"):
+    path.write_text("[confirmation]\nfill_model = {car = [1, 0, 0, 0, 0, 0, 0, 0, 0, -1.5]}\n")
+    config = load_config(path)["confirmation"]
+    assert config.fill_model.car == (1.0,) + (0.0,) * 8 + (-1.5,) and config.fill_model.pedestrian == ConfirmationConfig().fill_model.pedestrian
+    path.write_text("[confirmation]\nfill_model = {car = 0.5}\n")
+    with pytest.raises(FormatError, match=r"fill_model.car must be a list of numbers"):
         load_config(path)
-    path.write_text("[confirmation]\ncar_fill_model = [1, 2]\n")
-    with pytest.raises(FormatError, match=r"car_fill_model must hold 10 weights"):
+    path.write_text("[confirmation]\nfill_model = {car = [1, 2]}\n")
+    with pytest.raises(FormatError, match=r"fill_model's car must hold 10 weights"):
+        load_config(path)
+    path.write_text("[confirmation]\nfill_model = {truck = []}\n")
+    with pytest.raises(FormatError, match=r"fill_model has values for car and pedestrian only, got truck"):
+        load_config(path)
+    path.write_text("[confirmation]\ncar_fill_model = []\n")
+    with pytest.raises(FormatError, match=r"has no setting 'car_fill_model': per-class settings are tables, fill_model = \{car = \.\.\.\}"):
         load_config(path)
 
 
@@ -174,11 +183,13 @@ def test_the_printed_defaults_read_back_as_the_defaults(tmp_path):
 
 def test_config_rejects_a_policy_without_detections(tmp_path):
     path = tmp_path / "bad.toml"
-    path.write_text("[confirmation]\ncar_min_detections = 0\n")
-    with pytest.raises(FormatError, match=r"bad.toml.*\[confirmation\] car_min_detections must be at least 1"):
+    path.write_text("[confirmation]\nmin_detections = {car = 0}\n")
+    with pytest.raises(FormatError, match=r"bad.toml.*\[confirmation\] min_detections's car must be at least 1"):
         load_config(path)
-    path.write_text("[confirmation]\npedestrian_min_mean_score = 0.5\n")
-    assert load_config(path)["confirmation"].pedestrian_min_mean_score == 0.5
+    path.write_text("[confirmation]\nmin_mean_score = {pedestrian = 0.5}\n")
+    assert load_config(path)["confirmation"].min_mean_score == PerClass(ConfirmationConfig().min_mean_score.car, 0.5)
+    path.write_text("[confirmation]\nmin_mean_score = 0.25\n")  # one value: both classes
+    assert load_config(path)["confirmation"].min_mean_score == PerClass(0.25, 0.25)
 
 
 def _load_experiment(name):
@@ -206,11 +217,9 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
 
     write_sequence(synth_street(seed=0, num_frames=24), SensorConfig(), tmp_path / "data", progress=False)
     strict = tmp_path / "strict.toml"
-    strict.write_text("[confirmation]\ncar_min_detections = 6\npedestrian_min_detections = 6\n"
-                      "car_min_mean_score = 0.8\npedestrian_min_mean_score = 0.8\n")
+    strict.write_text("[confirmation]\nmin_detections = 6\nmin_mean_score = {car = 0.8, pedestrian = 0.8}\n")
     off = tmp_path / "off.toml"
-    off.write_text("[confirmation]\ncar_min_detections = 1\npedestrian_min_detections = 1\ncar_min_mean_score = 0.0\n"
-                   "pedestrian_min_mean_score = 0.0\ncar_max_fill_gap = 1000000\npedestrian_max_fill_gap = 1000000\n")
+    off.write_text("[confirmation]\nmin_detections = 1\nmin_mean_score = 0.0\nmax_fill_gap = 1000000\n")
     runs = {"off": tmp_path / "off" / "nofill", "strict": tmp_path / "strict"}
     for name, extra in (("off", ["--config", str(off)]), ("strict", ["--config", str(strict)])):
         assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(runs[name]), "--mode", "nofill", *extra]) == 0
@@ -254,7 +263,7 @@ def test_defaults_are_the_cross_validated_choice():
     config = ConfirmationConfig()
     for cls, picks in chosen["simulated"]["chosen"].items():
         fields = chosen["setting"]
-        shipped = [getattr(config, f"{cls}_{name}") for name in fields]
+        shipped = [getattr(getattr(config, name), cls) for name in fields]
         assert [list(v) if isinstance(v, tuple) else v for v in shipped] == picks["shipped"], cls
 
 
@@ -268,5 +277,5 @@ def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
     chosen = json.loads((root / "experiments" / "results" / "tune.json").read_text())
     config = load_config(root / "configs" / "pointrcnn.toml")["confirmation"]
     for cls, picks in chosen["pointrcnn"]["chosen"].items():
-        shipped = [getattr(config, f"{cls}_{name}") for name in chosen["setting"]]
+        shipped = [getattr(getattr(config, name), cls) for name in chosen["setting"]]
         assert [list(v) if isinstance(v, tuple) else v for v in shipped] == picks["shipped"], cls

@@ -40,7 +40,7 @@ def fused():
         flow_backward=[seq.flow_backward(t) for t in range(FRAMES)],
         depth=[Depth(source.render(t).depth, np.ones(seq.image_size, bool)) for t in range(FRAMES)],
     )
-    tracklets = build_tracklets(exact, TrackletConfig(pedestrian_score_threshold=0.0))
+    tracklets = build_tracklets(exact, TrackletConfig(score_threshold={"pedestrian": 0.0}))
     return scene, exact, tracklets, fuse(exact, tracklets)
 
 

@@ -61,7 +61,7 @@ def _exact(scene):
     )
 
 
-TRACKLETS = TrackletConfig(pedestrian_score_threshold=0.0)
+TRACKLETS = TrackletConfig(score_threshold={"pedestrian": 0.0})
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +135,7 @@ def test_two_cars_crossing_behind_a_wall_keep_their_own_tracks(crossing):
     # the wrong pairs were candidates (near in time) and were rejected on their motion
     ids1, ids2 = {t.id for t in by_object[1]}, {t.id for t in by_object[2]}
     wrong = [c for c in merge.candidates if (c.earlier in ids1 and c.later in ids2) or (c.earlier in ids2 and c.later in ids1)]
-    assert wrong and all(c.distance > MergeConfig().car_threshold for c in wrong)
+    assert wrong and all(c.distance > MergeConfig().threshold.car for c in wrong)
 
 
 @pytest.mark.slow
@@ -155,7 +155,7 @@ def test_a_stationary_motion_model_loses_the_merges_that_need_motion(crossing):
     pair = tuple(tr.id for tr in by_object[2])
     d_moving = {(c.earlier, c.later): c.distance for c in moving.candidates}
     d_still = {(c.earlier, c.later): c.distance for c in still.candidates}
-    assert d_moving[pair] < MergeConfig().car_threshold < d_still[pair]
+    assert d_moving[pair] < MergeConfig().threshold.car < d_still[pair]
     # the config names the same models
     named = merge_tracklets(tracklets, motions, MergeConfig(motion_model="stationary", process_noise=0.05))
     assert [(c.earlier, c.later, c.distance) for c in named.candidates] == [(c.earlier, c.later, c.distance) for c in still.candidates]
@@ -305,7 +305,7 @@ def test_every_fill_records_what_the_tracker_knew(passing):
 
     ev = next(iter(result.evidence.values()))
     rows = np.array([[fills[f][k] for k in FILL_FEATURES] for f in (3, 4)])
-    p = fill_confidence(ConfirmationConfig().car_fill_model, fill_inputs(rows, np.full(2, ev.mean_score), np.full(2, ev.detections)))
+    p = fill_confidence(ConfirmationConfig().fill_model.car, fill_inputs(rows, np.full(2, ev.mean_score), np.full(2, ev.detections)))
     assert (p > 0.5).all(), p
     reported = {r.frame for r in result.tracks.records}
     assert {3, 4} <= reported
@@ -395,7 +395,7 @@ def test_recovery_jobs_run_in_one_sweep_over_the_frames_with_each_jobs_own_resul
 def test_a_bound_on_stationary_links_keeps_a_long_unexplained_gap_apart():
     """A parked car seen for two frames, missed for eight, seen for two again: neither tracklet has a
     trusted motion, so the link compares them as standing still (kind ``stationary``).  It bridges the
-    gap unless ``car_max_stationary_gap`` is shorter than it, offline and online alike."""
+    gap unless the car's ``max_stationary_gap`` is shorter than it, offline and online alike."""
     scene = _scene("parked", lambda t: [_car(1, 6.0)], {t: {1} for t in [*range(2, 10), *range(12, FRAMES)]})
     seq = _exact(scene)
     tracklets = build_tracklets(seq, TRACKLETS)
@@ -403,14 +403,14 @@ def test_a_bound_on_stationary_links_keeps_a_long_unexplained_gap_apart():
     motions = fuse(seq, tracklets)
     gap = tracklets[1].start - tracklets[0].end
     for bound, merged in ((None, True), (gap, True), (gap - 1, False)):
-        config = MergeConfig() if bound is None else MergeConfig(car_max_stationary_gap=bound)
+        config = MergeConfig() if bound is None else MergeConfig(max_stationary_gap={"car": bound})
         offline = merge_tracklets(tracklets, motions, config)
         online, _ = track_online(seq, tracklets, motions, config)
         for merge in (offline, online):
             assert (len(set(merge.track_of.values())) == 1) == merged, (bound, merge.links)
             assert all(link.kind == "stationary" for link in merge.links)
     # the pedestrians' bound leaves cars alone
-    assert len(set(merge_tracklets(tracklets, motions, MergeConfig(pedestrian_max_stationary_gap=1)).track_of.values())) == 1
+    assert len(set(merge_tracklets(tracklets, motions, MergeConfig(max_stationary_gap={"pedestrian": 1})).track_of.values())) == 1
 
 
 def test_a_motion_model_object_stands_where_its_name_would(passing):

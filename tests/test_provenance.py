@@ -11,7 +11,7 @@ def test_details_carry_the_provenance_and_eval_prints_it(tmp_path, capsys):
     data, out = tmp_path / "data", tmp_path / "res"
     assert main(["synth", "--frames", "4", "--out", str(data)]) == 0
     config = tmp_path / "mine.toml"
-    config.write_text("[merging]\ncar_threshold = 2.25\n[boxes.confirmation]\ncar_min_detections = 7\n")
+    config.write_text("[merging]\nthreshold = {car = 2.25}\n[boxes.confirmation]\nmin_detections = {car = 7}\n")
     assert main(["track", "--seq-root", str(data), "--out", str(out), "--mode", "nofill", "--config", str(config),
                  "--workers", "1"]) == 0
     made = json.loads((out / "details" / "synth.json").read_text())["provenance"]
@@ -20,7 +20,7 @@ def test_details_carry_the_provenance_and_eval_prints_it(tmp_path, capsys):
     # the configuration is the whole effective one, as a file load_config reads back
     (tmp_path / "back.toml").write_text(made["config"])
     back, given = load_config(tmp_path / "back.toml"), load_config(config)
-    assert back == given and back["merging"].car_threshold == 2.25 and dict(back["boxes"].confirmation)["car_min_detections"] == 7
+    assert back == given and back["merging"].threshold.car == 2.25 and dict(back["boxes"].confirmation)["min_detections"].car == 7
     capsys.readouterr()
     assert main(["eval", "--gt", str(data), "--results", str(out)]) == 0
     said = capsys.readouterr().out

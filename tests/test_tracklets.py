@@ -16,7 +16,7 @@ from motsfusion_jax.tracking.tracklets import flow_targets, mask_depths, warp_pi
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)
-ALL_SCORES = TrackletConfig(pedestrian_score_threshold=0.0)
+ALL_SCORES = TrackletConfig(score_threshold={"pedestrian": 0.0})
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +49,7 @@ def test_never_occluded_objects_keep_one_tracklet_and_every_gap_starts_a_new_one
     tracklet ends exactly where its mask's median depth changes by more than the bound in one frame
     (a car closing in fast within a few metres), which stage 4 then merges."""
     scene, seq, source, gated = perfect_street
-    ungated = TrackletConfig(pedestrian_score_threshold=0.0, car_max_depth_change=float("inf"),
-                             pedestrian_max_depth_change=float("inf"))
+    ungated = TrackletConfig(score_threshold={"pedestrian": 0.0}, max_depth_change=float("inf"))
     tracklet_at = _tracklet_at(scene, source, build_tracklets(seq, ungated))
     visible, in_view = defaultdict(dict), defaultdict(dict)
     for t in range(seq.num_frames):
@@ -78,7 +77,7 @@ def test_never_occluded_objects_keep_one_tracklet_and_every_gap_starts_a_new_one
         for a, b in zip(frames, frames[1:]):
             if gated_at[(track, a)] != gated_at[(track, b)]:
                 depths = [mask_depths(seq, t, [rle_pixels(seq.detections(t).masks[det_of[(track, t)]])])[0] for t in (a, b)]
-                assert abs(depths[1] - depths[0]) / depths[0] > ALL_SCORES.car_max_depth_change, (track, a, depths)
+                assert abs(depths[1] - depths[0]) / depths[0] > ALL_SCORES.max_depth_change.car, (track, a, depths)
 
 
 def _continuous(frames):
@@ -148,7 +147,7 @@ def test_thresholds_drop_weak_and_tiny_detections():
     big, tiny = np.zeros((h, w), bool), np.zeros((h, w), bool)
     big[2:10, 2:10], tiny[15:17, 20:23] = True, True
     seq = _tiny_sequence([[(0.5, big), (0.9, tiny)]])
-    assert [len(tr.frames) for tr in build_tracklets(seq, TrackletConfig(car_score_threshold=0.6))] == []
+    assert [len(tr.frames) for tr in build_tracklets(seq, TrackletConfig(score_threshold={"car": 0.6}))] == []
     assert [tr.frames for tr in build_tracklets(seq, ALL_SCORES)] == [[0]]  # the 6-pixel mask is dropped
 
 
@@ -164,16 +163,17 @@ def test_oracle_follows_the_ground_truth_through_gaps(perfect_street):
 
 def test_config_file(tmp_path):
     good = tmp_path / "c.toml"
-    good.write_text("[tracklets]\ncar_iou_threshold = 0.1\nmin_mask_area = 5\n")
-    good.write_text("[tracklets]\ncar_iou_threshold = 0.1\nmin_mask_area = 5\n[merging]\ncar_threshold = 2.5\nlink_rule = 'hungarian'\n")
+    good.write_text("[tracklets]\niou_threshold = {car = 0.1}\nmin_mask_area = 5\n[merging]\nthreshold = {car = 2.5}\nlink_rule = 'hungarian'\n")
     configs = load_config(good)
-    assert configs["merging"].car_threshold == 2.5 and configs["merging"].link_rule == "hungarian"
+    assert configs["merging"].threshold.car == 2.5 and configs["merging"].link_rule == "hungarian"
     cfg = configs["tracklets"]
-    assert cfg.car_iou_threshold == 0.1 and cfg.min_mask_area == 5 and cfg.pedestrian_score_threshold == 0.9289
+    assert cfg.iou_threshold.car == 0.1 and cfg.iou_threshold.pedestrian == TrackletConfig().iou_threshold.pedestrian
+    assert cfg.min_mask_area == 5 and cfg.score_threshold[2] == 0.9289
     from motsfusion_jax.host import FormatError
 
-    for text, message in [("[tracklets]\ncar_iou = 1\n", "has no setting 'car_iou'"), ("[segmentation]\n", "unknown section"),
-                          ("[merging]\nlink_rule = 3\n", "must be a string"), ("[merging]\ncar_threshold = 'x'\n", "must be a float"),
+    for text, message in [("[tracklets]\niou = 1\n", "has no setting 'iou'"), ("[segmentation]\n", "unknown section"),
+                          ("[merging]\nlink_rule = 3\n", "must be a string"), ("[merging]\nthreshold = {car = 'x'}\n", r"threshold.car must be a float"),
+                          ("[merging]\ncar_threshold = 1.0\n", r"per-class settings are tables, threshold = \{car = \.\.\.\}"),
                           ("[tracklets]\nmin_mask_area = 2.5\n", "must be a int"), ("[tracklets\n", "not valid TOML"),
                           ("[merging]\nlink_rule = 'nearst'\n",
                            r"\[merging\] link_rule must be one of 'nearest', 'hungarian', 'closest', got 'nearst'"),
@@ -242,10 +242,10 @@ def test_a_depth_test_keeps_a_tracklet_from_taking_over_a_neighbour_behind_it():
     depths = [Depth(near, np.ones((h, w), bool)), Depth(far, np.ones((h, w), bool))]
     seq = Sequence.from_arrays("behind", SYNTH_CALIB, np.tile(np.eye(4), (2, 1, 1)), (h, w), detections=[det(), det()],
                                flow_forward=[still, None], flow_backward=[None, still], depth=depths)
-    ungated = TrackletConfig(pedestrian_score_threshold=0.0, pedestrian_max_depth_change=float("inf"))
+    ungated = TrackletConfig(score_threshold={"pedestrian": 0.0}, max_depth_change={"pedestrian": float("inf")})
     assert [tr.frames for tr in build_tracklets(seq, ungated)] == [[0, 1]]
     assert [tr.frames for tr in build_tracklets(seq, ALL_SCORES)] == [[0], [1]]
-    gated = TrackletConfig(pedestrian_score_threshold=0.0, pedestrian_max_depth_change=0.3)
+    gated = TrackletConfig(score_threshold={"pedestrian": 0.0}, max_depth_change={"pedestrian": 0.3})
     # 20 % deeper passes a 30 % test; a frame without depth passes it too
     depths[1] = Depth(np.full((h, w), 12.0, np.float32), np.ones((h, w), bool))
     seq = Sequence.from_arrays("closer", SYNTH_CALIB, np.tile(np.eye(4), (2, 1, 1)), (h, w), detections=[det(), det()],

@@ -44,7 +44,7 @@ class BoxModel(Protocol):
 
 #: `RangeBoxNoise`'s defaults, per class (car, pedestrian): ``(sigma at 0 m, growth per metre)`` along the viewing
 #: ray and across it, in metres; fitted to PointRCNN by ``experiments/box_noise.py`` (experiments/results/box_noise.md),
-#: the values `tracking.config.FusionConfig` carries as ``car_box_noise`` and ``pedestrian_box_noise``
+#: the values `tracking.config.FusionConfig` carries as ``box_noise``
 RANGE_SIGMA = ((0.0523, 0.00349), (0.0478, 0.00152))
 LATERAL_SIGMA = ((0.0587, 0.00149), (0.0530, 0.00180))
 

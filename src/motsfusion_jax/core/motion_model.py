@@ -48,6 +48,8 @@ class MotionState(eqx.Module):
 
 
 class Prediction(eqx.Module):
+    """A motion model's prediction of its ends at the horizons asked for (bird's-eye, world)."""
+
     centres: Float[Array, "*ends k 2"]
     turns: Float[Array, "*ends k"]  # the object's rotation since the end (radians)
     covariances: Float[Array, "*ends k 2 2"]

@@ -163,7 +163,7 @@ def train_model(model, train: PriorSamples, val: PriorSamples | None = None, con
     states = summarise(prior, train)
     targets = jnp.asarray(train.targets, jnp.float32)
     mask = jnp.asarray(train.target_valid)
-    thresholds_all = np.where(train.class_id == CAR, config.merge.car_threshold, config.merge.pedestrian_threshold)
+    thresholds_all = np.where(train.class_id == CAR, config.merge.threshold.car, config.merge.threshold.pedestrian)
     params, static = eqx.partition(prior, eqx.is_inexact_array)
     optimiser = optax.adamw(config.learning_rate, weight_decay=config.weight_decay)
     opt_state = optimiser.init(params)

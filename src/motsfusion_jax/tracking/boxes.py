@@ -84,8 +84,8 @@ class BoxFrame:
 
 
 def box_model(config: FusionConfig) -> RangeBoxNoise:
-    """The box model of the configuration's per-class noise (``car_box_noise``, ``pedestrian_box_noise``)."""
-    rows = [config.car_box_noise, config.pedestrian_box_noise]
+    """The box model of the configuration's per-class noise (``box_noise``)."""
+    rows = [config.box_noise.car, config.box_noise.pedestrian]
     return RangeBoxNoise(np.array([r[:2] for r in rows], np.float32), np.array([r[2:] for r in rows], np.float32))
 
 
@@ -98,7 +98,7 @@ def measure_boxes(seq: Sequence, config: TrackletConfig, fusion: FusionConfig) -
         if dets.boxes3d is None or not len(dets):
             kept.append((dets, np.zeros(0, int)))
             continue
-        threshold = np.array([config.score_threshold(c) if c in CLASSES else np.inf for c in dets.class_ids])
+        threshold = np.array([config.score_threshold[c] if c in CLASSES else np.inf for c in dets.class_ids])
         ok = np.isin(dets.class_ids, CLASSES) & (dets.scores >= threshold) & np.all(np.isfinite(dets.boxes3d), axis=1)
         kept.append((dets, np.flatnonzero(ok)))
     counts = [len(k) for _, k in kept]
@@ -158,7 +158,7 @@ class BoxTrackletBuilder:
             if tracks and dets.size:
                 predicted = np.array([self._predicted(tr) for tr in tracks])
                 d = np.hypot(*(predicted[:, None, :] - f.centres[dets][None, :, [0, 2]]).transpose(2, 0, 1))
-                bound = self.config.box_distance(c)
+                bound = self.config.box_distance[c]
                 rows, cols = linear_sum_assignment(np.where(d <= bound, d, 1e6))
                 matched = {int(i): int(j) for i, j in zip(rows, cols) if d[i, j] <= bound}
             for i, tr in enumerate(tracks):
@@ -209,7 +209,7 @@ def entry_geometry(tr: Tracklet, frames: list[BoxFrame], config: FusionConfig) -
     centres = np.array([f.centres[k] for f, k in rows]).reshape(-1, 3)
     headings = np.array([f.headings[k] for f, k in rows])
     dims = np.array([f.boxes3d[k, :3] for f, k in rows]).reshape(-1, 3)
-    headings = _unwrapped(headings) if config.box_heading(tr.class_id) else np.zeros(len(rows))
+    headings = _unwrapped(headings) if config.box_heading[tr.class_id] else np.zeros(len(rows))
     return centres, headings, dims
 
 

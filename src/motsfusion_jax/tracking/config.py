@@ -7,10 +7,10 @@ import tomllib
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Literal, Protocol, get_args, get_origin, get_type_hints
+from typing import Generic, Literal, Protocol, TypeVar, get_args, get_origin, get_type_hints
 
 from ..host.errors import FormatError
-from ..host.formats.mots import CAR, PEDESTRIAN
+from ..host.formats.mots import CAR, PEDESTRIAN, ObjectClass
 
 
 class Tracklet(Protocol):
@@ -21,6 +21,61 @@ class Tracklet(Protocol):
     frames: list[int]
 
 NO_GAP_LIMIT = 1_000_000  # a gap bound that never binds
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class PerClass(Generic[T]):
+    """A setting with one value per tracked class: ``config.score_threshold[class_id]``.
+
+    In TOML a table, ``score_threshold = {car = 0.5, pedestrian = 0.2}`` (a class left out keeps its
+    value), or one value for both.  A configuration built in Python takes a `PerClass`, one value
+    for both, or a ``{"car": ..., "pedestrian": ...}`` dict (a class left out keeps its default)."""
+
+    car: T
+    pedestrian: T
+
+    def __getitem__(self, class_id: int) -> T:
+        if class_id == CAR:
+            return self.car
+        if class_id == PEDESTRIAN:
+            return self.pedestrian
+        raise KeyError(f"no per-class setting for class {class_id!r} (tracked: {CAR} car, {PEDESTRIAN} pedestrian)")
+
+    def replace(self, cls: int | str, value: T) -> "PerClass[T]":
+        """These values with one class's changed (``cls``: a class id, or ``"car"`` / ``"pedestrian"``)."""
+        return dataclasses.replace(self, **{_class_name(cls): value})
+
+    def items(self) -> tuple[tuple[ObjectClass, T], ...]:
+        return ((ObjectClass.CAR, self.car), (ObjectClass.PEDESTRIAN, self.pedestrian))
+
+
+CLASS_NAMES = ("car", "pedestrian")  # PerClass's fields, the TOML tables' keys
+
+
+def _class_name(cls: int | str) -> str:
+    if isinstance(cls, str) and cls in CLASS_NAMES:
+        return cls
+    if not isinstance(cls, str) and cls in (CAR, PEDESTRIAN):
+        return ObjectClass(cls).label
+    raise KeyError(f"no per-class setting for class {cls!r} (tracked: car, pedestrian)")
+
+
+def per_class_fields(cls) -> tuple[str, ...]:
+    """The names of a configuration class's per-class settings."""
+    return tuple(f.name for f in dataclasses.fields(cls) if isinstance(f.default, PerClass))
+
+
+def _as_per_class(name: str, value, default: PerClass):
+    if isinstance(value, PerClass):
+        return value
+    if isinstance(value, dict):
+        unknown = set(value) - set(CLASS_NAMES)
+        if unknown:
+            raise ValueError(f"{name} has values for car and pedestrian only, got {', '.join(sorted(map(str, unknown)))}")
+        return dataclasses.replace(default, **value)
+    return PerClass(value, value)
 
 
 class Mode(StrEnum):
@@ -36,6 +91,16 @@ class Mode(StrEnum):
 MODES = tuple(m.value for m in Mode)
 
 
+class LinkKind(StrEnum):
+    """Which sides of a merge candidate were extrapolated by their own motion (stage 4, `merging`)."""
+
+    BOTH = "both"  # both ends had trusted motion
+    EARLIER = "earlier"  # only the earlier tracklet's end
+    LATER = "later"  # only the later tracklet's start
+    STATIONARY = "stationary"  # neither: both taken as standing still, their covariance growing with the gap
+    OUT_OF_REACH = "out of reach"  # no finite distance (not a candidate)
+
+
 def check_choices(config) -> None:
     """Raise ValueError naming the field and the allowed values where a `Literal` setting has another value."""
     for name, hint in get_type_hints(type(config)).items():
@@ -45,41 +110,29 @@ def check_choices(config) -> None:
 
 
 class _Choices:
-    """Checks the `Literal` settings when a configuration is built (from Python or from TOML)."""
+    """Checks the `Literal` settings when a configuration is built (from Python or from TOML), and makes
+    every per-class setting a `PerClass` (from one value for both classes, or a dict of some)."""
 
     def __post_init__(self):
+        for f in dataclasses.fields(self):
+            if isinstance(f.default, PerClass):
+                object.__setattr__(self, f.name, _as_per_class(f.name, getattr(self, f.name), f.default))
         check_choices(self)
 
 
 @dataclass(frozen=True)
-class TrackletConfig:
+class TrackletConfig(_Choices):
     """Stage 1, 2D tracklets (the paper, Sec. III "2D Tracklet Generation"; released values for TrackR-CNN scores)."""
 
-    car_score_threshold: float = 0.0
-    pedestrian_score_threshold: float = 0.9289
+    score_threshold: PerClass[float] = PerClass(0.0, 0.9289)
     min_mask_area: int = 10  # masks of this many pixels or fewer are dropped
-    car_iou_threshold: float = 0.0328
-    pedestrian_iou_threshold: float = 0.0162
+    iou_threshold: PerClass[float] = PerClass(0.0328, 0.0162)
     # A detection continues a tracklet only when its mask's median measured depth is within this fraction of
     # the tracklet's last mask's (inf: no test); chosen by cross-validation, experiments/results/depth_gate.md.
-    car_max_depth_change: float = 0.15
-    pedestrian_max_depth_change: float = 0.15
+    max_depth_change: PerClass[float] = PerClass(0.15, 0.15)
     # Box evidence (3D detections, docs/tracking.md): a detection continues a tracklet when its centre lies within
     # this many metres (bird's-eye, world) of the tracklet's centre predicted from its last two frames.
-    car_box_distance: float = 1.5
-    pedestrian_box_distance: float = 0.5
-
-    def score_threshold(self, class_id: int) -> float:
-        return {CAR: self.car_score_threshold, PEDESTRIAN: self.pedestrian_score_threshold}[class_id]
-
-    def iou_threshold(self, class_id: int) -> float:
-        return {CAR: self.car_iou_threshold, PEDESTRIAN: self.pedestrian_iou_threshold}[class_id]
-
-    def max_depth_change(self, class_id: int) -> float:
-        return {CAR: self.car_max_depth_change, PEDESTRIAN: self.pedestrian_max_depth_change}[class_id]
-
-    def box_distance(self, class_id: int) -> float:
-        return {CAR: self.car_box_distance, PEDESTRIAN: self.pedestrian_box_distance}[class_id]
+    box_distance: PerClass[float] = PerClass(1.5, 0.5)
 
 
 @dataclass(frozen=True)
@@ -108,12 +161,10 @@ class FusionConfig(_Choices):
     evidence: Literal["auto", "depth", "boxes", "both"] = "auto"
     # Box evidence: whether a box's heading measures the object's turn (else only its centre moves; PointRCNN's
     # pedestrian headings scatter by about 0.15 rad from frame to frame, its cars' by 0.02).
-    car_box_heading: bool = True
-    pedestrian_box_heading: bool = False
+    box_heading: PerClass[bool] = PerClass(True, False)
     # Box evidence: (sigma at 0 m, growth per metre) along the viewing ray, then across it, of a box centre
     # (core.box_model.RangeBoxNoise; fitted to PointRCNN by experiments/box_noise.py).
-    car_box_noise: tuple[float, ...] = (0.0523, 0.00349, 0.0587, 0.00149)
-    pedestrian_box_noise: tuple[float, ...] = (0.0478, 0.00152, 0.0530, 0.00180)
+    box_noise: PerClass[tuple[float, ...]] = PerClass((0.0523, 0.00349, 0.0587, 0.00149), (0.0478, 0.00152, 0.0530, 0.00180))
 
     def __post_init__(self):
         super().__post_init__()
@@ -122,12 +173,13 @@ class FusionConfig(_Choices):
         for name in ("robust_iterations", "max_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("car_box_noise", "pedestrian_box_noise"):
-            value = tuple(float(v) for v in getattr(self, name))
+        noise = {}
+        for cls, value in self.box_noise.items():
+            value = noise[cls.label] = tuple(float(v) for v in value)
             if len(value) != 4 or any(v < 0 for v in value) or value[0] + value[2] <= 0:
-                raise ValueError(f"{name} must be four non-negative numbers (sigma at 0 m and per metre along the ray, "
-                                 f"then across it), not all zero at 0 m, got {list(value)}")
-            object.__setattr__(self, name, value)
+                raise ValueError(f"box_noise's {cls.label} must be four non-negative numbers (sigma at 0 m and per metre along "
+                                 f"the ray, then across it), not all zero at 0 m, got {list(value)}")
+        object.__setattr__(self, "box_noise", PerClass(**noise))
 
     def fit_config(self):
         """The `core.FitConfig` of these settings (what `fusion.fuse` hands the pair fit)."""
@@ -135,9 +187,6 @@ class FusionConfig(_Choices):
 
         return FitConfig(None if self.robust == "none" else self.robust, self.robust_scale, self.robust_iterations,
                          self.max_steps, init=self.fit_init)
-
-    def box_heading(self, class_id: int) -> bool:
-        return {CAR: self.car_box_heading, PEDESTRIAN: self.pedestrian_box_heading}[class_id]
 
 
 @dataclass(frozen=True)
@@ -152,10 +201,11 @@ class MergeConfig(_Choices):
     turn_weight: float = 1.0  # scales the extrapolated turn rate (0: straight-line extrapolation)
     tmr_min_length: int = 2  # at least this many contiguous trusted transforms
     max_gap: int = 20  # N: candidates start at most this many frames after a tracklet ends
-    car_threshold: float = 3.0  # merge cars when the average Mahalanobis distance is under this
-    pedestrian_threshold: float = 0.7  # and pedestrians (they turn and stop: their extrapolation is weaker)
-    car_max_stationary_gap: int = NO_GAP_LIMIT  # frames a link between two ends without trusted motion ("stationary":
-    pedestrian_max_stationary_gap: int = NO_GAP_LIMIT  # both predicted standing still, their covariance growing with the gap) may bridge
+    # merge when the average Mahalanobis distance is under this (pedestrians turn and stop: their extrapolation is weaker)
+    threshold: PerClass[float] = PerClass(3.0, 0.7)
+    # frames a link between two ends without trusted motion ("stationary": both predicted standing still, their
+    # covariance growing with the gap) may bridge
+    max_stationary_gap: PerClass[int] = PerClass(NO_GAP_LIMIT, NO_GAP_LIMIT)
     process_noise: float = 0.3  # metres per extrapolated frame added (in quadrature) to the stereo std
     centre_noise: float = 0.5  # metres added (in quadrature) to every centre's stereo std: a partly seen object's centre
     independent_points: int = 20  # the centre's stereo covariance is a point's x (pi/2) / min(points, this); 1: the paper's
@@ -166,14 +216,11 @@ class MergeConfig(_Choices):
     motion_model: str = "constant-turn"  # how ends are summarised and predicted: constant-turn (the paper), stationary,
     # or a Python file whose motion_model(config) returns one (docs/core.md, "The motion-model seam")
 
-    def threshold(self, class_id: int) -> float:
-        return self.car_threshold if class_id == CAR else self.pedestrian_threshold
-
     def link_threshold(self, class_id: int, kind: str, gap: int) -> float:
-        """The distance a candidate of this class, kind (`merging.KINDS`) and gap (frames from the end to
+        """The distance a candidate of this class, kind (`LinkKind`) and gap (frames from the end to
         the start) must stay under: the class's threshold, or none for a stationary link over too long a gap."""
-        longest = self.car_max_stationary_gap if class_id == CAR else self.pedestrian_max_stationary_gap
-        return float("-inf") if kind == "stationary" and gap > longest else self.threshold(class_id)
+        too_long = kind == LinkKind.STATIONARY and gap > self.max_stationary_gap[class_id]
+        return float("-inf") if too_long else self.threshold[class_id]
 
 
 @dataclass(frozen=True)
@@ -230,23 +277,19 @@ PEDESTRIAN_FILL_MODEL = (
 
 
 @dataclass(frozen=True)
-class ConfirmationConfig:
+class ConfirmationConfig(_Choices):
     """Output policy: which tracks are reported (chosen by cross-validation, docs/tracking.md)."""
 
     # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
     # 1 / 0.0 / 1 / NO_GAP_LIMIT / () reports every track and every fill.
-    car_min_detections: int = 3
-    pedestrian_min_detections: int = 2
-    car_min_mean_score: float = 0.9  # in the detector's score units
-    pedestrian_min_mean_score: float = 0.0
-    car_min_detections_to_fill: int = 1  # recovered entries need this many detections in their track
-    pedestrian_min_detections_to_fill: int = 1
-    car_max_fill_gap: int = NO_GAP_LIMIT  # frames from a recovered entry to the track's nearest detection
-    pedestrian_max_fill_gap: int = NO_GAP_LIMIT  # (the fill model judges the distance, among the rest)
-    car_fill_model: tuple[float, ...] = CAR_FILL_MODEL  # logistic weights, bias first, over FILL_INPUTS; (): confidence 1
-    pedestrian_fill_model: tuple[float, ...] = PEDESTRIAN_FILL_MODEL
-    car_min_fill_confidence: float = 0.5  # a fill is reported when its confidence is at least this
-    pedestrian_min_fill_confidence: float = 0.5
+    min_detections: PerClass[int] = PerClass(3, 2)
+    min_mean_score: PerClass[float] = PerClass(0.9, 0.0)  # in the detector's score units
+    min_detections_to_fill: PerClass[int] = PerClass(1, 1)  # recovered entries need this many detections in their track
+    # frames from a recovered entry to the track's nearest detection (the fill model judges the distance, among the rest)
+    max_fill_gap: PerClass[int] = PerClass(NO_GAP_LIMIT, NO_GAP_LIMIT)
+    # logistic weights, bias first, over FILL_INPUTS; (): confidence 1
+    fill_model: PerClass[tuple[float, ...]] = PerClass(CAR_FILL_MODEL, PEDESTRIAN_FILL_MODEL)
+    min_fill_confidence: PerClass[float] = PerClass(0.5, 0.5)  # a fill is reported when its confidence is at least this
     # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
     # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
     # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
@@ -256,41 +299,24 @@ class ConfirmationConfig:
     online_extra_delay: int = 0
 
     def __post_init__(self):
-        check_choices(self)
-        for name in ("car_min_detections", "pedestrian_min_detections", "car_min_detections_to_fill",
-                     "pedestrian_min_detections_to_fill", "car_max_fill_gap", "pedestrian_max_fill_gap"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        super().__post_init__()
+        for name in ("min_detections", "min_detections_to_fill", "max_fill_gap"):
+            for cls, value in getattr(self, name).items():
+                if value < 1:
+                    raise ValueError(f"{name}'s {cls.label} must be at least 1, got {value}")
         if self.online_extra_delay < 0:
             raise ValueError(f"online_extra_delay must be at least 0, got {self.online_extra_delay}")
-        for name in ("car_fill_model", "pedestrian_fill_model"):
-            model = tuple(float(v) for v in getattr(self, name))
+        models = {}
+        for cls, model in self.fill_model.items():
+            model = models[cls.label] = tuple(float(v) for v in model)
             if len(model) not in (0, len(FILL_INPUTS) + 1):
-                raise ValueError(f"{name} must hold {len(FILL_INPUTS) + 1} weights (bias, then {', '.join(FILL_INPUTS)}) "
-                                 f"or none, got {len(model)}")
-            object.__setattr__(self, name, model)
-
-    def min_detections(self, class_id: int) -> int:
-        return {CAR: self.car_min_detections, PEDESTRIAN: self.pedestrian_min_detections}[class_id]
-
-    def min_mean_score(self, class_id: int) -> float:
-        return {CAR: self.car_min_mean_score, PEDESTRIAN: self.pedestrian_min_mean_score}[class_id]
-
-    def min_detections_to_fill(self, class_id: int) -> int:
-        return {CAR: self.car_min_detections_to_fill, PEDESTRIAN: self.pedestrian_min_detections_to_fill}[class_id]
-
-    def max_fill_gap(self, class_id: int) -> int:
-        return {CAR: self.car_max_fill_gap, PEDESTRIAN: self.pedestrian_max_fill_gap}[class_id]
-
-    def fill_model(self, class_id: int) -> tuple[float, ...]:
-        return {CAR: self.car_fill_model, PEDESTRIAN: self.pedestrian_fill_model}[class_id]
-
-    def min_fill_confidence(self, class_id: int) -> float:
-        return {CAR: self.car_min_fill_confidence, PEDESTRIAN: self.pedestrian_min_fill_confidence}[class_id]
+                raise ValueError(f"fill_model's {cls.label} must hold {len(FILL_INPUTS) + 1} weights (bias, then "
+                                 f"{', '.join(FILL_INPUTS)}) or none, got {len(model)}")
+        object.__setattr__(self, "fill_model", PerClass(**models))
 
     def online_delay(self, class_id: int) -> int:
         """Frames the online mode waits before it reports a frame of this class."""
-        return self.min_detections(class_id) - 1 + self.online_extra_delay
+        return self.min_detections[class_id] - 1 + self.online_extra_delay
 
 
 
@@ -303,12 +329,10 @@ def _sections() -> dict[str, type]:
 #: far better than a stereo depth map, and PointRCNN's scores and false positives differ from a mask
 #: detector's); chosen on folds of the KITTI training sequences by experiments/box_only.py
 BOX_DEFAULTS: dict[str, dict[str, object]] = {
-    "tracklets": {"car_score_threshold": 0.5, "pedestrian_score_threshold": 0.2},
-    "merging": {"car_threshold": 1.5, "pedestrian_threshold": 0.5},
-    "confirmation": {"score_average": "logit", "car_min_detections": 4, "car_min_mean_score": 0.962,
-                     "pedestrian_min_detections": 6, "pedestrian_min_mean_score": 0.9,
-                     "car_max_fill_gap": 1, "pedestrian_max_fill_gap": 3, "car_fill_model": (), "pedestrian_fill_model": (),
-                     "online_extra_delay": 6},
+    "tracklets": {"score_threshold": PerClass(0.5, 0.2)},
+    "merging": {"threshold": PerClass(1.5, 0.5)},
+    "confirmation": {"score_average": "logit", "min_detections": PerClass(4, 6), "min_mean_score": PerClass(0.962, 0.9),
+                     "max_fill_gap": PerClass(1, 3), "fill_model": PerClass((), ()), "online_extra_delay": 6},
 }
 
 
@@ -342,6 +366,8 @@ def box_configs(configs: dict[str, object]) -> dict[str, object]:
 
 
 def _toml_value(value) -> str:
+    if isinstance(value, PerClass):
+        return "{" + ", ".join(f"{name} = {_toml_value(getattr(value, name))}" for name in CLASS_NAMES) + "}"
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, tuple):
@@ -389,28 +415,50 @@ def config_toml(configs: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
-def _checked(path, section: str, cls, values: dict) -> dict:
-    """A TOML table's values for ``cls``'s fields, type-checked (FormatError naming the table and the key)."""
+def _checked_value(path, where: str, default, value):
+    """One TOML value against its default's type (FormatError naming ``where``, the table and the key)."""
+    if isinstance(default, tuple):
+        if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+            raise FormatError(path, f"{where} must be a list of numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise FormatError(path, f"{where} must be true or false, got {value!r}")
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise FormatError(path, f"{where} must be a string, got {value!r}")
+    elif isinstance(value, bool) or not isinstance(value, (int, float)) or (isinstance(default, int) and not isinstance(value, int)):
+        raise FormatError(path, f"{where} must be a {type(default).__name__}, got {value!r}")
+    return value
+
+
+def _checked(path, section: str, cls, values: dict, base) -> dict:
+    """A TOML table's values for ``cls``'s fields, type-checked (FormatError naming the table and the key).
+
+    A per-class setting is a table of ``car`` and ``pedestrian`` (a class left out keeps ``base``'s value)
+    or one value for both."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     defaults = cls()
     out = {}
     for key, value in values.items():
         if key not in fields:
+            prefix, _, rest = key.partition("_")
+            if prefix in CLASS_NAMES and isinstance(getattr(defaults, rest, None), PerClass):
+                raise FormatError(path, f"[{section}] has no setting {key!r}: per-class settings are tables, "
+                                        f"{rest} = {{{prefix} = ...}} (or {rest} = {{car = ..., pedestrian = ...}})")
             raise FormatError(path, f"[{section}] has no setting {key!r} (known: {', '.join(fields)})")
         default = getattr(defaults, key)
-        if isinstance(default, tuple):
-            if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
-                raise FormatError(path, f"[{section}] {key} must be a list of numbers, got {value!r}")
-            value = tuple(float(v) for v in value)
-        elif isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise FormatError(path, f"[{section}] {key} must be true or false, got {value!r}")
-        elif isinstance(default, str):
-            if not isinstance(value, str):
-                raise FormatError(path, f"[{section}] {key} must be a string, got {value!r}")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)) or (isinstance(default, int) and not isinstance(value, int)):
-            raise FormatError(path, f"[{section}] {key} must be a {type(default).__name__}, got {value!r}")
-        out[key] = value
+        if not isinstance(default, PerClass):
+            out[key] = _checked_value(path, f"[{section}] {key}", default, value)
+            continue
+        if isinstance(value, dict):
+            unknown = [k for k in value if k not in CLASS_NAMES]
+            if unknown:
+                raise FormatError(path, f"[{section}] {key} has values for car and pedestrian only, got {', '.join(unknown)}")
+            out[key] = dataclasses.replace(getattr(base, key), **{c: _checked_value(path, f"[{section}] {key}.{c}", getattr(default, c), v)
+                                                                  for c, v in value.items()})
+        else:
+            out[key] = PerClass(*(_checked_value(path, f"[{section}] {key}", getattr(default, c), value) for c in CLASS_NAMES))
     try:
         dataclasses.replace(defaults, **out)
     except ValueError as err:
@@ -445,11 +493,12 @@ def load_config(path: str | Path | None) -> dict[str, object]:
             for inner, table in values.items():
                 if inner not in sections or not isinstance(table, dict):
                     raise FormatError(path, f"unknown section [boxes.{inner}] (known: {', '.join(f'[boxes.{s}]' for s in sections)})")
-                overlay = overlay.updated(inner, _checked(path, f"boxes.{inner}", sections[inner], table))
+                base = dataclasses.replace(sections[inner](), **dict(getattr(overlay, inner)))
+                overlay = overlay.updated(inner, _checked(path, f"boxes.{inner}", sections[inner], table, base))
             continue
         if section not in sections or not isinstance(values, dict):
             raise FormatError(path, f"unknown section [{section}] (known: {known})")
-        configs[section] = dataclasses.replace(configs[section], **_checked(path, section, sections[section], values))
+        configs[section] = dataclasses.replace(configs[section], **_checked(path, section, sections[section], values, configs[section]))
     for name in sections:  # the overlay on this file's sections must make valid settings too
         try:
             dataclasses.replace(configs[name], **dict(getattr(overlay, name)))

@@ -193,17 +193,17 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
             n, mean = ev.known_at(frames[at] + config.online_delay(cls), config.score_average)
         else:
             n, mean = np.full(len(at), ev.detections), np.full(len(at), ev.average_score(config.score_average))
-        keep[at] = (n >= config.min_detections(cls)) & (mean >= config.min_mean_score(cls))
+        keep[at] = (n >= config.min_detections[cls]) & (mean >= config.min_mean_score[cls])
         fill = recovered[at]
         if fill.any():
             gap = ev.gap_to_detection(frames[at][fill], online)
-            keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill(cls)) & (gap <= config.max_fill_gap(cls))
-            model = config.fill_model(cls)
+            keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill[cls]) & (gap <= config.max_fill_gap[cls])
+            model = config.fill_model[cls]
             if len(model):
                 if features is None:
                     raise ValueError("a fill model needs the fills' features (stage 5 records them)")
                 inputs = fill_inputs(np.asarray(features)[at[fill]], mean[fill], n[fill])
-                keep[at[fill]] &= fill_confidence(model, inputs) >= config.min_fill_confidence(cls)
+                keep[at[fill]] &= fill_confidence(model, inputs) >= config.min_fill_confidence[cls]
     return keep
 
 

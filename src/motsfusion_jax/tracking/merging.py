@@ -34,7 +34,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..core import bucket, recentre
 from ..core.motion_model import MOTION_MODELS, MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
-from .config import MergeConfig
+from .config import LinkKind, MergeConfig
 from .fusion import TrackletMotion, moved_into_many
 from .tracklets import Tracklet
 
@@ -69,7 +69,7 @@ class Link:
     earlier: int  # tracklet ids
     later: int
     distance: float  # average Mahalanobis distance
-    kind: str  # "both", "earlier", "later" or "stationary": which sides were extrapolated
+    kind: LinkKind  # which sides were extrapolated
 
 
 @dataclass
@@ -379,7 +379,7 @@ def extrapolation_steps(config: MergeConfig, extra: int = 0) -> int:
     return _steps_bucket(max(config.max_gap, extra) + 8)
 
 
-KINDS = ("both", "earlier", "later", "stationary")
+KINDS = (LinkKind.BOTH, LinkKind.EARLIER, LinkKind.LATER, LinkKind.STATIONARY)  # by `candidate_distances` index
 
 
 def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: MergeConfig, steps: int,
@@ -401,7 +401,7 @@ def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: Mer
     later = end_states([b.start for _, b in pairs], rows)
     dist, kind = candidate_distances(model, earlier, later, gaps, steps, later_moves=not one_sided_later)
     dist, kind = np.asarray(dist)[: len(pairs)], np.asarray(kind)[: len(pairs)]
-    return [Link(a.tracklet_id, b.tracklet_id, float(d), KINDS[k] if np.isfinite(d) else "out of reach")
+    return [Link(a.tracklet_id, b.tracklet_id, float(d), KINDS[k] if np.isfinite(d) else LinkKind.OUT_OF_REACH)
             for (a, b), d, k in zip(pairs, dist, kind)]
 
 

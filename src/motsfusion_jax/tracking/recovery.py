@@ -65,7 +65,7 @@ CLASS_DIMS = {1: (1.5261, 1.6286, 3.8840), 2: (1.8, 1.0, 1.0)}  # (h, w, l) metr
 
 
 @dataclass
-class Prediction:
+class PredictedObject:
     """The object as predicted at one frame (world coordinates)."""
 
     frame: int
@@ -79,7 +79,7 @@ class Prediction:
 class Segmenter(Protocol):
     """Box to mask: plug a box-to-mask network in here instead of the reconstruction."""
 
-    def __call__(self, seq: Sequence, frame: int, box: tuple[float, float, float, float], prediction: Prediction) -> np.ndarray | None:
+    def __call__(self, seq: Sequence, frame: int, box: tuple[float, float, float, float], prediction: PredictedObject) -> np.ndarray | None:
         """Column-major pixel indices of the object's visible mask, or None for no mask."""
 
 
@@ -314,16 +314,16 @@ class Recoverer:
         return self._recs[key]
 
     def predict(self, rec: _Reconstruction, k: int, class_id: int, frame: int, limit: float,
-                centre: np.ndarray | None = None) -> Prediction:
+                centre: np.ndarray | None = None) -> PredictedObject:
         centre = _predicted_centre(rec, k) if centre is None else centre
         points, motion = _pose_points(rec, k, centre)
         if motion is not None and motion[1] > self.config.heading_min_motion:
             heading = motion[0]
         else:
             heading = _pca_heading(points)
-        return Prediction(frame, class_id, centre, heading, points, limit)
+        return PredictedObject(frame, class_id, centre, heading, points, limit)
 
-    def attempt(self, prediction: Prediction, terms: list[tuple[float, tuple | None]], reference_box, at_end: bool):
+    def attempt(self, prediction: PredictedObject, terms: list[tuple[float, tuple | None]], reference_box, at_end: bool):
         """(box, pixels or None, quality or None): the combined box, the accepted mask and its
         quality ``(visible, check, agreement)``: the mask's share of the box, the depth check's
         distance over its limit, and the IoU of the projected 3D box with the other terms' box."""

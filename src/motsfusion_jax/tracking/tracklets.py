@@ -123,7 +123,7 @@ def filtered_detections(seq: Sequence, t: int, config: TrackletConfig):
     out = []
     for j in range(len(dets)):
         c = int(dets.class_ids[j])
-        if c not in CLASSES or dets.scores[j] < config.score_threshold(c):
+        if c not in CLASSES or dets.scores[j] < config.score_threshold[c]:
             continue
         pixels = rle_pixels(dets.masks[j])
         if pixels.size <= config.min_mask_area:
@@ -186,7 +186,7 @@ class TrackletBuilder:
             dets = [d for d in detections if d[0] == c]
             warped = [warp_pixels(tr.pixels, flow, height, width, self.stamp) for tr in tracks]
             iou = mask_iou(warped, [d[4] for d in dets], self.stack, height)
-            bound = config.max_depth_change(c)
+            bound = config.max_depth_change[c]
             # the depth test (a finite bound): the detections' median depths, None without the test
             det_depths = mask_depths(seq, t, [d[4] for d in dets]) if np.isfinite(bound) and dets else None
             if det_depths is not None and tracks:
@@ -196,7 +196,7 @@ class TrackletBuilder:
             if iou.size:
                 rows, cols = linear_sum_assignment(-iou)
                 for i, j in zip(rows, cols):
-                    if iou[i, j] > 0 and iou[i, j] >= config.iou_threshold(c):
+                    if iou[i, j] > 0 and iou[i, j] >= config.iou_threshold[c]:
                         tracks[i].add(t, dets[j])
                         if det_depths is not None:
                             tracks[i].depth = det_depths[j]
