@@ -241,6 +241,10 @@ def test_a_model_file_of_your_own_trains_saves_and_tracks_as_a_file(tmp_path, sy
     assert evaluate(result.prior, synthetic) < evaluate(model, synthetic) - 1.0
     path = tmp_path / "gain.eqx"
     save_model(result.prior, path, EXAMPLES / "gain_prior.py", MergeConfig(), {"epochs": 60})
+    from motsfusion_jax.tracking.model_files import read_header
+
+    settings = read_header(path)["merging"]  # the settings it was built with, per-class ones as both classes' values
+    assert settings["threshold"] == {"car": 3.0, "pedestrian": 0.7} and settings["process_noise"] == MergeConfig().process_noise
     back = motion_model(MergeConfig(motion_model=str(path)))  # as track --motion-model gain.eqx
     for a, b in zip(predictions(result.prior, synthetic), predictions(back, synthetic)):
         np.testing.assert_array_equal(a, b)

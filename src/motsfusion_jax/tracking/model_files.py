@@ -33,9 +33,13 @@ def module_from_source(source: str, name: str):
 
 
 def _plain_settings(config) -> dict:
-    """The merge settings a model is built from, as JSON (names and numbers; an object in `motion_model` left out)."""
-    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
-            if isinstance(getattr(config, f.name), (int, float, str, bool))}
+    """The merge settings a model is built from, as JSON (names and numbers, a per-class setting as a dict of
+    both; an object in `motion_model` left out)."""
+    from .config import PerClass
+
+    plain = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    return {name: dataclasses.asdict(value) if isinstance(value, PerClass) else value for name, value in plain.items()
+            if isinstance(value, (int, float, str, bool, PerClass))}
 
 
 def model_file_bytes(model, source: str, source_name: str, config, info: dict | None = None) -> bytes:
