@@ -255,6 +255,17 @@ def test_folds_hold_each_training_sequence_out_exactly_once(monkeypatch):
     assert all(pooled[s] == (s, k) for k, fold in enumerate(common.FOLDS) for s in fold)
 
 
+def _assert_same_setting(shipped: list, chosen: list, cls: str) -> None:
+    """A shipped policy setting against tune.json's: thresholds exactly, a fitted fill model to 1e-5 (its
+    Newton iterations differ in the last digits from run to run)."""
+    assert len(shipped) == len(chosen), cls
+    for value, pick in zip(shipped, chosen):
+        if isinstance(value, tuple):
+            assert list(value) == pytest.approx(pick, rel=1e-5, abs=1e-6), cls
+        else:
+            assert value == pick, cls
+
+
 def test_defaults_are_the_cross_validated_choice():
     """The shipped policy is what experiments/tune.py chose on all twelve training sequences (simulated detections)."""
     from pathlib import Path
@@ -263,8 +274,7 @@ def test_defaults_are_the_cross_validated_choice():
     config = ConfirmationConfig()
     for cls, picks in chosen["simulated"]["chosen"].items():
         fields = chosen["setting"]
-        shipped = [getattr(getattr(config, name), cls) for name in fields]
-        assert [list(v) if isinstance(v, tuple) else v for v in shipped] == picks["shipped"], cls
+        _assert_same_setting([getattr(getattr(config, name), cls) for name in fields], picks["shipped"], cls)
 
 
 def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
@@ -277,5 +287,4 @@ def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
     chosen = json.loads((root / "experiments" / "results" / "tune.json").read_text())
     config = load_config(root / "configs" / "pointrcnn.toml")["confirmation"]
     for cls, picks in chosen["pointrcnn"]["chosen"].items():
-        shipped = [getattr(getattr(config, name), cls) for name in chosen["setting"]]
-        assert [list(v) if isinstance(v, tuple) else v for v in shipped] == picks["shipped"], cls
+        _assert_same_setting([getattr(getattr(config, name), cls) for name in chosen["setting"]], picks["shipped"], cls)
