@@ -216,3 +216,30 @@ def test_box_switch_across_a_gap_counts_in_ids_star_not_in_kittis_ids(tmp_path):
     direct = evaluate_boxes(tmp_path, tmp_path / "res", seqmap=tmp_path / "map.seqmap")["per_class"]["car"]
     assert (direct["IDS"], direct["IDS*"]) == (1, 1)
     assert direct["MOTA"] == pytest.approx(100 * (1 - 1 / 4))
+
+
+def test_the_association_audit_counts_a_track_life_where_it_is_lost():
+    """experiments/assa_audit.py's counts on a hand-made life: one object found late, switched once,
+    lost a frame inside and at the end; another result id covering two objects."""
+    import importlib.util
+    import sys
+    from types import SimpleNamespace
+
+    folder = Path(__file__).resolve().parents[1] / "experiments"
+    sys.path.insert(0, str(folder))
+    spec = importlib.util.spec_from_file_location("assa_audit", folder / "assa_audit.py")
+    audit = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(audit)
+
+    def frame(gt, tr, iou):
+        return SimpleNamespace(gt_ids=np.array(gt), gt_classes=np.ones(len(gt), int), tr_ids=np.array(tr),
+                               tr_classes=np.ones(len(tr), int), similarity=np.array(iou, float).reshape(len(gt), len(tr)))
+
+    frames = [frame([7], [], []), frame([7], [1], [[0.9]]), frame([7], [1], [[0.3]]), frame([7], [2], [[0.8]]),
+              frame([7, 8], [2, 3], [[0.6, 0.0], [0.0, 0.9]]), frame([7, 8], [3], [[0.0], [0.7]]), frame([8], [3], [[0.1]])]
+    # object 7: missed at 0 (start), 1 matched id 1, 2 missed (inside), 3-4 id 2 (a switch), 5 missed (end)
+    # object 8: 4-5 id 3, 6 missed (end); id 3 covers only 8, so nothing is shared
+    counts = audit.track_lives(frames, 1)
+    assert counts == {"gt_tracks": 2, "gt_frames": 9, "matched": 5, "start": 1, "end": 2, "inside": 1, "switches": 1, "shared": 0}
+    frames[5] = frame([7, 8], [3], [[0.7], [0.0]])  # id 3 on object 7 at frame 5: one id over two objects
+    assert audit.track_lives(frames, 1)["shared"] == 1
