@@ -7,6 +7,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
@@ -140,3 +141,16 @@ def test_mutated_binary_files_raise_only_format_errors(name, data):
         target = tmp / ("mutated" + Path(name).suffix)
         target.write_bytes(bytes(payload))
         only_format_errors(readers[name], target)
+
+
+def test_an_npz_whose_directory_points_before_the_archive_is_a_format_error():
+    """One flipped byte (found by the fuzz test above) makes zipfile raise ValueError: negative seek value."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        readers = _binary_samples(tmp)
+        payload = bytearray((tmp / "d.npz").read_bytes())
+        payload[393] ^= 16
+        target = tmp / "mutated.npz"
+        target.write_bytes(bytes(payload))
+        with pytest.raises(FormatError, match="mutated.npz"):
+            readers["d.npz"](target)

@@ -272,7 +272,10 @@ def _check_array_header(path, suffix: str, data: bytes) -> None:
                 for info in archive.infolist():
                     with archive.open(info) as member:
                         shapes.append(_npy_shape(f"{path} ({info.filename})", member))
-        except (zipfile.BadZipFile, OSError, EOFError, NotImplementedError) as err:
+        except FormatError:
+            raise
+        # zipfile raises ValueError too for a corrupt directory (a member's offset before the archive's start)
+        except (zipfile.BadZipFile, OSError, EOFError, NotImplementedError, ValueError) as err:
             raise FormatError(path, f"not a readable .npz archive ({type(err).__name__}: {err})") from None
     for shape in shapes:
         if len(shape) == 2:
