@@ -137,6 +137,9 @@ def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, 
     timings = {}
     for tag, mode, config in variants:
         overrides = {"confirmation": POLICY_OFF, **(config or {})}
+        # the paper's stages measure objects by depth; a script that compares evidences (tune.py, peers.py: --evidence)
+        # says which it wants
+        overrides["fusion"] = {"evidence": "depth", **overrides.get("fusion", {})}
         configs = {k: dataclasses.replace(v, **overrides.get(k, {})) for k, v in load_config(None).items()}
         # the policy set here holds for box evidence too (its own defaults would report fewer tracks)
         configs["boxes"] = dataclasses.replace(configs["boxes"], confirmation=())

@@ -262,7 +262,7 @@ def test_a_pointrcnn_replay_gives_every_mask_its_3d_box(tmp_path):
     write_sequence(replay_kitti(KITTI, "0012", frames=(10, 16)), SensorConfig(detections="pointrcnn"), tmp_path,
                    kitti_root=KITTI, progress=False)
     seq = Sequence.load(tmp_path, "0012")
-    assert {"masks", "boxes3d", "depth", "flow"} <= seq.inputs and evidence_for("auto", seq.inputs) == "depth"
+    assert {"masks", "boxes3d", "depth", "flow"} <= seq.inputs and evidence_for("auto", seq.inputs) == "boxes"
     source = {(d.frame - 10, round(d.location[2], 4)) for cls in ("Car", "Pedestrian")
               for d in read_pointrcnn(KITTI / "detections" / "pointrcnn" / cls / "0012.txt") if 10 <= d.frame < 16}
     seen = 0

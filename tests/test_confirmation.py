@@ -278,13 +278,17 @@ def test_defaults_are_the_cross_validated_choice():
 
 
 def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
-    """configs/pointrcnn.toml holds what experiments/tune.py chose on all twelve sequences for PointRCNN's cars."""
+    """configs/pointrcnn.toml holds what experiments/tune.py chose on all twelve sequences for PointRCNN: under
+    [boxes.confirmation] for the evidence it is tracked from by default (its boxes), under [confirmation] for depth."""
     from pathlib import Path
 
     from motsfusion_jax.tracking import load_config
+    from motsfusion_jax.tracking.config import box_configs
 
     root = Path(__file__).resolve().parents[1]
-    chosen = json.loads((root / "experiments" / "results" / "tune.json").read_text())
-    config = load_config(root / "configs" / "pointrcnn.toml")["confirmation"]
-    for cls, picks in chosen["pointrcnn"]["chosen"].items():
-        _assert_same_setting([getattr(getattr(config, name), cls) for name in chosen["setting"]], picks["shipped"], cls)
+    configs = load_config(root / "configs" / "pointrcnn.toml")
+    for results, config in (("tune.json", box_configs(configs)["confirmation"]), ("tune_depth.json", configs["confirmation"])):
+        chosen = json.loads((root / "experiments" / "results" / results).read_text())
+        assert (config.score_average, config.online_extra_delay) == ("mean", 0)  # what tune.py scores its settings with
+        for cls, picks in chosen["pointrcnn"]["chosen"].items():
+            _assert_same_setting([getattr(getattr(config, name), cls) for name in chosen["setting"]], picks["shipped"], cls)

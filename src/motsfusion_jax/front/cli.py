@@ -635,8 +635,8 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--evidence", choices=("auto", "depth", "boxes", "both"), default=None,
                        help="what measures objects in 3D: depth (masks through the depth map and the flow, the paper), "
                        "boxes (the 3D detector's boxes: detections/pointrcnn/), both (the paper's stages, each centre "
-                       "from its detection's 3D box), or auto (boxes where a sequence lacks masks, flow or depth, else "
-                       "depth; the default, [fusion] evidence in --config)")
+                       "from its detection's 3D box), or auto (boxes where the detections carry 3D boxes, else depth; "
+                       "the default, [fusion] evidence in --config)")
     track.add_argument("--resume", action="store_true", help="skip sequences whose result file already exists")
     track.add_argument("--workers", type=_at_least(1), default=None,
                        help="sequences tracked in parallel worker processes (default: one per CPU core, at most one per "

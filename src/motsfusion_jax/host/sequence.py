@@ -238,17 +238,14 @@ class FrameSource(Protocol):
     def ground_truth(self, t: int) -> FrameMasks | None: ...
 
 
-#: What depth evidence (the paper's fusion) reads of a sequence (`Sequence.inputs`)
-DEPTH_EVIDENCE_NEEDS = frozenset({"masks", "depth", "flow"})
-
-
 def evidence_for(requested: str, inputs: set[str] | frozenset[str]) -> str:
     """The evidence a sequence with these inputs (`Sequence.inputs`) is tracked from: ``depth`` or ``boxes``
-    as requested, or for ``auto`` boxes where the detections carry 3D boxes and the sequence lacks something
-    depth evidence needs, else depth (the tracker's ``FusionConfig.evidence``)."""
+    as requested, or for ``auto`` boxes where the detections carry 3D boxes (held out on the KITTI
+    training sequences, a 3D detector's boxes measure its objects better than the depth under its
+    masks: docs/tracking.md), else depth (the tracker's ``FusionConfig.evidence``)."""
     if requested != "auto":
         return requested
-    return "boxes" if "boxes3d" in inputs and not DEPTH_EVIDENCE_NEEDS <= set(inputs) else "depth"
+    return "boxes" if "boxes3d" in inputs else "depth"
 
 
 # ------------------------------------------------------------------ sequence

@@ -156,8 +156,7 @@ class FusionConfig(_Choices):
     seed: int = 0
     # What measures an object in 3D (docs/tracking.md, "Evidence"): depth (masks' pixels through the depth map and
     # the flow, the paper), boxes (a 3D detector's boxes), both (the paper's stages, each centre measured by its
-    # detection's 3D box), or auto: boxes where the detections carry 3D boxes and the sequence lacks the masks,
-    # flow or depth the paper's fusion needs, else depth.
+    # detection's 3D box), or auto: boxes where the detections carry 3D boxes (held out better than depth), else depth.
     evidence: Literal["auto", "depth", "boxes", "both"] = "auto"
     # Box evidence: whether a box's heading measures the object's turn (else only its centre moves; PointRCNN's
     # pedestrian headings scatter by about 0.15 rad from frame to frame, its cars' by 0.02).
