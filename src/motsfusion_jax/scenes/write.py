@@ -25,14 +25,14 @@ from tqdm import tqdm
 from ..host.formats.dense import write_depth_png, write_disparity_png, write_kitti_flow_png
 from ..host.formats.kitti import (POINTRCNN_CLASSES, SeqmapEntry, read_seqmap, write_calibration, write_pointrcnn, write_poses,
                                   write_seqmap, write_tracking_labels)
-from ..host.formats.mots import CAR, PEDESTRIAN, DetectionRecord, write_detections_txt, write_mots_txt
+from ..host.formats.mots import DetectionRecord, ObjectClass, write_detections_txt, write_mots_txt
 from ..host.errors import FormatError
 from ..host.textfile import write_text_atomic
 from .generate import MIN_MASK_PX, SEQMAP_NAME, SceneSource, SensorConfig
 from .scene import Scene
 from .sensors import depth_error
 
-CLASS_NAMES = {CAR: "car", PEDESTRIAN: "pedestrian"}
+CLASS_NAMES = {c: c.label for c in ObjectClass}
 
 
 def occlusion_gaps(visible: dict[int, list[int]], in_view: dict[int, list[int]], min_px: int = MIN_MASK_PX) -> list[dict]:

@@ -51,29 +51,29 @@ class PerClass(Generic[T]):
         return ((ObjectClass.CAR, self.car), (ObjectClass.PEDESTRIAN, self.pedestrian))
 
 
-CLASS_NAMES = ("car", "pedestrian")  # PerClass's fields, the TOML tables' keys
+CLASS_NAMES = tuple(c.label for c in ObjectClass)  # PerClass's fields, the TOML tables' keys
 
 
 def _class_name(cls: int | str) -> str:
-    if isinstance(cls, str) and cls in CLASS_NAMES:
+    if cls in CLASS_NAMES:
         return cls
     if not isinstance(cls, str) and cls in (CAR, PEDESTRIAN):
         return ObjectClass(cls).label
     raise KeyError(f"no per-class setting for class {cls!r} (tracked: car, pedestrian)")
 
 
-def per_class_fields(cls) -> tuple[str, ...]:
-    """The names of a configuration class's per-class settings."""
-    return tuple(f.name for f in dataclasses.fields(cls) if isinstance(f.default, PerClass))
+def _check_classes(name: str, value: dict) -> None:
+    """ValueError where a per-class table has a key that is not a tracked class."""
+    unknown = [str(k) for k in value if k not in CLASS_NAMES]
+    if unknown:
+        raise ValueError(f"{name} has values for car and pedestrian only, got {', '.join(sorted(unknown))}")
 
 
 def _as_per_class(name: str, value, default: PerClass):
     if isinstance(value, PerClass):
         return value
     if isinstance(value, dict):
-        unknown = set(value) - set(CLASS_NAMES)
-        if unknown:
-            raise ValueError(f"{name} has values for car and pedestrian only, got {', '.join(sorted(map(str, unknown)))}")
+        _check_classes(name, value)
         return dataclasses.replace(default, **value)
     return PerClass(value, value)
 
@@ -318,7 +318,6 @@ class ConfirmationConfig(_Choices):
         return self.min_detections[class_id] - 1 + self.online_extra_delay
 
 
-
 def _sections() -> dict[str, type]:
     return {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig,
             "confirmation": ConfirmationConfig}
@@ -451,9 +450,10 @@ def _checked(path, section: str, cls, values: dict, base) -> dict:
             out[key] = _checked_value(path, f"[{section}] {key}", default, value)
             continue
         if isinstance(value, dict):
-            unknown = [k for k in value if k not in CLASS_NAMES]
-            if unknown:
-                raise FormatError(path, f"[{section}] {key} has values for car and pedestrian only, got {', '.join(unknown)}")
+            try:
+                _check_classes(key, value)
+            except ValueError as err:
+                raise FormatError(path, f"[{section}] {err}") from None
             out[key] = dataclasses.replace(getattr(base, key), **{c: _checked_value(path, f"[{section}] {key}.{c}", getattr(default, c), v)
                                                                   for c, v in value.items()})
         else:

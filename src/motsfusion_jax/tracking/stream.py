@@ -228,8 +228,8 @@ class OnlineTracker:
                 depth = np.where(d > 0, self.stream.calib.focal * self.stream.calib.baseline / np.where(d > 0, d, 1), 0.0)
         depth = self._dense(t, "depth", depth, 1)
         if depth is not None:
-            known = depth > 0  # False where NaN
-            depth = Depth(np.where(known & np.isfinite(depth), depth, 0).astype(np.float32, copy=False), known & np.isfinite(depth))
+            known = np.isfinite(depth) & (depth > 0)
+            depth = Depth(np.where(known, depth, 0).astype(np.float32, copy=False), known)
         flows = []
         for name, value in (("flow", flow), ("flow_backward", flow_backward)):
             value = self._dense(t, name, value, 2)

@@ -32,7 +32,7 @@ class ObjectClass(IntEnum):
 
     @property
     def label(self) -> str:
-        """``"car"`` / ``"pedestrian"``: the name TrackEval and the configuration's ``car_`` / ``pedestrian_`` keys use."""
+        """``"car"`` / ``"pedestrian"``: the name TrackEval and the per-class settings' keys (`tracking.config.PerClass`) use."""
         return self.name.lower()
 
 
