@@ -323,3 +323,72 @@ def test_the_box_model_defaults_are_the_configurations():
 
     default, configured = RangeBoxNoise(), box_model(load_config(None)["fusion"])
     assert np.allclose(default.range_sigma, configured.range_sigma) and np.allclose(default.lateral_sigma, configured.lateral_sigma)
+
+
+def _rendered(boxes, size=(375, 1242)):
+    from motsfusion_jax.scenes.render import PinholeCamera, render_frame
+
+    return render_frame(boxes, PinholeCamera(SYNTH_CALIB.P2, size))
+
+
+def _column_major(mask: np.ndarray) -> np.ndarray:
+    return np.flatnonzero(mask.T.ravel())
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    inter = len(np.intersect1d(a, b))
+    return inter / (len(a) + len(b) - inter)
+
+
+def test_a_recovered_box_shows_the_visible_part_of_its_silhouette():
+    """`BoxSilhouetteSegmenter` against the scene renderer's ray-cast: a car 16 m ahead, half hidden behind
+    one 8 m ahead; each predicted box (at the identity pose, world = camera frame) gets the pixels where it is
+    the nearest surface, and without a depth map its whole silhouette."""
+    from motsfusion_jax.host.sequence import Depth
+    from motsfusion_jax.scenes.render import Box3D
+    from motsfusion_jax.tracking.recovery import BoxSilhouetteSegmenter, PredictedObject
+
+    size = (375, 1242)
+    boxes = [Box3D(1, "Car", CAR, (1.0, 1.65, 16.0), 0.3), Box3D(2, "Car", CAR, (0.0, 1.65, 8.0), -math.pi / 2)]
+    frame = _rendered(boxes, size)
+    assert 0.2 < frame.visible_area[0] / frame.full_area[0] < 0.8  # the far car is partly hidden
+    with_depth = Sequence.from_arrays("one", SYNTH_CALIB, np.eye(4)[None], size, depth=[Depth(frame.depth, np.ones(size, bool))])
+    without = Sequence.from_arrays("one", SYNTH_CALIB, np.eye(4)[None], size)
+    segment = BoxSilhouetteSegmenter()
+    for k, box in enumerate(boxes):
+        centre = np.asarray(box.location) - [0.0, box.dimensions[0] / 2, 0.0]
+        found = PredictedObject(0, 1, centre, -box.rotation_y, np.zeros((0, 3)), np.inf, np.asarray(box.dimensions))
+        assert _iou(segment(with_depth, 0, None, found), _column_major(frame.instance == k)) > 0.9
+        alone = _rendered([box], size)
+        assert _iou(segment(without, 0, None, found), _column_major(alone.instance == 0)) > 0.9
+    assert segment(without, 0, None, PredictedObject(0, 1, np.zeros(3), 0.0, np.zeros((0, 3)), np.inf)) is None  # no size
+
+
+def test_box_evidence_fills_the_gap_with_masks_where_the_detections_have_masks():
+    """The road scene of this module with masks (each object's rendered visible part): the fills of car 1's
+    gap get masks, and each is the car's visible part where it really was."""
+    from motsfusion_jax.host.sequence import Depth, Detections
+    from motsfusion_jax.host.rle import rle_pixels
+    from motsfusion_jax.scenes.render import Box3D
+
+    size, poses = (375, 1242), _poses()
+    detections, depth, truth = [], [], []
+    for t in range(FRAMES):
+        objects = _objects(t)
+        boxes = [Box3D(tid, kind, dims, tuple(np.asarray(world) - poses[t, :3, 3]), ry) for tid, kind, dims, world, ry in objects]
+        frame = _rendered(boxes, size)
+        keep = [k for k, (tid, *_) in enumerate(objects) if frame.visible_area[k] > 0 and not (tid == 1 and t in GAP)]
+        detections.append(Detections.of(np.stack([frame.instance == k for k in keep]), [1 if objects[k][1] == "Car" else 2 for k in keep],
+                                        [0.99] * len(keep), size,
+                                        boxes3d=np.array([[*boxes[k].dimensions, *boxes[k].location, boxes[k].rotation_y] for k in keep])))
+        depth.append(Depth(frame.depth, np.ones(size, bool)))
+        truth.append(_column_major(frame.instance == 0))
+    seq = Sequence.from_arrays("road", SYNTH_CALIB, poses, size, detections=detections, depth=depth)
+    assert evidence_for("auto", seq.inputs) == "boxes"
+    result = track_sequence(seq, "full", _configs(confirmation=POLICY_OFF))
+    car1 = next(tr for tr in result.tracklets if tr.frames[0] == 0 and tr.class_id == 1 and tr.boxes3d[0][3] > 0)
+    fills = {f: mask for tr in result.recovered if result.track_ids[tr.id] == result.track_ids[car1.id]
+             for f, mask in zip(tr.frames, tr.masks)}
+    assert set(GAP) <= set(fills)
+    for f in GAP:
+        assert fills[f] is not None and _iou(rle_pixels(fills[f]), truth[f]) > 0.8, f

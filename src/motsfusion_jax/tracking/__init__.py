@@ -39,6 +39,7 @@ _HOME = {
     "PerClass": "config",
     "TrackingResult": "pipeline",
     "track_sequence": "pipeline",
+    "BoxSilhouetteSegmenter": "recovery",
     "PredictedObject": "recovery",
     "ReconstructionSegmenter": "recovery",
     "RecoveryConfig": "config",
@@ -57,6 +58,7 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "BoxSilhouetteSegmenter",
     "ConfirmationConfig",
     "TrackEvidence",
     "confirmed_tracks",

@@ -27,12 +27,13 @@ the boxes, and need no masks, flow or depth:
 * Stage 5, `BoxRecoverer`: boxes where a track has no detection, between merged
   tracklets and beyond a track's ends, from the motion model's predictions: the
   end's detected size and heading (turned as predicted) at the predicted centre,
-  projected into the image.  Without a depth map no occlusion check exists; the
-  output policy judges the fills by their distance to a detection
-  (``ConfirmationConfig.max_fill_gap``).
+  projected into the image.  The output policy judges the fills by their
+  distance to a detection (``ConfirmationConfig.max_fill_gap``) or its fill model.
 
-Masks, where the detections have them too, are carried to the result file; the
-recovered boxes have none.
+Masks, where the detections have them too, are carried to the result file, and
+each recovered box gets one from a `recovery.Segmenter`: by default
+`recovery.BoxSilhouetteSegmenter`, the box's projected silhouette less the
+pixels whose measured depth shows something in front of it.
 """
 
 from __future__ import annotations
@@ -47,12 +48,14 @@ from scipy.optimize import linear_sum_assignment
 from ..core import box_corners, bucket, world_to_pixels
 from ..core.box_model import RangeBoxNoise, box_measurements, heading_to_rotation_y
 from ..host.progress import Progress, steps
+from ..host.rle import pixels_to_rle
 from ..host.sequence import Sequence
 from .config import FusionConfig, RecoveryConfig, TrackletConfig
 from .confirmation import FILL_FEATURES
 from .fusion import PairFit, TrackletMotion, _fit_and_fuse, batched_fit, pad_point_sets
 from .merging import MergeResult
-from .recovery import _box_iou, _predicted_centre, _predicted_covariance, _Reconstruction, as_tracklet
+from .recovery import (BoxSilhouetteSegmenter, PredictedObject, Segmenter, _box_iou, _predicted_centre, _predicted_covariance,
+                       _Reconstruction, as_tracklet)
 from .tracklets import CLASSES, Tracklet
 
 BOX_BUCKET = 1024  # boxes of one core call are padded to a power of two, at least this
@@ -305,9 +308,12 @@ class BoxRecoverer:
     """Stage 5 from boxes: the predicted boxes of merged tracks' gaps and ends (module docstring)."""
 
     def __init__(self, seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, frames: list[BoxFrame],
-                 config: RecoveryConfig | None = None, fusion: FusionConfig | None = None):
+                 config: RecoveryConfig | None = None, fusion: FusionConfig | None = None, segmenter: Segmenter | None = None):
         self.seq, self.merge, self.frames = seq, merge, frames
         self.config, self.fusion = config or RecoveryConfig(), fusion or FusionConfig()
+        c = self.config
+        # masks only for a sequence whose detections have them (MOTS results); boxes alone need none
+        self.segmenter = (segmenter or BoxSilhouetteSegmenter(c.depth_tolerance, c.relative_tolerance)) if "masks" in seq.inputs else None
         self.by_id = {tr.id: tr for tr in tracklets}
         self._geometry: dict[int, tuple] = {}
 
@@ -381,8 +387,9 @@ class BoxRecoverer:
 
     def accepted(self, candidates: list[_Candidate], stop_at_first_miss: bool) -> list[tuple]:
         """The candidates whose projected box lies in front of the camera and at least half inside the image,
-        as fill entries ``(frame, box, None, centre, features, box3d)``; with ``stop_at_first_miss`` (a
-        track's end) none after the first that fails.  One core call projects them all."""
+        as fill entries ``(frame, box, None, centre, features, box3d)`` (``visible``: the box's share
+        inside the image; `with_masks` adds the masks); with ``stop_at_first_miss`` (a track's end) none
+        after the first that fails.  One core call projects them all."""
         if not candidates:
             return []
         n = len(candidates)
@@ -417,7 +424,27 @@ class BoxRecoverer:
             assert len(features) == len(FILL_FEATURES)
             bottom = middle[i] + np.array([0.0, 0.5 * c.dims[0], 0.0])  # the box's bottom centre, as detections give it
             box3d = np.array([*c.dims, *bottom, rotation_y[i]], np.float64)
-            out.append((c.frame, tuple(float(v) for v in box), None, c.centre, features, box3d))
+            out.append((c.frame, tuple(float(v) for v in box), None, c.centre, features, box3d, c.heading))
+        return out
+
+    def with_masks(self, entries: list[tuple], class_ids: list[int]) -> list[tuple]:
+        """`accepted`'s entries (each of class ``class_ids[i]``) as `recovery.as_tracklet` takes them, each
+        with its mask where the sequence's detections have masks: the segmenter's
+        (`recovery.BoxSilhouetteSegmenter` by default) as RLE, None when it shows ``min_mask_area``
+        pixels or fewer; the ``visible`` feature then becomes the mask's share of its 2D box.  The
+        entries are segmented in frame order, so that each frame's depth is read once."""
+        out = [entry[:6] for entry in entries]
+        if self.segmenter is None:
+            return out
+        h, w = self.seq.image_size
+        for i in sorted(range(len(entries)), key=lambda i: entries[i][0]):
+            frame, box, _, centre, features, box3d, heading = entries[i]
+            found = PredictedObject(frame, class_ids[i], centre, heading, np.zeros((0, 3)), np.inf, box3d[:3])
+            pixels = self.segmenter(self.seq, frame, box, found)
+            if pixels is not None and len(pixels) > self.config.min_mask_area:
+                features = features.copy()
+                features[FILL_FEATURES.index("visible")] = min(len(pixels) / max((box[2] - box[0] + 1) * (box[3] - box[1] + 1), 1.0), 1.0)
+                out[i] = (frame, box, pixels_to_rle(pixels, h, w), centre, features, box3d)
         return out
 
     def extend_one(self, tracklet: Tracklet, frame_from: int, frame_to: int, prev_box, reference_box):
@@ -426,7 +453,7 @@ class BoxRecoverer:
         found = self.accepted(self.end_candidates(tracklet, frame_to > frame_from, range(frame_to, frame_to + 1)), True)
         if not found:
             return None, None, None, None
-        entry = found[0]
+        entry = self.with_masks(found, [tracklet.class_id])[0]
         return entry[1], entry, entry[3], entry[4]
 
     def fill_entry(self, frame: int, box, found, centre, features):
@@ -436,23 +463,32 @@ class BoxRecoverer:
 
 def recover_boxes(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, frames: list[BoxFrame],
                   config: RecoveryConfig | None = None, fusion: FusionConfig | None = None,
-                  progress: Progress = False) -> list[Tracklet]:
+                  segmenter: Segmenter | None = None, progress: Progress = False) -> list[Tracklet]:
     """Offline stage 5 from boxes: the gaps of every merged track and beyond both its ends, as recovered
-    tracklets (``recovered=True``) added to ``merge.track_of``."""
-    rec = BoxRecoverer(seq, tracklets, merge, frames, config, fusion)
+    tracklets (``recovered=True``) added to ``merge.track_of``; ``segmenter`` replaces the masks'
+    (`BoxRecoverer`)."""
+    rec = BoxRecoverer(seq, tracklets, merge, frames, config, fusion, segmenter)
     by_id = rec.by_id
     chains = [chain for chain in merge.chains() if rec.config.fills([by_id[t] for t in chain])]
     next_id = max((tr.id for tr in tracklets), default=0) + 1
     out = []
+    found = []
     for chain in steps(chains, desc=f"box recovery {seq.name}", unit="track", progress=progress, leave=False):
         gaps = [c for a, b in zip(chain, chain[1:]) for c in rec.gap_candidates(by_id[a], by_id[b])]
         entries = rec.accepted(gaps, False)
         entries += rec.accepted(rec.end_candidates(by_id[chain[-1]], True), True)
         entries += rec.accepted(rec.end_candidates(by_id[chain[0]], False), True)
         if entries:
-            tr = as_tracklet(next_id, by_id[chain[0]].class_id, entries)
-            merge.track_of[tr.id] = merge.track_of[chain[0]]
-            out.append(tr)
-            next_id += 1
+            found.append((chain, entries))
+    flat = [(k, e) for k, (_, entries) in enumerate(found) for e in entries]
+    masked = rec.with_masks([e for _, e in flat], [by_id[found[k][0][0]].class_id for k, _ in flat])
+    per_chain: list[list] = [[] for _ in found]
+    for (k, _), entry in zip(flat, masked):
+        per_chain[k].append(entry)
+    for (chain, _), entries in zip(found, per_chain):
+        tr = as_tracklet(next_id, by_id[chain[0]].class_id, entries)
+        merge.track_of[tr.id] = merge.track_of[chain[0]]
+        out.append(tr)
+        next_id += 1
     return out
 

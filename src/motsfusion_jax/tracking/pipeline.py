@@ -76,7 +76,8 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     """Run one mode on one sequence.  ``configs`` is `load_config`'s dict (defaults when None).
 
     Objects may stand where the configuration names: ``segmenter`` (`recovery.Segmenter`) makes the
-    recovered masks, ``model`` (a `core.motion_model.MotionModel`) predicts the ends' motions instead
+    recovered masks (given, with depth evidence, the object's fused points; with box evidence, its box
+    size, ``PredictedObject.dims``), ``model`` (a `core.motion_model.MotionModel`) predicts the ends' motions instead
     of ``[merging] motion_model``'s, ``fit`` fits the frame pairs.
 
     ``fit`` replaces the batched se(2) fit (`fusion.fuse`; `benchmarks/pipeline_speed.py`
@@ -92,7 +93,7 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     configs = configs or load_config(None)
     evidence = resolve_evidence(seq, configs["fusion"].evidence)
     if evidence == "boxes":
-        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache, model)
+        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache, model, segmenter)
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -153,7 +154,7 @@ def resolve_evidence(seq: Sequence, requested: str) -> str:
 
 
 def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fit: PairFit | None, cache: dict,
-                 model=None) -> TrackingResult:
+                 model=None, segmenter: Segmenter | None = None) -> TrackingResult:
     """`track_sequence` from 3D boxes (`boxes`): stage 1 by 3D distance, the boxes' motions, merging, box recovery."""
     from .boxes import BoxRecoverer, build_box_tracklets, first_frame_boxes, fuse_boxes, measure_boxes, recover_boxes
 
@@ -189,13 +190,15 @@ def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fi
         if mode == "online":
             merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], fill=True,
                                             fusion_config=configs["fusion"], progress=progress, first=first_frame_boxes(motions), model=model,
-                                            recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, configs["recovery"], configs["fusion"]))
+                                            recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, configs["recovery"], configs["fusion"],
+                                                                               segmenter))
             lap("merging+recovery")
         else:
             merge = merge_tracklets(tracklets, motions, configs["merging"], model)
             lap("merging")
             if mode == "full":
-                recovered = recover_boxes(seq, tracklets, merge, frames, configs["recovery"], configs["fusion"], progress=progress)
+                recovered = recover_boxes(seq, tracklets, merge, frames, configs["recovery"], configs["fusion"], segmenter,
+                                          progress=progress)
                 lap("recovery")
     return _result(seq, mode, configs, tracklets, recovered, merge, motions, seconds, lap, "boxes")
 

@@ -72,8 +72,9 @@ class PredictedObject:
     class_id: int
     centre: np.ndarray  # (3,) x, y, z
     heading: float  # bird's-eye angle of the box's length axis (atan2(dz, dx))
-    points: np.ndarray  # (n, 3) its fused points, posed at this frame
+    points: np.ndarray  # (n, 3) its fused points, posed at this frame (none under box evidence)
     limit: float  # the depth check's distance (metres)
+    dims: np.ndarray | None = None  # (h, w, l) metres of its measured 3D box (box evidence), else None
 
 
 class Segmenter(Protocol):
@@ -149,6 +150,56 @@ class ReconstructionSegmenter:
         visible = agree | (hit & ~has)
         visible = cv2.morphologyEx(visible.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((close, close), np.uint8)).astype(bool)
         visible &= ~(has & ~agree & hit)  # closing never brings back a pixel that shows something else
+        rows, cols = np.nonzero(visible)
+        if rows.size == 0:
+            return None
+        return np.sort((cols + x0).astype(np.int64) * h + (rows + y0))
+
+
+@dataclass(frozen=True)
+class BoxSilhouetteSegmenter:
+    """The mask of a predicted 3D box (box evidence), no network.
+
+    The box's silhouette is the convex hull of its projected corners (exact for
+    a box wholly in front of the camera); a pixel whose measured depth, median
+    filtered over ``median`` x ``median`` pixels (a stereo map's noise would
+    otherwise punch holes in a far object's mask), lies in front of the box's
+    nearest corner by more than ``depth_tolerance + relative_tolerance`` x that
+    corner's depth shows an occluder and is left out.  Without a depth map the
+    silhouette is kept whole (the output gives a pixel that a detection's mask
+    also claims to the detection).  No mask for a prediction without a box
+    size, or with a corner behind the camera.
+    """
+
+    depth_tolerance: float = 1.0
+    relative_tolerance: float = 0.05
+    median: int = 5  # 1 (none), 3 or 5: the kernels OpenCV's median filter takes for float images
+
+    def __call__(self, seq, frame, box, prediction):
+        if prediction.dims is None:
+            return None
+        uv, z = (np.asarray(a, np.float64) for a in _box_in_image(
+            np.asarray(prediction.centre, np.float32), np.float32(prediction.heading), np.asarray(prediction.dims, np.float32),
+            seq.poses[frame].astype(np.float32), seq.calib.left_projection.astype(np.float32)))
+        if np.any(z < 0.5):
+            return None
+        h, w = seq.image_size
+        x0, y0 = max(int(np.floor(uv[:, 0].min())), 0), max(int(np.floor(uv[:, 1].min())), 0)
+        x1, y1 = min(int(np.ceil(uv[:, 0].max())) + 1, w), min(int(np.ceil(uv[:, 1].max())) + 1, h)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        silhouette = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        hull = cv2.convexHull(np.rint((uv - (x0, y0)) * 16).astype(np.int32))  # 4 bits of sub-pixel precision
+        cv2.fillConvexPoly(silhouette, hull, 1, cv2.LINE_8, 4)
+        visible = silhouette.astype(bool)
+        depth = seq.depth(frame)
+        if depth is not None:
+            measured = depth.depth[y0:y1, x0:x1].astype(np.float32)
+            has = depth.valid[y0:y1, x0:x1] & (measured > 0)
+            if self.median > 1:  # a pixel without a measurement counts as far: it hides nothing
+                measured = cv2.medianBlur(np.where(has, measured, np.float32(1e4)), self.median)
+            nearest = float(z.min())
+            visible &= ~(has & (measured < nearest - self.depth_tolerance - self.relative_tolerance * nearest))
         rows, cols = np.nonzero(visible)
         if rows.size == 0:
             return None
