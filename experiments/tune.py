@@ -4,12 +4,13 @@ The twelve training sequences are split into four folds of three.  For each
 fold the policy's thresholds (`ConfirmationConfig`) are chosen on the other
 nine sequences, maximising HOTA + sMOTSA of the default mode (``full``), and
 scored on the fold's three: first a class's minimum detections per track and
-minimum mean detection score (a grid), then, with those fixed, the rule for
+minimum mean detection score (a grid), then, with those fixed, the minimum
+score of a reported detection, then, with that fixed, the rule for
 its recovered entries: either the stricter evidence of a grid (minimum
 detections to fill, maximum frames from a fill to the track's nearest
 detection) or the fill model, a logistic confidence fitted on the nine
 sequences' audited fills (`fill_audit.fit_models`), keeping the fills more
-likely right than wrong (confidence at least 0.5).  Every sequence is held out exactly once, so
+likely right than wrong (confidence at least 0.5) or, stricter, at least 0.65 or 0.8.  Every sequence is held out exactly once, so
 the held-out rows pool all twelve sequences, each scored with thresholds
 chosen without it.  The thresholds chosen on all twelve are the defaults
 (``shipped``), except that a class whose recovery did not pay on every
@@ -57,10 +58,15 @@ MIN_DETECTIONS = {"simulated": (1, 2, 3, 4, 6), "pointrcnn": (1, 2, 3, 4, 6, 8, 
 MIN_MEAN_SCORE = {"simulated": (0.0, 0.6, 0.7, 0.8, 0.9), "pointrcnn": (0.0, 0.6, 0.7, 0.8, 0.9, 0.95)}
 MIN_DETECTIONS_TO_FILL = (1, 5, 10, 20)
 MAX_FILL_GAP = (NO_LIMIT, 10, 5, 2)
+MIN_DETECTION_SCORE = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95)
 CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car", "pedestrian")}
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
-FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap", "fill_model", "min_fill_confidence")
+FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap", "fill_model", "min_fill_confidence",
+          "min_detection_score")
 MIN_FILL_CONFIDENCE = 0.5  # a fill more likely right than wrong
+#: the fill model's confidence floors tried: more likely right than wrong, and stricter (a fill right at IoU 0.5
+#: scores less than a detection in sMOTSA, and a wrong one costs a whole false positive)
+FILL_CONFIDENCES = (MIN_FILL_CONFIDENCE, 0.65, 0.8)
 
 
 def base_settings(source: str) -> list[tuple]:
@@ -68,23 +74,36 @@ def base_settings(source: str) -> list[tuple]:
     return [unfilled(base) for base in itertools.product(MIN_DETECTIONS[source], MIN_MEAN_SCORE[source])]
 
 
+def score_settings(base: tuple) -> list[tuple]:
+    """The second pass on top of a chosen base: the minimum score of a reported detection (the first entry:
+    the base itself)."""
+    return [base[:6] + (floor,) for floor in MIN_DETECTION_SCORE]
+
+
 def fill_settings(base: tuple, model: tuple = ()) -> list[tuple]:
     """The second pass on top of a chosen base (the first entry: the base itself): the fill thresholds'
     grid, no fills at all (as ``nofill``), and the fill model alone (when there is one)."""
-    grid = [(base[0], base[1], need, gap, (), MIN_FILL_CONFIDENCE) for need, gap in itertools.product(MIN_DETECTIONS_TO_FILL, MAX_FILL_GAP)]
+    floor = base[6]
+    grid = [(base[0], base[1], need, gap, (), MIN_FILL_CONFIDENCE, floor)
+            for need, gap in itertools.product(MIN_DETECTIONS_TO_FILL, MAX_FILL_GAP)]
     grid.append(no_fills(base))
-    return grid + ([(base[0], base[1], 1, NO_LIMIT, model, MIN_FILL_CONFIDENCE)] if model else [])
+    return grid + [(base[0], base[1], 1, NO_LIMIT, model, confidence, floor) for confidence in FILL_CONFIDENCES if model]
 
 
 def no_fills(setting: tuple) -> tuple:
     """The same setting reporting no fill (`full` then reports what `nofill` does: no track has
     ``NO_LIMIT`` detections)."""
-    return (setting[0], setting[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE)
+    return (setting[0], setting[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting))
 
 
 def unfilled(setting: tuple) -> tuple:
     """The same setting without fill rules."""
-    return (setting[0], setting[1], 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE)
+    return (setting[0], setting[1], 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting))
+
+
+def _floor(setting: tuple) -> float:
+    """A setting's minimum detection score (0 for a base pair)."""
+    return setting[6] if len(setting) > 6 else 0.0
 
 
 def setting_from_json(pick: list) -> tuple:
@@ -160,14 +179,14 @@ def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple]) -> tupl
 
 
 def describe(setting: tuple) -> str:
-    need, floor, fill_need, gap, model, confidence = setting
+    need, floor, fill_need, gap, model, confidence, detection = setting
     if model:
         rule = f"model >= {confidence:g}"
     elif fill_need >= NO_LIMIT:
         rule = "no fills"
     else:
         rule = f"{fill_need} / {'-' if gap >= NO_LIMIT else gap}"
-    return f"{need} / {floor:g} / {rule}"
+    return f"{need} / {floor:g} / {detection:g} / {rule}"
 
 
 def _labelled(data: str, results: str, seq: str) -> tuple[str, list]:
@@ -199,11 +218,15 @@ def main(argv=None) -> int:
         base = base_settings(source)
         score(args, data, run["results"], seqs, {(m, c): base for m in MODES for c in classes}, grid, f"policies ({source})")
         # each fold's base pick (and the all-twelve one), then the fill thresholds on top of it
-        bases = {c: [choose(grid, [s for s in seqs if s not in fold], c, base) for fold in FOLDS] + [choose(grid, seqs, c, base)]
-                 for c in classes}
+        trains = [[s for s in seqs if s not in fold] for fold in FOLDS] + [seqs]
+        bases = {c: [choose(grid, train, c, base) for train in trains] for c in classes}
+        # then each base's minimum detection score
+        floors = {c: [score_settings(b) for b in bases[c]] for c in classes}
+        score(args, data, run["results"], seqs, {(m, c): sorted({f for o in floors[c] for f in o}, key=repr) for m in MODES for c in classes},
+              grid, f"detection-score policies ({source})")
+        bases = {c: [choose(grid, train, c, o) for train, o in zip(trains, floors[c])] for c in classes}
         # each fold's fill model, fitted on its nine sequences' full-mode fills under its base (and the all-twelve one)
         fills_of = labelled(args, data, run["results"] / SELECT_MODE, seqs, f"auditing fills ({source})")
-        trains = [[s for s in seqs if s not in fold] for fold in FOLDS] + [seqs]
         models = {c: [fill_audit.fit_models(fills_of, train, c, b[0], b[1]) for train, b in zip(trains, bases[c])] for c in classes}
         options = {c: [fill_settings(b, m) for b, m in zip(bases[c], models[c])] for c in classes}
         # the modes without fills score a fill setting as its base (`unfilled`)
@@ -247,7 +270,8 @@ def main(argv=None) -> int:
              f"Thresholds chosen per fold on the other nine sequences (best HOTA + sMOTSA of `{SELECT_MODE}`), "
              "applied to every mode; the held-out rows pool the twelve sequences, each scored with the thresholds "
              "of the fold that held it out."]
-    extra = ["", "## Thresholds chosen (min detections / min mean score / fill rule: min detections to fill / max fill gap, or the fill model)", "",
+    extra = ["", "## Thresholds chosen (min detections / min mean score / min detection score / fill rule: min detections to fill / "
+             "max fill gap, or the fill model)", "",
              "| detections | class | " + " | ".join(f"without fold {k}" for k in range(len(FOLDS))) + " | all twelve | shipped |",
              "|" + "---|" * (4 + len(FOLDS))]
     extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in chosen_rows]

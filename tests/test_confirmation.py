@@ -13,7 +13,8 @@ from motsfusion_jax.tracking.confirmation import track_evidence
 from motsfusion_jax.tracking.tracklets import Tracklet
 
 CAR, PED = 1, 2
-OFF = ConfirmationConfig(min_detections=1, min_mean_score=0.0, min_detections_to_fill=1, max_fill_gap=NO_GAP_LIMIT, fill_model=())
+OFF = ConfirmationConfig(min_detections=1, min_mean_score=0.0, min_detections_to_fill=1, max_fill_gap=NO_GAP_LIMIT, fill_model=(),
+                         min_detection_score=0.0)
 
 
 def policy(**thresholds) -> ConfirmationConfig:
@@ -56,6 +57,21 @@ def test_offline_policy_judges_whole_tracks_per_class():
     keep = reported(frames, ids, evidence, policy(car_min_detections=3, pedestrian_min_detections=3))
     assert set(ids[keep]) == {1, 3}
 
+
+
+def test_a_confirmed_track_leaves_out_its_doubtful_detections_but_not_its_fills():
+    evidence = {1: TrackEvidence(CAR, np.array([0, 1, 2, 3, 4]), np.array([0.99, 0.6, 0.99, 0.95, 0.7])),
+                2: TrackEvidence(PED, np.array([0, 1]), np.array([0.6, 0.6]))}
+    frames = np.array([0, 1, 2, 3, 4, 5, 0, 1])  # frame 5 of track 1 is a fill
+    ids = np.array([1, 1, 1, 1, 1, 1, 2, 2])
+    fill = frames == 5
+    config = policy(car_min_detection_score=0.9)
+    keep = reported(frames, ids, evidence, config, recovered=fill)
+    assert keep.tolist() == [True, False, True, True, False, True, True, True]  # the track stays confirmed
+    online = reported(frames, ids, evidence, config, online=True, recovered=fill)
+    assert online.tolist() == keep.tolist()
+    assert reported(frames, ids, evidence, policy(car_min_detection_score=0.9, pedestrian_min_detection_score=0.7),
+                    recovered=fill)[ids == 2].tolist() == [False, False]
 
 def test_online_policy_waits_its_delay_and_never_looks_further():
     evidence = {1: TrackEvidence(CAR, np.array([5, 6, 7, 8, 20]), np.full(5, 0.9)),
@@ -219,7 +235,7 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
     strict = tmp_path / "strict.toml"
     strict.write_text("[confirmation]\nmin_detections = 6\nmin_mean_score = {car = 0.8, pedestrian = 0.8}\n")
     off = tmp_path / "off.toml"
-    off.write_text("[confirmation]\nmin_detections = 1\nmin_mean_score = 0.0\nmax_fill_gap = 1000000\n")
+    off.write_text("[confirmation]\nmin_detections = 1\nmin_mean_score = 0.0\nmax_fill_gap = 1000000\nmin_detection_score = 0.0\n")
     runs = {"off": tmp_path / "off" / "nofill", "strict": tmp_path / "strict"}
     for name, extra in (("off", ["--config", str(off)]), ("strict", ["--config", str(strict)])):
         assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(runs[name]), "--mode", "nofill", *extra]) == 0

@@ -174,7 +174,8 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
              online: bool = False, recovered: np.ndarray | None = None, features: np.ndarray | None = None) -> np.ndarray:
     """Which result entries ``(frames[i], track_ids[i])`` the policy reports (a bool per entry).
 
-    Offline, a track's detected entries are reported all or none; ``online``,
+    Offline, a track's detected entries are reported all or none (but for those
+    whose own score is below ``min_detection_score``); ``online``,
     entry ``i`` is judged on the track's detections up to ``frames[i]`` plus
     the class's delay.  ``recovered`` marks stage 5's fills, which also need
     the fill thresholds and, under a fill model, ``features`` (one
@@ -195,6 +196,12 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
             n, mean = np.full(len(at), ev.detections), np.full(len(at), ev.average_score(config.score_average))
         keep[at] = (n >= config.min_detections[cls]) & (mean >= config.min_mean_score[cls])
         fill = recovered[at]
+        floor = config.min_detection_score[cls]
+        if floor > 0 and not fill.all():
+            detected = at[~fill]
+            k = np.minimum(np.searchsorted(ev.frames, frames[detected]), max(len(ev.frames) - 1, 0))
+            own = np.where(ev.frames[k] == frames[detected], ev.scores[k], np.inf) if len(ev.frames) else np.full(len(k), np.inf)
+            keep[detected] &= own >= floor
         if fill.any():
             gap = ev.gap_to_detection(frames[at][fill], online)
             keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill[cls]) & (gap <= config.max_fill_gap[cls])
