@@ -83,6 +83,29 @@ def best_thresholds(model, samples) -> dict[int, float]:
     return out
 
 
+def likelihood_noise(train) -> float:
+    """The constant-turn model's process noise (of `CT_NOISE`) with the lowest NLL on ``train``."""
+    from motsfusion_jax.core.motion_model import ConstantTurn
+    from motsfusion_jax.prior.training import predictions
+
+    return min(CT_NOISE, key=lambda q: mean_nll(*predictions(ConstantTurn(q, 1.0), train), train))
+
+
+def fit_learned(samples: dict, train_seqs: list[str], merge_weight: float, epochs: int):
+    """`LearnedPrior` fitted on ``train_seqs``: its epochs picked on every fourth of them (trained on the
+    rest), then trained again on all of them for that many; returns the prior and the epochs."""
+    from motsfusion_jax.prior.data import PriorSamples
+    from motsfusion_jax.prior.training import TrainConfig, train_prior
+
+    inner_val = train_seqs[::4]
+    inner = PriorSamples.concatenate([samples[s] for s in train_seqs if s not in inner_val])
+    val = PriorSamples.concatenate([samples[s] for s in inner_val])
+    first = train_prior(inner, val, TrainConfig(epochs=epochs, merge_weight=merge_weight), progress=True)
+    train = PriorSamples.concatenate([samples[s] for s in train_seqs])
+    best = first.best_epoch + 1
+    return train_prior(train, None, TrainConfig(epochs=best, merge_weight=merge_weight), progress=True).prior, best
+
+
 def main(argv=None) -> int:
     p = common.parser(__doc__.split("\n")[0])
     p.add_argument("--epochs", type=int, default=150, help="most epochs per prior (default 150)")
@@ -103,7 +126,7 @@ def predict_folds(args) -> None:
     """The prediction and merge-decision tables (module text); each fold's learned prior saved under WORK/priors."""
     from motsfusion_jax.core.motion_model import ConstantTurn
     from motsfusion_jax.prior.data import PriorSamples, collect_samples, samples_folder
-    from motsfusion_jax.prior.training import TrainConfig, prediction_errors, predictions, save_prior, train_prior
+    from motsfusion_jax.prior.training import prediction_errors, predictions, save_prior
 
     seqs = common.TRAINING
     done = common.timed("samples")
@@ -118,18 +141,13 @@ def predict_folds(args) -> None:
         train = PriorSamples.concatenate([samples[s] for s in train_seqs])
         test = PriorSamples.concatenate([samples[s] for s in fold])
         held.append(test)
-        noise = min(CT_NOISE, key=lambda q: mean_nll(*predictions(ConstantTurn(q, 1.0), train), train))
+        noise = likelihood_noise(train)
         straight = min(CT_NOISE, key=lambda q: mean_nll(*predictions(ConstantTurn(q, 0.0), train), train))
         accel, meas = min(((a, m) for a in KF_ACCEL for m in KF_MEAS),
                           key=lambda am: mean_nll(*kalman_predictions(train, *am), train))
-        inner_val = train_seqs[::4]
-        inner = PriorSamples.concatenate([samples[s] for s in train_seqs if s not in inner_val])
-        val = PriorSamples.concatenate([samples[s] for s in inner_val])
         priors = {}
         for name, weight in (("learned", 0.0), ("learned + merge loss", 1.0)):
-            first = train_prior(inner, val, TrainConfig(epochs=args.epochs, merge_weight=weight), progress=True)
-            epochs = first.best_epoch + 1
-            priors[name] = train_prior(train, None, TrainConfig(epochs=epochs, merge_weight=weight), progress=True).prior
+            priors[name], epochs = fit_learned(samples, train_seqs, weight, args.epochs)
             chosen.append({"fold": k, "model": name, "epochs": epochs})
         fitted = {"constant turn": ConstantTurn(noise, 1.0), "straight line": ConstantTurn(straight, 0.0), **priors}
         save_prior(priors["learned"], args.work / "priors" / f"fold{k}-learned.eqx")

@@ -33,7 +33,7 @@ import common
 import numpy as np
 
 from motsfusion_jax.host.workers import worker_pool
-from motsfusion_jax.prior.evaluation import CT_NOISE, mean_nll
+from motsfusion_jax.prior.evaluation import CT_NOISE
 
 MODELS = ("constant turn", "constant turn, noise for merging", "learned", "learned + merge loss")
 DEFAULTS = "constant turn, the defaults"  # the tracker's merging settings, the same for every fold
@@ -51,14 +51,14 @@ def fit_fold(args, samples: dict, k: int) -> dict:
 
     from motsfusion_jax.core.motion_model import ConstantTurn
     from motsfusion_jax.prior.data import PriorSamples
-    from motsfusion_jax.prior.training import TrainConfig, prediction_errors, predictions, save_prior, train_prior
+    from motsfusion_jax.prior.training import prediction_errors, predictions, save_prior
 
     fold = common.FOLDS[k]
     train_seqs = [s for s in common.TRAINING if s not in fold]
     train = PriorSamples.concatenate([samples[s] for s in train_seqs])
     test = PriorSamples.concatenate([samples[s] for s in fold])
     fitted, out = {}, {}
-    noise = min(CT_NOISE, key=lambda q: mean_nll(*predictions(ConstantTurn(q, 1.0), train), train))
+    noise = motion_prior.likelihood_noise(train)
     fitted["constant turn"] = (ConstantTurn(noise, 1.0), {"process_noise": noise})
 
     def merge_score(q):
@@ -69,15 +69,11 @@ def fit_fold(args, samples: dict, k: int) -> dict:
 
     merging_noise = max(CT_NOISE, key=merge_score)
     fitted["constant turn, noise for merging"] = (ConstantTurn(merging_noise, 1.0), {"process_noise": merging_noise})
-    inner_val = train_seqs[::4]
-    inner = PriorSamples.concatenate([samples[s] for s in train_seqs if s not in inner_val])
-    val = PriorSamples.concatenate([samples[s] for s in inner_val])
     for name, weight in (("learned", 0.0), ("learned + merge loss", 1.0)):
-        first = train_prior(inner, val, TrainConfig(epochs=args.epochs, merge_weight=weight), progress=True)
-        prior = train_prior(train, None, TrainConfig(epochs=first.best_epoch + 1, merge_weight=weight), progress=True).prior
+        prior, epochs = motion_prior.fit_learned(samples, train_seqs, weight, args.epochs)
         path = args.work / "priors-designs" / f"fold{k}-{TAGS[name]}.eqx"
         save_prior(prior, path)
-        fitted[name] = (prior, {"motion_model": str(path), "epochs": first.best_epoch + 1})
+        fitted[name] = (prior, {"motion_model": str(path), "epochs": epochs})
     for name, (model, settings) in fitted.items():
         thresholds = motion_prior.best_thresholds(model, train)
         links = motion_prior.links(model, test, thresholds)

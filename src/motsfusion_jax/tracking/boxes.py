@@ -55,7 +55,7 @@ from .confirmation import FILL_FEATURES
 from .fusion import PairFit, TrackletMotion, _fit_and_fuse, batched_fit, pad_point_sets
 from .merging import MergeResult
 from .recovery import (BoxSilhouetteSegmenter, PredictedObject, Segmenter, _box_iou, _predicted_centre, _predicted_covariance,
-                       _Reconstruction, as_tracklet)
+                       _Reconstruction, as_tracklet, box_share)
 from .tracklets import CLASSES, Tracklet
 
 BOX_BUCKET = 1024  # boxes of one core call are padded to a power of two, at least this
@@ -443,7 +443,7 @@ class BoxRecoverer:
             pixels = self.segmenter(self.seq, frame, box, found)
             if pixels is not None and len(pixels) > self.config.min_mask_area:
                 features = features.copy()
-                features[FILL_FEATURES.index("visible")] = min(len(pixels) / max((box[2] - box[0] + 1) * (box[3] - box[1] + 1), 1.0), 1.0)
+                features[FILL_FEATURES.index("visible")] = box_share(pixels, box)
                 out[i] = (frame, box, pixels_to_rle(pixels, h, w), centre, features, box3d)
         return out
 
@@ -480,13 +480,11 @@ def recover_boxes(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, 
         entries += rec.accepted(rec.end_candidates(by_id[chain[0]], False), True)
         if entries:
             found.append((chain, entries))
-    flat = [(k, e) for k, (_, entries) in enumerate(found) for e in entries]
-    masked = rec.with_masks([e for _, e in flat], [by_id[found[k][0][0]].class_id for k, _ in flat])
-    per_chain: list[list] = [[] for _ in found]
-    for (k, _), entry in zip(flat, masked):
-        per_chain[k].append(entry)
-    for (chain, _), entries in zip(found, per_chain):
-        tr = as_tracklet(next_id, by_id[chain[0]].class_id, entries)
+    # every chain's entries segmented in one pass (frame order across chains), then handed back chain by chain
+    masked = iter(rec.with_masks([e for _, entries in found for e in entries],
+                                 [by_id[chain[0]].class_id for chain, entries in found for _ in entries]))
+    for chain, entries in found:
+        tr = as_tracklet(next_id, by_id[chain[0]].class_id, [next(masked) for _ in entries])
         merge.track_of[tr.id] = merge.track_of[chain[0]]
         out.append(tr)
         next_id += 1

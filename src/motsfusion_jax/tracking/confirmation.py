@@ -90,6 +90,14 @@ class TrackEvidence:
         after = np.where(i < len(self.frames), self.frames[np.minimum(i, len(self.frames) - 1)] - frames, NO_GAP_LIMIT + 1)
         return np.minimum(before, after)
 
+    def scores_at(self, frames: np.ndarray) -> np.ndarray:
+        """The score of the track's detection at each of ``frames`` (inf where it has none there)."""
+        frames = np.asarray(frames, int)
+        if not len(self.frames):
+            return np.full(len(frames), np.inf)
+        i = np.minimum(np.searchsorted(self.frames, frames), len(self.frames) - 1)
+        return np.where(self.frames[i] == frames, self.scores[i], np.inf)
+
     def known_at(self, frames: np.ndarray, how: str = "mean") -> tuple[np.ndarray, np.ndarray]:
         """Detections and their average score (`average_score`) counting only the detections up to each of ``frames``."""
         n = np.searchsorted(self.frames, frames, side="right")
@@ -199,9 +207,7 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
         floor = config.min_detection_score[cls]
         if floor > 0 and not fill.all():
             detected = at[~fill]
-            k = np.minimum(np.searchsorted(ev.frames, frames[detected]), max(len(ev.frames) - 1, 0))
-            own = np.where(ev.frames[k] == frames[detected], ev.scores[k], np.inf) if len(ev.frames) else np.full(len(k), np.inf)
-            keep[detected] &= own >= floor
+            keep[detected] &= ev.scores_at(frames[detected]) >= floor
         if fill.any():
             gap = ev.gap_to_detection(frames[at][fill], online)
             keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill[cls]) & (gap <= config.max_fill_gap[cls])

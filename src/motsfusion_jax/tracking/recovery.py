@@ -92,6 +92,20 @@ def image_points(seq: Sequence, frame: int, world: np.ndarray) -> tuple[np.ndarr
     return np.asarray(uv, np.float64)[:n], np.asarray(z, np.float64)[:n]
 
 
+def crop_pixels(visible: np.ndarray, x0: int, y0: int, height: int) -> np.ndarray | None:
+    """Column-major image pixel indices (sorted) of a crop's true pixels, the crop's corner at column ``x0``,
+    row ``y0`` of an image ``height`` rows tall; None where there are none."""
+    rows, cols = np.nonzero(visible)
+    if rows.size == 0:
+        return None
+    return np.sort((cols + x0).astype(np.int64) * height + (rows + y0))
+
+
+def box_share(pixels: np.ndarray, box) -> float:
+    """How much of a 2D box ``(x1, y1, x2, y2)`` a mask of these pixels covers (at most 1): a fill's ``visible``."""
+    return min(len(pixels) / max((box[2] - box[0] + 1) * (box[3] - box[1] + 1), 1.0), 1.0)
+
+
 @dataclass(frozen=True)
 class ReconstructionSegmenter:
     """The mask from the object's own fused 3D points, no network.
@@ -150,10 +164,7 @@ class ReconstructionSegmenter:
         visible = agree | (hit & ~has)
         visible = cv2.morphologyEx(visible.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((close, close), np.uint8)).astype(bool)
         visible &= ~(has & ~agree & hit)  # closing never brings back a pixel that shows something else
-        rows, cols = np.nonzero(visible)
-        if rows.size == 0:
-            return None
-        return np.sort((cols + x0).astype(np.int64) * h + (rows + y0))
+        return crop_pixels(visible, x0, y0, h)
 
 
 @dataclass(frozen=True)
@@ -200,10 +211,7 @@ class BoxSilhouetteSegmenter:
                 measured = cv2.medianBlur(np.where(has, measured, np.float32(1e4)), self.median)
             nearest = float(z.min())
             visible &= ~(has & (measured < nearest - self.depth_tolerance - self.relative_tolerance * nearest))
-        rows, cols = np.nonzero(visible)
-        if rows.size == 0:
-            return None
-        return np.sort((cols + x0).astype(np.int64) * h + (rows + y0))
+        return crop_pixels(visible, x0, y0, h)
 
 
 def _pca_heading(points: np.ndarray) -> float:
@@ -391,8 +399,7 @@ class Recoverer:
         distance = median_distance(self.seq, prediction.frame, pixels, prediction.centre)
         if distance >= prediction.limit:
             return box, None, None
-        visible = len(pixels) / max((box[2] - box[0] + 1) * (box[3] - box[1] + 1), 1.0)
-        return box, pixels, (min(visible, 1.0), distance / prediction.limit, _box_iou(projected, combine_boxes(terms)))
+        return box, pixels, (box_share(pixels, box), distance / prediction.limit, _box_iou(projected, combine_boxes(terms)))
 
     def _spread_limit(self, *ends: EndMotion) -> float:
         c = self.config
