@@ -180,6 +180,20 @@ def test_host_search_sorts_near_ties_exactly():
     np.testing.assert_array_equal(got_d, want_d)
 
 
+def test_host_search_orders_ties_of_inf_by_index():
+    # the rows of a set's invalid points (and of a padded set) are +inf but for the diagonal; a valid point's row
+    # ends in the invalid points' +inf; both tie across the k-th place, and index order is the exact answer
+    rng = np.random.default_rng(11)
+    rows = np.full((60, 40), np.inf, np.float32)
+    rows[:30, :5] = rng.uniform(0, 1, size=(30, 5))  # fewer finite entries than k + 1
+    rows[30:40, :10] = np.float32(2.0)  # a finite tie across the k-th place, then +inf
+    rows[np.arange(60), np.arange(60) % 40] = 0.0
+    want_d, want_i = stable_nearest(rows, 7)
+    got_d, got_i = lof_module._nearest_host(rows, k=7)
+    np.testing.assert_array_equal(got_i, want_i)
+    np.testing.assert_array_equal(got_d, want_d)
+
+
 def test_distances_per_coordinate_equal_the_plain_reduction():
     pts = jnp.asarray(np.random.default_rng(9).normal(size=(4, 60, 3)) * [3.0, 1.0, 20.0], jnp.float32)
     diff = np.asarray(pts, np.float64)[:, :, None] - np.asarray(pts, np.float64)[:, None]

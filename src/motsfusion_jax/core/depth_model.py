@@ -27,6 +27,7 @@ Models are equinox modules: their fields are differentiable parameters.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Protocol, runtime_checkable
 
 import equinox as eqx
@@ -117,8 +118,12 @@ def residual_information(model: DepthModel, points_world, P_left, P_right, T_wor
     return adjugate / det[..., None, None]
 
 
+@lru_cache(maxsize=None)
 def depth_model(name: str) -> DepthModel:
-    """The depth model of a name (``stereo``, ``lidar`` or ``mono``) with its default parameters."""
+    """The depth model of a name (``stereo``, ``lidar`` or ``mono``) with its default parameters.
+
+    One instance per name, made once: a module is immutable, and putting its parameters on the device
+    costs more than the small batched calls (a streaming tracker's frame) that use it."""
     try:
         cls = DEPTH_MODELS[name]
     except KeyError:

@@ -139,7 +139,7 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
     entries first sort 32-bit keys (the distance's top 24 bits above an 8-bit
     index: half the bytes of a 64-bit key); where that truncation can have
     changed the answer (two of the first k + 1 with equal truncated but
-    unequal distances, or a truncated tie across the k-th place) the row is
+    unequal distances, or a truncated tie of finite distances across the k-th place) the row is
     sorted again with exact 64-bit keys (distance bits above a 32-bit index).
     NumPy's sort of integers is vectorised (AVX-512 / AVX2); the rows are
     split over `HOST_THREADS`.  Other dtypes take a stable argsort.
@@ -170,7 +170,10 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
         idx = (head & np.uint32(0xFF)).astype(np.intp)
         values = np.take_along_axis(block, idx, -1)
         same = (head[:, 1:] >> 8) == (head[:, :-1] >> 8)  # equal truncated distances, side by side
-        unsure = np.any(same[:, : k - 1] & (values[:, 1:k] != values[:, : k - 1]), axis=-1) | same[:, k - 1]
+        # a truncated tie across the k-th place is settled by the index alone where it is a tie of +inf (the
+        # entries of invalid points: no finite float32 truncates to inf's key), as in every row of a padded set
+        unsure = (np.any(same[:, : k - 1] & (values[:, 1:k] != values[:, : k - 1]), axis=-1)
+                  | (same[:, k - 1] & (values[:, k - 1] != np.inf)))
         out_i[lo:hi], out_d[lo:hi] = idx[:, :k], values[:, :k]
         if unsure.any():
             exact(lo, hi, np.flatnonzero(unsure))

@@ -60,10 +60,10 @@ def check_rle(counts: str, height: int, width: int) -> None:
     """Raise RleError unless ``counts`` encodes a ``height x width`` mask."""
     if height <= 0 or width <= 0:
         raise RleError(f"mask size {height}x{width} is not positive")
-    runs = rle_counts(counts)
-    if any(r < 0 for r in runs):
+    runs = _decode_counts(counts)
+    if (runs < 0).any():
         raise RleError("RLE string has a negative run length")
-    total = sum(runs)
+    total = int(runs.sum())
     if total != height * width:
         raise RleError(f"RLE runs cover {total} pixels, but a {height}x{width} mask has {height * width}")
 

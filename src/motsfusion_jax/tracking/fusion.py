@@ -36,6 +36,7 @@ from .config import FusionConfig
 from .tracklets import Tracklet, TrackletBuilder, flow_targets
 
 PAIR_BUCKET = 256  # pairs are padded to a power of two, at least this: a few compilations serve every sequence
+SMALL_BATCH = 32  # `position_covariances` of at most this many centres (one frame's) is one small compiled call
 LOF_CHUNK = 64  # pairs scored by LOF per call (memory: chunk x points^2)
 
 
@@ -247,7 +248,8 @@ def pair_groups(tracklets: list[Tracklet], singles: bool = False) -> Iterator[tu
 
 
 def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: FusionConfig, singles: dict | None = None, *,
-                     groups: Iterable[tuple[int, list]] | None = None) -> Iterator[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
+                     groups: Iterable[tuple[int, list]] | None = None, frames: "_FrameCache | None" = None
+                     ) -> Iterator[tuple[Tracklet, int, np.ndarray, np.ndarray]]:
     """Every frame pair of every tracklet, one at a time: ``(tracklet, pair index, world points at t, at t+1)``.
 
     The correspondences of `correspondences` whose pixels have a depth in both
@@ -256,14 +258,15 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
     are back-projected together (one `world_points_of` call per about `WORLD_BATCH_POINTS` points).
     ``singles``, a dict, receives the points of every one-frame tracklet (`_single_frame_points`) in
     the same pass.  ``groups`` gives the pairs as `pair_groups` does, instead of ``tracklets``
-    (`fuse_with_tracklets` hands them over while stage 1 runs).
+    (`fuse_with_tracklets` hands them over while stage 1 runs); ``frames``, a `_FrameCache` of ``seq`` kept
+    by a caller that visits the frames over several calls (`stream`), holds what was read of them.
     """
     h, w = seq.image_size
     stamp = np.zeros(h * w, bool)
     m = config.max_points
     if groups is None:
         groups = pair_groups(tracklets, singles is not None)
-    frames = _FrameCache(seq)
+    frames = _FrameCache(seq) if frames is None else frames
     decoded: dict[int, tuple[int, int, np.ndarray]] = {}  # tracklet id -> (mask index, its frame, its pixels): each mask decoded once
     found: list = []  # pairs gathered but not yet back-projected: (tracklet, pair index, frame, pixels at t, at t+1)
     waiting = 0  # their points
@@ -452,21 +455,27 @@ def _entries(active: list[Tracklet], t: int) -> list:
 
 
 def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: dict, config: FusionConfig,
-                  fit: PairFit, covariances: Callable[[dict[int, TrackletMotion]], None] | None = None
-                  ) -> dict[int, TrackletMotion]:
+                  fit: PairFit | None, covariances: Callable[[dict[int, TrackletMotion]], None] | None = None,
+                  fitted: Se2Fit | None = None) -> dict[int, TrackletMotion]:
     """`fuse` after the pairs are gathered and filtered (`_gather_and_filter`): the fit, and every tracklet's motion.
 
+    ``fit`` None: the pairs were fitted already, ``fitted`` holds their fits (padded like the pairs).
     ``covariances`` fills the motions' centre covariances (default: the depth model's at each centre)."""
     pairs, src, dst, inliers = gathered
     n_pairs = len(pairs)
     padded = len(src)
-    info = point_information(seq, pairs, src, dst, inliers, config)
-    # the padded pairs (a power-of-two bucket: a few compilations serve every sequence; padding has no valid points)
-    fit = jax.tree_util.tree_map(lambda v: np.asarray(v)[:n_pairs], fit(src, dst, inliers, info, config.fit_config()))
     by_tracklet: dict[int, list[int]] = {}  # tracklet id -> its pairs' rows, in frame order
     for k, (tr, i, _, _) in enumerate(pairs):
         by_tracklet.setdefault(tr.id, []).append(k)
-    cumulative = _cumulative(list(by_tracklet.values()), fit.xi, padded)
+    if n_pairs:  # (one-frame tracklets alone have nothing to fit: the streaming tracker's frames often end only those)
+        if fit is None:
+            fit = fitted
+        else:
+            info = point_information(seq, pairs, src, dst, inliers, config)
+            # the padded pairs (a power-of-two bucket: a few compilations serve every sequence; padding has no valid points)
+            fit = fit(src, dst, inliers, info, config.fit_config())
+        fit = jax.tree_util.tree_map(lambda v: np.asarray(v)[:n_pairs], fit)
+        cumulative = _cumulative(list(by_tracklet.values()), fit.xi, padded)
     out = {}
     for tr in tracklets:
         ks = by_tracklet.get(tr.id, [])
@@ -543,7 +552,8 @@ def position_covariances(seq: Sequence, frames: list[int], centres: np.ndarray, 
     n = len(frames)
     if n == 0:
         return np.zeros((0, 3, 3))
-    padded = bucket(n, PAIR_BUCKET)
+    # a streaming tracker's frame has a few centres: a small shape for those, the pairs' buckets for the rest
+    padded = SMALL_BATCH if n <= SMALL_BATCH else bucket(n, PAIR_BUCKET)
     c = np.zeros((padded, 3))
     c[:, 2] = 10.0  # harmless padding in front of the camera
     poses = np.tile(np.eye(4), (padded, 1, 1))
@@ -562,9 +572,12 @@ def _centre_covariances(seq: Sequence, motions, model: str) -> None:
 def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Each tracklet's centre, covariance and points from its first frame alone (what an online tracker knows then)."""
     config = config or FusionConfig()
+    if not tracklets:
+        return {}
     found = {}
-    for tr in tracklets:
-        pts = _single_frame_points(seq, tr.start, tr.masks[0], config.max_points, config.seed, tr.id)
+    world = world_points_of(seq, [tr.start for tr in tracklets], [rle_pixels(tr.masks[0]) for tr in tracklets])
+    for tr, (pts, ok) in zip(tracklets, world):
+        pts = _sampled(pts[ok], config.max_points, config.seed, tr.id, tr.start)
         if len(pts):
             found[tr.id] = (np.median(pts, axis=0), pts)
     ids = list(found)
@@ -576,7 +589,11 @@ def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: Fusion
 def _single_frame_points(seq: Sequence, t: int, mask: str, m: int, seed: int, track: int) -> np.ndarray:
     """Points of a one-frame tracklet (no pair to fit): its mask's pixels with depth."""
     pts, ok = world_points(seq, t, rle_pixels(mask))
-    pts = pts[ok]
+    return _sampled(pts[ok], m, seed, track, t)
+
+
+def _sampled(pts: np.ndarray, m: int, seed: int, track: int, t: int) -> np.ndarray:
+    """At most m of a frame's points, sampled (seeded per tracklet and frame), in their order."""
     if len(pts) > m:
         pts = pts[np.sort(np.random.default_rng([seed, track, t]).choice(len(pts), size=m, replace=False))]
     return pts

@@ -185,8 +185,9 @@ class TrustedSteps:
 
 
 def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
-                 config: MergeConfig) -> tuple[dict[int, TrackletEnds], TrustedSteps | None]:
-    """Both ends of every tracklet with a 3D centre (no motion summary yet) and their TMR steps, re-centred in one call."""
+                 config: MergeConfig, starts: bool = True) -> tuple[dict[int, TrackletEnds], TrustedSteps | None]:
+    """Both ends of every tracklet with a 3D centre (no motion summary yet) and their TMR steps, re-centred in one call;
+    without ``starts`` the end side alone (``start`` None: the online mode knows a start from its first frame)."""
     runs = []  # (tracklet id, which end, first row, last row + 1)
     xi_rows, centre_rows = [], []
     sides_of = []  # (tracklet, motion, [(name, frame index, run, number of moved-point requests)])
@@ -201,7 +202,7 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
         ok = trusted_pairs(mo, config)
         ok &= np.all(np.isfinite(mo.centres[:-1]), axis=1) if len(ok) else ok
         sides = []
-        for name, j, at_end in (("start", finite[0], False), ("end", finite[-1], True)):
+        for name, j, at_end in (("start", finite[0], False), ("end", finite[-1], True))[0 if starts else 1:]:
             run = _trusted_run(ok, at_end, config.tmr_min_length)
             if run is not None:
                 idx = list(range(run[0], run[1] + 1))
@@ -232,7 +233,7 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
             cov = (box_end_covariance(mo.centre_covariance[j]) if mo.from_boxes
                    else end_covariance(mo.centre_covariance[j], len(mo.points[j]), config))
             found[name] = EndMotion(int(mo.frames[j]), c[[0, 2]].astype(np.float64), float(c[1]), cov, None, run, spread, pts)
-        ends[tr.id] = TrackletEnds(tr.id, tr.class_id, found["start"], found["end"])
+        ends[tr.id] = TrackletEnds(tr.id, tr.class_id, found.get("start"), found["end"])
     if not xi_rows:
         return ends, None
     n = len(xi_rows)
@@ -253,10 +254,11 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
 
 
 def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
-                  model: MotionModel | None = None) -> dict[int, TrackletEnds]:
-    """Both ends of every tracklet with a 3D centre (`end_geometry`); their TMR steps summarised by the model in one call."""
+                  model: MotionModel | None = None, starts: bool = True) -> dict[int, TrackletEnds]:
+    """Both ends of every tracklet with a 3D centre (`end_geometry`, ``starts`` as there); their TMR steps summarised
+    by the model in one call."""
     model = motion_model(config) if model is None else model
-    ends, trusted = end_geometry(tracklets, motions, config)
+    ends, trusted = end_geometry(tracklets, motions, config, starts)
     if trusted is not None:
         sides = [getattr(ends[tid], name) for tid, name in trusted.keys]
         measured = end_states(sides, len(trusted.steps))

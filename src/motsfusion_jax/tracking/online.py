@@ -54,7 +54,7 @@ def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tra
 
     ``first`` gives each tracklet's centre, covariance and points at its first frame (default: its first
     mask's points, `fusion.first_frame_centres`; box evidence: its first box, `boxes.first_frame_boxes`)."""
-    ends = tracklet_ends(tracklets, motions, config, model)
+    ends = tracklet_ends(tracklets, motions, config, model, starts=False)
     first = first_frame_centres(seq, tracklets, fusion_config) if first is None else first
     start = {tr.id: tr.start for tr in tracklets}
     for tid, e in ends.items():

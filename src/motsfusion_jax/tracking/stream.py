@@ -36,6 +36,7 @@ from .confirmation import FILL_FEATURES, TrackEvidence, reported
 from .fusion import (
     PAIR_BUCKET,
     _entries,
+    _FrameCache,
     _fit_and_fuse,
     _gather_and_filter,
     batched_fit,
@@ -156,6 +157,7 @@ class OnlineTracker:
         self.configs = configs
         self.stream = _Stream(name, calib, image_size)
         self.builder = TrackletBuilder(self.stream, configs["tracklets"])
+        self.frame_cache = _FrameCache(self.stream)  # each frame's depth mask, read once for its two pairs
         model = motion_model(configs["merging"]) if model is None else model
         self.merge = MergeResult([], [], {}, {}, {}, model)
         recoverer = Recoverer(self.stream, [], self.merge, configs["recovery"], segmenter)
@@ -265,7 +267,8 @@ class OnlineTracker:
         while the next frames' stages run (a tracklet's pairs are waited for when it ends); the points of the
         one-frame tracklets of t."""
         fusion = self.configs["fusion"]
-        pairs = list(iter_pair_points(self.stream, None, fusion, self.singles, groups=[(t, _entries(previous, t))]))
+        pairs = list(iter_pair_points(self.stream, None, fusion, self.singles, groups=[(t, _entries(previous, t))],
+                                      frames=self.frame_cache))
         if not pairs:
             return
         job = self.worker.submit(self._fit_pairs, pairs)
@@ -301,12 +304,11 @@ class OnlineTracker:
         # the rows' fits (each pair fitted when its second frame came) stacked as one padded `Se2Fit`
         pad = lambda *values: np.concatenate([np.stack(values), np.zeros((padded - n,) + np.shape(values[0]), np.asarray(values[0]).dtype)])
         fit = jax.tree_util.tree_map(pad, *[r[1] for r in rows]) if rows else None
-        stored = lambda *args: fit
         motions = _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.configs["fusion"],
-                                stored if rows else batched_fit)
+                                None, fitted=fit)
         for tr in ended:
             self.singles.pop(tr.id, None)
-        ends = tracklet_ends(ended, motions, self.configs["merging"], self.merge.model)
+        ends = tracklet_ends(ended, motions, self.configs["merging"], self.merge.model, starts=False)
         for tr in ended:
             start = self.starts.pop(tr.id)
             if tr.id in ends:
@@ -361,12 +363,14 @@ class OnlineTracker:
     def _emit(self, last: int) -> list[TrackRecord]:
         """The records of frames ``emitted .. last`` under the output policy, judged on what is known now."""
         out = []
-        evidence = {tid: TrackEvidence(c, np.asarray(f, int), np.asarray(s, float)) for tid, (c, f, s) in self.evidence.items()}
+        evidence = {}  # the evidence of the tracks in these frames (a track whose every detection lost its pixels has some)
         for t in range(self.emitted, last + 1):
             frame = self.frames.pop(t, _Frame())
             records = frame.records
-            for r in records:  # a track whose every detection lost its pixels still has its evidence
-                evidence.setdefault(r.track_id, TrackEvidence(r.class_id, np.zeros(0, int), np.zeros(0)))
+            for r in records:
+                if r.track_id not in evidence:
+                    c, f, s = self.evidence.get(r.track_id, (r.class_id, [], []))
+                    evidence[r.track_id] = TrackEvidence(c, np.asarray(f, int), np.asarray(s, float))
             if records:
                 is_fill = np.array([r.track_id in frame.fills for r in records], bool)
                 features = np.full((len(records), len(FILL_FEATURES)), np.nan)
