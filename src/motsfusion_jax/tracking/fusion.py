@@ -256,7 +256,7 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
     frames, at most ``max_points`` of them sampled (seeded per tracklet and frame).
     Visited frame by frame, so each frame's inputs are decoded once; the pairs of consecutive frames
     are back-projected together (one `world_points_of` call per about `WORLD_BATCH_POINTS` points).
-    ``singles``, a dict, receives the points of every one-frame tracklet (`_single_frame_points`) in
+    ``singles``, a dict, receives the points of every one-frame tracklet (`sampled_frame_points`) in
     the same pass.  ``groups`` gives the pairs as `pair_groups` does, instead of ``tracklets``
     (`fuse_with_tracklets` hands them over while stage 1 runs); ``frames``, a `_FrameCache` of ``seq`` kept
     by a caller that visits the frames over several calls (`stream`), holds what was read of them.
@@ -280,9 +280,14 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
     for t, group in groups:
         u = t + 1
         decoded = {k: v for k, v in decoded.items() if v[1] >= t}  # only a mask of frame t can be a pair's first again
+        ones = [tr for _, _, tr, i in group if i is None]
+        if ones:
+            frames.depth_mask(t)  # read through the cache
+            points = sampled_frame_points(seq, [(t, tr.id, rle_pixels(tr.masks[0])) for tr in ones], m, config.seed,
+                                          {t: frames.depths[t]})
+            singles.update((tr.id, pts) for tr, pts in zip(ones, points))
         for _, _, tr, i in group:
             if i is None:
-                singles[tr.id] = _single_frame_points(seq, t, tr.masks[0], m, config.seed, tr.id)
                 continue
             last = decoded.get(tr.id)
             px_t = last[2] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
@@ -575,9 +580,9 @@ def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: Fusion
     if not tracklets:
         return {}
     found = {}
-    world = world_points_of(seq, [tr.start for tr in tracklets], [rle_pixels(tr.masks[0]) for tr in tracklets])
-    for tr, (pts, ok) in zip(tracklets, world):
-        pts = _sampled(pts[ok], config.max_points, config.seed, tr.id, tr.start)
+    points = sampled_frame_points(seq, [(tr.start, tr.id, rle_pixels(tr.masks[0])) for tr in tracklets], config.max_points,
+                                  config.seed)
+    for tr, pts in zip(tracklets, points):
         if len(pts):
             found[tr.id] = (np.median(pts, axis=0), pts)
     ids = list(found)
@@ -586,14 +591,27 @@ def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: Fusion
     return {i: (found[i][0], cov[k], found[i][1]) for k, i in enumerate(ids)}
 
 
-def _single_frame_points(seq: Sequence, t: int, mask: str, m: int, seed: int, track: int) -> np.ndarray:
-    """Points of a one-frame tracklet (no pair to fit): its mask's pixels with depth."""
-    pts, ok = world_points(seq, t, rle_pixels(mask))
-    return _sampled(pts[ok], m, seed, track, t)
-
-
-def _sampled(pts: np.ndarray, m: int, seed: int, track: int, t: int) -> np.ndarray:
-    """At most m of a frame's points, sampled (seeded per tracklet and frame), in their order."""
-    if len(pts) > m:
-        pts = pts[np.sort(np.random.default_rng([seed, track, t]).choice(len(pts), size=m, replace=False))]
-    return pts
+def sampled_frame_points(seq: Sequence, requests: list[tuple[int, int, np.ndarray]], m: int, seed: int,
+                         depths: dict | None = None) -> list[np.ndarray]:
+    """World points of ``(frame, tracklet id, column-major pixels)`` requests, each at most m of its pixels
+    with a depth, sampled (seeded per tracklet and frame) before they are back-projected, in one
+    `world_points_of` call; ``depths`` holds depth maps the caller has read."""
+    if not requests:
+        return []
+    h, _ = seq.image_size
+    maps = dict(depths or {})
+    chosen = []
+    for t, track, pixels in requests:
+        if t not in maps:
+            maps[t] = seq.depth(t)
+        d = maps[t]
+        if d is None:
+            chosen.append(pixels[:0])
+            continue
+        cols, rows = np.divmod(pixels, h)
+        ok = d.valid[rows, cols] & (d.depth[rows, cols].astype(np.float32, copy=False) > 0)  # as `world_points_of` judges
+        valid = pixels[ok]
+        if len(valid) > m:
+            valid = valid[np.sort(np.random.default_rng([seed, track, t]).choice(len(valid), size=m, replace=False))]
+        chosen.append(valid)
+    return [pts for pts, _ in world_points_of(seq, [r[0] for r in requests], chosen, maps)]
