@@ -17,7 +17,9 @@ track filter; it is also tried without either.
 Each peer runs with its defaults (``frame_rate=30``, the package's) and with a
 small grid; a fold's setting is chosen on the other folds' sequences (best
 HOTA + sMOTSA, as `tune.py` chooses the project's output policy), so the
-"tuned" rows are held-out figures.  The project's rows are `tune.py`'s held-out
+"tuned" rows are held-out figures.  The grid includes the output floor the
+project's policy may choose, no reported mask under ``MASK_FLOORS`` pixels,
+applied to each setting's result (a peer is tuned with the same means).  The project's rows are `tune.py`'s held-out
 rows; run it first (this script reads ``experiments/results/tune.json`` or
 ``--out``'s).  Seconds per frame time the peer's ``update`` calls alone.
 
@@ -61,8 +63,18 @@ REPORTED_MODES = ("nofill", "full", "online")  # the project's rows (tune.py als
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 
 
+#: the minimum mask areas (pixels) each peer setting's result is also scored with, as `tune.MIN_MASK_AREA` for the project
+MASK_FLOORS = tuple(a for a in tune.MIN_MASK_AREA if a > 0)
+
+
 def setting_name(peer: str, options: dict) -> str:
     return peer.removesuffix("Tracker") + "".join(f"-{k}={v:g}" for k, v in sorted(options.items()))
+
+
+def setting_names(peer: str) -> list[str]:
+    """Every setting of a peer as scored: each of `settings` (its defaults first), then each with a mask floor."""
+    names = [setting_name(peer, o) for o in settings(peer)]
+    return names + [f"{n}-min_mask_area={a}" for n in names for a in MASK_FLOORS]
 
 
 def run_ab3dmot(seq, data: Path, options: dict):
@@ -139,7 +151,10 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
     """Every peer setting on one sequence: raw TrackEval results per (setting, class), the occlusion gaps
     it bridged per (setting, class, "gaps"), and the update seconds."""
     from motsfusion_jax.evaluation.merges import bridged_gaps
-    from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, sequence_metrics
+    import numpy as np
+    from pycocotools import mask as coco
+
+    from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, selected, sequence_metrics
     from motsfusion_jax.host.sequence import Sequence
 
     seq = Sequence.load(data, seq_name)
@@ -151,10 +166,13 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
         path = Path(results) / name / f"{seq_name}.txt"
         tracks.write_mots(path)
         frames = load_sequence(Path(data) / "instances_txt" / f"{seq_name}.txt", path, seq.num_frames)
-        for cid, cls in CLASS_NAMES.items():
-            if cls in CLASSES[source]:
-                raw[(name, cls)] = sequence_metrics(frames, cid)
-                raw[(name, cls, "gaps")] = bridged_gaps(frames, gaps, cid)
+        areas = [coco.area(f.tr_masks) if f.tr_masks else np.zeros(0) for f in frames]
+        floored = [(name, frames)] + [(f"{name}-min_mask_area={a}", selected(frames, [area >= a for area in areas])) for a in MASK_FLOORS]
+        for variant, kept in floored:
+            for cid, cls in CLASS_NAMES.items():
+                if cls in CLASSES[source]:
+                    raw[(variant, cls)] = sequence_metrics(kept, cid)
+                    raw[(variant, cls, "gaps")] = bridged_gaps(kept, gaps, cid)
     return seq_name, raw, {"frames": seq.num_frames, **seconds}
 
 
@@ -218,7 +236,7 @@ def main(argv=None) -> int:
         for cls in CLASSES[source]:
             held_peers = {}
             for peer in peers_of(source):
-                names = [setting_name(peer, o) for o in settings(peer)]
+                names = setting_names(peer)
                 ms = 1e3 * sum(t[names[0]] for t in timing.values()) / frames
                 default = combined({s: grid[s][(names[0], cls)] for s in seqs})
                 picks = [common.best_setting(grid, [s for s in seqs if s not in fold], names, lambda n: (n, cls))

@@ -5,7 +5,7 @@ fold the policy's thresholds (`ConfirmationConfig`) are chosen on the other
 nine sequences, maximising HOTA + sMOTSA of the default mode (``full``), and
 scored on the fold's three: first a class's minimum detections per track and
 minimum mean detection score (a grid), then, with those fixed, the minimum
-score of a reported detection, then, with that fixed, the rule for
+score of a reported detection, then the minimum pixels of a reported mask, then, with those fixed, the rule for
 its recovered entries: either the stricter evidence of a grid (minimum
 detections to fill, maximum frames from a fill to the track's nearest
 detection) or the fill model, a logistic confidence fitted on the nine
@@ -59,10 +59,12 @@ MIN_MEAN_SCORE = {"simulated": (0.0, 0.6, 0.7, 0.8, 0.9), "pointrcnn": (0.0, 0.6
 MIN_DETECTIONS_TO_FILL = (1, 5, 10, 20)
 MAX_FILL_GAP = (NO_LIMIT, 10, 5, 2)
 MIN_DETECTION_SCORE = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95)
+#: a reported mask's minimum pixels (KITTI's images: 1242 x 375); a car 60 m away covers about 600
+MIN_MASK_AREA = (0, 50, 100, 200, 300, 400)
 CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car", "pedestrian")}
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap", "fill_model", "min_fill_confidence",
-          "min_detection_score")
+          "min_detection_score", "min_mask_area")
 MIN_FILL_CONFIDENCE = 0.5  # a fill more likely right than wrong
 #: the fill model's confidence floors tried: more likely right than wrong, and stricter (a fill right at IoU 0.5
 #: scores less than a detection in sMOTSA, and a wrong one costs a whole false positive)
@@ -77,33 +79,44 @@ def base_settings(source: str) -> list[tuple]:
 def score_settings(base: tuple) -> list[tuple]:
     """The second pass on top of a chosen base: the minimum score of a reported detection (the first entry:
     the base itself)."""
-    return [base[:6] + (floor,) for floor in MIN_DETECTION_SCORE]
+    return [base[:6] + (floor, _area(base)) for floor in MIN_DETECTION_SCORE]
+
+
+def area_settings(base: tuple) -> list[tuple]:
+    """The third pass on top of a chosen base: the minimum pixels of a reported mask (the first entry: the
+    base itself)."""
+    return [base[:7] + (area,) for area in MIN_MASK_AREA]
 
 
 def fill_settings(base: tuple, model: tuple = ()) -> list[tuple]:
     """The second pass on top of a chosen base (the first entry: the base itself): the fill thresholds'
     grid, no fills at all (as ``nofill``), and the fill model alone (when there is one)."""
-    floor = base[6]
-    grid = [(base[0], base[1], need, gap, (), MIN_FILL_CONFIDENCE, floor)
+    floor, area = base[6], _area(base)
+    grid = [(base[0], base[1], need, gap, (), MIN_FILL_CONFIDENCE, floor, area)
             for need, gap in itertools.product(MIN_DETECTIONS_TO_FILL, MAX_FILL_GAP)]
     grid.append(no_fills(base))
-    return grid + [(base[0], base[1], 1, NO_LIMIT, model, confidence, floor) for confidence in FILL_CONFIDENCES if model]
+    return grid + [(base[0], base[1], 1, NO_LIMIT, model, confidence, floor, area) for confidence in FILL_CONFIDENCES if model]
 
 
 def no_fills(setting: tuple) -> tuple:
     """The same setting reporting no fill (`full` then reports what `nofill` does: no track has
     ``NO_LIMIT`` detections)."""
-    return (setting[0], setting[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting))
+    return (setting[0], setting[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting), _area(setting))
 
 
 def unfilled(setting: tuple) -> tuple:
     """The same setting without fill rules."""
-    return (setting[0], setting[1], 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting))
+    return (setting[0], setting[1], 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting), _area(setting))
 
 
 def _floor(setting: tuple) -> float:
     """A setting's minimum detection score (0 for a base pair)."""
     return setting[6] if len(setting) > 6 else 0.0
+
+
+def _area(setting: tuple) -> int:
+    """A setting's minimum mask area (0 where it has none: a base pair, or a setting of an earlier `tune.json`)."""
+    return setting[7] if len(setting) > 7 else 0
 
 
 def setting_from_json(pick: list) -> tuple:
@@ -128,6 +141,8 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     from motsfusion_jax.evaluation.mots import load_sequence, selected
     from motsfusion_jax.host.formats.kitti import read_poses
     from motsfusion_jax.tracking import TrackEvidence, reported
+    from pycocotools import mask as coco
+
     from motsfusion_jax.tracking.confirmation import fill_rows
 
     n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
@@ -139,11 +154,12 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
     ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
     recovered, features = fill_rows(list(zip(at.tolist(), ids.tolist())), fills)
+    areas = np.concatenate([coco.area(f.tr_masks) if f.tr_masks else np.zeros(0) for f in frames]).astype(float)
     splits = np.cumsum([len(f.tr_ids) for f in frames])[:-1]
 
     def apply(cls: str, setting: tuple):
         keep = reported(at, ids, evidence, policy(cls, setting), online=mode.startswith("online"), recovered=recovered,
-                        features=features)
+                        features=features, areas=areas)
         return selected(frames, np.split(keep, splits))
 
     return frames, apply
@@ -179,14 +195,14 @@ def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple]) -> tupl
 
 
 def describe(setting: tuple) -> str:
-    need, floor, fill_need, gap, model, confidence, detection = setting
+    need, floor, fill_need, gap, model, confidence, detection = setting[:7]
     if model:
         rule = f"model >= {confidence:g}"
     elif fill_need >= NO_LIMIT:
         rule = "no fills"
     else:
         rule = f"{fill_need} / {'-' if gap >= NO_LIMIT else gap}"
-    return f"{need} / {floor:g} / {detection:g} / {rule}"
+    return f"{need} / {floor:g} / {detection:g} / {_area(setting)} / {rule}"
 
 
 def _labelled(data: str, results: str, seq: str) -> tuple[str, list]:
@@ -225,6 +241,11 @@ def main(argv=None) -> int:
         score(args, data, run["results"], seqs, {(m, c): sorted({f for o in floors[c] for f in o}, key=repr) for m in MODES for c in classes},
               grid, f"detection-score policies ({source})")
         bases = {c: [choose(grid, train, c, o) for train, o in zip(trains, floors[c])] for c in classes}
+        # then each base's minimum mask area
+        areas = {c: [area_settings(b) for b in bases[c]] for c in classes}
+        score(args, data, run["results"], seqs, {(m, c): sorted({a for o in areas[c] for a in o}, key=repr) for m in MODES for c in classes},
+              grid, f"mask-area policies ({source})")
+        bases = {c: [choose(grid, train, c, o) for train, o in zip(trains, areas[c])] for c in classes}
         # each fold's fill model, fitted on its nine sequences' full-mode fills under its base (and the all-twelve one)
         fills_of = labelled(args, data, run["results"] / SELECT_MODE, seqs, f"auditing fills ({source})")
         models = {c: [fill_audit.fit_models(fills_of, train, c, b[0], b[1]) for train, b in zip(trains, bases[c])] for c in classes}
@@ -270,8 +291,8 @@ def main(argv=None) -> int:
              f"Thresholds chosen per fold on the other nine sequences (best HOTA + sMOTSA of `{SELECT_MODE}`), "
              "applied to every mode; the held-out rows pool the twelve sequences, each scored with the thresholds "
              "of the fold that held it out."]
-    extra = ["", "## Thresholds chosen (min detections / min mean score / min detection score / fill rule: min detections to fill / "
-             "max fill gap, or the fill model)", "",
+    extra = ["", "## Thresholds chosen (min detections / min mean score / min detection score / min mask area / fill rule: "
+             "min detections to fill / max fill gap, or the fill model)", "",
              "| detections | class | " + " | ".join(f"without fold {k}" for k in range(len(FOLDS))) + " | all twelve | shipped |",
              "|" + "---|" * (4 + len(FOLDS))]
     extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in chosen_rows]

@@ -73,6 +73,24 @@ def test_a_confirmed_track_leaves_out_its_doubtful_detections_but_not_its_fills(
     assert reported(frames, ids, evidence, policy(car_min_detection_score=0.9, pedestrian_min_detection_score=0.7),
                     recovered=fill)[ids == 2].tolist() == [False, False]
 
+
+def test_no_mask_smaller_than_the_minimum_area_is_reported_detected_or_filled():
+    evidence = {1: TrackEvidence(CAR, np.array([0, 1, 2]), np.full(3, 0.99)), 2: TrackEvidence(PED, np.array([0, 1]), np.full(2, 0.9))}
+    frames, ids = np.array([0, 1, 2, 3, 0, 1]), np.array([1, 1, 1, 1, 2, 2])
+    areas = np.array([500.0, 120.0, np.nan, 80.0, 90.0, 600.0])  # frame 2 of the car is a box without a mask
+    fill = frames == 3
+    config = policy(car_min_mask_area=100)
+    for online in (False, True):
+        keep = reported(frames, ids, evidence, config, online=online, recovered=fill, areas=areas)
+        assert keep.tolist() == [True, True, True, False, True, True]  # the car's fill is too small; pedestrians untouched
+    assert reported(frames, ids, evidence, policy(car_min_mask_area=100, pedestrian_min_mask_area=100), areas=areas,
+                    recovered=fill)[ids == 2].tolist() == [False, True]
+    with pytest.raises(ValueError, match="mask areas"):
+        reported(frames, ids, evidence, config, recovered=fill)
+    with pytest.raises(ValueError, match="min_mask_area's car must be at least 0"):
+        policy(car_min_mask_area=-1)
+
+
 def test_online_policy_waits_its_delay_and_never_looks_further():
     evidence = {1: TrackEvidence(CAR, np.array([5, 6, 7, 8, 20]), np.full(5, 0.9)),
                 2: TrackEvidence(CAR, np.array([10, 12, 14]), np.full(3, 0.9))}

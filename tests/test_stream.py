@@ -1,5 +1,6 @@
 """The streaming tracker: frames in as plain arrays, the online mode's records out, frame by frame."""
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +12,8 @@ from motsfusion_jax import OnlineTracker
 from motsfusion_jax.host.formats.mots import mots_text
 from motsfusion_jax.host.sequence import Tracks
 from motsfusion_jax.scenes import SensorConfig, generate, synth_street, write_sequence
-from motsfusion_jax.tracking import track_sequence
+from motsfusion_jax.tracking import load_config, track_sequence
+from motsfusion_jax.tracking.config import PerClass
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES = 40
@@ -36,8 +38,11 @@ def street():
 
 @pytest.mark.slow
 def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
-    batch = track_sequence(street, "online")
-    tracker = OnlineTracker(street.calib, street.image_size, name=street.name)
+    # every rule of the output policy at work, a minimum mask area among them
+    configs = load_config(None)
+    configs["confirmation"] = dataclasses.replace(configs["confirmation"], min_mask_area=PerClass(300, 300))
+    batch = track_sequence(street, "online", configs)
+    tracker = OnlineTracker(street.calib, street.image_size, configs, name=street.name)
     records, seen = [], []
     for t in range(street.num_frames):
         args, kwargs = frame_arrays(street, t)

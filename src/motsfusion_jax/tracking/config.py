@@ -292,6 +292,10 @@ class ConfirmationConfig(_Choices):
     # A confirmed track's detected entry is reported only when its own detection scored at least this (0: every
     # one; fills are judged by the fill rules above): a detector's doubtful detections inside good tracks.
     min_detection_score: PerClass[float] = PerClass(0.7, 0.0)
+    # No entry (detected or recovered) whose mask is smaller than this many pixels is reported (0: any size).
+    # A small mask is a far or mostly hidden object: a few pixels of error in its box, or a centre a metre off,
+    # take its IoU with the object under 0.5, where it counts as a false positive, and the object stays missed.
+    min_mask_area: PerClass[int] = PerClass(0, 0)
     # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
     # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
     # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
@@ -306,6 +310,9 @@ class ConfirmationConfig(_Choices):
             for cls, value in getattr(self, name).items():
                 if value < 1:
                     raise ValueError(f"{name}'s {cls.label} must be at least 1, got {value}")
+        for cls, value in self.min_mask_area.items():
+            if value < 0:
+                raise ValueError(f"min_mask_area's {cls.label} must be at least 0, got {value}")
         if self.online_extra_delay < 0:
             raise ValueError(f"online_extra_delay must be at least 0, got {self.online_extra_delay}")
         models = {}

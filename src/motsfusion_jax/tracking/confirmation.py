@@ -7,7 +7,10 @@ of them as a false positive.  Trackers that report only *confirmed* tracks
 (SORT, ByteTrack and their descendants wait for a few consecutive matches)
 avoid most of them.  Here a track is reported when the evidence over its
 detections says it is an object: at least ``min_detections`` detections whose
-mean score is at least ``min_mean_score`` (per class).
+mean score is at least ``min_mean_score`` (per class).  Inside a reported track,
+an entry is left out when its detection scored under ``min_detection_score``
+or its mask covers fewer than ``min_mask_area`` pixels (a far or mostly hidden
+object, whose mask rarely overlaps it at IoU 0.5).
 
 Offline modes judge the whole track (they can look ahead).  The online mode
 judges each frame ``t`` on what it knows at frame ``t + delay``: the track's
@@ -44,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..host.rle import mask_area
 from ..host.sequence import Tracks
 
 # the output policy's settings live with every other setting; named here too, where they are used
@@ -179,7 +183,8 @@ def track_evidence(tracklets, track_ids: dict[int, int]) -> dict[int, TrackEvide
 
 
 def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, TrackEvidence], config: ConfirmationConfig,
-             online: bool = False, recovered: np.ndarray | None = None, features: np.ndarray | None = None) -> np.ndarray:
+             online: bool = False, recovered: np.ndarray | None = None, features: np.ndarray | None = None,
+             areas: np.ndarray | None = None) -> np.ndarray:
     """Which result entries ``(frames[i], track_ids[i])`` the policy reports (a bool per entry).
 
     Offline, a track's detected entries are reported all or none (but for those
@@ -189,7 +194,8 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
     the fill thresholds and, under a fill model, ``features`` (one
     `FILL_FEATURES` row per entry, read at the fills; the track's evidence
     is the same the other thresholds judge, online what was known when the
-    entry is reported).
+    entry is reported).  ``areas`` (pixels of each entry's mask; NaN where it
+    has none) is needed under a ``min_mask_area``: no smaller mask is reported.
     """
     frames, track_ids = np.asarray(frames, int), np.asarray(track_ids, int)
     recovered = np.zeros(len(frames), bool) if recovered is None else np.asarray(recovered, bool)
@@ -204,6 +210,10 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
             n, mean = np.full(len(at), ev.detections), np.full(len(at), ev.average_score(config.score_average))
         keep[at] = (n >= config.min_detections[cls]) & (mean >= config.min_mean_score[cls])
         fill = recovered[at]
+        if config.min_mask_area[cls] > 0:
+            if areas is None:
+                raise ValueError("a minimum mask area needs the entries' mask areas")
+            keep[at] &= ~(np.asarray(areas, float)[at] < config.min_mask_area[cls])  # an entry without a mask stays
         floor = config.min_detection_score[cls]
         if floor > 0 and not fill.all():
             detected = at[~fill]
@@ -230,6 +240,11 @@ def fill_rows(entries: list[tuple[int, int]], fills: dict[tuple[int, int], np.nd
     return is_fill, features
 
 
+def mask_areas(records) -> np.ndarray:
+    """Pixels of each record's mask (NaN for a box without one), as `reported` takes them."""
+    return np.array([np.nan if r.rle is None else mask_area(r.rle) for r in records], float)
+
+
 def confirmed_tracks(tracks: Tracks, evidence: dict[int, TrackEvidence], config: ConfirmationConfig, online: bool = False,
                      recovered: set[tuple[int, int]] | dict[tuple[int, int], np.ndarray] = frozenset()) -> Tracks:
     """``tracks`` with only the entries the policy reports; ``recovered`` holds the (frame, track id) of the
@@ -241,5 +256,5 @@ def confirmed_tracks(tracks: Tracks, evidence: dict[int, TrackEvidence], config:
     else:
         is_fill, features = np.array([e in recovered for e in entries], bool), None
     keep = reported(np.array([r.frame for r in records], int), np.array([r.track_id for r in records], int), evidence, config,
-                    online, is_fill, features)
+                    online, is_fill, features, mask_areas(records))
     return Tracks(tracks.sequence, tracks.num_frames, tuple(r for r, k in zip(records, keep) if k))

@@ -32,7 +32,7 @@ from ..host.formats.kitti import ROTATION_TOLERANCE, Calibration
 from ..host.rle import pixels_to_rle, rle_pixels
 from ..host.sequence import DEFAULT_IMAGE_SIZE, Depth, Detections, Flow, TrackRecord
 from .config import load_config
-from .confirmation import FILL_FEATURES, TrackEvidence, reported
+from .confirmation import FILL_FEATURES, TrackEvidence, mask_areas, reported
 from .fusion import (
     PAIR_BUCKET,
     _entries,
@@ -377,7 +377,8 @@ class OnlineTracker:
                 for i in np.flatnonzero(is_fill):
                     features[i] = frame.fills[records[i].track_id]
                 keep = reported(np.full(len(records), t), np.array([r.track_id for r in records]), evidence,
-                                self.configs["confirmation"], online=True, recovered=is_fill, features=features)
+                                self.configs["confirmation"], online=True, recovered=is_fill, features=features,
+                                areas=mask_areas(records))
                 out += [r for r, k in zip(records, keep) if k]
             self.emitted = t + 1
         return out
