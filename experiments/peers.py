@@ -151,9 +151,6 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
     """Every peer setting on one sequence: raw TrackEval results per (setting, class), the occlusion gaps
     it bridged per (setting, class, "gaps"), and the update seconds."""
     from motsfusion_jax.evaluation.merges import bridged_gaps
-    import numpy as np
-    from pycocotools import mask as coco
-
     from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, selected, sequence_metrics
     from motsfusion_jax.host.sequence import Sequence
 
@@ -166,7 +163,7 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
         path = Path(results) / name / f"{seq_name}.txt"
         tracks.write_mots(path)
         frames = load_sequence(Path(data) / "instances_txt" / f"{seq_name}.txt", path, seq.num_frames)
-        areas = [coco.area(f.tr_masks) if f.tr_masks else np.zeros(0) for f in frames]
+        areas = tune.frame_areas(frames)
         floored = [(name, frames)] + [(f"{name}-min_mask_area={a}", selected(frames, [area >= a for area in areas])) for a in MASK_FLOORS]
         for variant, kept in floored:
             for cid, cls in CLASS_NAMES.items():

@@ -131,6 +131,14 @@ def policy(cls: str, setting: tuple):
     return dataclasses.replace(off, **{name: getattr(off, name).replace(cls, value) for name, value in zip(FIELDS, setting)})
 
 
+def frame_areas(frames) -> list:
+    """Pixels of every result mask of loaded frames (`evaluation.mots.load_sequence`), one array per frame."""
+    import numpy as np
+    from pycocotools import mask as coco
+
+    return [np.asarray(coco.area(f.tr_masks) if f.tr_masks else np.zeros(0), float) for f in frames]
+
+
 def policy_results(data: str, results: str, seq: str, mode: str):
     """One mode's unconfirmed result on one sequence, and a function giving it under a class's policy setting.
 
@@ -141,8 +149,6 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     from motsfusion_jax.evaluation.mots import load_sequence, selected
     from motsfusion_jax.host.formats.kitti import read_poses
     from motsfusion_jax.tracking import TrackEvidence, reported
-    from pycocotools import mask as coco
-
     from motsfusion_jax.tracking.confirmation import fill_rows
 
     n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
@@ -154,7 +160,7 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
     ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
     recovered, features = fill_rows(list(zip(at.tolist(), ids.tolist())), fills)
-    areas = np.concatenate([coco.area(f.tr_masks) if f.tr_masks else np.zeros(0) for f in frames]).astype(float)
+    areas = np.concatenate(frame_areas(frames))
     splits = np.cumsum([len(f.tr_ids) for f in frames])[:-1]
 
     def apply(cls: str, setting: tuple):
