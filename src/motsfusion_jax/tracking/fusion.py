@@ -31,7 +31,7 @@ from ..core import FitConfig, Se2Fit, bucket, cumulative_poses, lof_inlier_mask,
 from ..core.depth_model import depth_model, point_covariances, residual_information
 from ..host.progress import Progress, steps
 from ..host.rle import rle_pixels
-from ..host.sequence import Sequence
+from ..host.sequence import Depth, Sequence
 from .config import FusionConfig
 from .tracklets import Tracklet, TrackletBuilder, flow_targets
 
@@ -177,8 +177,17 @@ class _FrameCache:
     def __init__(self, seq: Sequence, size: int = 3):
         self.seq, self.size, self.has_depth, self.depths, self.kept = seq, size, {}, {}, {}
 
+    def depth(self, t: int) -> Depth | None:
+        """Frame t's depth map (None without one), kept until `release`."""
+        self._read(t)
+        return self.depths[t]
+
     def depth_mask(self, t: int) -> np.ndarray:
         """Which pixels of frame t have a depth, flat in column-major order (the masks' pixel order)."""
+        self._read(t)
+        return self.has_depth[t]
+
+    def _read(self, t: int) -> None:
         if t not in self.has_depth:
             if len(self.has_depth) >= self.size:
                 oldest = min(self.has_depth)
@@ -188,7 +197,6 @@ class _FrameCache:
             self.has_depth[t] = (np.zeros(h * w, bool) if depth is None
                                  else (depth.valid & (depth.depth > 0)).ravel(order="F"))
         self.kept[t] = self.depths[t]
-        return self.has_depth[t]
 
     def release(self) -> dict:
         """The depth maps kept since the last release (frame -> `Depth` or None), forgotten here."""
@@ -282,9 +290,8 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
         decoded = {k: v for k, v in decoded.items() if v[1] >= t}  # only a mask of frame t can be a pair's first again
         ones = [tr for _, _, tr, i in group if i is None]
         if ones:
-            frames.depth_mask(t)  # read through the cache
             points = sampled_frame_points(seq, [(t, tr.id, rle_pixels(tr.masks[0])) for tr in ones], m, config.seed,
-                                          {t: frames.depths[t]})
+                                          {t: frames.depth(t)})
             singles.update((tr.id, pts) for tr, pts in zip(ones, points))
         for _, _, tr, i in group:
             if i is None:
@@ -460,12 +467,12 @@ def _entries(active: list[Tracklet], t: int) -> list:
 
 
 def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: dict, config: FusionConfig,
-                  fit: PairFit | None, covariances: Callable[[dict[int, TrackletMotion]], None] | None = None,
-                  fitted: Se2Fit | None = None) -> dict[int, TrackletMotion]:
+                  fit: PairFit | Se2Fit | None, covariances: Callable[[dict[int, TrackletMotion]], None] | None = None
+                  ) -> dict[int, TrackletMotion]:
     """`fuse` after the pairs are gathered and filtered (`_gather_and_filter`): the fit, and every tracklet's motion.
 
-    ``fit`` None: the pairs were fitted already, ``fitted`` holds their fits (padded like the pairs).
-    ``covariances`` fills the motions' centre covariances (default: the depth model's at each centre)."""
+    ``fit`` fits the pairs, or is their fits already made (an `Se2Fit` padded like the pairs; None where there
+    are no pairs).  ``covariances`` fills the motions' centre covariances (default: the depth model's at each centre)."""
     pairs, src, dst, inliers = gathered
     n_pairs = len(pairs)
     padded = len(src)
@@ -473,9 +480,7 @@ def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: d
     for k, (tr, i, _, _) in enumerate(pairs):
         by_tracklet.setdefault(tr.id, []).append(k)
     if n_pairs:  # (one-frame tracklets alone have nothing to fit: the streaming tracker's frames often end only those)
-        if fit is None:
-            fit = fitted
-        else:
+        if not isinstance(fit, Se2Fit):
             info = point_information(seq, pairs, src, dst, inliers, config)
             # the padded pairs (a power-of-two bucket: a few compilations serve every sequence; padding has no valid points)
             fit = fit(src, dst, inliers, info, config.fit_config())

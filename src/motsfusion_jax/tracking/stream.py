@@ -165,7 +165,7 @@ class OnlineTracker:
         self.horizon = extrapolation_steps(configs["merging"], configs["recovery"].max_extension)
         self.delay = max(configs["confirmation"].online_delay(c) for c in CLASSES)
         self.pairs: dict[int, list] = {}  # tracklet id -> its fitted pairs: (pair, fit row, src, dst, inliers)
-        self.singles: dict[int, np.ndarray] = {}  # one-frame tracklets' points
+        self.singles: dict[int, np.ndarray] = {}  # each active tracklet's first-frame points (a one-frame tracklet's fused points)
         self.starts: dict[int, object] = {}  # tracklet id -> its start as an online tracker knows it
         self.ids: dict[int, int] = {}  # track key (root tracklet id) -> output id
         self.evidence: dict[int, list] = {}  # output id -> [class id, detected frames, their scores]
@@ -264,11 +264,11 @@ class OnlineTracker:
 
     def _fuse(self, t: int, previous: list[Tracklet]) -> None:
         """The frame pairs (t, t + 1) of the tracklets active at t, LOF-filtered and fitted on a worker thread
-        while the next frames' stages run (a tracklet's pairs are waited for when it ends); the points of the
-        one-frame tracklets of t."""
+        while the next frames' stages run (a tracklet's pairs are waited for when it ends)."""
         fusion = self.configs["fusion"]
-        pairs = list(iter_pair_points(self.stream, None, fusion, self.singles, groups=[(t, _entries(previous, t))],
-                                      frames=self.frame_cache))
+        # a one-frame tracklet's points are its first frame's, kept by `_started`
+        pairs = [e for e in _entries(previous, t) if e[3] is not None]
+        pairs = list(iter_pair_points(self.stream, None, fusion, groups=[(t, pairs)], frames=self.frame_cache))
         if not pairs:
             return
         job = self.worker.submit(self._fit_pairs, pairs)
@@ -304,8 +304,7 @@ class OnlineTracker:
         # the rows' fits (each pair fitted when its second frame came) stacked as one padded `Se2Fit`
         pad = lambda *values: np.concatenate([np.stack(values), np.zeros((padded - n,) + np.shape(values[0]), np.asarray(values[0]).dtype)])
         fit = jax.tree_util.tree_map(pad, *[r[1] for r in rows]) if rows else None
-        motions = _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.configs["fusion"],
-                                None, fitted=fit)
+        motions = _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.configs["fusion"], fit)
         for tr in ended:
             self.singles.pop(tr.id, None)
         ends = tracklet_ends(ended, motions, self.configs["merging"], self.merge.model, starts=False)
@@ -319,12 +318,14 @@ class OnlineTracker:
         self.merge.extrapolations.update(extrapolate_ends(ends, self.horizon, self.merge.model))
 
     def _started(self, t: int, new: list[Tracklet]) -> None:
-        """The tracklets starting at t as an online tracker knows them: their first frame's centre."""
+        """The tracklets starting at t as an online tracker knows them: their first frame's centre (and points,
+        which are a one-frame tracklet's fused points)."""
         from .merging import TrackletEnds
 
         first = first_frame_centres(self.stream, new, self.configs["fusion"])
         for tr in new:
             if tr.id in first:
+                self.singles[tr.id] = first[tr.id][2]
                 self.starts[tr.id] = first_frame_end(t, *first[tr.id], self.configs["merging"])
                 self.merge.ends[tr.id] = TrackletEnds(tr.id, tr.class_id, self.starts[tr.id], None)
 
