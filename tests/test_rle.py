@@ -30,3 +30,15 @@ def test_box_and_errors():
         check_rle(encode_mask(mask), 10, 21)
     with pytest.raises(RleError, match="ends inside a number"):
         rle_counts("0o")
+
+
+def test_pixels_are_kept_read_only():
+    m = np.zeros((7, 5), bool)
+    m[2:5, 1:3] = True
+    counts = encode_mask(m)
+    pixels = rle_pixels(counts)
+    assert rle_pixels(counts) is pixels  # kept: the stages read a mask several times
+    with pytest.raises(ValueError):
+        pixels[0] = 0  # a caller cannot change what the next caller reads
+    np.testing.assert_array_equal(pixels, np.flatnonzero(m.ravel(order="F")))
+    assert not rle_pixels(encode_mask(np.zeros((7, 5), bool))).flags.writeable

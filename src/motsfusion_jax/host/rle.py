@@ -11,8 +11,13 @@ since pycocotools only says "invalid RLE" without saying why.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from pycocotools import mask as mask_utils
+
+#: how many masks' pixel sets `rle_pixels` keeps (a few frames' detections)
+PIXELS_CACHE = 256
 
 
 class RleError(ValueError):
@@ -95,22 +100,31 @@ def rle_box(counts: str, height: int, width: int) -> tuple[float, float, float, 
     return (x, y, x + w, y + h)
 
 
+@functools.lru_cache(maxsize=PIXELS_CACHE)
 def rle_pixels(counts: str) -> np.ndarray:
-    """Column-major linear indices (``col * height + row``) of a mask's pixels, sorted.
+    """Column-major linear indices (``col * height + row``) of a mask's pixels, sorted; read-only.
 
     Costs O(runs + area), not O(image): tracking works on these index sets.
+    The last `PIXELS_CACHE` masks' pixels are kept: the stages read a
+    detection's mask several times within a few frames (association, fusion's
+    pairs, the output's overlap rule).
     """
     runs = _decode_counts(counts)
     if runs.size < 2:
-        return np.zeros(0, np.int64)
+        return _read_only(np.zeros(0, np.int64))
     starts = np.cumsum(runs)[:-1][0::2]  # each foreground run starts where a background run ends
     lengths = runs[1::2]
     lengths = lengths[: starts.size]
     total = int(lengths.sum())
     if total == 0:
-        return np.zeros(0, np.int64)
+        return _read_only(np.zeros(0, np.int64))
     offsets = np.repeat(starts - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
-    return np.arange(total, dtype=np.int64) + offsets
+    return _read_only(np.arange(total, dtype=np.int64) + offsets)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def pixels_to_rle(pixels: np.ndarray, height: int, width: int) -> str:
