@@ -16,7 +16,7 @@ import functools
 import numpy as np
 from pycocotools import mask as mask_utils
 
-#: how many masks' pixel sets `rle_pixels` keeps (a few frames' detections)
+#: how many masks' run lengths and pixel sets `_decode_counts` and `rle_pixels` keep (a few frames' detections)
 PIXELS_CACHE = 256
 
 
@@ -29,14 +29,16 @@ def rle_counts(counts: str) -> list[int]:
     return _decode_counts(counts).tolist()
 
 
+@functools.lru_cache(maxsize=PIXELS_CACHE)
 def _decode_counts(counts: str) -> np.ndarray:
-    """Vectorised `rle_counts`: run lengths as an int64 array."""
+    """Vectorised `rle_counts`: run lengths as a read-only int64 array (kept for the last `PIXELS_CACHE`
+    strings: a detection's mask is checked, measured and decoded to pixels)."""
     try:
         raw = np.frombuffer(counts.encode("ascii"), np.uint8).astype(np.int64) - 48
     except UnicodeEncodeError:
         raise RleError("RLE string has a non-ASCII character") from None
     if raw.size == 0:
-        return np.zeros(0, np.int64)
+        return _read_only(np.zeros(0, np.int64))
     bad = (raw < 0) | (raw > 63)
     if bad.any():
         raise RleError(f"RLE string has character {counts[int(np.argmax(bad))]!r} outside '0'..'o'")
@@ -58,7 +60,7 @@ def _decode_counts(counts: str) -> np.ndarray:
     if runs.size > 3:
         runs[3::2] = np.cumsum(values[1::2])[1:]
         runs[2::2] = np.cumsum(values[2::2])
-    return runs
+    return _read_only(runs)
 
 
 def check_rle(counts: str, height: int, width: int) -> None:
