@@ -277,3 +277,12 @@ def test_png_compression_level_changes_the_size_not_the_values(tmp_path):
     assert sizes[0] > sizes[None] and sizes[0] > sizes[9]  # level 0 stores the rows uncompressed
     with pytest.raises(ValueError, match="0 .. 9"):
         write_kitti_flow_png(tmp_path / "x.png", flow, valid, compression=10)
+
+
+def test_a_format_error_survives_a_worker_process():
+    """Worker pools send errors back pickled: the caller must get the file, line and message."""
+    import pickle
+
+    err = pickle.loads(pickle.dumps(FormatError("seqs/0001.txt", "7 fields, expected 10", line=3)))
+    assert (err.path, err.line, err.message, str(err)) == ("seqs/0001.txt", 3, "7 fields, expected 10",
+                                                         "seqs/0001.txt:3: 7 fields, expected 10")

@@ -20,3 +20,7 @@ class FormatError(ValueError):
         self.message = message
         where = f"{self.path}:{line}" if line is not None else self.path
         super().__init__(f"{where}: {message}")
+
+    def __reduce__(self):
+        # rebuilt from its fields, so that a worker process's error reaches the caller with its message
+        return type(self), (self.path, self.message, self.line)
