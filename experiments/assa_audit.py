@@ -75,7 +75,7 @@ def track_lives(frames, class_id: int) -> dict:
 
 def _audit_sequence(data: str, unconfirmed: str, peer_results: str, seq: str, wanted: dict) -> tuple[str, dict]:
     """``wanted[(tracker, cls)]``: the project's held-out setting, or the peer's setting name."""
-    from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence
+    from motsfusion_jax.evaluation.mots import CLASS_NAMES
     from motsfusion_jax.host.formats.kitti import read_poses
 
     class_ids = {name: cid for cid, name in CLASS_NAMES.items()}
@@ -86,7 +86,7 @@ def _audit_sequence(data: str, unconfirmed: str, peer_results: str, seq: str, wa
         if who == "project":
             frames = apply(cls, setting)
         else:
-            frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(peer_results) / setting / f"{seq}.txt", n)
+            frames = peers.load_setting(Path(data), Path(peer_results), setting, seq, n)
         out[(who, cls)] = track_lives(frames, class_ids[cls])
     return seq, out
 

@@ -65,16 +65,34 @@ COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 
 #: the minimum mask areas (pixels) each peer setting's result is also scored with, as `tune.MIN_MASK_AREA` for the project
 MASK_FLOORS = tuple(a for a in tune.MIN_MASK_AREA if a > 0)
+FLOOR_TAG = "-min_mask_area="  # a setting's name with a floor: NAME-min_mask_area=A
 
 
 def setting_name(peer: str, options: dict) -> str:
     return peer.removesuffix("Tracker") + "".join(f"-{k}={v:g}" for k, v in sorted(options.items()))
 
 
+def floored(name: str, frames) -> list[tuple[str, list]]:
+    """A setting's loaded result frames, then the same under each of `MASK_FLOORS`: ``(setting name, frames)``."""
+    from motsfusion_jax.evaluation.mots import selected
+
+    areas = tune.frame_areas(frames)
+    return [(name, frames)] + [(f"{name}{FLOOR_TAG}{a}", selected(frames, [area >= a for area in areas])) for a in MASK_FLOORS]
+
+
+def load_setting(data: Path, results: Path, name: str, seq: str, num_frames: int) -> list:
+    """The result frames of a setting as `floored` names them: a floor's result is its base setting's file, floored."""
+    from motsfusion_jax.evaluation.mots import load_sequence
+
+    base, _, floor = name.partition(FLOOR_TAG)
+    frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / base / f"{seq}.txt", num_frames)
+    return dict(floored(base, frames))[name] if floor else frames
+
+
 def setting_names(peer: str) -> list[str]:
     """Every setting of a peer as scored: each of `settings` (its defaults first), then each with a mask floor."""
     names = [setting_name(peer, o) for o in settings(peer)]
-    return names + [f"{n}-min_mask_area={a}" for n in names for a in MASK_FLOORS]
+    return names + [f"{n}{FLOOR_TAG}{a}" for n in names for a in MASK_FLOORS]
 
 
 def run_ab3dmot(seq, data: Path, options: dict):
@@ -151,7 +169,7 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
     """Every peer setting on one sequence: raw TrackEval results per (setting, class), the occlusion gaps
     it bridged per (setting, class, "gaps"), and the update seconds."""
     from motsfusion_jax.evaluation.merges import bridged_gaps
-    from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, selected, sequence_metrics
+    from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, sequence_metrics
     from motsfusion_jax.host.sequence import Sequence
 
     seq = Sequence.load(data, seq_name)
@@ -163,9 +181,7 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
         path = Path(results) / name / f"{seq_name}.txt"
         tracks.write_mots(path)
         frames = load_sequence(Path(data) / "instances_txt" / f"{seq_name}.txt", path, seq.num_frames)
-        areas = tune.frame_areas(frames)
-        floored = [(name, frames)] + [(f"{name}-min_mask_area={a}", selected(frames, [area >= a for area in areas])) for a in MASK_FLOORS]
-        for variant, kept in floored:
+        for variant, kept in floored(name, frames):
             for cid, cls in CLASS_NAMES.items():
                 if cls in CLASSES[source]:
                     raw[(variant, cls)] = sequence_metrics(kept, cid)
