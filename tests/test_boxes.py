@@ -91,7 +91,7 @@ def folder(tmp_path_factory):
     return root
 
 
-POLICY_OFF = {"min_detections": 1, "min_mean_score": 0.0, "min_detection_score": 0.0}  # one value: both classes
+POLICY_OFF = {"min_detections": 1, "min_mean_score": 0.0, "min_detection_score": 0.0, "min_mask_area": 0}  # one value: both classes
 
 
 def _configs(**sections):
@@ -311,9 +311,10 @@ def test_scores_averaged_as_log_odds_and_the_online_delay():
     frames = np.arange(5)
     # online, frame t is judged on the detections up to t + 4: two detections are known for every frame
     short = TrackEvidence(1, np.array([3, 4]), np.array([0.9, 0.9]))
-    assert reported(frames, np.ones(5, int), {1: short}, config, online=True).tolist() == [True] * 5
+    boxes = np.full(5, np.nan)  # entries without masks: no minimum mask area applies
+    assert reported(frames, np.ones(5, int), {1: short}, config, online=True, areas=boxes).tolist() == [True] * 5
     assert reported(frames, np.ones(5, int), {1: short}, ConfirmationConfig(min_detections={"car": 2}, min_mean_score={"car": 0.0}),
-                    online=True).tolist() == [False, False, False, True, True]
+                    online=True, areas=boxes).tolist() == [False, False, False, True, True]
     with pytest.raises(ValueError, match="online_extra_delay"):
         ConfirmationConfig(online_extra_delay=-1)
 

@@ -14,7 +14,7 @@ from motsfusion_jax.tracking.tracklets import Tracklet
 
 CAR, PED = 1, 2
 OFF = ConfirmationConfig(min_detections=1, min_mean_score=0.0, min_detections_to_fill=1, max_fill_gap=NO_GAP_LIMIT, fill_model=(),
-                         min_detection_score=0.0)
+                         min_detection_score=0.0, min_mask_area=0)
 
 
 def policy(**thresholds) -> ConfirmationConfig:
@@ -169,13 +169,14 @@ def test_a_confident_fill_is_kept_and_an_unconfident_one_is_not():
     p = fill_confidence(config.fill_model.car, fill_inputs(features, np.full(2, 0.97), np.full(2, 30)))
     assert p[0] > 0.5 > p[1]
     frames, ids = np.array([30, 47]), np.ones(2, int)
+    areas = np.full(2, 1000.0)  # above the default minimum mask area
     keep = reported(frames, ids, ev, dataclasses.replace(config, max_fill_gap=NO_GAP_LIMIT), recovered=np.ones(2, bool),
-                    features=features)
+                    features=features, areas=areas)
     assert keep.tolist() == [True, False]
     off = dataclasses.replace(config, fill_model=config.fill_model.replace(CAR, ()), max_fill_gap=NO_GAP_LIMIT)
-    assert reported(frames, ids, ev, off, recovered=np.ones(2, bool), features=features).all()
+    assert reported(frames, ids, ev, off, recovered=np.ones(2, bool), features=features, areas=areas).all()
     with pytest.raises(ValueError, match="needs the fills' features"):
-        reported(frames, ids, ev, config, recovered=np.ones(2, bool))
+        reported(frames, ids, ev, config, recovered=np.ones(2, bool), areas=areas)
 
 
 def test_evidence_ignores_recovered_entries():
@@ -251,9 +252,10 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
 
     write_sequence(synth_street(seed=0, num_frames=24), SensorConfig(), tmp_path / "data", progress=False)
     strict = tmp_path / "strict.toml"
-    strict.write_text("[confirmation]\nmin_detections = 6\nmin_mean_score = {car = 0.8, pedestrian = 0.8}\n")
+    strict.write_text("[confirmation]\nmin_detections = 6\nmin_mean_score = {car = 0.8, pedestrian = 0.8}\nmin_mask_area = 100\n")
     off = tmp_path / "off.toml"
-    off.write_text("[confirmation]\nmin_detections = 1\nmin_mean_score = 0.0\nmax_fill_gap = 1000000\nmin_detection_score = 0.0\n")
+    off.write_text("[confirmation]\nmin_detections = 1\nmin_mean_score = 0.0\nmax_fill_gap = 1000000\nmin_detection_score = 0.0\n"
+                   "min_mask_area = 0\n")
     runs = {"off": tmp_path / "off" / "nofill", "strict": tmp_path / "strict"}
     for name, extra in (("off", ["--config", str(off)]), ("strict", ["--config", str(strict)])):
         assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(runs[name]), "--mode", "nofill", *extra]) == 0
@@ -266,7 +268,7 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
         assert d["reported"] == confirmed, t
 
     tune = _load_experiment("tune")
-    off, six = tune.unfilled((1, 0.0)), tune.unfilled((6, 0.8))
+    off, six = tune.unfilled((1, 0.0)), tune.area_settings(tune.unfilled((6, 0.8)))[tune.MIN_MASK_AREA.index(100)]
     wanted = {("nofill", cls): [off, six] for cls in ("car", "pedestrian")}
     _, raw = tune._score_sequence(str(tmp_path / "data"), str(tmp_path / "off"), "synth", wanted)
     scores = {name: evaluate_mots(tmp_path / "data", out)["per_class"] for name, out in runs.items()}

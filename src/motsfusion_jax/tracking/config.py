@@ -280,7 +280,7 @@ class ConfirmationConfig(_Choices):
     """Output policy: which tracks are reported (chosen by cross-validation, docs/tracking.md)."""
 
     # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
-    # 1 / 0.0 / 1 / NO_GAP_LIMIT / () / 0.0 (min_detection_score) reports every track and every fill.
+    # 1 / 0.0 / 1 / NO_GAP_LIMIT / () / 0.0 (min_detection_score) / 0 (min_mask_area) reports every track and every fill.
     min_detections: PerClass[int] = PerClass(3, 2)
     min_mean_score: PerClass[float] = PerClass(0.9, 0.0)  # in the detector's score units
     min_detections_to_fill: PerClass[int] = PerClass(1, 1)  # recovered entries need this many detections in their track
@@ -288,14 +288,14 @@ class ConfirmationConfig(_Choices):
     max_fill_gap: PerClass[int] = PerClass(NO_GAP_LIMIT, NO_GAP_LIMIT)
     # logistic weights, bias first, over FILL_INPUTS; (): confidence 1
     fill_model: PerClass[tuple[float, ...]] = PerClass(CAR_FILL_MODEL, PEDESTRIAN_FILL_MODEL)
-    min_fill_confidence: PerClass[float] = PerClass(0.65, 0.65)  # a fill is reported when its confidence is at least this
+    min_fill_confidence: PerClass[float] = PerClass(0.65, 0.5)  # a fill is reported when its confidence is at least this
     # A confirmed track's detected entry is reported only when its own detection scored at least this (0: every
     # one; fills are judged by the fill rules above): a detector's doubtful detections inside good tracks.
     min_detection_score: PerClass[float] = PerClass(0.7, 0.0)
     # No entry (detected or recovered) whose mask is smaller than this many pixels is reported (0: any size).
     # A small mask is a far or mostly hidden object: a few pixels of error in its box, or a centre a metre off,
     # take its IoU with the object under 0.5, where it counts as a false positive, and the object stays missed.
-    min_mask_area: PerClass[int] = PerClass(0, 0)
+    min_mask_area: PerClass[int] = PerClass(50, 100)
     # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
     # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
     # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
@@ -341,7 +341,7 @@ BOX_DEFAULTS: dict[str, dict[str, object]] = {
     "merging": {"threshold": PerClass(1.5, 0.5)},
     "confirmation": {"score_average": "logit", "min_detections": PerClass(4, 6), "min_mean_score": PerClass(0.962, 0.9),
                      "max_fill_gap": PerClass(1, 3), "fill_model": PerClass((), ()), "online_extra_delay": 6,
-                     "min_detection_score": PerClass(0.0, 0.0)},
+                     "min_detection_score": PerClass(0.0, 0.0), "min_mask_area": PerClass(0, 0)},
 }
 
 
