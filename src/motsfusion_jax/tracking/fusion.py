@@ -275,7 +275,6 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
     if groups is None:
         groups = pair_groups(tracklets, singles is not None)
     frames = _FrameCache(seq) if frames is None else frames
-    decoded: dict[int, tuple[int, int, np.ndarray]] = {}  # tracklet id -> (mask index, its frame, its pixels): each mask decoded once
     found: list = []  # pairs gathered but not yet back-projected: (tracklet, pair index, frame, pixels at t, at t+1)
     waiting = 0  # their points
 
@@ -287,7 +286,6 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
 
     for t, group in groups:
         u = t + 1
-        decoded = {k: v for k, v in decoded.items() if v[1] >= t}  # only a mask of frame t can be a pair's first again
         ones = [tr for _, _, tr, i in group if i is None]
         if ones:
             points = sampled_frame_points(seq, [(t, tr.id, rle_pixels(tr.masks[0])) for tr in ones], m, config.seed,
@@ -296,10 +294,8 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
         for _, _, tr, i in group:
             if i is None:
                 continue
-            last = decoded.get(tr.id)
-            px_t = last[2] if last is not None and last[0] == i else rle_pixels(tr.masks[i])
-            px_u = rle_pixels(tr.masks[i + 1])
-            decoded[tr.id] = (i + 1, u, px_u)
+            # (`rle_pixels` keeps the last masks' pixels: the t side was the previous pair's t+1 side)
+            px_t, px_u = rle_pixels(tr.masks[i]), rle_pixels(tr.masks[i + 1])
             a, b = correspondences(seq, t, px_t, px_u, stamp)
             keep = np.flatnonzero(frames.depth_mask(t)[a] & frames.depth_mask(u)[b])
             if keep.size > m:
