@@ -72,12 +72,12 @@ def setting_name(peer: str, options: dict) -> str:
     return peer.removesuffix("Tracker") + "".join(f"-{k}={v:g}" for k, v in sorted(options.items()))
 
 
-def floored(name: str, frames) -> list[tuple[str, list]]:
-    """A setting's loaded result frames, then the same under each of `MASK_FLOORS`: ``(setting name, frames)``."""
+def floored(name: str, frames, floors: tuple[int, ...] = MASK_FLOORS) -> list[tuple[str, list]]:
+    """A setting's loaded result frames, then the same under each of ``floors``: ``(setting name, frames)``."""
     from motsfusion_jax.evaluation.mots import selected
 
     areas = tune.frame_areas(frames)
-    return [(name, frames)] + [(f"{name}{FLOOR_TAG}{a}", selected(frames, [area >= a for area in areas])) for a in MASK_FLOORS]
+    return [(name, frames)] + [(f"{name}{FLOOR_TAG}{a}", selected(frames, [area >= a for area in areas])) for a in floors]
 
 
 def load_setting(data: Path, results: Path, name: str, seq: str, num_frames: int) -> list:
@@ -86,7 +86,7 @@ def load_setting(data: Path, results: Path, name: str, seq: str, num_frames: int
 
     base, _, floor = name.partition(FLOOR_TAG)
     frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / base / f"{seq}.txt", num_frames)
-    return dict(floored(base, frames))[name] if floor else frames
+    return floored(base, frames, (int(floor),))[-1][1] if floor else frames
 
 
 def setting_names(peer: str) -> list[str]:
