@@ -608,7 +608,8 @@ def _decoder_pool():
 
 class _Ahead:
     """One per-frame input read through a window: when frames are asked for in order (going up, or
-    going down), the next ``AHEAD`` in that direction are decoded in the background; at most
+    going down, perhaps skipping fewer than ``AHEAD`` frames), the next ``AHEAD`` in that direction are
+    decoded in the background; at most
     ``AHEAD + KEEP`` decoded frames are held, so memory does not grow with the sequence.  Any read's
     FormatError is raised to the caller that asks for that frame, as a plain read would."""
 
@@ -629,8 +630,8 @@ class _Ahead:
     def __call__(self, t: int):
         future = self._submit(t)
         self.futures.move_to_end(t)
-        if self.last is not None and abs(t - self.last) == 1:
-            self.direction = t - self.last
+        if self.last is not None and 0 < abs(t - self.last) <= self.AHEAD:  # in order, perhaps skipping a few
+            self.direction = 1 if t > self.last else -1
             for k in range(1, self.AHEAD + 1):
                 if 0 <= t + k * self.direction < self.num_frames:
                     self._submit(t + k * self.direction)

@@ -184,8 +184,9 @@ def read_disparity_png(path, *, focal: float, baseline: float) -> tuple[np.ndarr
         raise ValueError(f"focal and baseline must be positive, got {focal} and {baseline}")
     raw = read_png(path, channels=1, dtype=np.uint16)
     valid = raw > 0
-    disparity = raw.astype(np.float64) / 256.0
-    depth = np.where(valid, focal * baseline / np.where(valid, disparity, 1.0), 0.0)
+    # z = f b / (raw / 256) = 256 f b / raw: scaling by 256 is exact, so this is the same float64 quotient
+    depth = np.zeros(raw.shape, np.float64)
+    np.divide(256.0 * focal * baseline, raw, out=depth, where=valid)
     return depth.astype(np.float32), valid
 
 
