@@ -64,6 +64,20 @@ def best_peer(peers: dict, cls: str, source: str) -> tuple[str, dict]:
 
 # ---------------------------------------------------------------- headline (README)
 
+#: `tune.py`'s minimum detections to fill at or above which a policy reports no fill
+NO_FILLS = 1_000_000
+
+
+def as_shipped(tune: dict, source: str, cls: str) -> tuple[dict, dict, bool]:
+    """The held-out full and online rows of the policy as it ships: where recovery did not pay on
+    every fold, the policy ships without fills (`tune.py`), and the rows are the modes without them."""
+    shipped = tune[source]["chosen"][cls]["shipped"]
+    held = tune[source]["held_out"][cls]
+    if shipped[2] >= NO_FILLS:
+        return held["nofill"], held["online-nofill"], True
+    return held["full"], held["online"], False
+
+
 def headline() -> list[str]:
     tune, peers, boxes = load(EXPER, "tune"), load(EXPER, "peers"), load(EXPER, "box_only")
     rows = []
@@ -72,8 +86,9 @@ def headline() -> list[str]:
             if cls not in peers.get(source, {}) or cls not in tune.get(source, {}).get("held_out", {}):
                 continue
             name, peer = best_peer(peers, cls, source)
-            full, online = (tune[source]["held_out"][cls][m] for m in ("full", "online"))
-            rows.append([f"{SOURCES[source]}, {cls}s (masks)", f"{full['HOTA']:.1f} / {full['sMOTSA']:.1f}",
+            full, online, unfilled = as_shipped(tune, source, cls)
+            rows.append([f"{SOURCES[source]}, {cls}s (masks{', shipped without fills' if unfilled else ''})",
+                         f"{full['HOTA']:.1f} / {full['sMOTSA']:.1f}",
                          f"{online['HOTA']:.1f} / {online['sMOTSA']:.1f}",
                          f"{peer['HOTA']:.1f} / {peer['sMOTSA']:.1f} ({peer_name(name)})"])
     for cls in CLASSES:

@@ -5,7 +5,8 @@ BoT-SORT, C-BIoU, McByte without its segmentation models) is fed each frame's
 detections of one class, after the same per-class score threshold and mask-area
 filter as the project's stage 1.  Each detection the peer reports under a
 confirmed id carries its own mask; masks are made non-overlapping as the
-project's own results are (the higher score wins a pixel).  Scores are
+project's own results are (`output.separate_masks`: the pixels two masks share go to
+the one the depth map sees there).  Scores are
 probabilities for both sources (the replay writes PointRCNN's sigmoid), the
 units of the peers' thresholds.  On PointRCNN's detections AB3DMOT (``ab3dmot.py``,
 ``pure-ab-3d-mot`` in the same extra) tracks the 3D box of each mask (the replay
@@ -125,7 +126,7 @@ def run_ab3dmot(seq, data: Path, options: dict):
             tr = tracklets.setdefault((cls, e.track_id), Tracklet(len(tracklets) + 1, class_id[cls]))
             if e.frame not in tr.frames:
                 tr.add(e.frame, (class_id[cls], float(d.scores[j]), tuple(d.boxes[j]), d.masks[j], None, j))
-    return to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size), seconds
+    return to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size, depth_of=_depth_of(seq)), seconds
 
 
 def run_peer(seq, peer: str, options: dict):
@@ -161,8 +162,13 @@ def run_peer(seq, peer: str, options: dict):
                     continue  # not (yet) confirmed: the peer does not report it
                 tr = tracklets.setdefault((cid, int(tid)), Tracklet(len(tracklets) + 1, cid))
                 tr.add(t, mine[int(j)])
-    tracks = to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size)
+    tracks = to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size, depth_of=_depth_of(seq))
     return tracks, seconds
+
+
+def _depth_of(seq):
+    """The depth reader the project's own results separate their masks with (`pipeline` does the same)."""
+    return seq.depth if "depth" in seq.inputs else None
 
 
 def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[str, dict, dict]:

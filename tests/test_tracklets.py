@@ -7,11 +7,12 @@ import pytest
 
 from motsfusion_jax.host.formats.mots import DetectionRecord
 from motsfusion_jax.host.rle import encode_mask, rle_pixels
-from motsfusion_jax.host.sequence import Detections, Flow, Sequence
+from motsfusion_jax.host.sequence import Depth, Detections, Flow, Sequence
 from motsfusion_jax.scenes import FlowModel, SensorConfig, SimulatedDetector, generate, synth_street
 from motsfusion_jax.scenes.synth import SYNTH_CALIB
 from motsfusion_jax.scenes.write import occlusion_gaps
 from motsfusion_jax.tracking import TrackletConfig, build_tracklets, load_config, oracle_tracklets, to_tracks
+from motsfusion_jax.tracking.output import separate_masks
 from motsfusion_jax.tracking.tracklets import flow_targets, mask_depths, warp_pixels
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
@@ -102,6 +103,51 @@ def test_contested_pixels_go_to_the_higher_score():
     high, low = sorted(tracks.records, key=lambda r: -r.score)
     assert rle_pixels(high.rle).size == a.sum()
     assert rle_pixels(low.rle).size == (b & ~a).sum()
+
+
+def _two_masks_and_depth(near_depth: float, far_depth: float, shared_depth: float):
+    """Two masks (the first scoring higher) sharing a block of pixels, and a depth map that sees each
+    mask's own pixels at its depth and the shared block at ``shared_depth``."""
+    h, w = 8, 12
+    a, b = np.zeros((h, w), bool), np.zeros((h, w), bool)
+    a[1:6, 1:6], b[2:7, 4:10] = True, True
+    depth = np.full((h, w), 50.0, np.float32)
+    depth[a], depth[b] = near_depth, far_depth
+    depth[a & b] = shared_depth
+    return a, b, Depth(depth, np.ones((h, w), bool))
+
+
+@pytest.mark.parametrize("shared, winner", [(20.0, "b"), (10.0, "a")])
+def test_contested_pixels_go_to_the_mask_the_depth_map_sees_there(shared, winner):
+    a, b, depth = _two_masks_and_depth(10.0, 20.0, shared)
+    kept = separate_masks([encode_mask(a), encode_mask(b)], a.shape, lambda t: depth)
+    won = (a & b) if winner == "a" else np.zeros_like(a)
+    assert np.array_equal(np.sort(kept[0]), np.flatnonzero((a & ~b | won).T.ravel()))
+    assert np.array_equal(np.sort(kept[1]), np.flatnonzero((b & ~won).T.ravel()))
+
+
+def test_contested_pixels_go_to_the_higher_score_without_depth_or_for_a_duplicate():
+    a, b, depth = _two_masks_and_depth(10.0, 20.0, 20.0)
+    for depth_of in (None, lambda t: Depth(depth.depth, np.zeros_like(depth.valid))):
+        kept = separate_masks([encode_mask(a), encode_mask(b)], a.shape, depth_of)
+        assert kept[0].size == a.sum() and kept[1].size == (b & ~a).sum()
+    duplicate = a.copy()
+    duplicate[1, 1] = False  # shares all but one of its pixels with a
+    depth.depth[a] = 20.0
+    depth.depth[1, 1] = 10.0  # a's one pixel of its own: by depth alone the duplicate would win the rest
+    kept = separate_masks([encode_mask(a), encode_mask(duplicate)], a.shape, lambda t: depth)
+    assert kept[0].size == a.sum() and kept[1].size == 0
+
+
+def test_a_mask_mostly_inside_another_keeps_what_the_depth_map_sees():
+    h, w = 8, 12
+    big, small = np.zeros((h, w), bool), np.zeros((h, w), bool)
+    big[:, :8], small[2:4, 6:10] = True, True  # half of the small mask lies inside the big one
+    depth = np.full((h, w), 8.0, np.float32)
+    depth[small] = 30.0  # the far object seen through the near mask
+    kept = separate_masks([encode_mask(big), None, encode_mask(small)], (h, w), lambda t: Depth(depth, np.ones((h, w), bool)))
+    assert kept[1] is None
+    assert kept[2].size == small.sum() and kept[0].size == (big & ~small).sum()
 
 
 def _tiny_sequence(frames, flows=None):

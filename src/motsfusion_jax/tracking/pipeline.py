@@ -210,7 +210,7 @@ def _result(seq: Sequence, mode: str, configs: dict, tracklets: list[Tracklet], 
     track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None
     ids: dict = {}
     unconfirmed = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids,
-                            reference_offset=seq.calib.reference_offset)
+                            reference_offset=seq.calib.reference_offset, depth_of=seq.depth if "depth" in seq.inputs else None)
     track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
     evidence = track_evidence(everything, track_ids)
     tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online",
