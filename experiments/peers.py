@@ -104,6 +104,7 @@ def run_ab3dmot(seq, data: Path, options: dict):
     import numpy as np
 
     from motsfusion_jax.tracking import Tracklet, to_tracks
+    from motsfusion_jax.tracking.output import depth_reader
     from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS
 
     h, w = seq.image_size
@@ -126,7 +127,7 @@ def run_ab3dmot(seq, data: Path, options: dict):
             tr = tracklets.setdefault((cls, e.track_id), Tracklet(len(tracklets) + 1, class_id[cls]))
             if e.frame not in tr.frames:
                 tr.add(e.frame, (class_id[cls], float(d.scores[j]), tuple(d.boxes[j]), d.masks[j], None, j))
-    return to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size, depth_of=_depth_of(seq)), seconds
+    return to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size, depth_of=depth_reader(seq)), seconds
 
 
 def run_peer(seq, peer: str, options: dict):
@@ -138,6 +139,7 @@ def run_peer(seq, peer: str, options: dict):
     import trackers
 
     from motsfusion_jax.tracking import Tracklet, TrackletConfig, to_tracks
+    from motsfusion_jax.tracking.output import depth_reader
     from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS
     from motsfusion_jax.tracking.tracklets import filtered_detections
 
@@ -162,13 +164,9 @@ def run_peer(seq, peer: str, options: dict):
                     continue  # not (yet) confirmed: the peer does not report it
                 tr = tracklets.setdefault((cid, int(tid)), Tracklet(len(tracklets) + 1, cid))
                 tr.add(t, mine[int(j)])
-    tracks = to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size, depth_of=_depth_of(seq))
+    tracks = to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size, depth_of=depth_reader(seq))
     return tracks, seconds
 
-
-def _depth_of(seq):
-    """The depth reader the project's own results separate their masks with (`pipeline` does the same)."""
-    return seq.depth if "depth" in seq.inputs else None
 
 
 def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[str, dict, dict]:

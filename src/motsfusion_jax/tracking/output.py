@@ -61,14 +61,14 @@ def separate_masks(masks: list, image_size: tuple[int, int], depth_of=None, fram
     Where two masks overlap, the pixels they share go to one of them, the one the depth map
     sees there: the shared pixels' median measured depth is compared with each mask's own
     depth (the median over the pixels it alone claims, or over all its pixels where it claims
-    none alone), and the mask whose depth is nearer wins them all (a mask's edge spilling over
-    its neighbour, or, with masks made from 3D boxes, a near box's corner over the object
-    behind it, where the depth map sees the object behind).  Two masks that mostly overlap (the shared pixels are
-    more than `DUPLICATE` of the smaller) are two detections of one object, and the
-    higher-scoring one wins, as it does without ``depth_of`` or where a depth is unknown.  A
-    pixel that several masks claim goes to the one that wins against each of the others
-    (in order of score).  ``depth_of(frame)`` (a `Depth` or None) is called only for a frame
-    with contested pixels.
+    none alone), and the mask whose depth is nearer wins them all.  So a mask's edge spilling
+    over its neighbour, or a mask made from a 3D box covering the corner of the object behind
+    it (where the box is larger than its object), gives those pixels back to the object the
+    depth map sees.  Two masks sharing more than `DUPLICATE` of the smaller one's pixels are
+    two detections of one object, and the higher-scoring one wins, as it does without
+    ``depth_of`` or where a depth is unknown.  A pixel that several masks claim goes to the
+    one that wins against each of the others in turn (in order of score).  ``depth_of(frame)``
+    (a `Depth` or None) is called only for a frame with shared pixels.
     """
     height, width = image_size
     pixels = [None if m is None else rle_pixels(m) for m in masks]
@@ -148,6 +148,11 @@ def separate_masks(masks: list, image_size: tuple[int, int], depth_of=None, fram
         if not mine.all():
             out[i] = pixels[i][mine]
     return out
+
+
+def depth_reader(seq):
+    """What `separate_masks` reads a frame's depth with: ``seq.depth`` where the sequence has depth, else None."""
+    return seq.depth if "depth" in seq.inputs else None
 
 
 #: two masks sharing more than this fraction of the smaller one's pixels are taken for one object's two detections

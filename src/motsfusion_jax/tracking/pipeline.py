@@ -33,7 +33,7 @@ from .fusion import PairFit, TrackletMotion, batched_fit, fuse, fuse_with_trackl
 from .merging import MergeResult, merge_tracklets
 from .online import track_online
 from .oracle import oracle_tracklets
-from .output import to_tracks
+from .output import depth_reader, to_tracks
 from .recovery import Segmenter, recover
 from .tracklets import Tracklet, build_tracklets
 
@@ -210,7 +210,7 @@ def _result(seq: Sequence, mode: str, configs: dict, tracklets: list[Tracklet], 
     track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None
     ids: dict = {}
     unconfirmed = to_tracks(everything, seq.name, seq.num_frames, seq.image_size, track_of=track_of, ids_out=ids,
-                            reference_offset=seq.calib.reference_offset, depth_of=seq.depth if "depth" in seq.inputs else None)
+                            reference_offset=seq.calib.reference_offset, depth_of=depth_reader(seq))
     track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
     evidence = track_evidence(everything, track_ids)
     tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online",
