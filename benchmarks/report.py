@@ -15,6 +15,8 @@ import json
 import sys
 from pathlib import Path
 
+from motsfusion_jax.tracking.config import NO_GAP_LIMIT  # imports no JAX
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCH, EXPER = ROOT / "benchmarks" / "results", ROOT / "experiments" / "results"
 RESULTS_MD, README = ROOT / "docs" / "results.md", ROOT / "README.md"
@@ -64,16 +66,12 @@ def best_peer(peers: dict, cls: str, source: str) -> tuple[str, dict]:
 
 # ---------------------------------------------------------------- headline (README)
 
-#: `tune.py`'s minimum detections to fill at or above which a policy reports no fill
-NO_FILLS = 1_000_000
-
-
 def as_shipped(tune: dict, source: str, cls: str) -> tuple[dict, dict, bool]:
     """The held-out full and online rows of the policy as it ships: where recovery did not pay on
     every fold, the policy ships without fills (`tune.py`), and the rows are the modes without them."""
     shipped = tune[source]["chosen"][cls]["shipped"]
     held = tune[source]["held_out"][cls]
-    if shipped[2] >= NO_FILLS:
+    if shipped[2] >= NO_GAP_LIMIT:  # its minimum detections to fill: no track has that many
         return held["nofill"], held["online-nofill"], True
     return held["full"], held["online"], False
 

@@ -168,7 +168,6 @@ def run_peer(seq, peer: str, options: dict):
     return tracks, seconds
 
 
-
 def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[str, dict, dict]:
     """Every peer setting on one sequence: raw TrackEval results per (setting, class), the occlusion gaps
     it bridged per (setting, class, "gaps"), and the update seconds."""

@@ -608,10 +608,10 @@ def _decoder_pool():
 
 class _Ahead:
     """One per-frame input read through a window: when frames are asked for in order (going up, or
-    going down, perhaps skipping fewer than ``AHEAD`` frames), the next ``AHEAD`` in that direction are
-    decoded in the background; at most
-    ``AHEAD + KEEP`` decoded frames are held, so memory does not grow with the sequence.  Any read's
-    FormatError is raised to the caller that asks for that frame, as a plain read would."""
+    going down, perhaps skipping fewer than ``AHEAD`` frames), the next ``AHEAD`` in that direction
+    are decoded in the background; at most ``AHEAD + KEEP`` decoded frames are held, so memory does
+    not grow with the sequence.  Any read's FormatError is raised to the caller that asks for that
+    frame, as a plain read would."""
 
     AHEAD, KEEP = 3, 4
 

@@ -16,7 +16,7 @@ def to_tracks(tracklets, seq_name: str, num_frames: int, image_size: tuple[int, 
 
     ``track_of`` maps a tracklet to its final track key (merged tracklets share
     one); by default each tracklet is its own track.  Contested pixels are shared
-    out by `separate_masks` (by depth where ``depth_of(frame)`` gives the frame's
+    out by `separate_masks` (`separated_rles`) (by depth where ``depth_of(frame)`` gives the frame's
     `Depth`, else by score); masks left empty are dropped.  An entry without a
     mask (box evidence) is kept as its box, with its 3D box moved into KITTI's
     reference frame by ``reference_offset`` (`Calibration.reference_offset`, which
@@ -39,18 +39,15 @@ def to_tracks(tracklets, seq_name: str, num_frames: int, image_size: tuple[int, 
     records = []
     for frame in sorted(per_frame):
         entries = sorted(per_frame[frame], key=lambda e: -e[0])
-        kept = separate_masks([e[3] for e in entries], image_size, depth_of, frame)
-        for (score, k, class_id, mask, box, box3d), pixels in zip(entries, kept):
+        kept = separated_rles([e[3] for e in entries], image_size, depth_of, frame)
+        for (score, k, class_id, mask, box, box3d), rle in zip(entries, kept):
+            if mask is not None and rle is None:
+                continue  # every pixel went to other masks
             if box3d is not None:
                 box3d = np.array(box3d, float)
                 box3d[3:6] -= reference_offset
                 box3d = tuple(float(v) for v in box3d)
-            if mask is not None:
-                if pixels.size == 0:
-                    continue
-                if pixels.size != mask_area(mask):
-                    mask = pixels_to_rle(pixels, height, width)
-            records.append(TrackRecord(frame, new_id[k], class_id, score, box, mask, (height, width), box3d))
+            records.append(TrackRecord(frame, new_id[k], class_id, score, box, rle, (height, width), box3d))
     return Tracks(seq_name, num_frames, tuple(sorted(records, key=lambda r: (r.frame, r.track_id))))
 
 
@@ -147,6 +144,19 @@ def separate_masks(masks: list, image_size: tuple[int, int], depth_of=None, fram
         mine = keep[bounds[j]:bounds[j + 1]]
         if not mine.all():
             out[i] = pixels[i][mine]
+    return out
+
+
+def separated_rles(masks: list, image_size: tuple[int, int], depth_of=None, frame: int = 0) -> list:
+    """`separate_masks` as RLE strings: each mask as it was where it kept every pixel, encoded anew where it
+    lost some, None where it kept none (or had none)."""
+    height, width = image_size
+    out = []
+    for mask, pixels in zip(masks, separate_masks(masks, image_size, depth_of, frame)):
+        if pixels is None or pixels.size == 0:
+            out.append(None)
+        else:
+            out.append(mask if pixels.size == mask_area(mask) else pixels_to_rle(pixels, height, width))
     return out
 
 

@@ -29,7 +29,6 @@ import numpy as np
 
 from ..core.compilation import enable_compilation_cache
 from ..host.formats.kitti import ROTATION_TOLERANCE, Calibration
-from ..host.rle import mask_area, pixels_to_rle
 from ..host.sequence import DEFAULT_IMAGE_SIZE, Depth, Detections, Flow, TrackRecord
 from .config import load_config
 from .confirmation import FILL_FEATURES, TrackEvidence, mask_areas, reported
@@ -47,7 +46,7 @@ from .fusion import (
 )
 from .merging import MergeResult, extrapolate_ends, extrapolation_steps, motion_model, tracklet_ends
 from .online import OnlineMerger, first_frame_end
-from .output import separate_masks
+from .output import separated_rles
 from .recovery import Recoverer, Segmenter
 from .tracklets import CLASSES, Tracklet, TrackletBuilder
 
@@ -331,7 +330,7 @@ class OnlineTracker:
                 self.merge.ends[tr.id] = TrackletEnds(tr.id, tr.class_id, self.starts[tr.id], None)
 
     def _frame(self, t: int, fills: list) -> None:
-        """Frame t's entries made non-overlapping (`output.separate_masks`, as `output.to_tracks`) and numbered."""
+        """Frame t's entries made non-overlapping (`output.separated_rles`, as `output.to_tracks`) and numbered."""
         h, w = self.stream.image_size
         entries = []
         for tr in sorted(self.builder.active, key=lambda tr: (tr.start, tr.id)):
@@ -343,15 +342,14 @@ class OnlineTracker:
             self.ids[key] = len(self.ids) + 1
         frame = self.frames.setdefault(t, _Frame())
         entries.sort(key=lambda e: -e.score)
-        for e, pixels in zip(entries, separate_masks([e.mask for e in entries], (h, w), self.stream.depth, t)):
+        for e, mask in zip(entries, separated_rles([e.mask for e in entries], (h, w), self.stream.depth, t)):
             tid = self.ids[e.key]
             if e.fill is None:
                 evidence = self.evidence.setdefault(tid, [e.class_id, [], []])
                 evidence[1].append(t)
                 evidence[2].append(e.score)
-            if pixels.size == 0:
-                continue
-            mask = e.mask if pixels.size == mask_area(e.mask) else pixels_to_rle(pixels, h, w)
+            if mask is None:
+                continue  # every pixel went to other masks
             frame.records.append(TrackRecord(t, tid, e.class_id, e.score, e.box, mask, (h, w)))
             if e.fill is not None:
                 frame.fills[tid] = e.fill
