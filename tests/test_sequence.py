@@ -188,3 +188,32 @@ def test_reading_ahead_follows_frames_asked_for_going_down():
         pool.submit(lambda: None).result()  # what was queued before this has run
         assert {17, 16, 15} <= set(asked) and not set(asked) & {21, 22, 23}  # ahead of frame 18, going down
         assert len(ahead.futures) <= ahead.AHEAD + ahead.KEEP
+
+
+def test_nan_marked_flow_and_depth_read_as_their_dense_forms():
+    from motsfusion_jax.host.sequence import Flow
+
+    rng = np.random.default_rng(3)
+    uv = rng.normal(size=(5, 7, 2)).astype(np.float32)
+    uv[1, 2, 0] = np.nan  # one channel unknown: the pixel is
+    uv[3, 4] = np.inf
+    z = rng.uniform(-1, 30, size=(5, 7))  # float64: read as float32
+    z[0, 0], z[2, 3], z[4, 6] = np.nan, np.inf, 0.0
+    flow, depth = Flow.marked(uv), Depth.marked(z)
+    ok = np.isfinite(uv).all(-1)
+    known = np.isfinite(z) & (z > 0)
+    dense_flow = Flow(np.where(ok[..., None], uv, 0).astype(np.float32), ok)
+    dense_depth = Depth(np.where(known, z, 0).astype(np.float32), known)
+    at = np.array([0, 9, 25, 31, 34, 9])
+    for marked, dense in ((flow, dense_flow), (depth, dense_depth)):
+        for a, b in zip(marked.at(at), dense.at(at)):
+            np.testing.assert_array_equal(a, b)
+            assert a.dtype == b.dtype
+        for a, b in zip(marked.window(1, 4, 2, 6), dense.window(1, 4, 2, 6)):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(flow.uv, dense_flow.uv)
+    np.testing.assert_array_equal(flow.valid, ok)
+    np.testing.assert_array_equal(depth.depth, dense_depth.depth)
+    np.testing.assert_array_equal(depth.measured(), known)
+    np.testing.assert_array_equal(dense_depth.measured(), known)
+    assert not flow.at(np.array([9]))[1][0] and flow.at(np.array([9]))[0].tolist() == [[0.0, 0.0]]

@@ -43,9 +43,14 @@ def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
     configs["confirmation"] = dataclasses.replace(configs["confirmation"], min_mask_area=PerClass(300, 300))
     batch = track_sequence(street, "online", configs)
     tracker = OnlineTracker(street.calib, street.image_size, configs, name=street.name)
-    records, seen = [], []
+    records, seen, buffers = [], [], {}
     for t in range(street.num_frames):
         args, kwargs = frame_arrays(street, t)
+        for name in ("depth", "flow", "flow_backward"):  # one buffer per input, refilled every frame, as a program's
+            if kwargs[name] is not None:
+                buffer = buffers.setdefault(name, np.empty_like(kwargs[name]))
+                np.copyto(buffer, kwargs[name])
+                kwargs[name] = buffer
         out = tracker.step(*args, **kwargs)
         assert all(r.frame <= t - tracker.delay for r in out)  # a frame is reported once d more are seen
         seen += sorted({r.frame for r in out})

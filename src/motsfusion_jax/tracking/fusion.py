@@ -152,9 +152,10 @@ def world_points_of(seq: Sequence, frames: list[int], pixels: list[np.ndarray], 
         if d is None:
             depth[start:end] = 0.0
         else:
-            z = d.depth.reshape(-1)[raster[start:end]].astype(np.float32, copy=False)
+            z, valid = d.at(raster[start:end])
+            z = z.astype(np.float32, copy=False)
             depth[start:end] = z
-            ok[start:end] = d.valid.reshape(-1)[raster[start:end]] & (z > 0)
+            ok[start:end] = valid & (z > 0)
         start = end
     K = seq.calib.K.astype(np.float32)
     step = min(size, chunk)
@@ -195,7 +196,7 @@ class _FrameCache:
             depth = self.depths[t] = self.seq.depth(t)
             h, w = self.seq.image_size
             self.has_depth[t] = (np.zeros(h * w, bool) if depth is None
-                                 else (depth.valid & (depth.depth > 0)).ravel(order="F"))
+                                 else depth.measured().ravel(order="F"))
         self.kept[t] = self.depths[t]
 
     def release(self) -> dict:
@@ -599,7 +600,7 @@ def sampled_frame_points(seq: Sequence, requests: list[tuple[int, int, np.ndarra
     `world_points_of` call; ``depths`` holds depth maps the caller has read."""
     if not requests:
         return []
-    h, _ = seq.image_size
+    h, w = seq.image_size
     maps = dict(depths or {})
     chosen = []
     for t, track, pixels in requests:
@@ -610,7 +611,8 @@ def sampled_frame_points(seq: Sequence, requests: list[tuple[int, int, np.ndarra
             chosen.append(pixels[:0])
             continue
         cols, rows = np.divmod(pixels, h)
-        ok = d.valid[rows, cols] & (d.depth[rows, cols].astype(np.float32, copy=False) > 0)  # as `world_points_of` judges
+        z, valid = d.at(rows * w + cols)
+        ok = valid & (z.astype(np.float32, copy=False) > 0)  # as `world_points_of` judges
         valid = pixels[ok]
         if len(valid) > m:
             valid = valid[np.sort(np.random.default_rng([seed, track, t]).choice(len(valid), size=m, replace=False))]

@@ -107,7 +107,8 @@ def separate_masks(masks: list, image_size: tuple[int, int], depth_of=None, fram
     if depth is not None:
         column, row = np.divmod(everything, height)
         at = row * width + column  # row-major, as the depth map is stored
-        measured = np.where(depth.valid.ravel()[at], depth.depth.ravel()[at], np.nan)
+        z, valid = depth.at(at)
+        measured = np.where(valid, z, np.nan)
         own = np.full(n, np.nan)
         known = np.zeros(n, bool)
 

@@ -154,8 +154,8 @@ class ReconstructionSegmenter:
         depth = seq.depth(frame)
         if depth is None:
             return None
-        measured = depth.depth[y0:y1, x0:x1]
-        has = depth.valid[y0:y1, x0:x1] & (measured > 0)
+        measured, has = depth.window(y0, y1, x0, x1)
+        has = has & (measured > 0)
         tol = self.depth_tolerance + self.relative_tolerance * surface
         agree = hit & has & (np.abs(measured - surface) < tol)
         checked = hit & has
@@ -205,8 +205,9 @@ class BoxSilhouetteSegmenter:
         visible = silhouette.astype(bool)
         depth = seq.depth(frame)
         if depth is not None:
-            measured = depth.depth[y0:y1, x0:x1].astype(np.float32)
-            has = depth.valid[y0:y1, x0:x1] & (measured > 0)
+            measured, has = depth.window(y0, y1, x0, x1)
+            measured = measured.astype(np.float32)
+            has = has & (measured > 0)
             if self.median > 1:  # a pixel without a measurement counts as far: it hides nothing
                 measured = cv2.medianBlur(np.where(has, measured, np.float32(1e4)), self.median)
             nearest = float(z.min())
@@ -247,10 +248,10 @@ def flow_warped_box(seq: Sequence, box, frame_from: int, frame_to: int):
     h, w = seq.image_size
     x0, y0 = int(np.clip(np.floor(box[0]), 0, w - 1)), int(np.clip(np.floor(box[1]), 0, h - 1))
     x1, y1 = int(np.clip(np.ceil(box[2]), x0 + 1, w)), int(np.clip(np.ceil(box[3]), y0 + 1, h))
-    ok = flow.valid[y0:y1, x0:x1]
+    uv, ok = flow.window(y0, y1, x0, x1)
     if not ok.any():
         return None
-    du, dv = np.median(flow.uv[y0:y1, x0:x1][ok], axis=0)
+    du, dv = np.median(uv[ok], axis=0)
     return (box[0] + du, box[1] + dv, box[2] + du, box[3] + dv)
 
 

@@ -229,21 +229,15 @@ class OnlineTracker:
             with np.errstate(divide="ignore"):
                 depth = np.where(d > 0, self.stream.calib.focal * self.stream.calib.baseline / np.where(d > 0, d, 1), 0.0)
         depth = self._dense(t, "depth", depth, 1)
-        if depth is not None:
-            known = np.isfinite(depth) & (depth > 0)
-            depth = Depth(np.where(known, depth, 0).astype(np.float32, copy=False), known)
+        # copied (a program may refill its buffers for the next frame) and kept NaN-marked: the stages read
+        # the pixels they need (`host.sequence.Depth.marked`, `Flow.marked`)
+        depth = None if depth is None else Depth.marked(depth.astype(np.float32))
         flows = []
         for name, value in (("flow", flow), ("flow_backward", flow_backward)):
             value = self._dense(t, name, value, 2)
             if value is not None and t == 0:
                 raise ValueError(f"frame {t}: the first frame has no previous frame for {name}")
-            if value is not None:
-                # the two channels tested apart: a reduction over a last axis of 2 is many times slower in NumPy
-                ok = np.isfinite(value[..., 0]) & np.isfinite(value[..., 1])
-                uv = value.astype(np.float32, copy=True)
-                uv[~ok] = 0.0
-                value = Flow(uv, ok)
-            flows.append(value)
+            flows.append(None if value is None else Flow.marked(value.astype(np.float32)))
         previous = list(self.builder.active)
         self.stream.add(detections, pose, depth, *flows)
         self.builder.step(t)

@@ -85,17 +85,13 @@ def flow_targets(pixels: np.ndarray, flow: Flow, height: int, width: int, *, req
     """
     cols, rows = np.divmod(pixels.astype(np.int32), np.int32(height))
     at = rows * np.int32(width) + cols  # row-major index into the flow arrays
-    if flow.uv.dtype == np.float32 and flow.uv.flags.c_contiguous:
-        # (du, dv) read as one 8-byte element: a 1-D gather, several times faster than a gather of rows
-        uv = flow.uv.reshape(-1, 2).view(np.uint64)[:, 0][at].view(np.float32).reshape(-1, 2)
-    else:
-        uv = flow.uv.reshape(-1, 2)[at]
+    uv, valid = flow.at(at)
     r = np.rint(uv[:, 1] + rows).astype(np.int32)
     c = np.rint(uv[:, 0] + cols).astype(np.int32)
     # one unsigned comparison per axis rejects both sides of the image
     ok = (r.view(np.uint32) < height) & (c.view(np.uint32) < width)
     if require_valid:
-        ok &= flow.valid.reshape(-1)[at]
+        ok &= valid
     return (c.astype(np.int64) * height + r), ok
 
 
@@ -139,12 +135,10 @@ def mask_depths(seq: Sequence, t: int, pixel_sets: list[np.ndarray]) -> np.ndarr
     if depth is None:
         return out
     h, w = seq.image_size
-    z, valid = depth.depth.reshape(-1), depth.valid.reshape(-1)
     for j, px in enumerate(pixel_sets):
         cols, rows = np.divmod(px, h)
-        at = rows * w + cols
-        d = z[at][valid[at]]
-        d = d[d > 0]
+        z, valid = depth.at(rows * w + cols)
+        d = z[valid & (z > 0)]
         if d.size:
             out[j] = float(np.median(d))
     return out
