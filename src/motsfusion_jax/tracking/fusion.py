@@ -266,7 +266,7 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
     Visited frame by frame, so each frame's inputs are decoded once; the pairs of consecutive frames
     are back-projected together (one `world_points_of` call per about `WORLD_BATCH_POINTS` points).
     ``singles``, a dict, receives the points of every one-frame tracklet (`sampled_frame_points`) in
-    the same pass.  ``groups`` gives the pairs as `pair_groups` does, instead of ``tracklets``
+    the same pass, back-projected in the same calls as the pairs.  ``groups`` gives the pairs as `pair_groups` does, instead of ``tracklets``
     (`fuse_with_tracklets` hands them over while stage 1 runs); ``frames``, a `_FrameCache` of ``seq`` kept
     by a caller that visits the frames over several calls (`stream`), holds what was read of them.
     """
@@ -277,21 +277,25 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
         groups = pair_groups(tracklets, singles is not None)
     frames = _FrameCache(seq) if frames is None else frames
     found: list = []  # pairs gathered but not yet back-projected: (tracklet, pair index, frame, pixels at t, at t+1)
+    alone: list = []  # the same for one-frame tracklets: (tracklet id, frame, sampled pixels)
     waiting = 0  # their points
 
     def world_pairs():
-        # the gathered pairs' points in one core call: every pair's t side, then every t+1 side
-        world = world_points_of(seq, [f[2] for f in found] + [f[2] + 1 for f in found], [f[3] for f in found] + [f[4] for f in found],
-                                frames.release())
-        return [(tr, i, pa, pb) for (tr, i, _, _, _), (pa, _), (pb, _) in zip(found, world[: len(found)], world[len(found):])]
+        # the gathered points in one core call: every pair's t side, then every t+1 side, then the one-frame tracklets'
+        n = len(found)
+        world = world_points_of(seq, [f[2] for f in found] + [f[2] + 1 for f in found] + [a[1] for a in alone],
+                                [f[3] for f in found] + [f[4] for f in found] + [a[2] for a in alone], frames.release())
+        if alone:
+            singles.update((tid, pts) for (tid, _, _), (pts, _) in zip(alone, world[2 * n:]))
+        return [(tr, i, pa, pb) for (tr, i, _, _, _), (pa, _), (pb, _) in zip(found, world[:n], world[n:2 * n])]
 
     for t, group in groups:
         u = t + 1
         ones = [tr for _, _, tr, i in group if i is None]
         if ones:
-            points = sampled_frame_points(seq, [(t, tr.id, rle_pixels(tr.masks[0])) for tr in ones], m, config.seed,
-                                          {t: frames.depth(t)})
-            singles.update((tr.id, pts) for tr, pts in zip(ones, points))
+            chosen = sampled_pixels(seq, [(t, tr.id, rle_pixels(tr.masks[0])) for tr in ones], m, config.seed, {t: frames.depth(t)})
+            alone += [(tr.id, t, px) for tr, px in zip(ones, chosen)]
+            waiting += sum(len(px) for px in chosen)
         for _, _, tr, i in group:
             if i is None:
                 continue
@@ -306,8 +310,8 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
             waiting += 2 * keep.size
         if waiting >= WORLD_BATCH_POINTS:
             yield from world_pairs()
-            found, waiting = [], 0
-    if found:
+            found, alone, waiting = [], [], 0
+    if found or alone:
         yield from world_pairs()
 
 
@@ -568,12 +572,15 @@ def position_covariances(seq: Sequence, frames: list[int], centres: np.ndarray, 
     return np.asarray(point_covariances(depth_model(model), c, seq.calib.left_projection, seq.calib.right_projection, poses))[:n]
 
 
-def _centre_covariances(seq: Sequence, motions, model: str) -> None:
-    """Fill every motion's centre covariances (the depth model's) with one batched call."""
+def _centre_covariances(seq: Sequence, motions, model: str, also: list[tuple[int, np.ndarray]] = ()) -> np.ndarray:
+    """Fill every motion's centre covariances (the depth model's) with one batched call; the same call gives
+    the covariances of ``also``'s ``(frame, centre)`` pairs, returned (``(len(also), 3, 3)``)."""
     entries = [(mo, j) for mo in motions for j in range(len(mo.frames)) if np.all(np.isfinite(mo.centres[j]))]
-    cov = position_covariances(seq, [mo.frames[j] for mo, j in entries], np.array([mo.centres[j] for mo, j in entries]).reshape(-1, 3), model)
+    frames = [mo.frames[j] for mo, j in entries] + [t for t, _ in also]
+    cov = position_covariances(seq, frames, np.array([mo.centres[j] for mo, j in entries] + [c for _, c in also]).reshape(-1, 3), model)
     for k, (mo, j) in enumerate(entries):
         mo.centre_covariance[j] = cov[k]
+    return cov[len(entries):]
 
 
 def first_frame_centres(seq: Sequence, tracklets: list[Tracklet], config: FusionConfig | None = None) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -600,8 +607,15 @@ def sampled_frame_points(seq: Sequence, requests: list[tuple[int, int, np.ndarra
     `world_points_of` call; ``depths`` holds depth maps the caller has read."""
     if not requests:
         return []
-    h, w = seq.image_size
     maps = dict(depths or {})
+    chosen = sampled_pixels(seq, requests, m, seed, maps)
+    return [pts for pts, _ in world_points_of(seq, [r[0] for r in requests], chosen, maps)]
+
+
+def sampled_pixels(seq: Sequence, requests: list[tuple[int, int, np.ndarray]], m: int, seed: int, maps: dict) -> list[np.ndarray]:
+    """The pixels `sampled_frame_points` back-projects for each request; ``maps`` (frame -> `Depth`) holds
+    the depth maps read so far and receives those read here."""
+    h, w = seq.image_size
     chosen = []
     for t, track, pixels in requests:
         if t not in maps:
@@ -617,4 +631,4 @@ def sampled_frame_points(seq: Sequence, requests: list[tuple[int, int, np.ndarra
         if len(valid) > m:
             valid = valid[np.sort(np.random.default_rng([seed, track, t]).choice(len(valid), size=m, replace=False))]
         chosen.append(valid)
-    return [pts for pts, _ in world_points_of(seq, [r[0] for r in requests], chosen, maps)]
+    return chosen

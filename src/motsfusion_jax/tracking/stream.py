@@ -12,7 +12,8 @@ KITTI MOTS files).
 
 Each stage runs as its frames arrive, the same functions the whole-sequence
 pipeline calls: stage 1's `TrackletBuilder`, the flow-linked points of each
-tracklet's newest frame pair (fitted, LOF-filtered, when the pair is complete), a
+tracklet's newest frame pair (fitted, LOF-filtered, when the pair is complete) and
+the first-frame points of the new tracklets (one back-projection for both), a
 tracklet's fused motion and ends when it ends, `online.OnlineMerger`'s linking and
 filling of frame ``t``, the masks of frame ``t`` made non-overlapping and
 numbered, and the output policy on what is known ``d`` frames later.  Memory is
@@ -34,15 +35,16 @@ from .config import load_config
 from .confirmation import FILL_FEATURES, TrackEvidence, mask_areas, reported
 from .fusion import (
     PAIR_BUCKET,
+    _centre_covariances,
     _entries,
     _FrameCache,
     _fit_and_fuse,
     _gather_and_filter,
     batched_fit,
     bucket,
-    first_frame_centres,
     iter_pair_points,
     point_information,
+    position_covariances,
 )
 from .merging import MergeResult, extrapolate_ends, extrapolation_steps, motion_model, tracklet_ends
 from .online import OnlineMerger, first_frame_end
@@ -241,11 +243,9 @@ class OnlineTracker:
         previous = list(self.builder.active)
         self.stream.add(detections, pose, depth, *flows)
         self.builder.step(t)
-        if t > 0:
-            self._fuse(t - 1, previous)
-        self._ended([tr for tr in previous if tr.frames[-1] != t])
         new = [tr for tr in self.builder.active if tr.start == t]
-        self._started(t, new)
+        first = self._project(t, previous, new)
+        self._ends([tr for tr in previous if tr.frames[-1] != t], new, first)
         fills = self.merger.step(t, new)
         self._frame(t, fills)
         return self._emit(t - self.delay)
@@ -256,18 +256,21 @@ class OnlineTracker:
         self.worker.shutdown(wait=False, cancel_futures=True)
         return self._emit(self.stream.num_frames - 1)
 
-    def _fuse(self, t: int, previous: list[Tracklet]) -> None:
-        """The frame pairs (t, t + 1) of the tracklets active at t, LOF-filtered and fitted on a worker thread
-        while the next frames' stages run (a tracklet's pairs are waited for when it ends)."""
-        fusion = self.configs["fusion"]
-        # a one-frame tracklet's points are its first frame's, kept by `_started`
-        pairs = [e for e in _entries(previous, t) if e[3] is not None]
-        pairs = list(iter_pair_points(self.stream, None, fusion, groups=[(t, pairs)], frames=self.frame_cache))
-        if not pairs:
-            return
-        job = self.worker.submit(self._fit_pairs, pairs)
-        for k, pair in enumerate(pairs):
-            self.pairs.setdefault(pair[0].id, []).append((job, k))
+    def _project(self, t: int, previous: list[Tracklet], new: list[Tracklet]) -> dict[int, np.ndarray]:
+        """Frame t's world points in one back-projection: those of the frame pairs (t - 1, t) of the tracklets
+        active at t - 1, LOF-filtered and fitted on a worker thread while the next frames' stages run (a
+        tracklet's pairs are waited for when it ends), and the first-frame points of the tracklets starting at
+        t (returned by tracklet id), as `fusion.first_frame_centres` samples them."""
+        # a one-frame tracklet's fused points are its first frame's: the pairs leave them out
+        groups = [(t - 1, [e for e in _entries(previous, t - 1) if e[3] is not None])] if t > 0 else []
+        groups.append((t, [(t, tr.id, tr, None) for tr in sorted(new, key=lambda tr: tr.id)]))
+        first: dict[int, np.ndarray] = {}
+        pairs = list(iter_pair_points(self.stream, None, self.configs["fusion"], first, groups=groups, frames=self.frame_cache))
+        if pairs:
+            job = self.worker.submit(self._fit_pairs, pairs)
+            for k, pair in enumerate(pairs):
+                self.pairs.setdefault(pair[0].id, []).append((job, k))
+        return first
 
     def _fit_pairs(self, pairs: list) -> list[tuple]:
         """``(pair, fit row, src, dst, inliers)`` of each pair: the LOF filter and the fit, as `fusion.fuse` does them."""
@@ -278,27 +281,28 @@ class OnlineTracker:
         fit = batched_fit(src, dst, inliers, info, fusion.fit_config())
         return [(pair, jax.tree_util.tree_map(lambda v: v[k], fit), src[k], dst[k], inliers[k]) for k, pair in enumerate(kept)]
 
-    def _ended(self, ended: list[Tracklet]) -> None:
-        """The fused motions and ends of the tracklets that ended, and their forward predictions."""
+    def _ends(self, ended: list[Tracklet], new: list[Tracklet], first: dict[int, np.ndarray]) -> None:
+        """The fused motions and ends of the tracklets that ended, and their forward predictions; the starts
+        of the ``new`` tracklets (their ``first`` points' centre), whose covariances come in the same call."""
         unlinked = [tr for tr in ended if tr.id not in self.starts]  # no first-frame centre: never linked or filled
         for tr in unlinked:
             self.pairs.pop(tr.id, None)
             self.singles.pop(tr.id, None)
         ended = [tr for tr in ended if tr.id in self.starts]
+        fusion = self.configs["fusion"]
+        starting = [tr for tr in new if len(first[tr.id])]
+        centres = [(tr.start, np.median(first[tr.id], axis=0)) for tr in starting]
+        if ended:
+            covariances = []
+            motions = self._fused(ended, lambda out: covariances.append(_centre_covariances(self.stream, out.values(),
+                                                                                            fusion.depth_model, centres)))
+            started = covariances[0]
+        else:
+            started = position_covariances(self.stream, [c[0] for c in centres], np.array([c[1] for c in centres]).reshape(-1, 3),
+                                           fusion.depth_model)
+        self._started(starting, centres, started, first)
         if not ended:
             return
-        rows = [job.result()[k] for tr in ended for job, k in self.pairs.pop(tr.id, [])]
-        n = len(rows)
-        padded = bucket(n, PAIR_BUCKET)
-        max_points = self.configs["fusion"].max_points
-        src, dst, inliers = (np.zeros((padded, max_points, 3), np.float32), np.zeros((padded, max_points, 3), np.float32),
-                             np.zeros((padded, max_points), bool))
-        for k, (_, _, a, b, keep) in enumerate(rows):
-            src[k], dst[k], inliers[k] = a, b, keep
-        # the rows' fits (each pair fitted when its second frame came) stacked as one padded `Se2Fit`
-        pad = lambda *values: np.concatenate([np.stack(values), np.zeros((padded - n,) + np.shape(values[0]), np.asarray(values[0]).dtype)])
-        fit = jax.tree_util.tree_map(pad, *[r[1] for r in rows]) if rows else None
-        motions = _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.configs["fusion"], fit)
         for tr in ended:
             self.singles.pop(tr.id, None)
         ends = tracklet_ends(ended, motions, self.configs["merging"], self.merge.model, starts=False)
@@ -311,17 +315,32 @@ class OnlineTracker:
         self.merge.ends.update(ends)
         self.merge.extrapolations.update(extrapolate_ends(ends, self.horizon, self.merge.model))
 
-    def _started(self, t: int, new: list[Tracklet]) -> None:
-        """The tracklets starting at t as an online tracker knows them: their first frame's centre (and points,
-        which are a one-frame tracklet's fused points)."""
+    def _fused(self, ended: list[Tracklet], covariances) -> dict:
+        """The ended tracklets' motions from their fitted pairs (each fitted when its second frame came), as
+        `fusion.fuse` makes them; ``covariances`` fills their centre covariances (`fusion._fit_and_fuse`)."""
+        rows = [job.result()[k] for tr in ended for job, k in self.pairs.pop(tr.id, [])]
+        n = len(rows)
+        padded = bucket(n, PAIR_BUCKET)
+        max_points = self.configs["fusion"].max_points
+        src, dst, inliers = (np.zeros((padded, max_points, 3), np.float32), np.zeros((padded, max_points, 3), np.float32),
+                             np.zeros((padded, max_points), bool))
+        for k, (_, _, a, b, keep) in enumerate(rows):
+            src[k], dst[k], inliers[k] = a, b, keep
+        # the rows' fits stacked as one padded `Se2Fit`
+        pad = lambda *values: np.concatenate([np.stack(values), np.zeros((padded - n,) + np.shape(values[0]), np.asarray(values[0]).dtype)])
+        fit = jax.tree_util.tree_map(pad, *[r[1] for r in rows]) if rows else None
+        return _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.configs["fusion"], fit,
+                             covariances)
+
+    def _started(self, starting: list[Tracklet], centres: list, covariances: np.ndarray, first: dict[int, np.ndarray]) -> None:
+        """The tracklets starting now as an online tracker knows them (`fusion.first_frame_centres`): their first
+        frame's centre, covariance and points (which are a one-frame tracklet's fused points)."""
         from .merging import TrackletEnds
 
-        first = first_frame_centres(self.stream, new, self.configs["fusion"])
-        for tr in new:
-            if tr.id in first:
-                self.singles[tr.id] = first[tr.id][2]
-                self.starts[tr.id] = first_frame_end(t, *first[tr.id], self.configs["merging"])
-                self.merge.ends[tr.id] = TrackletEnds(tr.id, tr.class_id, self.starts[tr.id], None)
+        for tr, (_, centre), cov in zip(starting, centres, covariances):
+            self.singles[tr.id] = first[tr.id]
+            self.starts[tr.id] = first_frame_end(tr.start, centre, cov, first[tr.id], self.configs["merging"])
+            self.merge.ends[tr.id] = TrackletEnds(tr.id, tr.class_id, self.starts[tr.id], None)
 
     def _frame(self, t: int, fills: list) -> None:
         """Frame t's entries made non-overlapping (`output.separated_rles`, as `output.to_tracks`) and numbered."""
