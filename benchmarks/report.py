@@ -237,8 +237,9 @@ def section_speed() -> list[str]:
         st = json.loads(stream.read_text())
         out += ["", f"The streaming API (`{st['command']}`): `OnlineTracker.step` frame by frame against "
                 f"`track_sequence(..., \"online\")` on the same frames held in memory, {st['stream_median']:.1f} against "
-                f"{st['online_median']:.1f} ms/frame (median of the per-round ratios {st['stream_over_online_median']:.2f}); records identical: "
-                f"{yes(st['identical_records'])}."]
+                f"{st['online_median']:.1f} ms/frame (median of the per-round ratios {st['stream_over_online_median']:.2f}), and against "
+                f"the online mode reading the sequence folder as `track --mode online` does, {st['online_disk_median']:.1f} ms/frame "
+                f"(ratio {st['stream_over_online_disk_median']:.2f}); records identical: {yes(st['identical_records'])}."]
     lof = load(BENCH, "lof_speed")
     out += ["", f"LOF outlier removal (`python benchmarks/lof_speed.py`): {lof['top_k_ms_per_chunk']:.1f} ms per chunk of "
             f"{lof['sets_per_chunk']} point sets in the JAX top-k against {lof['host_ms_per_chunk']:.1f} on the host "
