@@ -205,72 +205,90 @@ class FrameMasks:
         )
 
 
-class Flow:
+class _PixelMap:
+    """A per-pixel map held as ``(values, valid)``, or as one array marked where unknown (`marked`) whose
+    pixels are converted only as they are read (`at`, `window`); the dense form on first use only."""
+
+    __slots__ = ("_values", "_valid", "_marked")
+
+    def __init__(self, values: np.ndarray, valid: np.ndarray):
+        self._values, self._valid, self._marked = values, valid, None
+
+    @classmethod
+    def marked(cls, values: np.ndarray):
+        """The map of ``values`` that are marked where unknown as the class says (not copied)."""
+        out = cls.__new__(cls)
+        out._values = out._valid = None
+        out._marked = values
+        return out
+
+    @staticmethod
+    def _known(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(values, valid)`` of marked values: the class's conversion."""
+        raise NotImplementedError
+
+    def _dense(self) -> None:
+        if self._valid is None:
+            self._values, self._valid = self._known(self._marked)
+
+    @property
+    def valid(self) -> np.ndarray:
+        self._dense()
+        return self._valid
+
+    def at(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(values, valid)`` at row-major flat pixel indices, the values zero where invalid."""
+        if self._marked is None:
+            return self._gather(self._values, index), self._valid.reshape(-1)[index]
+        return self._known(self._gather(self._marked, index))
+
+    def window(self, y0: int, y1: int, x0: int, x1: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(values, valid)`` of the pixels ``[y0:y1, x0:x1]``, as `at`."""
+        if self._marked is None:
+            return self._values[y0:y1, x0:x1], self._valid[y0:y1, x0:x1]
+        return self._known(self._marked[y0:y1, x0:x1])
+
+    @staticmethod
+    def _gather(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+        return values.reshape(-1)[index]
+
+
+class Flow(_PixelMap):
     """Optical flow of one frame: pixel (u, v) of frame t moves to (u + du, v + dv).
 
     ``Flow(uv, valid)``: ``uv`` ``(h, w, 2)`` float32, zero wherever ``valid`` ``(h, w)`` is False (every reader
     and generator keeps this).  `Flow.marked` holds one ``(h, w, 2)`` array that is NaN (or infinite) where the
     flow is unknown, as a program hands its flow network's output over: the stages read it only at the pixels
-    they need (`at`, `window`), so the whole image is converted only if ``uv`` or ``valid`` is asked for.
+    they need (`at`: ``(n, 2)`` and ``(n,)``; `window`), so the whole image is converted only if ``uv`` or
+    ``valid`` is asked for.
     """
 
-    __slots__ = ("_uv", "_valid", "_marked")
-
-    def __init__(self, uv: np.ndarray, valid: np.ndarray):
-        self._uv, self._valid, self._marked = uv, valid, None
-
-    @classmethod
-    def marked(cls, values: np.ndarray) -> "Flow":
-        """A flow from ``(h, w, 2)`` floats that are non-finite where the flow is unknown (not copied)."""
-        flow = cls.__new__(cls)
-        flow._uv = flow._valid = None
-        flow._marked = values
-        return flow
+    __slots__ = ()
 
     @property
     def uv(self) -> np.ndarray:
-        if self._uv is None:
-            self._uv, self._valid = _known_flow(self._marked)
-        return self._uv
+        self._dense()
+        return self._values
 
-    @property
-    def valid(self) -> np.ndarray:
-        if self._valid is None:
-            self._uv, self._valid = _known_flow(self._marked)
-        return self._valid
+    @staticmethod
+    def _known(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Float32 flow zero where either channel is not finite, and where both are."""
+        # the two channels tested apart: a reduction over a last axis of 2 is many times slower in NumPy
+        ok = np.isfinite(values[..., 0])
+        ok &= np.isfinite(values[..., 1])
+        uv = values.astype(np.float32, copy=True)
+        uv[~ok] = 0.0
+        return uv, ok
 
-    def at(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(uv, valid)`` at row-major flat pixel indices: ``(n, 2)`` float32, zero where invalid, and ``(n,)`` bool."""
-        if self._marked is None:
-            return _gather_pairs(self._uv, index), self._valid.reshape(-1)[index]
-        return _known_flow(_gather_pairs(self._marked, index))
-
-    def window(self, y0: int, y1: int, x0: int, x1: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(uv, valid)`` of the pixels ``[y0:y1, x0:x1]``, as `at`."""
-        if self._marked is None:
-            return self._uv[y0:y1, x0:x1], self._valid[y0:y1, x0:x1]
-        return _known_flow(self._marked[y0:y1, x0:x1])
+    @staticmethod
+    def _gather(uv: np.ndarray, index: np.ndarray) -> np.ndarray:
+        # a contiguous float32 (du, dv) read as one 8-byte element: a 1-D gather, several times faster than a gather of rows
+        if uv.dtype == np.float32 and uv.flags.c_contiguous:
+            return uv.reshape(-1, 2).view(np.uint64)[:, 0][index].view(np.float32).reshape(-1, 2)
+        return uv.reshape(-1, 2)[index]
 
 
-def _gather_pairs(uv: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """``uv.reshape(-1, 2)[index]``; a contiguous float32 array is read as one 8-byte element per pixel (a 1-D
-    gather, several times faster than a gather of rows)."""
-    if uv.dtype == np.float32 and uv.flags.c_contiguous:
-        return uv.reshape(-1, 2).view(np.uint64)[:, 0][index].view(np.float32).reshape(-1, 2)
-    return uv.reshape(-1, 2)[index]
-
-
-def _known_flow(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(uv, valid)`` of NaN-marked flow values ``(..., 2)``: float32 zero where either channel is not finite."""
-    # the two channels tested apart: a reduction over a last axis of 2 is many times slower in NumPy
-    ok = np.isfinite(values[..., 0])
-    ok &= np.isfinite(values[..., 1])
-    uv = values.astype(np.float32, copy=True)
-    uv[~ok] = 0.0
-    return uv, ok
-
-
-class Depth:
+class Depth(_PixelMap):
     """Depth of one frame's pixels (z in metres), dense or sparse.
 
     ``Depth(depth, valid)``: ``depth`` ``(h, w)`` float32, 0 wherever ``valid`` ``(h, w)`` is False.  `Depth.marked`
@@ -278,63 +296,33 @@ class Depth:
     pixels the stages need (`at`, `window`, `measured`) as `Flow.marked` is.
     """
 
-    __slots__ = ("_depth", "_valid", "_marked")
-
-    def __init__(self, depth: np.ndarray, valid: np.ndarray):
-        self._depth, self._valid, self._marked = depth, valid, None
-
-    @classmethod
-    def marked(cls, values: np.ndarray) -> "Depth":
-        """A depth map from ``(h, w)`` floats, unknown where not finite and positive (not copied)."""
-        depth = cls.__new__(cls)
-        depth._depth = depth._valid = None
-        depth._marked = values
-        return depth
+    __slots__ = ()
 
     @property
     def depth(self) -> np.ndarray:
-        if self._depth is None:
-            self._depth, self._valid = _known_depth(self._marked)
-        return self._depth
-
-    @property
-    def valid(self) -> np.ndarray:
-        if self._valid is None:
-            self._depth, self._valid = _known_depth(self._marked)
-        return self._valid
+        self._dense()
+        return self._values
 
     @property
     def density(self) -> float:
         return float(self.valid.mean())
 
-    def at(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(depth, valid)`` at row-major flat pixel indices: float32, 0 where invalid, and bool."""
-        if self._marked is None:
-            return self._depth.reshape(-1)[index], self._valid.reshape(-1)[index]
-        return _known_depth(self._marked.reshape(-1)[index])
-
-    def window(self, y0: int, y1: int, x0: int, x1: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(depth, valid)`` of the pixels ``[y0:y1, x0:x1]``, as `at`."""
-        if self._marked is None:
-            return self._depth[y0:y1, x0:x1], self._valid[y0:y1, x0:x1]
-        return _known_depth(self._marked[y0:y1, x0:x1])
+    @staticmethod
+    def _known(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Float32 depth, valid where finite and above 0, 0 elsewhere."""
+        z = values.astype(np.float32, copy=False)
+        valid = z > 0  # False at NaN
+        valid &= z < np.inf
+        return np.where(valid, z, np.float32(0)), valid
 
     def measured(self) -> np.ndarray:
         """``(h, w)`` bool: where the map has a depth above 0 (``valid`` and ``depth > 0``)."""
         if self._marked is None:
-            return self._valid & (self._depth > 0)
+            return self._valid & (self._values > 0)
         z = self._marked.astype(np.float32, copy=False)
         has = z > 0  # False at NaN
         has &= z < np.inf
         return has
-
-
-def _known_depth(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(depth, valid)`` of marked depth values: float32, valid where finite and above 0, 0 elsewhere."""
-    z = values.astype(np.float32, copy=False)
-    valid = z > 0  # False at NaN
-    valid &= z < np.inf
-    return np.where(valid, z, np.float32(0)), valid
 
 
 class FrameSource(Protocol):

@@ -266,8 +266,9 @@ def iter_pair_points(seq: Sequence, tracklets: list[Tracklet] | None, config: Fu
     Visited frame by frame, so each frame's inputs are decoded once; the pairs of consecutive frames
     are back-projected together (one `world_points_of` call per about `WORLD_BATCH_POINTS` points).
     ``singles``, a dict, receives the points of every one-frame tracklet (`sampled_frame_points`) in
-    the same pass, back-projected in the same calls as the pairs.  ``groups`` gives the pairs as `pair_groups` does, instead of ``tracklets``
-    (`fuse_with_tracklets` hands them over while stage 1 runs); ``frames``, a `_FrameCache` of ``seq`` kept
+    the same pass, back-projected in the same calls as the pairs.  ``groups`` gives the pairs as
+    `pair_groups` does, instead of ``tracklets`` (`fuse_with_tracklets` hands them over while stage 1
+    runs; `stream` adds its new tracklets as one-frame entries); ``frames``, a `_FrameCache` of ``seq`` kept
     by a caller that visits the frames over several calls (`stream`), holds what was read of them.
     """
     h, w = seq.image_size
