@@ -32,8 +32,18 @@ def frame_arrays(seq, t: int) -> tuple[tuple, dict]:
 
 @pytest.fixture(scope="module")
 def street():
-    seq, _ = generate(synth_street(num_frames=FRAMES), SensorConfig())
-    return seq.in_memory()
+    """The street, its flow unknown in a few bands (the rendered flow is known everywhere): the trackers must
+    read unknown flow as the stream's NaN says it."""
+    from motsfusion_jax.host.sequence import Flow, Sequence
+
+    seq = generate(synth_street(num_frames=FRAMES), SensorConfig())[0].in_memory()
+    h, w = seq.image_size
+    known = (np.arange(h)[:, None] % 40 >= 6) & (np.arange(w)[None, :] % 90 >= 10)
+    holes = lambda f: None if f is None else Flow(np.where((f.valid & known)[..., None], f.uv, 0).astype(np.float32), f.valid & known)
+    n = seq.num_frames
+    return Sequence.from_arrays(seq.name, seq.calib, seq.poses, seq.image_size, detections=[seq.detections(t) for t in range(n)],
+                                flow_forward=[holes(seq.flow_forward(t)) for t in range(n)],
+                                flow_backward=[holes(seq.flow_backward(t)) for t in range(n)], depth=[seq.depth(t) for t in range(n)])
 
 
 @pytest.mark.slow
@@ -109,3 +119,19 @@ def test_boolean_masks_and_disparity_are_the_same_frame(street):
         got_a = a.step(*args, depth=depth, **kwargs)
         got_b = b.step(masks, *args[1:], disparity=disparity, **kwargs)
         assert [(r.frame, r.track_id, r.rle) for r in got_a] == [(r.frame, r.track_id, r.rle) for r in got_b]
+
+
+@pytest.mark.slow
+def test_a_sequence_of_nan_marked_depth_and_flow_tracks_as_its_dense_form(street):
+    from motsfusion_jax.host.sequence import Depth, Flow, Sequence
+
+    n = street.num_frames
+    flow = lambda f: None if f is None else Flow.marked(np.where(f.valid[..., None], f.uv, np.nan))
+    marked = Sequence.from_arrays(street.name, street.calib, street.poses, street.image_size,
+                                  detections=[street.detections(t) for t in range(n)],
+                                  flow_forward=[flow(street.flow_forward(t)) for t in range(n)],
+                                  flow_backward=[flow(street.flow_backward(t)) for t in range(n)],
+                                  depth=[Depth.marked(np.where(street.depth(t).valid, street.depth(t).depth, np.nan)) for t in range(n)])
+    full = track_sequence(street, "full")
+    assert full.recovered  # recovery reads depth and flow windows too
+    assert mots_text(track_sequence(marked, "full").tracks.to_mots_records()) == mots_text(full.tracks.to_mots_records())
