@@ -310,19 +310,22 @@ class Depth(_PixelMap):
     @staticmethod
     def _known(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Float32 depth, valid where finite and above 0, 0 elsewhere."""
+        z, valid = Depth._positive(values)
+        return np.where(valid, z, np.float32(0)), valid
+
+    @staticmethod
+    def _positive(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Marked values as float32, and where they are finite and above 0."""
         z = values.astype(np.float32, copy=False)
         valid = z > 0  # False at NaN
         valid &= z < np.inf
-        return np.where(valid, z, np.float32(0)), valid
+        return z, valid
 
     def measured(self) -> np.ndarray:
         """``(h, w)`` bool: where the map has a depth above 0 (``valid`` and ``depth > 0``)."""
         if self._marked is None:
             return self._valid & (self._values > 0)
-        z = self._marked.astype(np.float32, copy=False)
-        has = z > 0  # False at NaN
-        has &= z < np.inf
-        return has
+        return self._positive(self._marked)[1]  # no dense depth made for this
 
 
 class FrameSource(Protocol):

@@ -44,7 +44,6 @@ from .fusion import (
     bucket,
     iter_pair_points,
     point_information,
-    position_covariances,
 )
 from .merging import MergeResult, extrapolate_ends, extrapolation_steps, motion_model, tracklet_ends
 from .online import OnlineMerger, first_frame_end
@@ -292,14 +291,9 @@ class OnlineTracker:
         fusion = self.configs["fusion"]
         starting = [tr for tr in new if len(first[tr.id])]
         centres = [(tr.start, np.median(first[tr.id], axis=0)) for tr in starting]
-        if ended:
-            covariances = []
-            motions = self._fused(ended, lambda out: covariances.append(_centre_covariances(self.stream, out.values(),
-                                                                                            fusion.depth_model, centres)))
-            started = covariances[0]
-        else:
-            started = position_covariances(self.stream, [c[0] for c in centres], np.array([c[1] for c in centres]).reshape(-1, 3),
-                                           fusion.depth_model)
+        # the motions' centre covariances are filled below, in the call that gives the new tracklets' too
+        motions = self._fused(ended, lambda out: None) if ended else {}
+        started = _centre_covariances(self.stream, motions.values(), fusion.depth_model, centres)
         self._started(starting, centres, started, first)
         if not ended:
             return
