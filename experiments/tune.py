@@ -5,8 +5,10 @@ fold the policy's thresholds (`ConfirmationConfig`) are chosen on the other
 nine sequences, maximising HOTA + sMOTSA of the default mode (``full``), and
 scored on the fold's three: first a class's minimum detections per track and
 minimum mean detection score (a grid), then, with those fixed, the minimum
-score of a reported detection, then the minimum pixels of a reported mask, then, with those fixed, the rule for
-its recovered entries: either the stricter evidence of a grid (minimum
+score of a reported detection, then the minimum pixels of a reported mask, then whether an entry model
+(`confirmation.entry_inputs`: a logistic model of whether a detected entry matches an object, fitted on the
+nine sequences' entries of the tracks the base reports, `labelled_entries`) replaces those two floors for
+detected entries (the mask floor then holds for fills only), and at which confidence (0.4, 0.5 or 0.6), then, with those fixed, the rule for its recovered entries: either the stricter evidence of a grid (minimum
 detections to fill, maximum frames from a fill to the track's nearest
 detection) or the fill model, a logistic confidence fitted on the nine
 sequences' audited fills (`fill_audit.fit_models`), keeping the fills more
@@ -34,6 +36,7 @@ import dataclasses
 import itertools
 import json
 import sys
+import typing
 from pathlib import Path
 
 import common
@@ -64,11 +67,36 @@ MIN_MASK_AREA = (0, 50, 100, 200, 300, 400)
 CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car", "pedestrian")}
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap", "fill_model", "min_fill_confidence",
-          "min_detection_score", "min_mask_area")
+          "min_detection_score", "min_mask_area", "entry_model", "min_entry_confidence")
 MIN_FILL_CONFIDENCE = 0.5  # a fill more likely right than wrong
 #: the fill model's confidence floors tried: more likely right than wrong, and stricter (a fill right at IoU 0.5
 #: scores less than a detection in sMOTSA, and a wrong one costs a whole false positive)
 FILL_CONFIDENCES = (MIN_FILL_CONFIDENCE, 0.65, 0.8)
+#: the entry model's confidence floors tried (it replaces the detection-score and mask-area floors)
+ENTRY_CONFIDENCES = (0.4, 0.5, 0.6)
+#: what a setting shorter than `FIELDS` (a base pair, or one of an earlier `tune.json`) means by the fields it lacks:
+#: every fill, no floor, no entry model
+LATER_DEFAULTS = {"min_detections_to_fill": 1, "max_fill_gap": NO_LIMIT, "fill_model": (), "min_fill_confidence": MIN_FILL_CONFIDENCE,
+                  "min_detection_score": 0.0, "min_mask_area": 0, "entry_model": (), "min_entry_confidence": 0.5}
+
+
+def full_setting(setting) -> tuple:
+    """``setting`` with every field of `FIELDS` (those it lacks at `LATER_DEFAULTS`), its models as tuples
+    (`tune.json` stores them as lists)."""
+    setting = tuple(tuple(v) if isinstance(v, list) else v for v in setting)
+    return setting + tuple(LATER_DEFAULTS[name] for name in FIELDS[len(setting):])
+
+
+def changed(setting: tuple, **values) -> tuple:
+    """``setting`` (all of `FIELDS`) with some fields replaced."""
+    out = list(full_setting(setting))
+    for name, value in values.items():
+        out[FIELDS.index(name)] = value
+    return tuple(out)
+
+
+def field(setting: tuple, name: str):
+    return full_setting(setting)[FIELDS.index(name)]
 
 
 def base_settings(source: str) -> list[tuple]:
@@ -79,56 +107,54 @@ def base_settings(source: str) -> list[tuple]:
 def score_settings(base: tuple) -> list[tuple]:
     """The second pass on top of a chosen base: the minimum score of a reported detection (the first entry:
     the base itself)."""
-    return [base[:6] + (floor, _area(base)) for floor in MIN_DETECTION_SCORE]
+    return [changed(base, min_detection_score=floor) for floor in MIN_DETECTION_SCORE]
 
 
 def area_settings(base: tuple) -> list[tuple]:
     """The third pass on top of a chosen base: the minimum pixels of a reported mask (the first entry: the
     base itself)."""
-    return [base[:7] + (area,) for area in MIN_MASK_AREA]
+    return [changed(base, min_mask_area=area) for area in MIN_MASK_AREA]
+
+
+def entry_settings(base: tuple, model: tuple = ()) -> list[tuple]:
+    """The fourth pass on top of a chosen base (the first entry: the base itself): the entry model (when there
+    is one) in place of the base's detection-score floor and, for detected entries, its mask-area floor (which
+    then holds for fills only), at each of `ENTRY_CONFIDENCES`."""
+    return [full_setting(base)] + [changed(base, min_detection_score=0.0, entry_model=model, min_entry_confidence=c)
+                                   for c in ENTRY_CONFIDENCES if model]
 
 
 def fill_settings(base: tuple, model: tuple = ()) -> list[tuple]:
-    """The second pass on top of a chosen base (the first entry: the base itself): the fill thresholds'
+    """The last pass on top of a chosen base (the first entry: the base itself): the fill thresholds'
     grid, no fills at all (as ``nofill``), and the fill model alone (when there is one)."""
-    floor, area = base[6], _area(base)
-    grid = [(base[0], base[1], need, gap, (), MIN_FILL_CONFIDENCE, floor, area)
+    grid = [changed(base, min_detections_to_fill=need, max_fill_gap=gap, fill_model=(), min_fill_confidence=MIN_FILL_CONFIDENCE)
             for need, gap in itertools.product(MIN_DETECTIONS_TO_FILL, MAX_FILL_GAP)]
     grid.append(no_fills(base))
-    return grid + [(base[0], base[1], 1, NO_LIMIT, model, confidence, floor, area) for confidence in FILL_CONFIDENCES if model]
+    return grid + [changed(base, min_detections_to_fill=1, max_fill_gap=NO_LIMIT, fill_model=model, min_fill_confidence=confidence)
+                   for confidence in FILL_CONFIDENCES if model]
 
 
 def no_fills(setting: tuple) -> tuple:
     """The same setting reporting no fill (`full` then reports what `nofill` does: no track has
     ``NO_LIMIT`` detections)."""
-    return (setting[0], setting[1], NO_LIMIT, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting), _area(setting))
+    return changed(setting, min_detections_to_fill=NO_LIMIT, max_fill_gap=NO_LIMIT, fill_model=(), min_fill_confidence=MIN_FILL_CONFIDENCE)
 
 
 def unfilled(setting: tuple) -> tuple:
     """The same setting without fill rules."""
-    return (setting[0], setting[1], 1, NO_LIMIT, (), MIN_FILL_CONFIDENCE, _floor(setting), _area(setting))
-
-
-def _floor(setting: tuple) -> float:
-    """A setting's minimum detection score (0 for a base pair)."""
-    return setting[6] if len(setting) > 6 else 0.0
-
-
-def _area(setting: tuple) -> int:
-    """A setting's minimum mask area (0 where it has none: a base pair, or a setting of an earlier `tune.json`)."""
-    return setting[7] if len(setting) > 7 else 0
+    return changed(setting, min_detections_to_fill=1, max_fill_gap=NO_LIMIT, fill_model=(), min_fill_confidence=MIN_FILL_CONFIDENCE)
 
 
 def setting_from_json(pick: list) -> tuple:
-    """A setting as `tune.json` stores it (its fill model a list) back as the tuple the grids use."""
-    return tuple(tuple(v) if isinstance(v, list) else v for v in pick)
+    """A setting as `tune.json` stores it back as the tuple the grids use (`full_setting`)."""
+    return full_setting(pick)
 
 
 def policy(cls: str, setting: tuple):
     from motsfusion_jax.tracking import ConfirmationConfig
 
     off = ConfirmationConfig(**OFF)
-    return dataclasses.replace(off, **{name: getattr(off, name).replace(cls, value) for name, value in zip(FIELDS, setting)})
+    return dataclasses.replace(off, **{name: getattr(off, name).replace(cls, value) for name, value in zip(FIELDS, full_setting(setting))})
 
 
 def frame_areas(frames) -> list:
@@ -139,6 +165,41 @@ def frame_areas(frames) -> list:
     return [np.asarray(coco.area(f.tr_masks) if f.tr_masks else np.zeros(0), float) for f in frames]
 
 
+class Loaded(typing.NamedTuple):
+    """One mode's unconfirmed result on one sequence as the policy reads it: the loaded frames
+    (`evaluation.mots.load_sequence`) and, per result entry in their order, its frame, track id,
+    whether it is a fill (with its `FILL_FEATURES` row) and its mask's pixels; each track's evidence."""
+
+    frames: list
+    at: object
+    ids: object
+    evidence: dict
+    recovered: object
+    features: object
+    areas: object
+
+
+def load_result(data: str, results: str, seq: str, mode: str) -> Loaded:
+    import numpy as np
+
+    from motsfusion_jax.evaluation.mots import load_sequence
+    from motsfusion_jax.host.formats.kitti import read_poses
+    from motsfusion_jax.tracking import TrackEvidence
+    from motsfusion_jax.tracking.confirmation import fill_rows
+
+    n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
+    frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / mode / f"{seq}.txt", n)
+    tracks = json.loads((Path(results) / mode / "details" / f"{seq}.json").read_text())["tracks"]
+    evidence = {int(tid): TrackEvidence(t["class_id"], np.asarray(t["frames"], int), np.asarray(t["scores"], float),
+                                        np.array([np.nan if a is None else a for a in t["areas"]], float))
+                for tid, t in tracks.items()}
+    fills = {(int(row[0]), int(tid)): row[1:] for tid, t in tracks.items() for row in t["fills"]}
+    at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
+    ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
+    recovered, features = fill_rows(list(zip(at.tolist(), ids.tolist())), fills)
+    return Loaded(frames, at, ids, evidence, recovered, features, np.concatenate(frame_areas(frames)))
+
+
 def policy_results(data: str, results: str, seq: str, mode: str):
     """One mode's unconfirmed result on one sequence, and a function giving it under a class's policy setting.
 
@@ -146,29 +207,65 @@ def policy_results(data: str, results: str, seq: str, mode: str):
     policy reports, exactly as `track_sequence` would have written them."""
     import numpy as np
 
-    from motsfusion_jax.evaluation.mots import load_sequence, selected
-    from motsfusion_jax.host.formats.kitti import read_poses
-    from motsfusion_jax.tracking import TrackEvidence, reported
-    from motsfusion_jax.tracking.confirmation import fill_rows
+    from motsfusion_jax.evaluation.mots import selected
+    from motsfusion_jax.tracking import reported
 
-    n = len(read_poses(Path(data) / "poses" / f"{seq}.txt"))
-    frames = load_sequence(Path(data) / "instances_txt" / f"{seq}.txt", Path(results) / mode / f"{seq}.txt", n)
-    tracks = json.loads((Path(results) / mode / "details" / f"{seq}.json").read_text())["tracks"]
-    evidence = {int(tid): TrackEvidence(t["class_id"], np.asarray(t["frames"], int), np.asarray(t["scores"], float))
-                for tid, t in tracks.items()}
-    fills = {(int(row[0]), int(tid)): row[1:] for tid, t in tracks.items() for row in t["fills"]}
-    at = np.concatenate([np.full(len(f.tr_ids), t) for t, f in enumerate(frames)]).astype(int)
-    ids = np.concatenate([f.tr_ids for f in frames]).astype(int)
-    recovered, features = fill_rows(list(zip(at.tolist(), ids.tolist())), fills)
-    areas = np.concatenate(frame_areas(frames))
-    splits = np.cumsum([len(f.tr_ids) for f in frames])[:-1]
+    r = load_result(data, results, seq, mode)
+    splits = np.cumsum([len(f.tr_ids) for f in r.frames])[:-1]
 
     def apply(cls: str, setting: tuple):
-        keep = reported(at, ids, evidence, policy(cls, setting), online=mode.startswith("online"), recovered=recovered,
-                        features=features, areas=areas)
-        return selected(frames, np.split(keep, splits))
+        keep = reported(r.at, r.ids, r.evidence, policy(cls, setting), online=mode.startswith("online"), recovered=r.recovered,
+                        features=r.features, areas=r.areas)
+        return selected(r.frames, np.split(keep, splits))
 
-    return frames, apply
+    return r.frames, apply
+
+
+def labelled_entries(data: str, results: str, seq: str) -> dict:
+    """Every entry of the default mode's unconfirmed result on one sequence, as an entry model is fitted on
+    them: its class, its track's detections and mean score, whether it is a fill, its mask's pixels, its
+    `ENTRY_INPUTS` row (`confirmation.entry_rows`) and its label against the ground truth: 1 where it
+    matches an object of its class (mask IoU >= 0.5), -1 where it does not but lies more than half in an
+    ignore region (TrackEval then drops it: neither right nor wrong), else 0 (a false positive)."""
+    import numpy as np
+    from pycocotools import mask as coco
+
+    from motsfusion_jax.tracking import ConfirmationConfig
+    from motsfusion_jax.tracking.confirmation import entry_rows
+
+    r = load_result(data, results, seq, SELECT_MODE)
+    label = []
+    for f in r.frames:
+        same = f.gt_classes[:, None] == f.tr_classes[None, :]
+        best = np.where(same, f.similarity, 0.0).max(axis=0) if len(f.gt_ids) else np.zeros(len(f.tr_ids))
+        ignored = (np.asarray(coco.iou(f.tr_masks, [f.ignore], [1]), float).reshape(-1) > 0.5 if f.ignore and f.tr_masks
+                   else np.zeros(len(f.tr_ids), bool))
+        label.append(np.where(best >= 0.5, 1, np.where(ignored, -1, 0)))
+    ev = [r.evidence[int(i)] for i in r.ids]
+    return {"class": np.concatenate([f.tr_classes for f in r.frames]).astype(int), "fill": r.recovered, "areas": r.areas,
+            "detections": np.array([e.detections for e in ev]), "mean_score": np.array([e.mean_score for e in ev]),
+            "rows": entry_rows(r.at, r.ids, r.evidence, ConfirmationConfig(**OFF), r.areas), "label": np.concatenate(label)}
+
+
+def fit_entry_model(entries: dict[str, dict], seqs: list[str], cls: str, base: tuple) -> tuple:
+    """The entry model (`confirmation.fit_fill_model`, a logistic regression) of a class fitted on the detected
+    entries with masks of ``seqs`` in the tracks ``base`` reports (its minimum detections and mean score),
+    right against wrong (entries in ignore regions left out); () where there are none."""
+    import numpy as np
+
+    from motsfusion_jax.evaluation.mots import CLASS_NAMES
+    from motsfusion_jax.tracking.confirmation import fit_fill_model
+
+    cid = {name: c for c, name in CLASS_NAMES.items()}[cls]
+    rows, right = [], []
+    for s in seqs:
+        e = entries[s]
+        use = ((e["class"] == cid) & ~e["fill"] & np.isfinite(e["areas"]) & (e["label"] >= 0)
+               & (e["detections"] >= base[0]) & (e["mean_score"] >= base[1]))
+        rows.append(e["rows"][use])
+        right.append(e["label"][use] == 1)
+    rows, right = np.concatenate(rows), np.concatenate(right)
+    return fit_fill_model(rows, right) if len(right) and 0 < right.sum() < len(right) else ()
 
 
 def _score_sequence(data: str, results: str, seq: str, wanted: dict) -> tuple[str, dict]:
@@ -201,18 +298,30 @@ def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple]) -> tupl
 
 
 def describe(setting: tuple) -> str:
-    need, floor, fill_need, gap, model, confidence, detection = setting[:7]
+    need, floor, fill_need, gap, model, confidence, detection, area, entry, entry_confidence = full_setting(setting)
     if model:
         rule = f"model >= {confidence:g}"
     elif fill_need >= NO_LIMIT:
         rule = "no fills"
     else:
         rule = f"{fill_need} / {'-' if gap >= NO_LIMIT else gap}"
-    return f"{need} / {floor:g} / {detection:g} / {_area(setting)} / {rule}"
+    floors = f"entry model >= {entry_confidence:g} (fills: {area})" if entry else f"{detection:g} / {area}"
+    return f"{need} / {floor:g} / {floors} / {rule}"
 
 
 def _labelled(data: str, results: str, seq: str) -> tuple[str, list]:
     return seq, fill_audit.labelled_fills(Path(data), Path(results), seq)
+
+
+def _entries(data: str, results: str, seq: str) -> tuple[str, dict]:
+    return seq, labelled_entries(data, results, seq)
+
+
+def entries(args, data: Path, results: Path, seqs: list[str], label: str) -> dict[str, dict]:
+    """`labelled_entries` of every sequence, one worker per sequence."""
+    with worker_pool(args.workers) as pool:
+        jobs = [pool.submit(_entries, str(data), str(results), s) for s in seqs]
+        return dict(job.result() for job in tqdm(jobs, desc=label, unit="seq"))
 
 
 def labelled(args, data: Path, results: Path, seqs: list[str], label: str) -> dict[str, list]:
@@ -252,6 +361,13 @@ def main(argv=None) -> int:
         score(args, data, run["results"], seqs, {(m, c): sorted({a for o in areas[c] for a in o}, key=repr) for m in MODES for c in classes},
               grid, f"mask-area policies ({source})")
         bases = {c: [choose(grid, train, c, o) for train, o in zip(trains, areas[c])] for c in classes}
+        # then each base's entry model, fitted on its nine sequences' full-mode entries (and the all-twelve one)
+        entries_of = entries(args, data, run["results"], seqs, f"labelling entries ({source})")
+        entry_models = {c: [fit_entry_model(entries_of, train, c, b) for train, b in zip(trains, bases[c])] for c in classes}
+        judged = {c: [entry_settings(b, m) for b, m in zip(bases[c], entry_models[c])] for c in classes}
+        score(args, data, run["results"], seqs, {(m, c): sorted({j for o in judged[c] for j in o}, key=repr) for m in MODES for c in classes},
+              grid, f"entry-model policies ({source})")
+        bases = {c: [choose(grid, train, c, o) for train, o in zip(trains, judged[c])] for c in classes}
         # each fold's fill model, fitted on its nine sequences' full-mode fills under its base (and the all-twelve one)
         fills_of = labelled(args, data, run["results"] / SELECT_MODE, seqs, f"auditing fills ({source})")
         models = {c: [fill_audit.fit_models(fills_of, train, c, b[0], b[1]) for train, b in zip(trains, bases[c])] for c in classes}
@@ -297,7 +413,7 @@ def main(argv=None) -> int:
              f"Thresholds chosen per fold on the other nine sequences (best HOTA + sMOTSA of `{SELECT_MODE}`), "
              "applied to every mode; the held-out rows pool the twelve sequences, each scored with the thresholds "
              "of the fold that held it out."]
-    extra = ["", "## Thresholds chosen (min detections / min mean score / min detection score / min mask area / fill rule: "
+    extra = ["", "## Thresholds chosen (min detections / min mean score / min detection score / min mask area, or the entry model / fill rule: "
              "min detections to fill / max fill gap, or the fill model)", "",
              "| detections | class | " + " | ".join(f"without fold {k}" for k in range(len(FOLDS))) + " | all twelve | shipped |",
              "|" + "---|" * (4 + len(FOLDS))]

@@ -14,7 +14,7 @@ from motsfusion_jax.tracking.tracklets import Tracklet
 
 CAR, PED = 1, 2
 OFF = ConfirmationConfig(min_detections=1, min_mean_score=0.0, min_detections_to_fill=1, max_fill_gap=NO_GAP_LIMIT, fill_model=(),
-                         min_detection_score=0.0, min_mask_area=0)
+                         min_detection_score=0.0, min_mask_area=0, entry_model=())
 
 
 def policy(**thresholds) -> ConfirmationConfig:
@@ -89,6 +89,50 @@ def test_no_mask_smaller_than_the_minimum_area_is_reported_detected_or_filled():
         reported(frames, ids, evidence, config, recovered=fill)
     with pytest.raises(ValueError, match="min_mask_area's car must be at least 0"):
         policy(car_min_mask_area=-1)
+
+
+def test_an_entry_model_judges_each_detected_entry_with_a_mask():
+    """The entry model's inputs are what `reported` judges (`entry_rows`): here a model that reads only the share
+    of its detection's mask an entry kept drops the one that lost most of it; a box without a mask, a fill and
+    the other class are not judged; online, the track's far end is its last detection known by then."""
+    from motsfusion_jax.tracking.confirmation import ENTRY_INPUTS, entry_rows
+
+    evidence = {1: TrackEvidence(CAR, np.arange(10), np.full(10, 0.95), np.full(10, 1000.0)),
+                2: TrackEvidence(PED, np.array([0, 1]), np.full(2, 0.9), np.full(2, 500.0))}
+    frames, ids = np.array([*range(11), 0, 1]), np.array([1] * 11 + [2, 2])
+    areas = np.array([1000.0] * 11 + [100.0, 100.0])
+    areas[4], areas[6], areas[10] = 400.0, np.nan, 50.0  # frame 4 lost 60 % of its mask, 6 is a box, 10 a fill
+    fill = frames == 10
+    fill[11:] = False
+    config = policy(car_entry_model=(-2.0, 0.0, 0.0, 4.0, 0.0, 0.0, 0.0))
+    for online in (False, True):
+        keep = reported(frames, ids, evidence, config, online=online, recovered=fill, areas=areas)
+        assert keep.tolist() == [t != 4 for t in range(11)] + [True, True]
+    rows = entry_rows(frames[:10], ids[:10], evidence, config, areas[:10])
+    assert rows.shape == (10, len(ENTRY_INPUTS))
+    assert rows[4, 2] == pytest.approx(0.4) and rows[6, 2] == 1.0 and rows[0, 1] == pytest.approx(np.log(1000) / 3)
+    assert rows[:, 5] == pytest.approx(np.log1p(np.minimum(np.arange(10), 9 - np.arange(10))) / 2)
+    online = entry_rows(frames[:10], ids[:10], evidence, policy(car_min_detections=3), areas[:10], online=True)  # delay 2
+    assert online[:, 5] == pytest.approx(np.log1p(np.minimum(np.arange(10), np.minimum(np.arange(10) + 2, 9) - np.arange(10))) / 2)
+    # under a model, which weighs a detected mask's size itself, the mask floor holds for fills only
+    evidence[1].areas[2] = areas[2] = 300.0  # a small mask, kept whole
+    floored = dataclasses.replace(config, min_mask_area=PerClass(600, 0))
+    keep = reported(frames, ids, evidence, floored, recovered=fill, areas=areas)
+    assert keep.tolist() == [t not in (4, 10) for t in range(11)] + [True, True]
+    with pytest.raises(ValueError, match="entry model needs the entries' mask areas"):
+        reported(frames, ids, evidence, config)
+    with pytest.raises(ValueError, match="entry_model's car must hold 7 weights"):
+        policy(car_entry_model=(1.0, 2.0))
+
+
+def test_evidence_keeps_each_detections_mask_pixels():
+    from motsfusion_jax.host.rle import pixels_to_rle
+
+    real = Tracklet(1, CAR, frames=[3, 4], scores=[0.8, 0.6], masks=[pixels_to_rle(np.arange(n), 4, 4) for n in (1, 2)])
+    ev = track_evidence([real], {1: 7})[7]
+    assert ev.areas_at(np.array([3, 4, 5])) == pytest.approx([1.0, 2.0, np.nan], nan_ok=True)
+    boxes = track_evidence([Tracklet(2, CAR, frames=[3], scores=[0.8])], {2: 8})[8]  # no masks: unknown
+    assert np.isnan(boxes.areas_at(np.array([3]))).all()
 
 
 def test_online_policy_waits_its_delay_and_never_looks_further():
@@ -252,12 +296,16 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
 
     write_sequence(synth_street(seed=0, num_frames=24), SensorConfig(), tmp_path / "data", progress=False)
     strict = tmp_path / "strict.toml"
-    strict.write_text("[confirmation]\nmin_detections = 6\nmin_mean_score = {car = 0.8, pedestrian = 0.8}\nmin_mask_area = 100\n")
+    strict.write_text("[confirmation]\nmin_detections = 6\nmin_mean_score = {car = 0.8, pedestrian = 0.8}\nmin_mask_area = 100\n"
+                      "entry_model = []\n")
     off = tmp_path / "off.toml"
     off.write_text("[confirmation]\nmin_detections = 1\nmin_mean_score = 0.0\nmax_fill_gap = 1000000\nmin_detection_score = 0.0\n"
-                   "min_mask_area = 0\n")
-    runs = {"off": tmp_path / "off" / "nofill", "strict": tmp_path / "strict"}
-    for name, extra in (("off", ["--config", str(off)]), ("strict", ["--config", str(strict)])):
+                   "min_mask_area = 0\nentry_model = []\n")
+    judged = tmp_path / "judged.toml"  # an entry model that drops small masks and those that lost pixels to others
+    judged.write_text("[confirmation]\nmin_detections = 6\nmin_mean_score = {car = 0.8, pedestrian = 0.8}\nmin_mask_area = 0\n"
+                      "entry_model = [-7.0, 0.0, 3.0, 2.5, 0.0, 0.0, 0.3]\nmin_entry_confidence = 0.5\n")
+    runs = {"off": tmp_path / "off" / "nofill", "strict": tmp_path / "strict", "judged": tmp_path / "judged"}
+    for name, extra in (("off", ["--config", str(off)]), ("strict", ["--config", str(strict)]), ("judged", ["--config", str(judged)])):
         assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(runs[name]), "--mode", "nofill", *extra]) == 0
     ids = {name: {int(line.split()[1]) for line in (out / "synth.txt").read_text().splitlines()} for name, out in runs.items()}
     details = json.loads((runs["strict"] / "details" / "synth.json").read_text())["tracks"]
@@ -269,13 +317,18 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
 
     tune = _load_experiment("tune")
     off, six = tune.unfilled((1, 0.0)), tune.area_settings(tune.unfilled((6, 0.8)))[tune.MIN_MASK_AREA.index(100)]
-    wanted = {("nofill", cls): [off, six] for cls in ("car", "pedestrian")}
+    model = tune.entry_settings(tune.unfilled((6, 0.8)), (-7.0, 0.0, 3.0, 2.5, 0.0, 0.0, 0.3))[tune.ENTRY_CONFIDENCES.index(0.5) + 1]
+    wanted = {("nofill", cls): [off, six, model, tune.unfilled((6, 0.8))] for cls in ("car", "pedestrian")}
     _, raw = tune._score_sequence(str(tmp_path / "data"), str(tmp_path / "off"), "synth", wanted)
     scores = {name: evaluate_mots(tmp_path / "data", out)["per_class"] for name, out in runs.items()}
     for cls in ("car", "pedestrian"):
         assert combined({"synth": raw[("nofill", cls, six)]}) == scores["strict"][cls]
         assert combined({"synth": raw[("nofill", cls, off)]}) == scores["off"][cls]
+        assert combined({"synth": raw[("nofill", cls, model)]}) == scores["judged"][cls]
     assert scores["strict"]["car"]["FP"] < scores["off"]["car"]["FP"]
+    # the model judged entries one by one: some dropped from the tracks the same thresholds report in full
+    entries = lambda setting: sum(combined({"synth": raw[("nofill", cls, setting)]})[k] for cls in ("car", "pedestrian") for k in ("TP", "FP"))
+    assert 0 < entries(model) < entries(tune.unfilled((6, 0.8)))
 
 
 def test_folds_hold_each_training_sequence_out_exactly_once(monkeypatch):

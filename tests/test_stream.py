@@ -48,10 +48,14 @@ def street():
 
 @pytest.mark.slow
 def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
-    # every rule of the output policy at work, a minimum mask area among them
+    # every rule of the output policy at work: a minimum mask area and an entry model (pedestrians), which
+    # reads each detection's own mask's pixels against what it kept of them
     configs = load_config(None)
-    configs["confirmation"] = dataclasses.replace(configs["confirmation"], min_mask_area=PerClass(300, 300))
+    configs["confirmation"] = dataclasses.replace(configs["confirmation"], min_mask_area=PerClass(300, 300),
+                                                  entry_model=PerClass((), (-7.0, 0.0, 3.0, 2.5, 0.0, 0.0, 0.3)))
     batch = track_sequence(street, "online", configs)
+    unjudged = dataclasses.replace(configs["confirmation"], entry_model=PerClass((), (50.0,) + (0.0,) * 6))  # keeps every entry
+    assert len(batch.tracks.records) < len(track_sequence(street, "online", {**configs, "confirmation": unjudged}).tracks.records)
     tracker = OnlineTracker(street.calib, street.image_size, configs, name=street.name)
     records, seen, buffers = [], [], {}
     for t in range(street.num_frames):

@@ -274,13 +274,27 @@ PEDESTRIAN_FILL_MODEL = (
     1.069435009317549,
 )
 
+#: the entry model `experiments/tune.py` chose and fitted on the entries of all twelve training sequences
+#: (simulated detections; pedestrians only, cars keep their floors), bias first, then one weight per `ENTRY_INPUTS`
+PEDESTRIAN_ENTRY_MODEL = (
+    -7.115082272459195, -0.4235243068104031, 4.729266867751703, 2.4802906078439104,
+    0.04252514615485605, -0.3237162834430815, -0.3805015684012905,
+)
+#: the entry model's inputs, per detected entry of a track: its detection's score (log-odds, clipped to +-12,
+#: over 6); its mask's pixels (log, over 3); the share of its detection's mask it keeps once overlapping masks
+#: are shared out; its track's average score (log-odds over 6) and detections (log, over 3), as the thresholds
+#: judge them; and its frames from the track's first or last detection, whichever is nearer (at most 9,
+#: log(1 + frames) / 2)
+ENTRY_INPUTS = ("score", "log(pixels) / 3", "kept", "mean score", "log(detections) / 3", "ends")
+
 
 @dataclass(frozen=True)
 class ConfirmationConfig(_Choices):
     """Output policy: which tracks are reported (chosen by cross-validation, docs/tracking.md)."""
 
     # Defaults: chosen on the twelve KITTI training sequences (simulated detections, scores in [0, 1]);
-    # 1 / 0.0 / 1 / NO_GAP_LIMIT / () / 0.0 (min_detection_score) / 0 (min_mask_area) reports every track and every fill.
+    # 1 / 0.0 / 1 / NO_GAP_LIMIT / () / 0.0 (min_detection_score) / 0 (min_mask_area) / () (entry_model) reports
+    # every track and every fill.
     min_detections: PerClass[int] = PerClass(3, 2)
     min_mean_score: PerClass[float] = PerClass(0.9, 0.0)  # in the detector's score units
     min_detections_to_fill: PerClass[int] = PerClass(1, 1)  # recovered entries need this many detections in their track
@@ -296,6 +310,12 @@ class ConfirmationConfig(_Choices):
     # A small mask is a far or mostly hidden object: a few pixels of error in its box, or a centre a metre off,
     # take its IoU with the object under 0.5, where it counts as a false positive, and the object stays missed.
     min_mask_area: PerClass[int] = PerClass(50, 100)
+    # A confirmed track's detected entry with a mask is reported only when the entry model's confidence that it
+    # matches an object is at least min_entry_confidence: logistic weights, bias first, over ENTRY_INPUTS
+    # (() : no model). It weighs the detection's score against its mask's size and what the track says; under
+    # a model, min_mask_area holds for fills only.
+    entry_model: PerClass[tuple[float, ...]] = PerClass((), PEDESTRIAN_ENTRY_MODEL)
+    min_entry_confidence: PerClass[float] = PerClass(0.5, 0.4)
     # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
     # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
     # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
@@ -315,13 +335,14 @@ class ConfirmationConfig(_Choices):
                 raise ValueError(f"min_mask_area's {cls.label} must be at least 0, got {value}")
         if self.online_extra_delay < 0:
             raise ValueError(f"online_extra_delay must be at least 0, got {self.online_extra_delay}")
-        models = {}
-        for cls, model in self.fill_model.items():
-            model = models[cls.label] = tuple(float(v) for v in model)
-            if len(model) not in (0, len(FILL_INPUTS) + 1):
-                raise ValueError(f"fill_model's {cls.label} must hold {len(FILL_INPUTS) + 1} weights (bias, then "
-                                 f"{', '.join(FILL_INPUTS)}) or none, got {len(model)}")
-        object.__setattr__(self, "fill_model", PerClass(**models))
+        for name, inputs in (("fill_model", FILL_INPUTS), ("entry_model", ENTRY_INPUTS)):
+            models = {}
+            for cls, model in getattr(self, name).items():
+                model = models[cls.label] = tuple(float(v) for v in model)
+                if len(model) not in (0, len(inputs) + 1):
+                    raise ValueError(f"{name}'s {cls.label} must hold {len(inputs) + 1} weights (bias, then "
+                                     f"{', '.join(inputs)}) or none, got {len(model)}")
+            object.__setattr__(self, name, PerClass(**models))
 
     def online_delay(self, class_id: int) -> int:
         """Frames the online mode waits before it reports a frame of this class."""
@@ -341,7 +362,7 @@ BOX_DEFAULTS: dict[str, dict[str, object]] = {
     "merging": {"threshold": PerClass(1.5, 0.5)},
     "confirmation": {"score_average": "logit", "min_detections": PerClass(4, 6), "min_mean_score": PerClass(0.962, 0.9),
                      "max_fill_gap": PerClass(1, 3), "fill_model": PerClass((), ()), "online_extra_delay": 6,
-                     "min_detection_score": PerClass(0.0, 0.0), "min_mask_area": PerClass(0, 0)},
+                     "min_detection_score": PerClass(0.0, 0.0), "min_mask_area": PerClass(0, 0), "entry_model": PerClass((), ())},
 }
 
 

@@ -10,7 +10,15 @@ detections says it is an object: at least ``min_detections`` detections whose
 mean score is at least ``min_mean_score`` (per class).  Inside a reported track,
 an entry is left out when its detection scored under ``min_detection_score``
 or its mask covers fewer than ``min_mask_area`` pixels (a far or mostly hidden
-object, whose mask rarely overlaps it at IoU 0.5).
+object, whose mask rarely overlaps it at IoU 0.5).  An *entry model* weighs
+those signs together instead of one threshold each (the mask-area floor then
+holds for fills only): a logistic model
+(``entry_model``, `entry_inputs`) of the probability that a detected entry
+matches an object, from its detection's score, its mask's pixels, the share of
+the detection's mask it kept where masks overlapped, its track's evidence and
+its distance from the track's ends, fitted on the entries of the training
+sequences' tracks (`entry_rows`, ``experiments/tune.py``).  An entry is
+reported when that probability is at least ``min_entry_confidence``.
 
 Offline modes judge the whole track (they can look ahead).  The online mode
 judges each frame ``t`` on what it knows at frame ``t + delay``: the track's
@@ -51,7 +59,7 @@ from ..host.rle import mask_area
 from ..host.sequence import Tracks
 
 # the output policy's settings live with every other setting; named here too, where they are used
-from .config import CAR_FILL_MODEL, FILL_INPUTS, NO_GAP_LIMIT, PEDESTRIAN_FILL_MODEL, ConfirmationConfig  # noqa: F401
+from .config import CAR_FILL_MODEL, ENTRY_INPUTS, FILL_INPUTS, NO_GAP_LIMIT, PEDESTRIAN_FILL_MODEL, ConfirmationConfig  # noqa: F401
 
 #: what stage 5 records of every fill it makes (`recovery.fill_features`): frames from the track's nearest
 #: detection; bird's-eye metres from the nearest measured centre; the predicted centre's standard deviation
@@ -63,11 +71,12 @@ _SCALE = np.array([10.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0])
 
 @dataclass(frozen=True)
 class TrackEvidence:
-    """What the detector saw of one track: its detections' frames and scores (sorted by frame)."""
+    """What the detector saw of one track: its detections' frames, scores and mask pixels (sorted by frame)."""
 
     class_id: int
     frames: np.ndarray  # (n,) int
     scores: np.ndarray  # (n,) float
+    areas: np.ndarray | None = None  # (n,) float: each detection's own mask's pixels (NaN: no mask); None: unknown
 
     @property
     def detections(self) -> int:
@@ -96,11 +105,18 @@ class TrackEvidence:
 
     def scores_at(self, frames: np.ndarray) -> np.ndarray:
         """The score of the track's detection at each of ``frames`` (inf where it has none there)."""
+        return self._at(self.scores, frames, np.inf)
+
+    def areas_at(self, frames: np.ndarray) -> np.ndarray:
+        """The pixels of the track's detected mask at each of ``frames`` (NaN where it has none, or none known)."""
+        return self._at(self.areas, frames, np.nan)
+
+    def _at(self, values: np.ndarray | None, frames: np.ndarray, missing: float) -> np.ndarray:
         frames = np.asarray(frames, int)
-        if not len(self.frames):
-            return np.full(len(frames), np.inf)
+        if not len(self.frames) or values is None:
+            return np.full(len(frames), missing)
         i = np.minimum(np.searchsorted(self.frames, frames), len(self.frames) - 1)
-        return np.where(self.frames[i] == frames, self.scores[i], np.inf)
+        return np.where(self.frames[i] == frames, np.asarray(values, float)[i], missing)
 
     def known_at(self, frames: np.ndarray, how: str = "mean") -> tuple[np.ndarray, np.ndarray]:
         """Detections and their average score (`average_score`) counting only the detections up to each of ``frames``."""
@@ -126,12 +142,31 @@ def fill_inputs(features: np.ndarray, mean_score: np.ndarray, detections: np.nda
     return np.column_stack([features / _SCALE, mean_score, np.log(n) / 3])
 
 
+def entry_inputs(scores: np.ndarray, areas: np.ndarray, kept: np.ndarray, mean_score: np.ndarray, detections: np.ndarray,
+                 ends: np.ndarray) -> np.ndarray:
+    """The entry model's `ENTRY_INPUTS` of detected entries: their detections' scores, their masks' pixels, the
+    share of the detection's mask each keeps, their tracks' average score and detections, and frames from the
+    track's nearer end (first or last detection): (m, len(ENTRY_INPUTS))."""
+    odds = lambda p: np.clip(log_odds(p), -12.0, 12.0) / 6
+    return np.column_stack([odds(scores), np.log(np.maximum(np.asarray(areas, np.float64), 1.0)) / 3,
+                            np.clip(np.nan_to_num(np.asarray(kept, np.float64), nan=1.0), 0.0, 1.0), odds(mean_score),
+                            np.log(np.maximum(np.asarray(detections, np.float64), 1.0)) / 3,
+                            np.log1p(np.clip(np.asarray(ends, np.float64), 0, ENDS_CAP)) / 2])
+
+
+#: frames from a track's end beyond which an entry counts as inside it (`entry_inputs`): as far ahead as the
+#: online mode sees under a delay of 9 frames (PointRCNN's policy), so that an entry deep inside a track has
+#: the same input in both modes
+ENDS_CAP = 9
+
+
 def _logistic(logit: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.clip(logit, -50, 50)))
 
 
 def fill_confidence(model: tuple[float, ...], inputs: np.ndarray) -> np.ndarray:
-    """The probability that each fill is right under a logistic ``model`` (bias first); 1 without a model."""
+    """The probability that each fill (or detected entry, `entry_inputs`) is right under a logistic ``model``
+    (bias first); 1 without a model."""
     inputs = np.asarray(inputs, np.float64)
     if not len(model):
         return np.ones(len(inputs))
@@ -161,9 +196,11 @@ def fit_fill_model(inputs: np.ndarray, right: np.ndarray, ridge: float = 1.0, it
 
 
 def track_evidence(tracklets, track_ids: dict[int, int]) -> dict[int, TrackEvidence]:
-    """Each reported track id's evidence, from the detector's entries of its tracklets (recovered ones excluded)."""
+    """Each reported track id's evidence, from the detector's entries of its tracklets (recovered ones excluded):
+    their frames, scores and masks' pixels (NaN for a box without a mask)."""
     frames: dict[int, list] = {}
     scores: dict[int, list] = {}
+    areas: dict[int, list] = {}
     classes: dict[int, int] = {}
     for tr in tracklets:
         tid = track_ids.get(tr.id)
@@ -173,13 +210,23 @@ def track_evidence(tracklets, track_ids: dict[int, int]) -> dict[int, TrackEvide
         if not tr.recovered:
             frames.setdefault(tid, []).extend(tr.frames)
             scores.setdefault(tid, []).extend(tr.scores)
+            masks = tr.masks if len(tr.masks) == len(tr.frames) else [None] * len(tr.frames)  # a tracklet of boxes may keep none
+            areas.setdefault(tid, []).extend(np.nan if m is None else mask_area(m) for m in masks)
     out = {}
     for tid, cls in classes.items():
         f = np.asarray(frames.get(tid, []), int)
-        s = np.asarray(scores.get(tid, []), float)
         order = np.argsort(f, kind="stable")
-        out[tid] = TrackEvidence(cls, f[order], s[order])
+        out[tid] = TrackEvidence(cls, f[order], np.asarray(scores.get(tid, []), float)[order],
+                                 np.asarray(areas.get(tid, []), float)[order])
     return out
+
+
+def _judged(ev: TrackEvidence, frames: np.ndarray, config: ConfirmationConfig, online: bool) -> tuple[np.ndarray, np.ndarray]:
+    """A track's detections and their average score as the policy judges its entries at ``frames``: all of
+    them offline; online, those up to each frame plus the class's delay."""
+    if online:
+        return ev.known_at(frames + config.online_delay(ev.class_id), config.score_average)
+    return np.full(len(frames), ev.detections), np.full(len(frames), ev.average_score(config.score_average))
 
 
 def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, TrackEvidence], config: ConfirmationConfig,
@@ -195,7 +242,10 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
     `FILL_FEATURES` row per entry, read at the fills; the track's evidence
     is the same the other thresholds judge, online what was known when the
     entry is reported).  ``areas`` (pixels of each entry's mask; NaN where it
-    has none) is needed under a ``min_mask_area``: no smaller mask is reported.
+    has none) is needed under a ``min_mask_area``, where no smaller mask is
+    reported (under an entry model: no smaller fill), and under an ``entry_model``, which judges each detected entry
+    with a mask (`entry_inputs`; its detection's own mask's pixels come from
+    the evidence's ``areas``).
     """
     frames, track_ids = np.asarray(frames, int), np.asarray(track_ids, int)
     recovered = np.zeros(len(frames), bool) if recovered is None else np.asarray(recovered, bool)
@@ -204,20 +254,29 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
         at = np.flatnonzero(track_ids == tid)
         ev = evidence[int(tid)]
         cls = ev.class_id
-        if online:
-            n, mean = ev.known_at(frames[at] + config.online_delay(cls), config.score_average)
-        else:
-            n, mean = np.full(len(at), ev.detections), np.full(len(at), ev.average_score(config.score_average))
+        n, mean = _judged(ev, frames[at], config, online)
         keep[at] = (n >= config.min_detections[cls]) & (mean >= config.min_mean_score[cls])
         fill = recovered[at]
+        model = config.entry_model[cls]
         if config.min_mask_area[cls] > 0:
             if areas is None:
                 raise ValueError("a minimum mask area needs the entries' mask areas")
-            keep[at] &= ~(np.asarray(areas, float)[at] < config.min_mask_area[cls])  # an entry without a mask stays
+            # an entry without a mask stays; under an entry model, which weighs a detected mask's size with the
+            # rest, the floor holds for fills only
+            floored = at[fill] if len(model) else at
+            keep[floored] &= ~(np.asarray(areas, float)[floored] < config.min_mask_area[cls])
         floor = config.min_detection_score[cls]
         if floor > 0 and not fill.all():
             detected = at[~fill]
             keep[detected] &= ev.scores_at(frames[detected]) >= floor
+        if len(model) and not fill.all():
+            if areas is None:
+                raise ValueError("an entry model needs the entries' mask areas")
+            detected = at[~fill]
+            pixels = np.asarray(areas, float)[detected]
+            inputs = _entry_inputs(ev, frames[detected], pixels, n[~fill], mean[~fill], online)
+            # an entry without a mask (box evidence) is not judged
+            keep[detected] &= (fill_confidence(model, inputs) >= config.min_entry_confidence[cls]) | ~np.isfinite(pixels)
         if fill.any():
             gap = ev.gap_to_detection(frames[at][fill], online)
             keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill[cls]) & (gap <= config.max_fill_gap[cls])
@@ -228,6 +287,31 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
                 inputs = fill_inputs(np.asarray(features)[at[fill]], mean[fill], n[fill])
                 keep[at[fill]] &= fill_confidence(model, inputs) >= config.min_fill_confidence[cls]
     return keep
+
+
+def _entry_inputs(ev: TrackEvidence, frames: np.ndarray, pixels: np.ndarray, n: np.ndarray, mean: np.ndarray, online: bool) -> np.ndarray:
+    """`entry_inputs` of one track's detected entries at ``frames`` with masks of ``pixels``, its evidence
+    ``n`` detections of average score ``mean`` as the thresholds judge it (online: known when reported)."""
+    if not len(ev.frames):
+        return entry_inputs(np.full(len(frames), np.inf), pixels, np.ones(len(frames)), mean, n, np.zeros(len(frames)))
+    # the track's last detection known when the entry is judged (offline: its last one)
+    last = ev.frames[np.maximum(n, 1) - 1] if online else ev.frames[-1]
+    ends = np.minimum(frames - ev.frames[0], last - frames)
+    return entry_inputs(ev.scores_at(frames), pixels, pixels / ev.areas_at(frames), mean, n, ends)
+
+
+def entry_rows(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, TrackEvidence], config: ConfirmationConfig,
+               areas: np.ndarray, online: bool = False) -> np.ndarray:
+    """The entry model's `ENTRY_INPUTS` row of each result entry ``(frames[i], track_ids[i])`` as `reported`
+    computes it under ``config`` (its track's evidence as the thresholds judge it): what an entry model is fitted on."""
+    frames, track_ids = np.asarray(frames, int), np.asarray(track_ids, int)
+    rows = np.full((len(frames), len(ENTRY_INPUTS)), np.nan)
+    for tid in np.unique(track_ids):
+        at = np.flatnonzero(track_ids == tid)
+        ev = evidence[int(tid)]
+        n, mean = _judged(ev, frames[at], config, online)
+        rows[at] = _entry_inputs(ev, frames[at], np.asarray(areas, float)[at], n, mean, online)
+    return rows
 
 
 def fill_rows(entries: list[tuple[int, int]], fills: dict[tuple[int, int], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -249,7 +249,9 @@ def details(result: TrackingResult, seq: Sequence) -> dict:
                 if np.all(np.isfinite(c)):
                     entry["centres"].append([int(f), float(c[0]), float(c[1]), float(c[2])])
     for tid, entry in tracks.items():
-        entry["scores"] = [float(v) for v in result.evidence[tid].scores]  # of the detections, in frame order
+        ev = result.evidence[tid]
+        entry["scores"] = [float(v) for v in ev.scores]  # of the detections, in frame order
+        entry["areas"] = [None if np.isnan(v) else int(v) for v in ev.areas]  # their masks' own pixels
         entry["frames"].sort()
         entry["recovered_frames"].sort()
         entry["fills"].sort()

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..core.compilation import enable_compilation_cache
 from ..host.formats.kitti import ROTATION_TOLERANCE, Calibration
+from ..host.rle import mask_area
 from ..host.sequence import DEFAULT_IMAGE_SIZE, Depth, Detections, Flow, TrackRecord
 from .config import load_config
 from .confirmation import FILL_FEATURES, TrackEvidence, mask_areas, reported
@@ -169,7 +170,7 @@ class OnlineTracker:
         self.singles: dict[int, np.ndarray] = {}  # each active tracklet's first-frame points (a one-frame tracklet's fused points)
         self.starts: dict[int, object] = {}  # tracklet id -> its start as an online tracker knows it
         self.ids: dict[int, int] = {}  # track key (root tracklet id) -> output id
-        self.evidence: dict[int, list] = {}  # output id -> [class id, detected frames, their scores]
+        self.evidence: dict[int, list] = {}  # output id -> [class id, detected frames, their scores, their masks' pixels]
         self.frames: dict[int, _Frame] = {}  # frames not yet reported
         self.emitted = 0
         from concurrent.futures import ThreadPoolExecutor
@@ -352,9 +353,10 @@ class OnlineTracker:
         for e, mask in zip(entries, separated_rles([e.mask for e in entries], (h, w), self.stream.depth, t)):
             tid = self.ids[e.key]
             if e.fill is None:
-                evidence = self.evidence.setdefault(tid, [e.class_id, [], []])
+                evidence = self.evidence.setdefault(tid, [e.class_id, [], [], []])
                 evidence[1].append(t)
                 evidence[2].append(e.score)
+                evidence[3].append(np.nan if e.mask is None else mask_area(e.mask))
             if mask is None:
                 continue  # every pixel went to other masks
             frame.records.append(TrackRecord(t, tid, e.class_id, e.score, e.box, mask, (h, w)))
@@ -371,8 +373,8 @@ class OnlineTracker:
             records = frame.records
             for r in records:
                 if r.track_id not in evidence:
-                    c, f, s = self.evidence.get(r.track_id, (r.class_id, [], []))
-                    evidence[r.track_id] = TrackEvidence(c, np.asarray(f, int), np.asarray(s, float))
+                    c, f, s, a = self.evidence.get(r.track_id, (r.class_id, [], [], []))
+                    evidence[r.track_id] = TrackEvidence(c, np.asarray(f, int), np.asarray(s, float), np.asarray(a, float))
             if records:
                 is_fill = np.array([r.track_id in frame.fills for r in records], bool)
                 features = np.full((len(records), len(FILL_FEATURES)), np.nan)
