@@ -95,10 +95,6 @@ def changed(setting: tuple, **values) -> tuple:
     return tuple(out)
 
 
-def field(setting: tuple, name: str):
-    return full_setting(setting)[FIELDS.index(name)]
-
-
 def base_settings(source: str) -> list[tuple]:
     """The first pass: detections and mean score, fills unrestricted (the first entry: the policy off)."""
     return [unfilled(base) for base in itertools.product(MIN_DETECTIONS[source], MIN_MEAN_SCORE[source])]
