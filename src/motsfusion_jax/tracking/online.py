@@ -23,8 +23,8 @@ import numpy as np
 from ..host.progress import Progress, steps
 from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
-from .merging import (EndMotion, Link, MergeConfig, MergeResult, box_end_covariance, choose_links, end_covariance, extrapolate_ends,
-                      extrapolation_steps, motion_model, score_candidates, tracklet_ends)
+from .merging import (EndMotion, Link, MergeConfig, MergeResult, TrackletEnds, box_end_covariance, choose_links, end_covariance,
+                      extrapolate_ends, extrapolation_steps, motion_model, score_candidates, tracklet_ends)
 from .recovery import Recoverer, RecoveryConfig, Segmenter, as_tracklet
 from .tracklets import Tracklet
 
@@ -56,11 +56,17 @@ def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tra
     mask's points, `fusion.first_frame_centres`; box evidence: its first box, `boxes.first_frame_boxes`)."""
     ends = tracklet_ends(tracklets, motions, config, model, starts=False)
     first = first_frame_centres(seq, tracklets, fusion_config) if first is None else first
-    start = {tr.id: tr.start for tr in tracklets}
-    for tid, e in ends.items():
-        if tid in first:
-            e.start = first_frame_end(start[tid], *first[tid], config, motions[tid].from_boxes)
-    return {tid: e for tid, e in ends.items() if tid in first}
+    out = {}
+    for tr in tracklets:
+        if tr.id not in first:
+            continue
+        from_boxes = tr.id in motions and motions[tr.id].from_boxes
+        start = first_frame_end(tr.start, *first[tr.id], config, from_boxes)
+        # a tracklet is linked by its first frame, before its fused motion is known: one whose fused points
+        # give no 3D centre still starts as the others do, but its end is None (nothing links to it or fills
+        # after it), as `stream.OnlineTracker` knows it
+        out[tr.id] = TrackletEnds(tr.id, tr.class_id, start, ends[tr.id].end if tr.id in ends else None)
+    return out
 
 
 class OnlineMerger:
@@ -80,9 +86,8 @@ class OnlineMerger:
         the fills made at t, as ``(track, fill entry)``."""
         config, merge, ends, rec = self.config, self.merge, self.merge.ends, self.rec
         new = sorted(new, key=lambda tr: tr.id)
-        waiting = [tk for tk in self.active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap]
-        pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new
-                 if tk.last.class_id == b.class_id and tk.last.id in ends and b.id in ends]
+        waiting = [tk for tk in self.active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap and self._ended(tk)]
+        pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new if tk.last.class_id == b.class_id and b.id in ends]
         scored = score_candidates(pairs, config, extrapolation_steps(config), one_sided_later=True, model=merge.model)
         merge.candidates += scored
         end_of = {tk.last.id: tk.last.end for tk in waiting}
@@ -107,7 +112,7 @@ class OnlineMerger:
             return made
         for tk in self.active.values():
             last = tk.last
-            if last.end >= t or not tk.filling or last.id not in ends or not rec.config.fills(tk.members) or not rec.config.extends(last):
+            if last.end >= t or not tk.filling or not self._ended(tk) or not rec.config.fills(tk.members) or not rec.config.extends(last):
                 continue
             if t - last.end > rec.config.max_extension:
                 tk.filling = False
@@ -122,6 +127,11 @@ class OnlineMerger:
             tk.prev_box = box
             made.append((tk, entry))
         return made
+
+    def _ended(self, track: _Track) -> bool:
+        """Whether the end of the track's latest tracklet is known (a tracklet without a 3D centre has none)."""
+        e = self.merge.ends.get(track.last.id)
+        return e is not None and e.end is not None
 
     def finish(self, tracklets: list[Tracklet], next_id: int) -> list[Tracklet]:
         """Every track's fills as one recovered tracklet each (ids from ``next_id`` on, in order of the tracks'
@@ -150,7 +160,8 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
     config = config or MergeConfig()
     model = motion_model(config) if model is None else model
     ends = online_ends(seq, tracklets, motions, config, fusion_config, model, first)
-    tracks_x = extrapolate_ends(ends, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension), model)
+    ended = {tid: e for tid, e in ends.items() if e.end is not None}
+    tracks_x = extrapolate_ends(ended, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension), model)
     merge = MergeResult([], [], ends, {}, tracks_x, model)
     rec = Recoverer(seq, tracklets, merge, recovery, segmenter) if recoverer is None else recoverer(merge)
     merger = OnlineMerger(merge, config, rec, fill)
