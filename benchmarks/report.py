@@ -68,12 +68,16 @@ def best_peer(peers: dict, cls: str, source: str) -> tuple[str, dict]:
 
 def as_shipped(tune: dict, source: str, cls: str) -> tuple[dict, dict, bool]:
     """The held-out full and online rows of the policy as it ships: where recovery did not pay on
-    every fold, the policy ships without fills (`tune.py`), and the rows are the modes without them."""
+    every fold, the policy ships without fills (`tune.py`), and the rows are the modes without them;
+    where the online mode's own thresholds did not, its online row is judged by the offline ones."""
     shipped = tune[source]["chosen"][cls]["shipped"]
     held = tune[source]["held_out"][cls]
+    online = held
+    if not all(r["pays"] for r in tune[source].get("online_pays", {}).get(cls, [])):
+        online = tune[source]["held_out_offline_thresholds"][cls]
     if shipped[2] >= NO_GAP_LIMIT:  # its minimum detections to fill: no track has that many
-        return held["nofill"], held["online-nofill"], True
-    return held["full"], held["online"], False
+        return held["nofill"], online["online-nofill"], True
+    return held["full"], online["online"], False
 
 
 def headline() -> list[str]:

@@ -29,7 +29,8 @@ TRAINING = ("0000", "0001", "0003", "0004", "0005", "0009", "0011", "0012", "001
 #: the output policy off: every track reported, as in the paper's tables (tune.py measures the policy)
 POLICY_OFF = {"min_detections": PerClass(1, 1), "min_mean_score": PerClass(0.0, 0.0), "min_detections_to_fill": PerClass(1, 1),
               "max_fill_gap": PerClass(1_000_000, 1_000_000), "fill_model": PerClass((), ()),
-              "min_detection_score": PerClass(0.0, 0.0), "min_mask_area": PerClass(0, 0), "entry_model": PerClass((), ())}
+              "min_detection_score": PerClass(0.0, 0.0), "min_mask_area": PerClass(0, 0), "entry_model": PerClass((), ()),
+              "online_min_detections": PerClass(None, None), "online_min_mean_score": PerClass(None, None)}
 #: leave-sequences-out folds: four of three sequences, each training sequence in exactly one
 FOLDS = tuple(TRAINING[k::4] for k in range(4))
 

@@ -12,12 +12,19 @@ detected entries (the mask floor then holds for fills only), and at which confid
 detections to fill, maximum frames from a fill to the track's nearest
 detection) or the fill model, a logistic confidence fitted on the nine
 sequences' audited fills (`fill_audit.fit_models`), keeping the fills more
-likely right than wrong (confidence at least 0.5) or, stricter, at least 0.65 or 0.8.  Every sequence is held out exactly once, so
+likely right than wrong (confidence at least 0.5) or, stricter, at least 0.65 or 0.8.  Last, on top of
+that choice, the online mode's own thresholds (`ConfirmationConfig.online_min_detections`,
+``online_min_mean_score``), chosen on the online mode's HOTA + sMOTSA at the delay the choice gives it
+(its minimum detections - 1; fewer detections wait the rest as ``online_extra_delay``): the online mode
+judges a track's first detections, whose scores run lower than a whole track's.  Every sequence is held out exactly once, so
 the held-out rows pool all twelve sequences, each scored with thresholds
 chosen without it.  The thresholds chosen on all twelve are the defaults
 (``shipped``), except that a class whose recovery did not pay on every
 held-out fold (``full`` against ``nofill``: HOTA and sMOTSA not lower, FN
-falling by more than FP rises) ships without fills.
+falling by more than FP rises) ships without fills, and one whose online
+thresholds did not pay on every held-out fold (HOTA + sMOTSA of the online
+mode as it ships not lower than under the offline thresholds) ships without
+them (``held_out_offline_thresholds``: its online rows so).
 
 ``online-nofill`` is the online mode without its fills (``max_extension = 0``):
 what the online mode's recovery is measured against, as ``nofill`` is for ``full``.
@@ -25,7 +32,10 @@ what the online mode's recovery is measured against, as ``nofill`` is for ``full
 Every mode is tracked once with the policy off (``WORK/results/SOURCE-unconfirmed``, with ``--evidence``
 other than auto ``SOURCE-EVIDENCE-unconfirmed``);
 a policy is applied to those results exactly as `track_sequence` applies it
-(it only drops result entries), so no policy needs a second tracking run.
+(it only drops result entries), so no policy needs a second tracking run.  Every
+setting's scores are kept beside those results (``tune-grid.pkl``); with
+``--resume`` a setting scored there before is not scored again (delete the file
+after changing the output policy's code).
 
     python experiments/tune.py [--sources simulated,pointrcnn] [--workers 2] [--out DIR]
 """
@@ -67,7 +77,12 @@ MIN_MASK_AREA = (0, 50, 100, 200, 300, 400)
 CLASSES = {"simulated": ("car", "pedestrian"), "pointrcnn": ("car", "pedestrian")}
 COLUMNS = ("HOTA", "DetA", "AssA", "sMOTSA", "MOTSA", "IDS", "FP", "FN")
 FIELDS = ("min_detections", "min_mean_score", "min_detections_to_fill", "max_fill_gap", "fill_model", "min_fill_confidence",
-          "min_detection_score", "min_mask_area", "entry_model", "min_entry_confidence")
+          "min_detection_score", "min_mask_area", "entry_model", "min_entry_confidence", "online_min_detections",
+          "online_min_mean_score", "online_extra_delay")
+#: the online mode's own thresholds (`ConfirmationConfig.online_min_detections` and the rest); the offline modes ignore them
+ONLINE_FIELDS = FIELDS[-3:]
+#: the online mode's minimum mean scores tried (with each of the source's `MIN_DETECTIONS` that fits the delay)
+ONLINE_MEAN_SCORE = {"simulated": (0.0, 0.6, 0.7, 0.8, 0.85, 0.9), "pointrcnn": (0.7, 0.8, 0.85, 0.9, 0.95)}
 MIN_FILL_CONFIDENCE = 0.5  # a fill more likely right than wrong
 #: the fill model's confidence floors tried: more likely right than wrong, and stricter (a fill right at IoU 0.5
 #: scores less than a detection in sMOTSA, and a wrong one costs a whole false positive)
@@ -77,7 +92,8 @@ ENTRY_CONFIDENCES = (0.4, 0.5, 0.6)
 #: what a setting shorter than `FIELDS` (a base pair, or one of an earlier `tune.json`) means by the fields it lacks:
 #: every fill, no floor, no entry model
 LATER_DEFAULTS = {"min_detections_to_fill": 1, "max_fill_gap": NO_LIMIT, "fill_model": (), "min_fill_confidence": MIN_FILL_CONFIDENCE,
-                  "min_detection_score": 0.0, "min_mask_area": 0, "entry_model": (), "min_entry_confidence": 0.5}
+                  "min_detection_score": 0.0, "min_mask_area": 0, "entry_model": (), "min_entry_confidence": 0.5,
+                  "online_min_detections": None, "online_min_mean_score": None, "online_extra_delay": 0}
 
 
 def full_setting(setting) -> tuple:
@@ -128,6 +144,20 @@ def fill_settings(base: tuple, model: tuple = ()) -> list[tuple]:
     grid.append(no_fills(base))
     return grid + [changed(base, min_detections_to_fill=1, max_fill_gap=NO_LIMIT, fill_model=model, min_fill_confidence=confidence)
                    for confidence in FILL_CONFIDENCES if model]
+
+
+def online_settings(base: tuple, source: str) -> list[tuple]:
+    """The online pass on top of a chosen setting (the first entry: the setting itself, the online mode judging by
+    its offline thresholds): the online mode's own minimum detections and mean score at the same delay, its
+    minimum detections - 1 (each ``m`` of `MIN_DETECTIONS` up to it, waiting the rest as extra delay)."""
+    delay = full_setting(base)[0] - 1
+    return [full_setting(base)] + [changed(base, online_min_detections=m, online_min_mean_score=floor, online_extra_delay=delay - (m - 1))
+                                   for m in MIN_DETECTIONS[source] if m - 1 <= delay for floor in ONLINE_MEAN_SCORE[source]]
+
+
+def offline(setting: tuple) -> tuple:
+    """The same setting without the online mode's own thresholds (what the offline modes were scored under)."""
+    return changed(setting, **{name: LATER_DEFAULTS[name] for name in ONLINE_FIELDS})
 
 
 def no_fills(setting: tuple) -> tuple:
@@ -280,13 +310,36 @@ def _score_sequence(data: str, results: str, seq: str, wanted: dict) -> tuple[st
     return seq, out
 
 
+GRID = "tune-grid.pkl"  # beside the unconfirmed results: every setting scored on them so far (`score`)
+
+
+def load_grid(results: Path, tracked: list[str]) -> dict:
+    """The scores an earlier run kept of these results (`score`), less those of the sequences tracked again."""
+    import pickle
+
+    path = results / GRID
+    grid = pickle.loads(path.read_bytes()) if path.is_file() else {}
+    return {s: raw for s, raw in grid.items() if s not in tracked}
+
+
 def score(args, data: Path, results: Path, seqs: list[str], wanted: dict, grid: dict, label: str) -> None:
-    """Add the raw results of ``wanted`` to ``grid[seq]``, one worker per sequence."""
+    """Add the raw results of ``wanted`` to ``grid[seq]``, one worker per sequence; a setting already in
+    the grid is not scored again.  The grid is kept beside the results (`load_grid`), so a run stopped
+    half-way resumes where it was."""
+    import pickle
+
+    todo = {s: {k: [x for x in v if (k[0], k[1], x) not in grid.get(s, {})] for k, v in wanted.items()} for s in seqs}
+    todo = {s: {k: v for k, v in w.items() if v} for s, w in todo.items()}
+    todo = {s: w for s, w in todo.items() if w}
     with worker_pool(args.workers) as pool:
-        jobs = [pool.submit(_score_sequence, str(data), str(results), s, wanted) for s in seqs]
+        jobs = [pool.submit(_score_sequence, str(data), str(results), s, w) for s, w in todo.items()]
         for job in tqdm(jobs, desc=label, unit="seq"):
             seq, raw = job.result()
             grid.setdefault(seq, {}).update(raw)
+    if todo:
+        tmp = results / (GRID + ".tmp")
+        tmp.write_bytes(pickle.dumps(grid))
+        tmp.replace(results / GRID)
 
 
 def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple]) -> tuple:
@@ -294,7 +347,8 @@ def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple]) -> tupl
 
 
 def describe(setting: tuple) -> str:
-    need, floor, fill_need, gap, model, confidence, detection, area, entry, entry_confidence = full_setting(setting)
+    (need, floor, fill_need, gap, model, confidence, detection, area, entry, entry_confidence, online_need, online_floor,
+     extra) = full_setting(setting)
     if model:
         rule = f"model >= {confidence:g}"
     elif fill_need >= NO_LIMIT:
@@ -302,7 +356,8 @@ def describe(setting: tuple) -> str:
     else:
         rule = f"{fill_need} / {'-' if gap >= NO_LIMIT else gap}"
     floors = f"entry model >= {entry_confidence:g} (fills: {area})" if entry else f"{detection:g} / {area}"
-    return f"{need} / {floor:g} / {floors} / {rule}"
+    online = "" if online_need is None else f" / online: {online_need} / {online_floor:g} (+{extra} frames)"
+    return f"{need} / {floor:g} / {floors} / {rule}{online}"
 
 
 def _labelled(data: str, results: str, seq: str) -> tuple[str, list]:
@@ -334,14 +389,14 @@ def main(argv=None) -> int:
     common.check_root(args.kitti_root, seqs)
     report = {"command": common.command_line(), "folds": [list(f) for f in FOLDS], "select_mode": SELECT_MODE,
               "setting": list(FIELDS)}
-    rows, fold_rows, chosen_rows, pay_rows = [], [], [], []
+    rows, fold_rows, chosen_rows, pay_rows, online_rows = [], [], [], [], []
     for source in args.sources.split(","):
         data = common.render(args, seqs, "stereo", source)
         variants = [(mode, VARIANTS[mode][0], {"confirmation": OFF, "fusion": {"evidence": args.evidence}, **VARIANTS[mode][1]})
                     for mode in MODES]
         run = common.track(args, data, seqs, variants, common.unconfirmed_tag(data, args.evidence))
         classes = CLASSES[source]
-        grid: dict = {}
+        grid = load_grid(run["results"], list(run["timings"])) if args.resume else {}
         base = base_settings(source)
         score(args, data, run["results"], seqs, {(m, c): base for m in MODES for c in classes}, grid, f"policies ({source})")
         # each fold's base pick (and the all-twelve one), then the fill thresholds on top of it
@@ -371,13 +426,24 @@ def main(argv=None) -> int:
         # the modes without fills score a fill setting as its base (`unfilled`)
         wanted = {(m, c): sorted({f for o in options[c] for f in o}, key=repr) for m in MODES if m in WITHOUT_FILLS for c in classes}
         score(args, data, run["results"], seqs, wanted, grid, f"fill policies ({source})")
-        report[source] = {"chosen": {}, "held_out": {}, "in_sample_default": {}, "unconfirmed": {}, "per_fold": {}, "recovery_pays": {}}
+        # then the online mode's own thresholds on top of each choice, chosen on the online mode at the same delay
+        chosen = {c: [choose(grid, train, c, o) for train, o in zip(trains, options[c])] for c in classes}
+        online = {c: [online_settings(b, source) for b in chosen[c]] for c in classes}
+        score(args, data, run["results"], seqs, {("online", c): sorted({o for opts in online[c] for o in opts[1:]}, key=repr) for c in classes},
+              grid, f"online policies ({source})")
+        online_picks = {c: [common.best_setting(grid, train, o, lambda setting, c=c: ("online", c, setting)) for train, o in zip(trains, online[c])]
+                        for c in classes}
+        score(args, data, run["results"], seqs, {("online-nofill", c): sorted({unfilled(p) for p in online_picks[c]}, key=repr) for c in classes},
+              grid, f"online policies without fills ({source})")
+        report[source] = {"chosen": {}, "held_out": {}, "in_sample_default": {}, "unconfirmed": {}, "per_fold": {}, "recovery_pays": {},
+                          "online_pays": {}, "held_out_offline_thresholds": {}}
         for cls in classes:
-            picks = [choose(grid, train, cls, o) for train, o in zip(trains[:-1], options[cls][:-1])]
-            default = choose(grid, seqs, cls, options[cls][-1])
+            *picks, default = online_picks[cls]
             report[source]["chosen"][cls] = {"per_fold": picks, "all_twelve": default}
             for mode in MODES:
-                key = lambda setting: (mode, cls, setting if mode in WITHOUT_FILLS else unfilled(setting))
+                def key(setting, mode=mode):
+                    setting = setting if mode.startswith("online") else offline(setting)
+                    return mode, cls, setting if mode in WITHOUT_FILLS else unfilled(setting)
                 m_held = common.held_out(grid, picks, key)
                 m_off = combined({s: grid[s][key(base[0])] for s in seqs})
                 report[source]["held_out"].setdefault(cls, {})[mode] = m_held
@@ -402,6 +468,21 @@ def main(argv=None) -> int:
             # the shipped policy: the all-twelve choice, without fills unless they paid on every held-out fold
             pays_everywhere = all(r["pays"] for r in report[source]["recovery_pays"][cls][SELECT_MODE])
             shipped = default if pays_everywhere else no_fills(default)
+            # and without the online mode's own thresholds unless they paid on every held-out fold: HOTA + sMOTSA
+            # of the online mode as it ships (with fills or without) not lower than judged by the offline thresholds
+            online_mode = "online" if pays_everywhere else "online-nofill"
+            offline_key = lambda setting, mode: (mode, cls, offline(setting) if mode in WITHOUT_FILLS else unfilled(offline(setting)))
+            report[source]["held_out_offline_thresholds"][cls] = {mode: common.held_out(grid, picks, lambda s, mode=mode: offline_key(s, mode))
+                                                                  for mode in ("online", "online-nofill")}
+            for k, (fold, pick) in enumerate(zip(FOLDS, picks)):
+                own = report[source]["per_fold"][cls][online_mode][k]
+                judged = combined({s: grid[s][offline_key(pick, online_mode)] for s in fold})
+                d = {c: own[c] - judged[c] for c in ("HOTA", "sMOTSA")}
+                pays = d["HOTA"] + d["sMOTSA"] >= 0
+                report[source]["online_pays"].setdefault(cls, []).append({**d, "mode": online_mode, "pays": pays})
+                online_rows.append([source, cls, online_mode, k, ",".join(fold), f"{d['HOTA']:+.2f}", f"{d['sMOTSA']:+.2f}", "yes" if pays else "no"])
+            if not all(r["pays"] for r in report[source]["online_pays"][cls]):
+                shipped = offline(shipped)
             report[source]["chosen"][cls]["shipped"] = shipped
             chosen_rows.append([source, cls] + [describe(s) for s in picks] + [describe(default), describe(shipped)])
     notes = [f"KITTI replay of the twelve training sequences, stereo depth; folds {', '.join('/'.join(f) for f in FOLDS)}.",
@@ -421,6 +502,11 @@ def main(argv=None) -> int:
               "Pays: HOTA and sMOTSA not lower, and FN falls by more than FP rises.", "",
               "| detections | class | modes | fold | sequences | HOTA | sMOTSA | FP | FN | pays |", "|" + "---|" * 10]
     extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in pay_rows]
+    extra += ["", "## Do the online mode's own thresholds pay held out? Each fold, the online mode as it ships (with or without fills) "
+              "minus the same judged by the offline thresholds", "",
+              "Pays: HOTA + sMOTSA not lower. A class ships them only where they pay on every fold.", "",
+              "| detections | class | mode | fold | sequences | HOTA | sMOTSA | pays |", "|" + "---|" * 8]
+    extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in online_rows]
     common.write_table(args.out / "tune.md", "Output policy by cross-validation on the KITTI replay",
                        ["detections", "class", "mode", "policy", *COLUMNS], rows, notes, extra)
     common.save_json(args.out / "tune.json", report)

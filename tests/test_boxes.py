@@ -306,14 +306,16 @@ def test_scores_averaged_as_log_odds_and_the_online_delay():
     assert ev.average_score("mean") == pytest.approx(ev.scores.mean())
     n, average = ev.known_at(np.array([1, 4]), "logit")
     assert list(n) == [2, 5] and average[1] == pytest.approx(ev.average_score("logit"))
-    config = ConfirmationConfig(min_detections={"car": 2}, min_mean_score={"car": 0.0}, online_extra_delay=3)
+    judged_offline = {"online_min_detections": None, "online_min_mean_score": None}  # the online mode by the offline thresholds
+    config = ConfirmationConfig(min_detections={"car": 2}, min_mean_score={"car": 0.0}, online_extra_delay=3, **judged_offline)
     assert config.online_delay(1) == 4
     frames = np.arange(5)
     # online, frame t is judged on the detections up to t + 4: two detections are known for every frame
     short = TrackEvidence(1, np.array([3, 4]), np.array([0.9, 0.9]))
     boxes = np.full(5, np.nan)  # entries without masks: no minimum mask area applies
     assert reported(frames, np.ones(5, int), {1: short}, config, online=True, areas=boxes).tolist() == [True] * 5
-    assert reported(frames, np.ones(5, int), {1: short}, ConfirmationConfig(min_detections={"car": 2}, min_mean_score={"car": 0.0}),
+    assert reported(frames, np.ones(5, int), {1: short}, ConfirmationConfig(min_detections={"car": 2}, min_mean_score={"car": 0.0},
+                                                                            **judged_offline),
                     online=True, areas=boxes).tolist() == [False, False, False, True, True]
     with pytest.raises(ValueError, match="online_extra_delay"):
         ConfirmationConfig(online_extra_delay=-1)

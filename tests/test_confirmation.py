@@ -14,7 +14,7 @@ from motsfusion_jax.tracking.tracklets import Tracklet
 
 CAR, PED = 1, 2
 OFF = ConfirmationConfig(min_detections=1, min_mean_score=0.0, min_detections_to_fill=1, max_fill_gap=NO_GAP_LIMIT, fill_model=(),
-                         min_detection_score=0.0, min_mask_area=0, entry_model=())
+                         min_detection_score=0.0, min_mask_area=0, entry_model=(), online_min_detections=None, online_min_mean_score=None)
 
 
 def policy(**thresholds) -> ConfirmationConfig:
@@ -156,6 +156,49 @@ def test_online_mean_score_counts_only_known_detections():
     n, mean = ev.known_at(np.array([-1, 0, 1, 3]))
     assert n.tolist() == [0, 1, 2, 4]
     np.testing.assert_allclose(mean, [0.0, 0.9, 0.9, 0.5])
+
+
+def test_the_online_mode_judges_by_its_own_thresholds_at_its_own_delay(tmp_path):
+    # a track whose first detections score lower than its later ones, with a miss at frame 2
+    ev = {1: TrackEvidence(CAR, np.array([0, 1, 3, 4, 5, 6, 7, 8]), np.array([0.7, 0.75, 0.8, 0.95, 0.95, 0.95, 0.95, 0.95]))}
+    frames, ids = ev[1].frames, np.ones(8, int)
+    offline = policy(car_min_detections=4, car_min_mean_score=0.85)
+    assert offline.online_delay(CAR) == 3 and offline.thresholds(CAR, online=True) == (4, 0.85)
+    # judged at t + 3 on the detections known then: frames 0 and 1 never reach a mean of 0.85 in time
+    assert reported(frames, ids, ev, offline, online=True).tolist() == [False, False] + [True] * 6
+    own = dataclasses.replace(offline, online_min_detections=PerClass(3, None), online_min_mean_score={"car": 0.74},
+                              online_extra_delay={"car": 1})
+    assert own.online_delay(CAR) == 3 and own.online_delay(2) == offline.online_delay(2)  # pedestrians: the offline ones
+    # three of the detections up to t + 3 with a mean of 0.74 or more: every frame
+    assert reported(frames, ids, ev, own, online=True).all()
+    assert reported(frames, ids, ev, own).tolist() == reported(frames, ids, ev, offline).tolist()  # offline: unchanged
+    with pytest.raises(ValueError, match="online_min_detections's car must be a whole number, at least 1"):
+        dataclasses.replace(own, online_min_detections={"car": 0})
+    with pytest.raises(ValueError, match="online_extra_delay's pedestrian must be a whole number"):
+        dataclasses.replace(own, online_extra_delay={"pedestrian": -2})
+    # unset stays unset through a configuration file: `config --print` writes what reads back the same
+    from motsfusion_jax.tracking.config import config_toml
+
+    path = tmp_path / "online.toml"
+    path.write_text("[confirmation]\nonline_min_detections = {car = 6}\nonline_min_mean_score = 0.85\nonline_extra_delay = {car = 4}\n")
+    loaded = load_config(path)
+    config = loaded["confirmation"]
+    assert (config.online_min_detections, config.online_min_mean_score) == (PerClass(6, None), PerClass(0.85, 0.85))
+    assert config.online_extra_delay == PerClass(4, 0) and config.online_delay(CAR) == 9
+    path.write_text(config_toml(loaded))
+    assert load_config(path) == loaded and 'online_min_detections = {car = 6, pedestrian = "offline"}' in path.read_text()
+    path.write_text("[confirmation]\nonline_min_detections = {car = 6.5}\n")
+    with pytest.raises(FormatError, match="online_min_detections's car must be a whole number"):
+        load_config(path)
+    # "offline" is the offline threshold (None), in a file and in what config --print writes
+    path.write_text('[confirmation]\nonline_min_mean_score = {car = "offline"}\n')
+    loaded = load_config(path)
+    assert loaded["confirmation"].thresholds(CAR, online=True) == (3, 0.9)
+    path.write_text(config_toml(loaded))
+    assert load_config(path) == loaded and 'online_min_mean_score = {car = "offline", pedestrian = "offline"}' in path.read_text()
+    path.write_text('[confirmation]\nonline_min_mean_score = "later"\n')
+    with pytest.raises(FormatError, match='online_min_mean_score must be a number or "offline", got \'later\''):
+        load_config(path)
 
 
 def test_fills_need_the_stricter_evidence():
@@ -378,6 +421,6 @@ def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
     configs = load_config(root / "configs" / "pointrcnn.toml")
     for results, config in (("tune.json", box_configs(configs)["confirmation"]), ("tune_depth.json", configs["confirmation"])):
         chosen = json.loads((root / "experiments" / "results" / results).read_text())
-        assert (config.score_average, config.online_extra_delay) == ("mean", 0)  # what tune.py scores its settings with
+        assert config.score_average == "mean"  # what tune.py scores its settings with
         for cls, picks in chosen["pointrcnn"]["chosen"].items():
             _assert_same_setting([getattr(getattr(config, name), cls) for name in chosen["setting"]], picks["shipped"], cls)

@@ -320,9 +320,16 @@ class ConfirmationConfig(_Choices):
     # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
     # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
     score_average: Literal["mean", "logit"] = "mean"
-    # Frames the online mode waits beyond ``min_detections - 1`` before it reports a frame: more of the track's
-    # detections judged (its average score above all), for a longer delay.
-    online_extra_delay: int = 0
+    # The online mode judges frame t on the track's detections up to t plus its delay: early in a track, its
+    # first few, whose scores run lower than a whole track's.  So it has thresholds of its own in place of
+    # min_detections and min_mean_score (None, in TOML "offline": the offline one; experiments/tune.py chooses
+    # them on the online mode's results at the delay the offline ones give it).  They are settings of their
+    # own: a configuration that changes min_detections or min_mean_score for the online mode sets them too.
+    online_min_detections: PerClass[int | None] = PerClass(None, None)
+    online_min_mean_score: PerClass[float | None] = PerClass(None, None)
+    # Frames the online mode waits beyond its minimum detections - 1 before it reports a frame: more of the
+    # track's detections judged (its average score above all), for a longer delay.
+    online_extra_delay: PerClass[int] = PerClass(0, 0)
 
     def __post_init__(self):
         super().__post_init__()
@@ -333,8 +340,12 @@ class ConfirmationConfig(_Choices):
         for cls, value in self.min_mask_area.items():
             if value < 0:
                 raise ValueError(f"min_mask_area's {cls.label} must be at least 0, got {value}")
-        if self.online_extra_delay < 0:
-            raise ValueError(f"online_extra_delay must be at least 0, got {self.online_extra_delay}")
+        for cls, value in self.online_extra_delay.items():
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"online_extra_delay's {cls.label} must be a whole number of frames, at least 0, got {value!r}")
+        for cls, value in self.online_min_detections.items():
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"online_min_detections's {cls.label} must be a whole number, at least 1 (or unset), got {value!r}")
         for name, inputs in (("fill_model", FILL_INPUTS), ("entry_model", ENTRY_INPUTS)):
             models = {}
             for cls, model in getattr(self, name).items():
@@ -344,9 +355,18 @@ class ConfirmationConfig(_Choices):
                                      f"{', '.join(inputs)}) or none, got {len(model)}")
             object.__setattr__(self, name, PerClass(**models))
 
+    def thresholds(self, class_id: int, online: bool = False) -> tuple[int, float]:
+        """The minimum detections and minimum average score of a reported track of this class (``online``: the
+        online mode's, ``online_min_*`` where set)."""
+        need, floor = self.min_detections[class_id], self.min_mean_score[class_id]
+        if online:
+            own_need, own_floor = self.online_min_detections[class_id], self.online_min_mean_score[class_id]
+            need, floor = need if own_need is None else own_need, floor if own_floor is None else own_floor
+        return need, floor
+
     def online_delay(self, class_id: int) -> int:
         """Frames the online mode waits before it reports a frame of this class."""
-        return self.min_detections[class_id] - 1 + self.online_extra_delay
+        return self.thresholds(class_id, online=True)[0] - 1 + self.online_extra_delay[class_id]
 
 
 def _sections() -> dict[str, type]:
@@ -361,8 +381,9 @@ BOX_DEFAULTS: dict[str, dict[str, object]] = {
     "tracklets": {"score_threshold": PerClass(0.5, 0.2)},
     "merging": {"threshold": PerClass(1.5, 0.5)},
     "confirmation": {"score_average": "logit", "min_detections": PerClass(4, 6), "min_mean_score": PerClass(0.962, 0.9),
-                     "max_fill_gap": PerClass(1, 3), "fill_model": PerClass((), ()), "online_extra_delay": 6,
-                     "min_detection_score": PerClass(0.0, 0.0), "min_mask_area": PerClass(0, 0), "entry_model": PerClass((), ())},
+                     "max_fill_gap": PerClass(1, 3), "fill_model": PerClass((), ()), "online_extra_delay": PerClass(6, 6),
+                     "min_detection_score": PerClass(0.0, 0.0), "min_mask_area": PerClass(0, 0), "entry_model": PerClass((), ()),
+                     "online_min_detections": PerClass(None, None), "online_min_mean_score": PerClass(None, None)},
 }
 
 
@@ -395,9 +416,15 @@ def box_configs(configs: dict[str, object]) -> dict[str, object]:
             for name, cfg in configs.items()}
 
 
+#: how TOML spells an online threshold that is the offline one (`ConfirmationConfig.online_min_detections`: None)
+OFFLINE = "offline"
+
+
 def _toml_value(value) -> str:
     if isinstance(value, PerClass):
         return "{" + ", ".join(f"{name} = {_toml_value(getattr(value, name))}" for name in CLASS_NAMES) + "}"
+    if value is None:  # only the online thresholds may be None
+        return f'"{OFFLINE}"'
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, tuple):
@@ -445,8 +472,19 @@ def config_toml(configs: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
-def _checked_value(path, where: str, default, value):
-    """One TOML value against its default's type (FormatError naming ``where``, the table and the key)."""
+#: the settings whose value may be None (the offline threshold), spelled `OFFLINE` in TOML
+NULLABLE = ("online_min_detections", "online_min_mean_score")
+
+
+def _checked_value(path, where: str, default, value, nullable: bool = False):
+    """One TOML value against its default's type (FormatError naming ``where``, the table and the key);
+    ``nullable``: a number, or `OFFLINE` for None."""
+    if nullable:
+        if value == OFFLINE:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise FormatError(path, f'{where} must be a number or "{OFFLINE}", got {value!r}')
+        return value
     if isinstance(default, tuple):
         if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
             raise FormatError(path, f"{where} must be a list of numbers, got {value!r}")
@@ -486,10 +524,12 @@ def _checked(path, section: str, cls, values: dict, base) -> dict:
                 _check_classes(key, value)
             except ValueError as err:
                 raise FormatError(path, f"[{section}] {err}") from None
-            out[key] = dataclasses.replace(getattr(base, key), **{c: _checked_value(path, f"[{section}] {key}.{c}", getattr(default, c), v)
+            out[key] = dataclasses.replace(getattr(base, key), **{c: _checked_value(path, f"[{section}] {key}.{c}", getattr(default, c), v,
+                                                                                    key in NULLABLE)
                                                                   for c, v in value.items()})
         else:
-            out[key] = PerClass(*(_checked_value(path, f"[{section}] {key}", getattr(default, c), value) for c in CLASS_NAMES))
+            out[key] = PerClass(*(_checked_value(path, f"[{section}] {key}", getattr(default, c), value, key in NULLABLE)
+                                  for c in CLASS_NAMES))
     try:
         dataclasses.replace(defaults, **out)
     except ValueError as err:

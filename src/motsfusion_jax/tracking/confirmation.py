@@ -25,7 +25,12 @@ judges each frame ``t`` on what it knows at frame ``t + delay``: the track's
 detections up to that frame.  Its delay is ``min_detections - 1`` frames, the
 shortest wait after which a track detected in consecutive frames is reported
 from its first frame on: the online mode reports frame ``t`` once frame
-``t + min_detections - 1`` has been seen.
+``t + min_detections - 1`` has been seen.  What it judges early in a track is
+its first few detections, whose scores run lower than a whole track's, so it
+may have thresholds of its own (``online_min_detections``,
+``online_min_mean_score``) and wait ``online_extra_delay`` more frames: a
+track then needs ``online_min_detections`` of the detections up to ``t +
+delay``, ``delay = online_min_detections - 1 + online_extra_delay``.
 
 Recovered entries (stage 5's fills) can be held to stricter evidence: the
 track needs ``min_detections_to_fill`` detections, and a fill at most
@@ -255,7 +260,8 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
         ev = evidence[int(tid)]
         cls = ev.class_id
         n, mean = _judged(ev, frames[at], config, online)
-        keep[at] = (n >= config.min_detections[cls]) & (mean >= config.min_mean_score[cls])
+        need, floor = config.thresholds(cls, online)
+        keep[at] = (n >= need) & (mean >= floor)
         fill = recovered[at]
         model = config.entry_model[cls]
         if config.min_mask_area[cls] > 0:
@@ -265,10 +271,9 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
             # rest, the floor holds for fills only
             floored = at[fill] if len(model) else at
             keep[floored] &= ~(np.asarray(areas, float)[floored] < config.min_mask_area[cls])
-        floor = config.min_detection_score[cls]
-        if floor > 0 and not fill.all():
+        if config.min_detection_score[cls] > 0 and not fill.all():
             detected = at[~fill]
-            keep[detected] &= ev.scores_at(frames[detected]) >= floor
+            keep[detected] &= ev.scores_at(frames[detected]) >= config.min_detection_score[cls]
         if len(model) and not fill.all():
             if areas is None:
                 raise ValueError("an entry model needs the entries' mask areas")
