@@ -325,8 +325,8 @@ class ConfirmationConfig(_Choices):
     # min_detections and min_mean_score (None, in TOML "offline": the offline one; experiments/tune.py chooses
     # them on the online mode's results at the delay the offline ones give it).  They are settings of their
     # own: a configuration that changes min_detections or min_mean_score for the online mode sets them too.
-    online_min_detections: PerClass[int | None] = PerClass(None, None)
-    online_min_mean_score: PerClass[float | None] = PerClass(None, None)
+    online_min_detections: PerClass[int | None] = PerClass(3, None)
+    online_min_mean_score: PerClass[float | None] = PerClass(0.7, None)
     # Frames the online mode waits beyond its minimum detections - 1 before it reports a frame: more of the
     # track's detections judged (its average score above all), for a longer delay.
     online_extra_delay: PerClass[int] = PerClass(0, 0)
