@@ -440,20 +440,24 @@ def main(argv=None) -> int:
         for cls in classes:
             *picks, default = online_picks[cls]
             report[source]["chosen"][cls] = {"per_fold": picks, "all_twelve": default}
+
+            def key(setting, mode, cls=cls):
+                """A setting's key into the grid in a mode: the offline modes scored it without its online
+                thresholds, the modes without fills without its fill rules."""
+                setting = setting if mode.startswith("online") else offline(setting)
+                return mode, cls, setting if mode in WITHOUT_FILLS else unfilled(setting)
+
             for mode in MODES:
-                def key(setting, mode=mode):
-                    setting = setting if mode.startswith("online") else offline(setting)
-                    return mode, cls, setting if mode in WITHOUT_FILLS else unfilled(setting)
-                m_held = common.held_out(grid, picks, key)
-                m_off = combined({s: grid[s][key(base[0])] for s in seqs})
+                m_held = common.held_out(grid, picks, lambda setting, mode=mode: key(setting, mode))
+                m_off = combined({s: grid[s][key(base[0], mode)] for s in seqs})
                 report[source]["held_out"].setdefault(cls, {})[mode] = m_held
                 report[source]["unconfirmed"].setdefault(cls, {})[mode] = m_off
-                report[source]["in_sample_default"].setdefault(cls, {})[mode] = combined({s: grid[s][key(default)] for s in seqs})
+                report[source]["in_sample_default"].setdefault(cls, {})[mode] = combined({s: grid[s][key(default, mode)] for s in seqs})
                 rows.append([source, cls, mode, "every track reported (policy off)"] + [m_off[k] for k in COLUMNS])
                 rows.append([source, cls, mode, "policy chosen without the sequence"] + [m_held[k] for k in COLUMNS])
                 print(" | ".join(str(v) for v in rows[-2]), "\n" + " | ".join(str(v) for v in rows[-1]), flush=True)
                 for k, (fold, pick) in enumerate(zip(FOLDS, picks)):
-                    m_fold = combined({s: grid[s][key(pick)] for s in fold})
+                    m_fold = combined({s: grid[s][key(pick, mode)] for s in fold})
                     report[source]["per_fold"].setdefault(cls, {}).setdefault(mode, []).append(m_fold)
                     fold_rows.append([source, cls, mode, k, ",".join(fold)] + [m_fold[c] for c in ("HOTA", "sMOTSA", "IDS", "FP", "FN")])
             for mode, base_mode in WITHOUT_FILLS.items():
@@ -471,12 +475,11 @@ def main(argv=None) -> int:
             # and without the online mode's own thresholds unless they paid on every held-out fold: HOTA + sMOTSA
             # of the online mode as it ships (with fills or without) not lower than judged by the offline thresholds
             online_mode = "online" if pays_everywhere else "online-nofill"
-            offline_key = lambda setting, mode: (mode, cls, offline(setting) if mode in WITHOUT_FILLS else unfilled(offline(setting)))
-            report[source]["held_out_offline_thresholds"][cls] = {mode: common.held_out(grid, picks, lambda s, mode=mode: offline_key(s, mode))
+            report[source]["held_out_offline_thresholds"][cls] = {mode: common.held_out(grid, picks, lambda s, mode=mode: key(offline(s), mode))
                                                                   for mode in ("online", "online-nofill")}
             for k, (fold, pick) in enumerate(zip(FOLDS, picks)):
                 own = report[source]["per_fold"][cls][online_mode][k]
-                judged = combined({s: grid[s][offline_key(pick, online_mode)] for s in fold})
+                judged = combined({s: grid[s][key(offline(pick), online_mode)] for s in fold})
                 d = {c: own[c] - judged[c] for c in ("HOTA", "sMOTSA")}
                 pays = d["HOTA"] + d["sMOTSA"] >= 0
                 report[source]["online_pays"].setdefault(cls, []).append({**d, "mode": online_mode, "pays": pays})
