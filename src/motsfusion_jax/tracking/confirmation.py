@@ -263,25 +263,24 @@ def reported(frames: np.ndarray, track_ids: np.ndarray, evidence: dict[int, Trac
         need, floor = config.thresholds(cls, online)
         keep[at] = (n >= need) & (mean >= floor)
         fill = recovered[at]
-        model = config.entry_model[cls]
+        detected = at[~fill]
+        entry_model = config.entry_model[cls]
         if config.min_mask_area[cls] > 0:
             if areas is None:
                 raise ValueError("a minimum mask area needs the entries' mask areas")
             # an entry without a mask stays; under an entry model, which weighs a detected mask's size with the
             # rest, the floor holds for fills only
-            floored = at[fill] if len(model) else at
+            floored = at[fill] if len(entry_model) else at
             keep[floored] &= ~(np.asarray(areas, float)[floored] < config.min_mask_area[cls])
-        if config.min_detection_score[cls] > 0 and not fill.all():
-            detected = at[~fill]
+        if config.min_detection_score[cls] > 0 and len(detected):
             keep[detected] &= ev.scores_at(frames[detected]) >= config.min_detection_score[cls]
-        if len(model) and not fill.all():
+        if len(entry_model) and len(detected):
             if areas is None:
                 raise ValueError("an entry model needs the entries' mask areas")
-            detected = at[~fill]
             pixels = np.asarray(areas, float)[detected]
             inputs = _entry_inputs(ev, frames[detected], pixels, n[~fill], mean[~fill], online)
             # an entry without a mask (box evidence) is not judged
-            keep[detected] &= (fill_confidence(model, inputs) >= config.min_entry_confidence[cls]) | ~np.isfinite(pixels)
+            keep[detected] &= (fill_confidence(entry_model, inputs) >= config.min_entry_confidence[cls]) | ~np.isfinite(pixels)
         if fill.any():
             gap = ev.gap_to_detection(frames[at][fill], online)
             keep[at[fill]] &= (n[fill] >= config.min_detections_to_fill[cls]) & (gap <= config.max_fill_gap[cls])
