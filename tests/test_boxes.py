@@ -91,7 +91,8 @@ def folder(tmp_path_factory):
     return root
 
 
-POLICY_OFF = {"min_detections": 1, "min_mean_score": 0.0, "min_detection_score": 0.0, "min_mask_area": 0, "entry_model": ()}  # one value: both classes
+POLICY_OFF = {"min_detections": 1, "min_mean_score": 0.0, "min_detection_score": 0.0, "min_mask_area": 0, "entry_model": (),
+              "online_min_detections": None, "online_min_mean_score": None}  # one value: both classes
 
 
 def _configs(**sections):
