@@ -348,6 +348,51 @@ def test_online_merges_the_reappearing_car(passing):
     assert 20 in filled and not filled & hidden and not filled & {3, 4}
 
 
+def test_an_online_track_keeps_its_motion_through_a_one_frame_tracklet():
+    """A car at 1.5 m per frame: a long tracklet, a missed frame, one frame seen, then a tracklet from the next
+    frame on.  The one-frame tracklet has no motion of its own, and held in place it does not reach the next
+    tracklet; the online mode predicts it with the track's motion since its last tracklet with one."""
+    from motsfusion_jax.tracking.merging import EndMotion, MergeResult, TrackletEnds, extrapolation_steps, score_candidates
+    from motsfusion_jax.tracking.online import OnlineMerger
+    from motsfusion_jax.tracking.tracklets import Tracklet
+
+    speed, cov = 1.5, np.eye(2) * 0.05**2
+
+    def end(frame, moving=False):
+        step = np.array([speed, 0.0, 0.0]) if moving else None
+        return EndMotion(frame, np.array([speed * frame, 20.0]), 1.0, cov, step, None, 0.5, np.zeros((0, 3)))
+
+    tracklets = [Tracklet(1, 1, list(range(0, 10))), Tracklet(2, 1, [11]), Tracklet(3, 1, list(range(12, 20)))]
+    # as `online.online_ends` knows them: starts from their first frame, ends from their motion
+    ends = {1: TrackletEnds(1, 1, end(0), end(9, True)), 2: TrackletEnds(2, 1, end(11), end(11)),
+            3: TrackletEnds(3, 1, end(12), end(19, True))}
+    config = MergeConfig()
+    still = score_candidates([(ends[2], ends[3])], config, extrapolation_steps(config))[0]
+    assert still.kind == "stationary" and still.distance > config.threshold[1]
+    merge = MergeResult([], [], ends)
+    merger = OnlineMerger(merge, config, None, fill=False)
+    for t in range(20):
+        merger.step(t, [tr for tr in tracklets if tr.start == t])
+    assert [(link.earlier, link.later, link.kind) for link in merge.links] == [(1, 2, "earlier"), (2, 3, "earlier")]
+    assert merge.links[1].distance < 0.5 and len(set(merge.track_of.values())) == 1
+    # a motion more than max_gap frames old is not carried: the third one-frame tracklet is held in place
+    tracklets = [tracklets[0], Tracklet(2, 1, [11]), Tracklet(4, 1, [13]), Tracklet(5, 1, list(range(15, 20)))]
+    ends = {1: ends[1], 2: ends[2], 4: TrackletEnds(4, 1, end(13), end(13)), 5: TrackletEnds(5, 1, end(15), end(19, True))}
+    merge = MergeResult([], [], ends)
+    merger = OnlineMerger(merge, MergeConfig(max_gap=3), None, fill=False)
+    for t in range(20):
+        merger.step(t, [tr for tr in tracklets if tr.start == t])
+    assert [(link.earlier, link.later) for link in merge.links] == [(1, 2), (2, 4)]
+    # the step carried: the earlier one turned on (depth evidence), or the displacement since (whole centres)
+    from motsfusion_jax.tracking.online import carried_end
+
+    turning = EndMotion(9, np.array([0.0, 20.0]), 1.0, cov, np.array([1.0, 0.0, 0.1]), None, 0.5, np.zeros((0, 3)))
+    latest = end(11)
+    np.testing.assert_allclose(carried_end(turning, latest).step, [np.cos(0.2), np.sin(0.2), 0.1])
+    np.testing.assert_allclose(carried_end(turning, latest, whole_centres=True).step, [speed * 11 / 2, 0.0, 0.1])
+    assert carried_end(turning, latest).frame == 11 and carried_end(turning, latest).centre is latest.centre
+
+
 @pytest.mark.slow
 def test_a_track_of_one_frame_tracklets_is_not_filled():
     """A parked car detected only every other frame: one-frame tracklets, chained by the stationary

@@ -4,8 +4,9 @@ Frame by frame: every tracklet that starts at frame t is matched against the
 active tracks (those whose last tracklet ended before t, at most ``max_gap``
 frames ago) by extrapolating each track forward only and comparing with the
 new tracklet's centre at t (one-sided consistency, one Hungarian assignment per
-frame); then every active track not seen at t is filled at t alone, from its
-forward prediction, until its first failed check.
+frame; a track whose latest tracklet is too short for a motion of its own moves
+on as it did before it, `carried_end`); then every active track not seen at t is
+filled at t alone, from its forward prediction, until its first failed check.
 
 What frame t decides reads nothing after t: a track's motion comes from fits
 of pairs inside its tracklets, all of which ended before t; a new tracklet is
@@ -16,10 +17,11 @@ truncating the input.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..core.se2 import rotate
 from ..host.progress import Progress, steps
 from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
@@ -46,6 +48,26 @@ def first_frame_end(start: int, centre: np.ndarray, covariance: np.ndarray, poin
     spread = float(np.median(np.hypot(points[:, 0] - centre[0], points[:, 2] - centre[2])))
     cov = box_end_covariance(covariance) if from_boxes else end_covariance(covariance, len(points), config)
     return EndMotion(start, centre[[0, 2]], float(centre[1]), cov, None, None, spread, points)
+
+
+def carried_end(moving: EndMotion, latest: EndMotion, whole_centres: bool = False) -> EndMotion:
+    """``latest``, an end without a motion of its own, moving on as its track has since ``moving``, the
+    track's last earlier end with one (the turn rate and the model's features are ``moving``'s).
+
+    A tracklet too short for a trusted motion (one frame between two misses) would end a moving track as
+    a stationary one, which does not reach its continuation.  Its step: ``moving``'s, turned at its turn rate
+    over the frames between; or, with ``whole_centres`` (the ends' centres are 3D boxes', of whole objects),
+    the displacement per frame from ``moving``'s centre to ``latest``'s, which follows a change of speed.  A
+    mask's centre is of the object's visible part, which moves as the view of it changes, so with depth
+    evidence the displacement is no measure of the motion (held out on the KITTI replay it linked worse).
+    """
+    n = latest.frame - moving.frame
+    if whole_centres:
+        step = (latest.centre - moving.centre) / n
+    else:
+        turn = n * moving.step[2]
+        step = np.asarray(rotate(np.cos(turn), np.sin(turn), moving.step[:2]), np.float64)
+    return replace(latest, step=np.append(step, moving.step[2]), features=moving.features)
 
 
 def online_ends(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
@@ -75,10 +97,11 @@ class OnlineMerger:
     ``merge.ends`` must hold, by frame t, the end of every tracklet that ended before t (both sides,
     its start as `online_ends` makes it) and the start of every tracklet starting at t;
     ``merge.extrapolations`` the forward predictions of those ends.  `track_online` gives them all
-    at once; `stream.OnlineTracker` adds them as the frames come."""
+    at once; `stream.OnlineTracker` adds them as the frames come.  ``whole_centres``: the ends' centres
+    are of whole objects (box evidence), which `carried_end` lets measure a track's motion."""
 
-    def __init__(self, merge: MergeResult, config: MergeConfig, recoverer, fill: bool = True):
-        self.merge, self.config, self.rec, self.fill = merge, config, recoverer, fill
+    def __init__(self, merge: MergeResult, config: MergeConfig, recoverer, fill: bool = True, whole_centres: bool = False):
+        self.merge, self.config, self.rec, self.fill, self.whole_centres = merge, config, recoverer, fill, whole_centres
         self.active: dict[int, _Track] = {}
 
     def step(self, t: int, new: list[Tracklet]) -> list[tuple[_Track, tuple]]:
@@ -87,7 +110,7 @@ class OnlineMerger:
         config, merge, ends, rec = self.config, self.merge, self.merge.ends, self.rec
         new = sorted(new, key=lambda tr: tr.id)
         waiting = [tk for tk in self.active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap and self._ended(tk)]
-        pairs = [(ends[tk.last.id], ends[b.id]) for tk in waiting for b in new if tk.last.class_id == b.class_id and b.id in ends]
+        pairs = [(self._latest_ends(tk), ends[b.id]) for tk in waiting for b in new if tk.last.class_id == b.class_id and b.id in ends]
         scored = score_candidates(pairs, config, extrapolation_steps(config), one_sided_later=True, model=merge.model)
         merge.candidates += scored
         end_of = {tk.last.id: tk.last.end for tk in waiting}
@@ -128,6 +151,22 @@ class OnlineMerger:
             made.append((tk, entry))
         return made
 
+    def _latest_ends(self, track: _Track) -> TrackletEnds:
+        """The ends the track is predicted forward from: its latest tracklet's, moving on as the last of its
+        tracklets with a motion, at most ``max_gap`` frames before (`carried_end`), where the latest has none."""
+        latest = self.merge.ends[track.last.id]
+        if latest.end.step is not None:
+            return latest
+        for member in reversed(track.members[:-1]):
+            e = self.merge.ends.get(member.id)
+            if e is None or e.end is None:
+                continue
+            if latest.end.frame - e.end.frame > self.config.max_gap:
+                break
+            if e.end.step is not None:
+                return replace(latest, end=carried_end(e.end, latest.end, self.whole_centres))
+        return latest
+
     def _ended(self, track: _Track) -> bool:
         """Whether the end of the track's latest tracklet is known (a tracklet without a 3D centre has none)."""
         e = self.merge.ends.get(track.last.id)
@@ -164,7 +203,9 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
     tracks_x = extrapolate_ends(ended, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension), model)
     merge = MergeResult([], [], ends, {}, tracks_x, model)
     rec = Recoverer(seq, tracklets, merge, recovery, segmenter) if recoverer is None else recoverer(merge)
-    merger = OnlineMerger(merge, config, rec, fill)
+    # box evidence's centres are of whole objects (`carried_end`)
+    whole = bool(motions) and all(mo.from_boxes for mo in motions.values())
+    merger = OnlineMerger(merge, config, rec, fill, whole)
     by_start: dict[int, list[Tracklet]] = {}
     for tr in tracklets:
         by_start.setdefault(tr.start, []).append(tr)
