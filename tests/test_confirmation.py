@@ -176,6 +176,10 @@ def test_the_online_mode_judges_by_its_own_thresholds_at_its_own_delay(tmp_path)
         dataclasses.replace(own, online_min_detections={"car": 0})
     with pytest.raises(ValueError, match="online_extra_delay's pedestrian must be a whole number"):
         dataclasses.replace(own, online_extra_delay={"pedestrian": -2})
+    # in Python as in TOML, "offline" is the offline threshold (None)
+    assert dataclasses.replace(own, online_min_mean_score={"car": "offline"}).thresholds(CAR, online=True) == (3, 0.85)
+    with pytest.raises(ValueError, match="online_min_mean_score's car must be a number"):
+        dataclasses.replace(own, online_min_mean_score={"car": "later"})
     # unset stays unset through a configuration file: `config --print` writes what reads back the same
     from motsfusion_jax.tracking.config import config_toml
 

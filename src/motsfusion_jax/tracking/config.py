@@ -343,6 +343,12 @@ class ConfirmationConfig(_Choices):
         for cls, value in self.online_extra_delay.items():
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"online_extra_delay's {cls.label} must be a whole number of frames, at least 0, got {value!r}")
+        for name in ("online_min_detections", "online_min_mean_score"):  # "offline", as in TOML, is None
+            object.__setattr__(self, name, PerClass(**{cls.label: None if value == OFFLINE else value
+                                                       for cls, value in getattr(self, name).items()}))
+        for cls, value in self.online_min_mean_score.items():
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+                raise ValueError(f"online_min_mean_score's {cls.label} must be a number (or unset), got {value!r}")
         for cls, value in self.online_min_detections.items():
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ValueError(f"online_min_detections's {cls.label} must be a whole number, at least 1 (or unset), got {value!r}")
