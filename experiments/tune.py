@@ -494,7 +494,8 @@ def main(argv=None) -> int:
              "applied to every mode; the held-out rows pool the twelve sequences, each scored with the thresholds "
              "of the fold that held it out."]
     extra = ["", "## Thresholds chosen (min detections / min mean score / min detection score / min mask area, or the entry model / fill rule: "
-             "min detections to fill / max fill gap, or the fill model)", "",
+             "min detections to fill / max fill gap, or the fill model / where set, the online mode's own: min detections / "
+             "min mean score, and its extra frames of delay)", "",
              "| detections | class | " + " | ".join(f"without fold {k}" for k in range(len(FOLDS))) + " | all twelve | shipped |",
              "|" + "---|" * (4 + len(FOLDS))]
     extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in chosen_rows]
