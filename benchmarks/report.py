@@ -134,19 +134,21 @@ def section_peers() -> list[str]:
                if "per_sequence" in peers.get(source, {}).get(cls, {})]
     if per_seq:
         out += ["", "### Per sequence", "",
-                "The default mode against the peer with the best held-out HOTA, each sequence scored under the "
-                "setting chosen without it. A sequence with fewer than 100 ground-truth masks of the class says "
-                "little (a HOTA of 0 there is often no object of the class at all).", ""]
+                "The default and the online mode as they ship against the peer with the best held-out HOTA, each "
+                "sequence scored under the setting chosen without it. A sequence with fewer than 100 ground-truth "
+                "masks of the class says little (a HOTA of 0 there is often no object of the class at all).", ""]
         rows = []
         for source, cls, seqs in per_seq:
             for s, v in seqs.items():
-                peer = next(k for k in v if k not in ("project", "ground_truth"))
-                rows.append([SOURCES[source], cls, s, v["ground_truth"], v["project"]["HOTA"], peer_name(peer),
-                             v[peer]["HOTA"], v["project"]["HOTA"] - v[peer]["HOTA"]])
-        out += table(["detections", "class", "sequence", "ground-truth masks", "HOTA", "peer", "peer HOTA", "difference"], rows)
+                peer = next(k for k in v if k not in ("project", "online", "ground_truth"))
+                online = v["online"]["HOTA"]
+                rows.append([SOURCES[source], cls, s, v["ground_truth"], v["project"]["HOTA"], online, peer_name(peer),
+                             v[peer]["HOTA"], v["project"]["HOTA"] - v[peer]["HOTA"], online - v[peer]["HOTA"]])
+        out += table(["detections", "class", "sequence", "ground-truth masks", "HOTA", "online HOTA", "peer", "peer HOTA",
+                      "difference", "online difference"], rows)
         collapses = peers.get("collapses", [])
-        out += ["", f"Collapses (at least 100 ground-truth masks, more than 5 HOTA below the peer): {len(collapses)}"
-                + "".join(f"; {c['source']} {c['class']} {c['sequence']}" for c in collapses) + "."]
+        out += ["", f"Collapses (at least 100 ground-truth masks, either mode more than 5 HOTA below the peer): {len(collapses)}"
+                + "".join(f"; {c['source']} {c['class']} {c['sequence']} {c['mode']}" for c in collapses) + "."]
     return out
 
 

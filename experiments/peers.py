@@ -193,22 +193,32 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
 
 
 def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[str, dict]:
-    """The gaps the project's result bridges on one sequence under ``picks[(mode, class)]`` (its held-out policy),
-    and its raw metrics there (``(mode, class, "metrics")``)."""
+    """The gaps the project's result bridges on one sequence under ``picks[key]`` (its held-out policy; a key
+    ends with the mode and the class), and its raw metrics there (``(*key, "metrics")``)."""
     from motsfusion_jax.evaluation.merges import bridged_gaps
     from motsfusion_jax.evaluation.mots import CLASS_NAMES, sequence_metrics
 
     class_ids = {name: cid for cid, name in CLASS_NAMES.items()}
     gaps = common.occlusion_gaps(data, seq_name)
     out = {}
-    for mode in {m for m, _ in picks}:
+    for mode in {key[-2] for key in picks}:
         _, apply = tune.policy_results(data, results, seq_name, mode)
-        for (m, cls), setting in picks.items():
-            if m == mode:
-                frames = apply(cls, setting)
-                out[(mode, cls)] = bridged_gaps(frames, gaps, class_ids[cls])
-                out[(mode, cls, "metrics")] = sequence_metrics(frames, class_ids[cls])
+        for key, setting in picks.items():
+            if key[-2] == mode:
+                frames = apply(key[-1], setting)
+                out[key] = bridged_gaps(frames, gaps, class_ids[key[-1]])
+                out[(*key, "metrics")] = sequence_metrics(frames, class_ids[key[-1]])
     return seq_name, out
+
+
+def shipped_modes(ours: dict, cls: str) -> tuple[str, str, bool]:
+    """How a class's policy ships (`tune.py`, one source's part of its report): the default mode and the online
+    mode, both without fills where recovery did not pay on every held-out fold, and whether the online mode
+    has its own thresholds (where they did not pay on every fold it is judged by the offline ones)."""
+    fills = all(r["pays"] for r in ours["recovery_pays"][cls][tune.SELECT_MODE])
+    own = all(r["pays"] for r in ours.get("online_pays", {}).get(cls, []))
+    default = tune.SELECT_MODE if fills else tune.WITHOUT_FILLS[tune.SELECT_MODE]
+    return default, "online" if fills else tune.WITHOUT_FILLS["online"], own
 
 
 SMALL = 100  # a sequence with fewer ground-truth masks of a class is not checked for a collapse (one object, a few frames)
@@ -244,9 +254,19 @@ def main(argv=None) -> int:
                     for cls in CLASSES[source] for mode in REPORTED_MODES
                     for fold, pick in zip(common.FOLDS, ours[source]["chosen"][cls]["per_fold"]) if s in fold}
                 for s in seqs}
+        # and as the policy ships, the default and the online mode (`shipped_modes`), each held out
+        modes = {cls: shipped_modes(ours[source], cls) for cls in CLASSES[source]}
+        shipped = {s: {} for s in seqs}
+        for cls, (default_mode, online_mode, own) in modes.items():
+            for fold, pick in zip(common.FOLDS, ours[source]["chosen"][cls]["per_fold"]):
+                for mode in (default_mode, online_mode):
+                    setting = tune.setting_from_json(pick) if mode in tune.WITHOUT_FILLS else tune.unfilled(pick)
+                    setting = setting if own or mode != online_mode else tune.offline(setting)
+                    for s in fold:
+                        shipped[s][("shipped", mode, cls)] = setting
         unconfirmed = args.work / "results" / common.unconfirmed_tag(data, args.evidence)
         with worker_pool(args.workers) as pool:
-            jobs = [pool.submit(_project_gaps, str(data), str(unconfirmed), s, held[s]) for s in seqs]
+            jobs = [pool.submit(_project_gaps, str(data), str(unconfirmed), s, {**held[s], **shipped[s]}) for s in seqs]
             project_gaps = dict(job.result() for job in tqdm(jobs, desc=f"project's gaps on {data.name}", unit="seq"))
         report[source] = {}
         for cls in CLASSES[source]:
@@ -273,19 +293,22 @@ def main(argv=None) -> int:
                 report[source].setdefault(cls, {})[f"project-{mode}"] = {"gaps_held_out": gaps}
                 rows.append([source, cls, f"this project, {mode} (policy chosen on other folds)"] + [m[k] for k in COLUMNS]
                             + [common.gap_cell(gaps), "-"])
-            # per sequence: the default mode against the peer with the best held-out HOTA, each held out
+            # per sequence: the default and the online mode as shipped against the peer with the best held-out HOTA
             best = max(held_peers, key=lambda peer: held_peers[peer][0]["HOTA"])
             report[source][cls]["per_sequence"] = {}
+            default_mode, online_mode, _ = modes[cls]
             for s in seqs:
-                mine = combined({s: project_gaps[s][(tune.SELECT_MODE, cls, "metrics")]})
+                mine = combined({s: project_gaps[s][("shipped", default_mode, cls, "metrics")]})
+                online = combined({s: project_gaps[s][("shipped", online_mode, cls, "metrics")]})
                 theirs = combined({s: grid[s][(held_peers[best][1][s], cls)]})
                 truth = mine["TP"] + mine["FN"]
-                report[source][cls]["per_sequence"][s] = {"project": mine, best: theirs, "ground_truth": truth}
-                seq_rows.append([source, cls, s, truth, mine["HOTA"], best.removesuffix("Tracker"), theirs["HOTA"],
-                                 mine["HOTA"] - theirs["HOTA"], mine["sMOTSA"], theirs["sMOTSA"]])
-                if truth >= SMALL and mine["HOTA"] < theirs["HOTA"] - 5:
-                    report["collapses"].append({"source": source, "class": cls, "sequence": s, "HOTA": mine["HOTA"],
-                                                "peer": best, "peer_HOTA": theirs["HOTA"]})
+                report[source][cls]["per_sequence"][s] = {"project": mine, "online": online, best: theirs, "ground_truth": truth}
+                seq_rows.append([source, cls, s, truth, mine["HOTA"], online["HOTA"], best.removesuffix("Tracker"), theirs["HOTA"],
+                                 mine["HOTA"] - theirs["HOTA"], online["HOTA"] - theirs["HOTA"], mine["sMOTSA"], theirs["sMOTSA"]])
+                for mode, m in ((default_mode, mine), (online_mode, online)):
+                    if truth >= SMALL and m["HOTA"] < theirs["HOTA"] - 5:
+                        report["collapses"].append({"source": source, "class": cls, "sequence": s, "mode": mode, "HOTA": m["HOTA"],
+                                                    "peer": best, "peer_HOTA": theirs["HOTA"]})
     notes = ["KITTI replay of the twelve training sequences, stereo depth; the peers see the same detections as the project.",
              f"Command: `{common.command_line()}`.",
              "Held-out: a fold's setting (peers) or output policy (this project) is chosen on the other nine sequences. "
@@ -293,12 +316,15 @@ def main(argv=None) -> int:
              "IDS is TrackEval's CLEAR count (MOTChallenge definition, IDS*), which also counts a switch across a gap. "
              "Gaps bridged: full-occlusion gaps of a ground-truth object (the replay's `generator/SEQ.json`) whose last mask "
              "before and first after the gap the result holds (IoU >= 0.5), and how many of those carry the same id on both sides."]
-    extra = ["", f"## Per sequence: the default mode ({tune.SELECT_MODE}) held out against the peer with the best held-out HOTA", "",
-             "| detections | class | sequence | ground-truth masks | HOTA | peer | peer HOTA | difference | sMOTSA | peer sMOTSA |",
-             "|" + "---|" * 10]
+    extra = ["", "## Per sequence: the default and the online mode as they ship, held out, against the peer with the best held-out HOTA", "",
+             "A class whose fills did not pay on every held-out fold ships without them (its modes nofill and online-nofill); "
+             "an online mode whose own thresholds did not, judged by the offline ones (`tune.py`).", "",
+             "| detections | class | sequence | ground-truth masks | HOTA | online HOTA | peer | peer HOTA | difference | online difference "
+             "| sMOTSA | peer sMOTSA |",
+             "|" + "---|" * 12]
     extra += ["| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r) + " |" for r in seq_rows]
-    extra += ["", f"Collapses (a sequence with at least {SMALL} ground-truth masks of the class more than 5 HOTA below the peer): "
-              f"{len(report['collapses'])}" + "".join(f"; {c['source']} {c['class']} {c['sequence']}: {c['HOTA']:.2f} against "
+    extra += ["", f"Collapses (a sequence with at least {SMALL} ground-truth masks of the class, either mode more than 5 HOTA below the peer): "
+              f"{len(report['collapses'])}" + "".join(f"; {c['source']} {c['class']} {c['sequence']} {c['mode']}: {c['HOTA']:.2f} against "
                                                       f"{c['peer']}'s {c['peer_HOTA']:.2f}" for c in report["collapses"])]
     common.write_table(args.out / "peers.md", "Peer trackers on the same detections (KITTI replay)",
                        ["detections", "class", "tracker", *COLUMNS, "gaps bridged", "ms/frame"], rows, notes, extra)
