@@ -396,3 +396,30 @@ def test_box_evidence_fills_the_gap_with_masks_where_the_detections_have_masks()
     assert set(GAP) <= set(fills)
     for f in GAP:
         assert fills[f] is not None and _iou(rle_pixels(fills[f]), truth[f]) > 0.8, f
+
+
+def _walker_frames(offsets: dict[int, float]) -> list:
+    """A pedestrian 80 m ahead walking across at 0.12 m per frame, one box per frame; ``offsets``: frames whose
+    centre the detector put that many metres too far (along the line of sight)."""
+    from motsfusion_jax.tracking.boxes import BoxFrame
+
+    frames = []
+    for t in range(12):
+        centre = np.array([[0.12 * t, 0.0, 80.0 + offsets.get(t, 0.0)]])
+        frames.append(BoxFrame(np.array([0]), np.array([2]), np.array([0.9]), np.array([[0.0, 0.0, 10.0, 30.0]]),
+                               np.array([[1.75, 0.6, 0.8, *centre[0], 0.0]]), None, centre, np.zeros(1), np.tile(np.eye(3), (1, 1, 1))))
+    return frames
+
+
+def test_box_tracklets_predict_at_the_mean_velocity_of_their_last_frames():
+    """One far box 0.3 m off (the noise of a box at 80 m): the velocity of the last two frames alone (the default)
+    carries it twice into the next prediction, 0.6 m off, beyond the pedestrians' 0.5 m; the mean over five does not."""
+    from motsfusion_jax.tracking.boxes import build_box_tracklets
+    from motsfusion_jax.tracking.config import TrackletConfig
+
+    frames = _walker_frames({6: 0.3})
+    spans = lambda config: [(tr.start, tr.end) for tr in build_box_tracklets(frames, config)]
+    assert spans(TrackletConfig()) == spans(TrackletConfig(box_velocity_frames=2)) == [(0, 6), (7, 11)]
+    assert spans(TrackletConfig(box_velocity_frames=5)) == [(0, 11)]
+    with pytest.raises(ValueError, match="box_velocity_frames must be a whole number of frames, at least 2"):
+        TrackletConfig(box_velocity_frames=1)

@@ -10,7 +10,8 @@ the boxes, and need no masks, flow or depth:
   class's score threshold, a 3D box) as world-frame centres, headings and
   covariances, one `core.box_model.box_measurements` call per sequence.
 * Stage 1, `BoxTrackletBuilder`: per class, each tracklet's centre predicted one
-  frame ahead from its last two (constant velocity; a new tracklet stands still),
+  frame ahead at its mean velocity over its last ``TrackletConfig.box_velocity_frames``
+  frames (constant velocity; a new tracklet stands still),
   Hungarian assignment on the bird's-eye distance to the detections' centres,
   pairs further apart than the class's ``TrackletConfig.box_distance`` rejected.
   Like the paper's stage 1, a tracklet not continued in a frame ends; merging
@@ -135,12 +136,16 @@ class BoxTrackletBuilder:
         self.frames, self.config = frames, config or TrackletConfig()
         self.finished: list[Tracklet] = []
         self.active: list[Tracklet] = []
-        self.centres: dict[int, list[np.ndarray]] = {}  # tracklet id -> its last two bird's-eye centres
+        self.centres: dict[int, list[np.ndarray]] = {}  # tracklet id -> its last bird's-eye centres (`_predicted`)
         self.next_id = 1
 
     def _predicted(self, tr: Tracklet) -> np.ndarray:
+        """The tracklet's centre one frame ahead: its last centre moved by its mean velocity over its last
+        ``box_velocity_frames`` frames (default 2: the last two; a new tracklet stands still).  A box's centre
+        is uncertain by a few tenths of a metre far away, about a pedestrian's step per frame: the velocity
+        of the last two alone carries that noise twice over into the prediction."""
         last = self.centres[tr.id]
-        return 2 * last[-1] - last[-2] if len(last) > 1 else last[-1]
+        return last[-1] + (last[-1] - last[0]) / (len(last) - 1) if len(last) > 1 else last[-1]
 
     def _add(self, tr: Tracklet, t: int, k: int) -> None:
         f = self.frames[t]
@@ -148,7 +153,7 @@ class BoxTrackletBuilder:
         tr.add(t, (tr.class_id, float(f.scores[k]), tuple(f.boxes[k]), mask, None, int(f.detection[k])))
         tr.boxes3d.append(f.boxes3d[k].copy())
         self.centres.setdefault(tr.id, []).append(f.centres[k, [0, 2]])
-        del self.centres[tr.id][:-2]
+        del self.centres[tr.id][:-self.config.box_velocity_frames]
 
     def step(self, t: int) -> None:
         """Associate frame t's detections (frames 0 .. t-1 stepped before)."""

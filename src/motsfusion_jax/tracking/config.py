@@ -131,8 +131,15 @@ class TrackletConfig(_Choices):
     # the tracklet's last mask's (inf: no test); chosen by cross-validation, experiments/results/depth_gate.md.
     max_depth_change: PerClass[float] = PerClass(0.15, 0.15)
     # Box evidence (3D detections, docs/tracking.md): a detection continues a tracklet when its centre lies within
-    # this many metres (bird's-eye, world) of the tracklet's centre predicted from its last two frames.
+    # this many metres (bird's-eye, world) of the tracklet's centre predicted one frame ahead,
     box_distance: PerClass[float] = PerClass(1.5, 0.5)
+    # at its mean velocity over this many of its last frames (2: the last two alone; docs/tracking.md, Evidence)
+    box_velocity_frames: int = 2
+
+    def __post_init__(self):
+        super().__post_init__()
+        if isinstance(self.box_velocity_frames, bool) or not isinstance(self.box_velocity_frames, int) or self.box_velocity_frames < 2:
+            raise ValueError(f"box_velocity_frames must be a whole number of frames, at least 2, got {self.box_velocity_frames!r}")
 
 
 @dataclass(frozen=True)
