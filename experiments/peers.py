@@ -194,20 +194,24 @@ def _one_sequence(data: str, seq_name: str, source: str, results: str) -> tuple[
 
 def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[str, dict]:
     """The gaps the project's result bridges on one sequence under ``picks[key]`` (its held-out policy; a key
-    ends with the mode and the class), and its raw metrics there (``(*key, "metrics")``)."""
+    ends with the mode and the class), and its raw metrics there (``(*key, "metrics")``).  Keys with the same
+    mode, class and setting (the per-fold pick and the same pick as it ships) are scored once."""
     from motsfusion_jax.evaluation.merges import bridged_gaps
     from motsfusion_jax.evaluation.mots import CLASS_NAMES, sequence_metrics
 
     class_ids = {name: cid for cid, name in CLASS_NAMES.items()}
     gaps = common.occlusion_gaps(data, seq_name)
-    out = {}
+    out, scored = {}, {}
     for mode in {key[-2] for key in picks}:
         _, apply = tune.policy_results(data, results, seq_name, mode)
         for key, setting in picks.items():
-            if key[-2] == mode:
-                frames = apply(key[-1], setting)
-                out[key] = bridged_gaps(frames, gaps, class_ids[key[-1]])
-                out[(*key, "metrics")] = sequence_metrics(frames, class_ids[key[-1]])
+            if key[-2] != mode:
+                continue
+            cls = key[-1]
+            if (mode, cls, setting) not in scored:
+                frames = apply(cls, setting)
+                scored[(mode, cls, setting)] = (bridged_gaps(frames, gaps, class_ids[cls]), sequence_metrics(frames, class_ids[cls]))
+            out[key], out[(*key, "metrics")] = scored[(mode, cls, setting)]
     return seq_name, out
 
 
