@@ -423,3 +423,30 @@ def test_box_tracklets_predict_at_the_mean_velocity_of_their_last_frames():
     assert spans(TrackletConfig(box_velocity_frames=5)) == [(0, 11)]
     with pytest.raises(ValueError, match="box_velocity_frames must be a whole number of frames, at least 2"):
         TrackletConfig(box_velocity_frames=1)
+
+
+def test_a_missed_box_tracklet_claims_its_detections_against_its_neighbour():
+    """Two pedestrians 12 m ahead walk side by side 0.45 m apart, each missed in turn (frame 6 the far one, 7 the
+    near one): without claims the near one's tracklet takes the far one's detections from 7 on; with a claim of one
+    frame (the default) every tracklet stays on one pedestrian, the far one's continued by a new tracklet at 7 (merging joins them)."""
+    from motsfusion_jax.tracking.boxes import BoxFrame, build_box_tracklets
+    from motsfusion_jax.tracking.config import TrackletConfig
+
+    missed = {6: 1, 7: 0}
+    frames = []
+    for t in range(12):
+        walkers = [k for k in (0, 1) if missed.get(t) != k]
+        centres = np.array([[0.12 * t, 0.0, 12.0 + 0.45 * k] for k in walkers])
+        frames.append(BoxFrame(np.arange(len(walkers)), np.full(len(walkers), 2), np.full(len(walkers), 0.9),
+                               np.tile([0.0, 0.0, 10.0, 30.0], (len(walkers), 1)),
+                               np.array([[1.75, 0.6, 0.8, *c, 0.0] for c in centres]), None, centres, np.zeros(len(walkers)),
+                               np.tile(np.eye(3), (len(walkers), 1, 1))))
+
+    def tracklets(config):
+        return {(tr.start, tr.end): {round(float(b[5]), 2) for b in tr.boxes3d} for tr in build_box_tracklets(frames, config)}
+
+    assert tracklets(TrackletConfig(box_claim_frames=0)) == {(0, 11): {12.0, 12.45}, (0, 5): {12.45}, (8, 11): {12.0}}
+    assert tracklets(TrackletConfig()) == tracklets(TrackletConfig(box_claim_frames=1)) == {
+        (0, 6): {12.0}, (0, 5): {12.45}, (7, 11): {12.45}, (8, 11): {12.0}}
+    with pytest.raises(ValueError, match="box_claim_frames must be a whole number of frames, at least 0"):
+        TrackletConfig(box_claim_frames=-1)

@@ -15,7 +15,9 @@ the boxes, and need no masks, flow or depth:
   Hungarian assignment on the bird's-eye distance to the detections' centres,
   pairs further apart than the class's ``TrackletConfig.box_distance`` rejected.
   Like the paper's stage 1, a tracklet not continued in a frame ends; merging
-  joins the pieces.
+  joins the pieces.  For ``TrackletConfig.box_claim_frames`` frames after, it
+  still claims the detections at its predicted centre, which start new
+  tracklets, against a neighbour that would take them over.
 * Stage 3, `fuse_boxes`: each box as its 8 corners (`core.box_corners`; its
   heading turned by pi where the detector flipped it against the tracklet's
   previous box, and held fixed for a class whose headings do not measure its
@@ -137,15 +139,16 @@ class BoxTrackletBuilder:
         self.finished: list[Tracklet] = []
         self.active: list[Tracklet] = []
         self.centres: dict[int, list[np.ndarray]] = {}  # tracklet id -> its last bird's-eye centres (`_predicted`)
+        self.claiming: list[Tracklet] = []  # ended within the last ``box_claim_frames`` frames (`step`)
         self.next_id = 1
 
-    def _predicted(self, tr: Tracklet) -> np.ndarray:
-        """The tracklet's centre one frame ahead: its last centre moved by its mean velocity over its last
+    def _predicted(self, tr: Tracklet, t: int) -> np.ndarray:
+        """The tracklet's centre at frame t: its last centre moved on at its mean velocity over its last
         ``box_velocity_frames`` frames (default 2: the last two; a new tracklet stands still).  A box's centre
         is uncertain by a few tenths of a metre far away, about a pedestrian's step per frame: the velocity
         of the last two alone carries that noise twice over into the prediction."""
         last = self.centres[tr.id]
-        return last[-1] + (last[-1] - last[0]) / (len(last) - 1) if len(last) > 1 else last[-1]
+        return last[-1] + (t - tr.end) * (last[-1] - last[0]) / (len(last) - 1) if len(last) > 1 else last[-1]
 
     def _add(self, tr: Tracklet, t: int, k: int) -> None:
         f = self.frames[t]
@@ -156,39 +159,57 @@ class BoxTrackletBuilder:
         del self.centres[tr.id][:-self.config.box_velocity_frames]
 
     def step(self, t: int) -> None:
-        """Associate frame t's detections (frames 0 .. t-1 stepped before)."""
+        """Associate frame t's detections (frames 0 .. t-1 stepped before).
+
+        A tracklet missed in the last ``box_claim_frames`` frames before t still takes part, at its predicted centre:
+        a detection it is assigned starts a new tracklet (merging joins the two), and is not taken by a neighbour
+        whose own detection is missing.  Two pedestrians walking side by side half a metre apart, each missed
+        in turn, would otherwise swap: the one detected claims the other's next detection."""
         f = self.frames[t]
+        memory = self.config.box_claim_frames
         still: list[Tracklet] = []
         for c in CLASSES:
             tracks = [tr for tr in self.active if tr.class_id == c]
+            claims = [tr for tr in self.claiming if tr.class_id == c]
+            rows = tracks + claims
             dets = np.flatnonzero(f.class_ids == c)
             matched: dict[int, int] = {}
-            if tracks and dets.size:
-                predicted = np.array([self._predicted(tr) for tr in tracks])
+            if rows and dets.size:
+                predicted = np.array([self._predicted(tr, t) for tr in rows])
                 d = np.hypot(*(predicted[:, None, :] - f.centres[dets][None, :, [0, 2]]).transpose(2, 0, 1))
                 bound = self.config.box_distance[c]
-                rows, cols = linear_sum_assignment(np.where(d <= bound, d, 1e6))
-                matched = {int(i): int(j) for i, j in zip(rows, cols) if d[i, j] <= bound}
+                r, k = linear_sum_assignment(np.where(d <= bound, d, 1e6))
+                matched = {int(i): int(j) for i, j in zip(r, k) if d[i, j] <= bound}
             for i, tr in enumerate(tracks):
                 if i in matched:
                     self._add(tr, t, int(dets[matched[i]]))
                     still.append(tr)
                 else:
                     self.finished.append(tr)
+                    if memory:
+                        self.claiming.append(tr)
+                    else:
+                        self.centres.pop(tr.id, None)
+            for i, tr in enumerate(claims, len(tracks)):
+                if i in matched:  # continued by the new tracklet its detection starts
+                    self.claiming.remove(tr)
                     self.centres.pop(tr.id, None)
-            taken = set(matched.values())
+            taken = {j for i, j in matched.items() if i < len(tracks)}
             for j in range(dets.size):
                 if j not in taken:
                     tr = Tracklet(self.next_id, c)
                     self.next_id += 1
                     self._add(tr, t, int(dets[j]))
                     still.append(tr)
+        for tr in [tr for tr in self.claiming if t - tr.end > memory]:  # missed at tr.end + 1, claims to tr.end + 1 + memory
+            self.claiming.remove(tr)
+            self.centres.pop(tr.id, None)
         self.active = still
 
     def finish(self) -> list[Tracklet]:
         """Every tracklet, in order of its first frame."""
         self.finished.extend(self.active)
-        self.active, self.centres = [], {}
+        self.active, self.claiming, self.centres = [], [], {}
         return sorted(self.finished, key=lambda tr: (tr.start, tr.id))
 
 

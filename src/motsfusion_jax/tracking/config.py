@@ -135,11 +135,16 @@ class TrackletConfig(_Choices):
     box_distance: PerClass[float] = PerClass(1.5, 0.5)
     # at its mean velocity over this many of its last frames (2: the last two alone; docs/tracking.md, Evidence)
     box_velocity_frames: int = 2
+    # and a tracklet missed in a frame claims, for this many frames after, the detections nearest its predicted
+    # centre against the other tracklets (they start new tracklets; 0: none; docs/tracking.md, Evidence)
+    box_claim_frames: int = 1
 
     def __post_init__(self):
         super().__post_init__()
-        if isinstance(self.box_velocity_frames, bool) or not isinstance(self.box_velocity_frames, int) or self.box_velocity_frames < 2:
-            raise ValueError(f"box_velocity_frames must be a whole number of frames, at least 2, got {self.box_velocity_frames!r}")
+        for name, least in (("box_velocity_frames", 2), ("box_claim_frames", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"{name} must be a whole number of frames, at least {least}, got {value!r}")
 
 
 @dataclass(frozen=True)
