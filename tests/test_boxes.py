@@ -398,17 +398,19 @@ def test_box_evidence_fills_the_gap_with_masks_where_the_detections_have_masks()
         assert fills[f] is not None and _iou(rle_pixels(fills[f]), truth[f]) > 0.8, f
 
 
+def _pedestrian_boxes(centres: np.ndarray):
+    """One frame's `boxes.BoxFrame` of pedestrians at ``centres`` (m, 3), the world frame being the camera's."""
+    from motsfusion_jax.tracking.boxes import BoxFrame
+
+    m = len(centres)
+    return BoxFrame(np.arange(m), np.full(m, 2), np.full(m, 0.9), np.tile([0.0, 0.0, 10.0, 30.0], (m, 1)),
+                    np.array([[1.75, 0.6, 0.8, *c, 0.0] for c in centres]), None, centres, np.zeros(m), np.tile(np.eye(3), (m, 1, 1)))
+
+
 def _walker_frames(offsets: dict[int, float]) -> list:
     """A pedestrian 80 m ahead walking across at 0.12 m per frame, one box per frame; ``offsets``: frames whose
     centre the detector put that many metres too far (along the line of sight)."""
-    from motsfusion_jax.tracking.boxes import BoxFrame
-
-    frames = []
-    for t in range(12):
-        centre = np.array([[0.12 * t, 0.0, 80.0 + offsets.get(t, 0.0)]])
-        frames.append(BoxFrame(np.array([0]), np.array([2]), np.array([0.9]), np.array([[0.0, 0.0, 10.0, 30.0]]),
-                               np.array([[1.75, 0.6, 0.8, *centre[0], 0.0]]), None, centre, np.zeros(1), np.tile(np.eye(3), (1, 1, 1))))
-    return frames
+    return [_pedestrian_boxes(np.array([[0.12 * t, 0.0, 80.0 + offsets.get(t, 0.0)]])) for t in range(12)]
 
 
 def test_box_tracklets_predict_at_the_mean_velocity_of_their_last_frames():
@@ -429,18 +431,12 @@ def test_a_missed_box_tracklet_claims_its_detections_against_its_neighbour():
     """Two pedestrians 12 m ahead walk side by side 0.45 m apart, each missed in turn (frame 6 the far one, 7 the
     near one): without claims the near one's tracklet takes the far one's detections from 7 on; with a claim of one
     frame (the default) every tracklet stays on one pedestrian, the far one's continued by a new tracklet at 7 (merging joins them)."""
-    from motsfusion_jax.tracking.boxes import BoxFrame, build_box_tracklets
+    from motsfusion_jax.tracking.boxes import build_box_tracklets
     from motsfusion_jax.tracking.config import TrackletConfig
 
     missed = {6: 1, 7: 0}
-    frames = []
-    for t in range(12):
-        walkers = [k for k in (0, 1) if missed.get(t) != k]
-        centres = np.array([[0.12 * t, 0.0, 12.0 + 0.45 * k] for k in walkers])
-        frames.append(BoxFrame(np.arange(len(walkers)), np.full(len(walkers), 2), np.full(len(walkers), 0.9),
-                               np.tile([0.0, 0.0, 10.0, 30.0], (len(walkers), 1)),
-                               np.array([[1.75, 0.6, 0.8, *c, 0.0] for c in centres]), None, centres, np.zeros(len(walkers)),
-                               np.tile(np.eye(3), (len(walkers), 1, 1))))
+    frames = [_pedestrian_boxes(np.array([[0.12 * t, 0.0, 12.0 + 0.45 * k] for k in (0, 1) if missed.get(t) != k]))
+              for t in range(12)]
 
     def tracklets(config):
         return {(tr.start, tr.end): {round(float(b[5]), 2) for b in tr.boxes3d} for tr in build_box_tracklets(frames, config)}

@@ -139,7 +139,7 @@ class BoxTrackletBuilder:
         self.finished: list[Tracklet] = []
         self.active: list[Tracklet] = []
         self.centres: dict[int, list[np.ndarray]] = {}  # tracklet id -> its last bird's-eye centres (`_predicted`)
-        self.claiming: list[Tracklet] = []  # ended within the last ``box_claim_frames`` frames (`step`)
+        self.claiming: list[Tracklet] = []  # missed in the last ``box_claim_frames`` frames (`step`)
         self.next_id = 1
 
     def _predicted(self, tr: Tracklet, t: int) -> np.ndarray:
@@ -166,8 +166,8 @@ class BoxTrackletBuilder:
         whose own detection is missing.  Two pedestrians walking side by side half a metre apart, each missed
         in turn, would otherwise swap: the one detected claims the other's next detection."""
         f = self.frames[t]
-        memory = self.config.box_claim_frames
         still: list[Tracklet] = []
+        won: set[int] = set()  # claiming tracklets continued by the new tracklet their detection starts
         for c in CLASSES:
             tracks = [tr for tr in self.active if tr.class_id == c]
             claims = [tr for tr in self.claiming if tr.class_id == c]
@@ -186,14 +186,8 @@ class BoxTrackletBuilder:
                     still.append(tr)
                 else:
                     self.finished.append(tr)
-                    if memory:
-                        self.claiming.append(tr)
-                    else:
-                        self.centres.pop(tr.id, None)
-            for i, tr in enumerate(claims, len(tracks)):
-                if i in matched:  # continued by the new tracklet its detection starts
-                    self.claiming.remove(tr)
-                    self.centres.pop(tr.id, None)
+                    self.claiming.append(tr)
+            won.update(claims[i - len(tracks)].id for i in matched if i >= len(tracks))
             taken = {j for i, j in matched.items() if i < len(tracks)}
             for j in range(dets.size):
                 if j not in taken:
@@ -201,9 +195,14 @@ class BoxTrackletBuilder:
                     self.next_id += 1
                     self._add(tr, t, int(dets[j]))
                     still.append(tr)
-        for tr in [tr for tr in self.claiming if t - tr.end > memory]:  # missed at tr.end + 1, claims to tr.end + 1 + memory
-            self.claiming.remove(tr)
-            self.centres.pop(tr.id, None)
+        # missed at tr.end + 1, a tracklet claims up to frame tr.end + 1 + box_claim_frames (with 0, never)
+        kept = []
+        for tr in self.claiming:
+            if tr.id in won or t - tr.end > self.config.box_claim_frames:
+                self.centres.pop(tr.id, None)
+            else:
+                kept.append(tr)
+        self.claiming = kept
         self.active = still
 
     def finish(self) -> list[Tracklet]:
