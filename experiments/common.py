@@ -232,19 +232,40 @@ def timed(label: str):
     return lambda: print(f"{label}: {time.perf_counter() - start:.0f} s", flush=True)
 
 
-def best_setting(per_sequence: dict, seqs, settings, metric_of) -> object:
+def best_setting(per_sequence: dict, seqs, settings, metric_of, keep_first: bool = False) -> object:
     """The setting whose pooled result over ``seqs`` has the best HOTA + sMOTSA.
 
     ``per_sequence[seq][setting]`` is a class's raw TrackEval result
     (`evaluation.mots.sequence_metrics`); ``metric_of(setting)`` gives the
-    key into it.  Ties go to the setting listed first."""
+    key into it.  Ties go to the setting listed first.  With ``keep_first``
+    the first setting (a choice made so far, which the others refine) is kept
+    unless the best beats it by more than the standard error of that
+    difference (`difference_error`): a refinement has to pay by more than
+    the sequences' scatter says it could by chance."""
     from motsfusion_jax.evaluation.mots import combined
 
-    def objective(setting):
-        m = combined({s: per_sequence[s][metric_of(setting)] for s in seqs})
+    def objective(setting, over=seqs):
+        m = combined({s: per_sequence[s][metric_of(setting)] for s in over})
         return m["HOTA"] + m["sMOTSA"]
 
-    return max(settings, key=objective)
+    best = max(settings, key=objective)
+    if keep_first and best != settings[0]:
+        first = settings[0]
+        if objective(best) - objective(first) <= difference_error(lambda over: objective(best, over) - objective(first, over), seqs):
+            return first
+    return best
+
+
+def difference_error(difference, seqs) -> float:
+    """The jackknife standard error of ``difference(seqs)``, a statistic of pooled results (one setting's
+    HOTA + sMOTSA minus another's): from the statistic with each sequence left out in turn."""
+    seqs = list(seqs)
+    n = len(seqs)
+    if n < 2:
+        return 0.0
+    values = [difference([s for s in seqs if s != left_out]) for left_out in seqs]
+    mean = sum(values) / n
+    return ((n - 1) / n * sum((v - mean) ** 2 for v in values)) ** 0.5
 
 
 def held_out(per_sequence: dict, picks: list, metric_of) -> dict:

@@ -26,6 +26,12 @@ thresholds did not pay on every held-out fold (HOTA + sMOTSA of the online
 mode as it ships not lower than under the offline thresholds) ships without
 them (``held_out_offline_thresholds``: its online rows so).
 
+Every pass after the first refines the choice so far (its first setting): it keeps that choice unless
+its best setting beats it by more than the standard error of the difference, a jackknife over the
+sequences it is chosen on (`common.best_setting`).  Pooled over nine sequences, two settings can tie within a
+few tenths while one sequence swings by several HOTA between them; a refinement that pays by less
+than the sequences' scatter is not taken.
+
 ``online-nofill`` is the online mode without its fills (``max_extension = 0``):
 what the online mode's recovery is measured against, as ``nofill`` is for ``full``.
 
@@ -342,8 +348,10 @@ def score(args, data: Path, results: Path, seqs: list[str], wanted: dict, grid: 
         tmp.replace(results / GRID)
 
 
-def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple]) -> tuple:
-    return common.best_setting(grid, seqs, settings, lambda setting: (SELECT_MODE, cls, setting))
+def choose(grid: dict, seqs: list[str], cls: str, settings: list[tuple], refines: bool = True) -> tuple:
+    """The best of ``settings`` on ``seqs`` in `SELECT_MODE`; where they ``refine`` their first (the choice so
+    far), that first unless the best beats it by more than the standard error (`common.best_setting`)."""
+    return common.best_setting(grid, seqs, settings, lambda setting: (SELECT_MODE, cls, setting), keep_first=refines)
 
 
 def describe(setting: tuple) -> str:
@@ -401,7 +409,7 @@ def main(argv=None) -> int:
         score(args, data, run["results"], seqs, {(m, c): base for m in MODES for c in classes}, grid, f"policies ({source})")
         # each fold's base pick (and the all-twelve one), then the fill thresholds on top of it
         trains = [[s for s in seqs if s not in fold] for fold in FOLDS] + [seqs]
-        bases = {c: [choose(grid, train, c, base) for train in trains] for c in classes}
+        bases = {c: [choose(grid, train, c, base, refines=False) for train in trains] for c in classes}
         # then each base's minimum detection score
         floors = {c: [score_settings(b) for b in bases[c]] for c in classes}
         score(args, data, run["results"], seqs, {(m, c): sorted({f for o in floors[c] for f in o}, key=repr) for m in MODES for c in classes},
@@ -431,7 +439,8 @@ def main(argv=None) -> int:
         online = {c: [online_settings(b, source) for b in chosen[c]] for c in classes}
         score(args, data, run["results"], seqs, {("online", c): sorted({o for opts in online[c] for o in opts[1:]}, key=repr) for c in classes},
               grid, f"online policies ({source})")
-        online_picks = {c: [common.best_setting(grid, train, o, lambda setting, c=c: ("online", c, setting)) for train, o in zip(trains, online[c])]
+        online_picks = {c: [common.best_setting(grid, train, o, lambda setting, c=c: ("online", c, setting), keep_first=True)
+                            for train, o in zip(trains, online[c])]
                         for c in classes}
         score(args, data, run["results"], seqs, {("online-nofill", c): sorted({unfilled(p) for p in online_picks[c]}, key=repr) for c in classes},
               grid, f"online policies without fills ({source})")
@@ -492,7 +501,8 @@ def main(argv=None) -> int:
              f"Command: `{common.command_line()}`.",
              f"Thresholds chosen per fold on the other nine sequences (best HOTA + sMOTSA of `{SELECT_MODE}`), "
              "applied to every mode; the held-out rows pool the twelve sequences, each scored with the thresholds "
-             "of the fold that held it out."]
+             "of the fold that held it out. Each pass after the first keeps the choice so far unless its best "
+             "setting beats it by more than the standard error of the difference (jackknife over the sequences it is chosen on)."]
     extra = ["", "## Thresholds chosen (min detections / min mean score / min detection score / min mask area, or the entry model / fill rule: "
              "min detections to fill / max fill gap, or the fill model / where set, the online mode's own: min detections / "
              "min mean score, and its extra frames of delay)", "",

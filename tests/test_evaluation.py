@@ -243,3 +243,37 @@ def test_the_association_audit_counts_a_track_life_where_it_is_lost():
     assert counts == {"gt_tracks": 2, "gt_frames": 9, "matched": 5, "start": 1, "end": 2, "inside": 1, "switches": 1, "shared": 0}
     frames[5] = frame([7, 8], [3], [[0.7], [0.0]])  # id 3 on object 7 at frame 5: one id over two objects
     assert audit.track_lives(frames, 1)["shared"] == 1
+
+
+def test_a_refinement_is_chosen_only_where_it_pays_beyond_the_sequences_scatter(monkeypatch):
+    """experiments/common.py's selection: the jackknife standard error of a pooled difference is the
+    textbook one for a mean; with ``keep_first`` the first setting stays unless the best beats it by
+    more than that error."""
+    import importlib.util
+    import sys
+
+    import motsfusion_jax.evaluation.mots as mots
+
+    folder = Path(__file__).resolve().parents[1] / "experiments"
+    sys.path.insert(0, str(folder))
+    spec = importlib.util.spec_from_file_location("common", folder / "common.py")
+    common = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(common)
+
+    d = np.array([1.0, -2.0, 4.0, 0.5, 3.0])
+    seqs = [f"s{i}" for i in range(len(d))]
+    error = common.difference_error(lambda over: float(np.mean([d[seqs.index(s)] for s in over])), seqs)
+    assert error == pytest.approx(np.std(d, ddof=1) / np.sqrt(len(d)))
+    assert common.difference_error(lambda over: 1.0, seqs) == 0.0
+
+    # a stand-in for TrackEval's pooling: the mean of per-sequence numbers, as HOTA and sMOTSA halves
+    monkeypatch.setattr(mots, "combined", lambda raw: {"HOTA": float(np.mean(list(raw.values()))) / 2,
+                                                       "sMOTSA": float(np.mean(list(raw.values()))) / 2})
+    scattered = {s: {"first": 10.0, "better": 10.0 + v} for s, v in zip(seqs, d)}  # mean +1.3, error 1.1
+    noisy = {s: {"first": 10.0, "better": 10.0 + v} for s, v in zip(seqs, 3 * d)}  # mean +3.9, error 3.4
+    steady = {s: {"first": 10.0, "better": 10.2} for s in seqs}  # +0.2 everywhere: error 0
+    tied = {s: {"first": 10.0, "better": 10.0 + v} for s, v in zip(seqs, d - d.mean() + 0.5)}  # +0.5, error 1.1
+    pick = lambda grid, keep: common.best_setting(grid, seqs, ["first", "better"], lambda name: name, keep_first=keep)
+    assert pick(steady, True) == pick(scattered, True) == pick(noisy, True) == "better"
+    assert pick(tied, True) == "first"
+    assert pick(tied, False) == "better"
