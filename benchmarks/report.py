@@ -15,7 +15,6 @@ import json
 import sys
 from pathlib import Path
 
-from motsfusion_jax.tracking.config import NO_GAP_LIMIT  # imports no JAX
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH, EXPER = ROOT / "benchmarks" / "results", ROOT / "experiments" / "results"
@@ -67,17 +66,10 @@ def best_peer(peers: dict, cls: str, source: str) -> tuple[str, dict]:
 # ---------------------------------------------------------------- headline (README)
 
 def as_shipped(tune: dict, source: str, cls: str) -> tuple[dict, dict, bool]:
-    """The held-out full and online rows of the policy as it ships: where recovery did not pay on
-    every fold, the policy ships without fills (`tune.py`), and the rows are the modes without them;
-    where the online mode's own thresholds did not, its online row is judged by the offline ones."""
-    shipped = tune[source]["chosen"][cls]["shipped"]
-    held = tune[source]["held_out"][cls]
-    online = held
-    if not all(r["pays"] for r in tune[source].get("online_pays", {}).get(cls, [])):
-        online = tune[source]["held_out_offline_thresholds"][cls]
-    if shipped[2] >= NO_GAP_LIMIT:  # its minimum detections to fill: no track has that many
-        return held["nofill"], online["online-nofill"], True
-    return held["full"], online["online"], False
+    """The held-out default and online rows of the policy as it ships (`tune.py`'s ``as_shipped``), and
+    whether it ships without fills (recovery did not pay on every fold: its modes are those without them)."""
+    rows = tune[source]["as_shipped"][cls]
+    return rows["default"], rows["online"], not tune[source]["shipped_modes"][cls]["fills"]
 
 
 def headline() -> list[str]:

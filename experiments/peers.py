@@ -216,13 +216,11 @@ def _project_gaps(data: str, results: str, seq_name: str, picks: dict) -> tuple[
 
 
 def shipped_modes(ours: dict, cls: str) -> tuple[str, str, bool]:
-    """How a class's policy ships (`tune.py`, one source's part of its report): the default mode and the online
-    mode, both without fills where recovery did not pay on every held-out fold, and whether the online mode
-    has its own thresholds (where they did not pay on every fold it is judged by the offline ones)."""
-    fills = all(r["pays"] for r in ours["recovery_pays"][cls][tune.SELECT_MODE])
-    own = all(r["pays"] for r in ours.get("online_pays", {}).get(cls, []))
-    default = tune.SELECT_MODE if fills else tune.WITHOUT_FILLS[tune.SELECT_MODE]
-    return default, "online" if fills else tune.WITHOUT_FILLS["online"], own
+    """How a class's policy ships, as `tune.py` wrote it (one source's part of its report): the default mode and
+    the online mode (both without fills where recovery did not pay on every held-out fold), and whether the
+    online mode has its own thresholds (where they did not pay on every fold it is judged by the offline ones)."""
+    modes = ours["shipped_modes"][cls]
+    return modes["default"], modes["online"], modes["online_thresholds"]
 
 
 SMALL = 100  # a sequence with fewer ground-truth masks of a class is not checked for a collapse (one object, a few frames)

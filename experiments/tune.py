@@ -445,7 +445,7 @@ def main(argv=None) -> int:
         score(args, data, run["results"], seqs, {("online-nofill", c): sorted({unfilled(p) for p in online_picks[c]}, key=repr) for c in classes},
               grid, f"online policies without fills ({source})")
         report[source] = {"chosen": {}, "held_out": {}, "in_sample_default": {}, "unconfirmed": {}, "per_fold": {}, "recovery_pays": {},
-                          "online_pays": {}, "held_out_offline_thresholds": {}}
+                          "online_pays": {}, "held_out_offline_thresholds": {}, "shipped_modes": {}, "as_shipped": {}}
         for cls in classes:
             *picks, default = online_picks[cls]
             report[source]["chosen"][cls] = {"per_fold": picks, "all_twelve": default}
@@ -493,9 +493,18 @@ def main(argv=None) -> int:
                 pays = d["HOTA"] + d["sMOTSA"] >= 0
                 report[source]["online_pays"].setdefault(cls, []).append({**d, "mode": online_mode, "pays": pays})
                 online_rows.append([source, cls, online_mode, k, ",".join(fold), f"{d['HOTA']:+.2f}", f"{d['sMOTSA']:+.2f}", "yes" if pays else "no"])
-            if not all(r["pays"] for r in report[source]["online_pays"][cls]):
+            own = all(r["pays"] for r in report[source]["online_pays"][cls])
+            if not own:
                 shipped = offline(shipped)
             report[source]["chosen"][cls]["shipped"] = shipped
+            # how the class ships (its default and online mode, with fills or not, the online mode's own thresholds or not)
+            # and those modes' held-out rows, which `peers.py` and `benchmarks/report.py` read
+            default_mode = SELECT_MODE if pays_everywhere else WITHOUT_FILLS[SELECT_MODE]
+            report[source]["shipped_modes"][cls] = {"default": default_mode, "online": online_mode, "fills": pays_everywhere,
+                                                   "online_thresholds": own}
+            online_rows_of = report[source]["held_out"] if own else report[source]["held_out_offline_thresholds"]
+            report[source]["as_shipped"][cls] = {"default": report[source]["held_out"][cls][default_mode],
+                                                 "online": online_rows_of[cls][online_mode]}
             chosen_rows.append([source, cls] + [describe(s) for s in picks] + [describe(default), describe(shipped)])
     notes = [f"KITTI replay of the twelve training sequences, stereo depth; folds {', '.join('/'.join(f) for f in FOLDS)}.",
              f"Command: `{common.command_line()}`.",

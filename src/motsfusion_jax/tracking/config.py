@@ -286,12 +286,6 @@ PEDESTRIAN_FILL_MODEL = (
     1.069435009317549,
 )
 
-#: the entry model `experiments/tune.py` chose and fitted on the entries of all twelve training sequences
-#: (simulated detections; pedestrians only, cars keep their floors), bias first, then one weight per `ENTRY_INPUTS`
-PEDESTRIAN_ENTRY_MODEL = (
-    -7.115082272459195, -0.4235243068104031, 4.729266867751703, 2.4802906078439104,
-    0.04252514615485605, -0.3237162834430815, -0.3805015684012905,
-)
 #: the entry model's inputs, per detected entry of a track: its detection's score (log-odds, clipped to +-12,
 #: over 6); its mask's pixels (log, over 3); the share of its detection's mask it keeps once overlapping masks
 #: are shared out; its track's average score (log-odds over 6) and detections (log, over 3), as the thresholds
@@ -326,8 +320,8 @@ class ConfirmationConfig(_Choices):
     # matches an object is at least min_entry_confidence: logistic weights, bias first, over ENTRY_INPUTS
     # (() : no model). It weighs the detection's score against its mask's size and what the track says; under
     # a model, min_mask_area holds for fills only.
-    entry_model: PerClass[tuple[float, ...]] = PerClass((), PEDESTRIAN_ENTRY_MODEL)
-    min_entry_confidence: PerClass[float] = PerClass(0.5, 0.4)
+    entry_model: PerClass[tuple[float, ...]] = PerClass((), ())
+    min_entry_confidence: PerClass[float] = PerClass(0.5, 0.5)
     # How a track's detection scores are averaged: "mean" of the scores, or "logit": the mean of their log-odds
     # mapped back to a probability (naive Bayes over the detections; one confident detection outweighs a doubtful
     # one as the detector's own logits do; AB3DMOT's track filter averages PointRCNN's logits).
