@@ -62,6 +62,11 @@ from .recovery import (BoxSilhouetteSegmenter, PredictedObject, Segmenter, _box_
 from .tracklets import CLASSES, Tracklet
 
 BOX_BUCKET = 1024  # boxes of one core call are padded to a power of two, at least this
+#: the frame pairs of one sequence's box fit are padded to a power of two, at least this: a pair of 8 corners
+#: costs the batched fit next to nothing (8192 pairs about 5 ms on a 2-core CPU, 256 under 1), while every
+#: padded size is a program compiled in a cold process (about a second each), and this one size holds every
+#: KITTI training sequence's pairs
+BOX_PAIR_BUCKET = 8192
 CORNERS = 8
 
 
@@ -268,7 +273,7 @@ def fuse_boxes(seq: Sequence, tracklets: list[Tracklet], frames: list[BoxFrame],
         if len(tr.frames) == 1:
             singles[tr.id] = own[0]
         pairs += [(tr, i, own[i], own[i + 1]) for i in range(len(tr.frames) - 1)]
-    src, dst, valid = pad_point_sets([(a, b) for _, _, a, b in pairs], bucket(len(pairs), 256), CORNERS)
+    src, dst, valid = pad_point_sets([(a, b) for _, _, a, b in pairs], bucket(len(pairs), BOX_PAIR_BUCKET), CORNERS)
 
     def covariances(motions: dict[int, TrackletMotion]) -> None:
         for tr in tracklets:
