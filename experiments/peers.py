@@ -237,6 +237,14 @@ def main(argv=None) -> int:
     tune_json = args.out / "tune.json"
     common.check_root(args.kitti_root, seqs)
     report = {"command": common.command_line(), "folds": [list(f) for f in common.FOLDS], "collapses": []}
+    # the project's rows come from tune.py's report: checked before any peer runs
+    if not tune_json.is_file():
+        sys.exit(f"{tune_json} is missing: run python experiments/tune.py --out {args.out} (the project's rows)")
+    ours = json.loads(tune_json.read_text())
+    for source in args.sources.split(","):
+        if "shipped_modes" not in ours.get(source, {}):
+            sys.exit(f"{tune_json} holds no shipped modes for {source} (an older tune.py, or other --sources): run "
+                     f"python experiments/tune.py --sources {args.sources} --out {args.out} again")
     rows, seq_rows = [], []
     for source in args.sources.split(","):
         data = common.render(args, seqs, "stereo", source)
@@ -248,9 +256,6 @@ def main(argv=None) -> int:
                 seq, raw, seconds = job.result()
                 grid[seq], timing[seq] = raw, seconds
         frames = sum(t["frames"] for t in timing.values())
-        if not tune_json.is_file():
-            sys.exit(f"{tune_json} is missing: run python experiments/tune.py --out {args.out} (the project's rows)")
-        ours = json.loads(tune_json.read_text())
         # the project's held-out policy per sequence: the pick of the fold that holds it out
         held = {s: {(mode, cls): (tune.setting_from_json(pick) if mode in tune.WITHOUT_FILLS else tune.unfilled(pick))
                     for cls in CLASSES[source] for mode in REPORTED_MODES
