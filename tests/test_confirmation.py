@@ -318,21 +318,8 @@ def test_config_rejects_a_policy_without_detections(tmp_path):
     assert load_config(path)["confirmation"].min_mean_score == PerClass(0.25, 0.25)
 
 
-def _load_experiment(name):
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    folder = Path(__file__).resolve().parents[1] / "experiments"
-    sys.path.insert(0, str(folder))  # the scripts import their `common`
-    spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.slow
-def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_would(tmp_path):
+def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_would(tmp_path, load_experiment):
     """End to end on a short street: the policy drops tracks from the result file, details name them,
     and the tuning experiment's score of that policy (applied to the unconfirmed result) is the score
     of the result `track` writes with it."""
@@ -362,7 +349,7 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
         confirmed = len(d["frames"]) >= 6 and np.mean(d["scores"]) >= 0.8
         assert d["reported"] == confirmed, t
 
-    tune = _load_experiment("tune")
+    tune = load_experiment("tune")
     off, six = tune.unfilled((1, 0.0)), tune.area_settings(tune.unfilled((6, 0.8)))[tune.MIN_MASK_AREA.index(100)]
     model = tune.entry_settings(tune.unfilled((6, 0.8)), (-7.0, 0.0, 3.0, 2.5, 0.0, 0.0, 0.3))[tune.ENTRY_CONFIDENCES.index(0.5) + 1]
     wanted = {("nofill", cls): [off, six, model, tune.unfilled((6, 0.8))] for cls in ("car", "pedestrian")}
@@ -378,8 +365,8 @@ def test_track_reports_only_confirmed_tracks_and_tuning_scores_them_as_track_wou
     assert 0 < entries(model) < entries(tune.unfilled((6, 0.8)))
 
 
-def test_folds_hold_each_training_sequence_out_exactly_once(monkeypatch):
-    common = _load_experiment("common")
+def test_folds_hold_each_training_sequence_out_exactly_once(monkeypatch, load_experiment):
+    common = load_experiment("common")
     flat = [s for fold in common.FOLDS for s in fold]
     assert sorted(flat) == sorted(common.TRAINING) and len(flat) == len(set(flat)) == 12
     # a held-out score uses, for each sequence, the setting picked without that sequence's fold

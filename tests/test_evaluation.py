@@ -218,18 +218,12 @@ def test_box_switch_across_a_gap_counts_in_ids_star_not_in_kittis_ids(tmp_path):
     assert direct["MOTA"] == pytest.approx(100 * (1 - 1 / 4))
 
 
-def test_the_association_audit_counts_a_track_life_where_it_is_lost():
+def test_the_association_audit_counts_a_track_life_where_it_is_lost(load_experiment):
     """experiments/assa_audit.py's counts on a hand-made life: one object found late, switched once,
     lost a frame inside and at the end; another result id covering two objects."""
-    import importlib.util
-    import sys
     from types import SimpleNamespace
 
-    folder = Path(__file__).resolve().parents[1] / "experiments"
-    sys.path.insert(0, str(folder))
-    spec = importlib.util.spec_from_file_location("assa_audit", folder / "assa_audit.py")
-    audit = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(audit)
+    audit = load_experiment("assa_audit")
 
     def frame(gt, tr, iou):
         return SimpleNamespace(gt_ids=np.array(gt), gt_classes=np.ones(len(gt), int), tr_ids=np.array(tr),
@@ -245,20 +239,13 @@ def test_the_association_audit_counts_a_track_life_where_it_is_lost():
     assert audit.track_lives(frames, 1)["shared"] == 1
 
 
-def test_a_refinement_is_chosen_only_where_it_pays_beyond_the_sequences_scatter(monkeypatch):
+def test_a_refinement_is_chosen_only_where_it_pays_beyond_the_sequences_scatter(monkeypatch, load_experiment):
     """experiments/common.py's selection: the jackknife standard error of a pooled difference is the
     textbook one for a mean; with ``keep_first`` the first setting stays unless the best beats it by
     more than that error."""
-    import importlib.util
-    import sys
-
     import motsfusion_jax.evaluation.mots as mots
 
-    folder = Path(__file__).resolve().parents[1] / "experiments"
-    sys.path.insert(0, str(folder))
-    spec = importlib.util.spec_from_file_location("common", folder / "common.py")
-    common = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(common)
+    common = load_experiment("common")
 
     d = np.array([1.0, -2.0, 4.0, 0.5, 3.0])
     seqs = [f"s{i}" for i in range(len(d))]
