@@ -126,7 +126,8 @@ def predict_folds(args) -> None:
     """The prediction and merge-decision tables (module text); each fold's learned prior saved under WORK/priors."""
     from motsfusion_jax.core.motion_model import ConstantTurn
     from motsfusion_jax.prior.data import PriorSamples, collect_samples, samples_folder
-    from motsfusion_jax.prior.training import prediction_errors, predictions, save_prior
+    from motsfusion_jax.prior.training import prediction_errors, predictions
+    from motsfusion_jax.tracking import motion_files
 
     seqs = common.TRAINING
     done = common.timed("samples")
@@ -150,7 +151,7 @@ def predict_folds(args) -> None:
             priors[name], epochs = fit_learned(samples, train_seqs, weight, args.epochs)
             chosen.append({"fold": k, "model": name, "epochs": epochs})
         fitted = {"constant turn": ConstantTurn(noise, 1.0), "straight line": ConstantTurn(straight, 0.0), **priors}
-        save_prior(priors["learned"], args.work / "priors" / f"fold{k}-learned.eqx")
+        motion_files.save(priors["learned"], args.work / "priors" / f"fold{k}-learned.eqx")
         for name in models:
             pred = kalman_predictions(test, accel, meas) if name == "Kalman CV" else predictions(fitted[name], test)
             pooled[name].append(pred)

@@ -51,7 +51,8 @@ def fit_fold(args, samples: dict, k: int) -> dict:
 
     from motsfusion_jax.core.motion_model import ConstantTurn
     from motsfusion_jax.prior.data import PriorSamples
-    from motsfusion_jax.prior.training import prediction_errors, predictions, save_prior
+    from motsfusion_jax.prior.training import prediction_errors, predictions
+    from motsfusion_jax.tracking import motion_files
 
     fold = common.FOLDS[k]
     train_seqs = [s for s in common.TRAINING if s not in fold]
@@ -72,7 +73,7 @@ def fit_fold(args, samples: dict, k: int) -> dict:
     for name, weight in (("learned", 0.0), ("learned + merge loss", 1.0)):
         prior, epochs = motion_prior.fit_learned(samples, train_seqs, weight, args.epochs)
         path = args.work / "priors-designs" / f"fold{k}-{TAGS[name]}.eqx"
-        save_prior(prior, path)
+        motion_files.save(prior, path)
         fitted[name] = (prior, {"motion_model": str(path), "epochs": epochs})
     for name, (model, settings) in fitted.items():
         thresholds = motion_prior.best_thresholds(model, train)

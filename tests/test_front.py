@@ -118,10 +118,10 @@ def test_track_motion_model_by_name_by_file_and_refused(tmp_path, capsys):
     import jax
 
     from motsfusion_jax.core.learned_prior import new_prior
-    from motsfusion_jax.prior.training import save_prior
+    from motsfusion_jax.tracking.motion_files import save
 
     fresh = tmp_path / "fresh.eqx"
-    save_prior(new_prior(jax.random.key(0)), fresh)
+    save(new_prior(jax.random.key(0)), fresh)
     for label, model in (("learned", "learned"), ("fresh", str(fresh))):
         assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / label), "--mode", "full", "--motion-model", model]) == 0
     pairs = lambda label: [(link["earlier"], link["later"]) for link in read(label)]
@@ -129,7 +129,7 @@ def test_track_motion_model_by_name_by_file_and_refused(tmp_path, capsys):
     not_prior = tmp_path / "notes.eqx"
     not_prior.write_text("my notes\n")
     assert main(["track", "--seq-root", str(root), "--out", str(tmp_path / "b3"), "--motion-model", str(not_prior)]) == 2
-    assert "notes.eqx: not a motion prior file" in capsys.readouterr().err and not (tmp_path / "b3").exists()
+    assert "notes.eqx: not a motion model file" in capsys.readouterr().err and not (tmp_path / "b3").exists()
 
 
 def test_track_labels_of_nearby_objects_do_not_overlap(tmp_path):

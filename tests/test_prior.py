@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from test_merging import passing  # noqa: F401  (the fixture: a car passing behind a wall)
 
-from motsfusion_jax.core.learned_prior import load_prior, new_prior
+from motsfusion_jax.core.learned_prior import new_prior
 from motsfusion_jax.core.motion import constant_turn_path
 from motsfusion_jax.core.motion_model import ConstantTurn
 from motsfusion_jax.prior.data import HISTORY, PriorSamples, samples_file, samples_folder
-from motsfusion_jax.prior.training import TrainConfig, evaluate, prediction_errors, predictions, save_prior, train_prior
+from motsfusion_jax.prior.training import TrainConfig, evaluate, prediction_errors, predictions, train_prior
+from motsfusion_jax.tracking import motion_files
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti"
 
@@ -81,19 +82,19 @@ def test_training_on_constant_turn_paths_recovers_them(synthetic, trained):
 @pytest.mark.slow
 def test_the_prior_round_trips_through_its_file(tmp_path, synthetic, trained):
     path = tmp_path / "prior.eqx"
-    save_prior(trained.prior, path)
-    back = load_prior(path)
+    motion_files.save(trained.prior, path)
+    back = motion_files.load(path)
     for a, b in zip(predictions(trained.prior, synthetic), predictions(back, synthetic)):
         np.testing.assert_array_equal(a, b)
     assert back.details["width"] == 16 and back.process_noise == trained.prior.process_noise
     header = json.loads(path.read_bytes().split(b"\n", 1)[0])
-    assert header["format"] == "motsfusion-jax motion prior"
+    assert header["format"] == "motsfusion-jax motion model" and header["builder"] == "learned-prior"
     (tmp_path / "text.eqx").write_text("hello\n")
-    with pytest.raises(ValueError, match=r"text.eqx: not a motion prior file"):
-        load_prior(tmp_path / "text.eqx")
+    with pytest.raises(ValueError, match=r"text.eqx: not a motion model file"):
+        motion_files.load(tmp_path / "text.eqx")
     (tmp_path / "short.eqx").write_bytes(path.read_bytes()[:-40])
-    with pytest.raises(ValueError, match=r"short.eqx: the prior's weights cannot be read"):
-        load_prior(tmp_path / "short.eqx")
+    with pytest.raises(ValueError, match=r"short.eqx: the model's weights cannot be read"):
+        motion_files.load(tmp_path / "short.eqx")
 
 
 def test_samples_select_and_concatenate_keep_the_pairs(synthetic):
@@ -185,7 +186,7 @@ def test_train_prior_command_trains_on_kept_samples_and_refuses_bad_arguments(tm
     assert "40 tracklet ends from 1 sequence(s) for training, 40 from 1 for validation" in said.err
     assert "warning: only 40 tracklet ends to train on" in said.err
     assert "NLL per (end, frame), validation" in said.out and out.is_file() and out.with_suffix(".png").is_file()
-    assert load_prior(out).details["trained_on"] == ["0000"]
+    assert motion_files.load(out).details["trained_on"] == ["0000"]
     assert main(common + ["--seqs", "0000", "--val-seqs", "0000", "--out", str(out)]) == 2
     assert "--val-seqs repeats training sequence(s) 0000" in capsys.readouterr().err
     assert main(common + ["--seqs", "0000", "--out", str(tmp_path)]) == 2
@@ -230,9 +231,8 @@ def _fake_root(tmp_path: Path, names=("0007", "0008")) -> Path:
 @pytest.mark.slow
 def test_a_model_file_of_your_own_trains_saves_and_tracks_as_a_file(tmp_path, synthetic):
     from motsfusion_jax.front.cli import _model_file
-    from motsfusion_jax.prior.training import save_model, train_model
+    from motsfusion_jax.prior.training import train_model
     from motsfusion_jax.tracking.config import MergeConfig
-    from motsfusion_jax.tracking.merging import motion_model
 
     module, model = _model_file(EXAMPLES / "gain_prior.py")
     result = train_model(model, synthetic, None, TrainConfig(epochs=60, learning_rate=3e-2), progress=False)
@@ -240,17 +240,15 @@ def test_a_model_file_of_your_own_trains_saves_and_tracks_as_a_file(tmp_path, sy
     assert float(jnp.exp(result.prior.log_gain[1])) == pytest.approx(0.7, abs=0.03)
     assert evaluate(result.prior, synthetic) < evaluate(model, synthetic) - 1.0
     path = tmp_path / "gain.eqx"
-    save_model(result.prior, path, EXAMPLES / "gain_prior.py", MergeConfig(), {"epochs": 60})
-    from motsfusion_jax.tracking.model_files import read_header
-
-    settings = read_header(path)["merging"]  # the settings it was built with, per-class ones as both classes' values
+    motion_files.save(result.prior, path, source=EXAMPLES / "gain_prior.py", config=MergeConfig(), info={"epochs": 60})
+    settings = motion_files.read_header(path)["merging"]  # the settings it was built with, per-class ones as both classes' values
     assert settings["threshold"] == {"car": 3.0, "pedestrian": 0.7} and settings["process_noise"] == MergeConfig().process_noise
-    back = motion_model(MergeConfig(motion_model=str(path)))  # as track --motion-model gain.eqx
+    back = motion_files.load(str(path))  # as track --motion-model gain.eqx
     for a, b in zip(predictions(result.prior, synthetic), predictions(back, synthetic)):
         np.testing.assert_array_equal(a, b)
     (tmp_path / "short.eqx").write_bytes(path.read_bytes()[:-20])
     with pytest.raises(ValueError, match="short.eqx: the model's weights cannot be read"):
-        motion_model(MergeConfig(motion_model=str(tmp_path / "short.eqx")))
+        motion_files.load(str(tmp_path / "short.eqx"))
 
 
 @pytest.mark.slow
@@ -291,3 +289,38 @@ def test_train_prior_with_a_model_file_and_eval_prior_and_export_commands(tmp_pa
     assert main(["train-prior", *common, "--seqs", "0007", "--model", str(tmp_path / "none.py"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert f"--model {tmp_path / 'none.py'}: no such file" in err
+
+
+def test_a_model_file_with_plain_annotations_loads_and_a_broken_one_names_its_line(tmp_path):
+    plain = tmp_path / "plain.py"
+    plain.write_text("import equinox as eqx\nfrom motsfusion_jax.core.motion_model import ConstantTurn\n\n\n"
+                     "class Scaled(eqx.Module):\n    inner: ConstantTurn\n    scale: float = 2.0\n\n"
+                     "    def summarise(self, *args, **kwargs):\n        return self.inner.summarise(*args, **kwargs)\n\n"
+                     "    def predict(self, state, k, backward):\n        return self.inner.predict(state, k, backward)\n\n\n"
+                     "def motion_model(config):\n    return Scaled(ConstantTurn(config.process_noise))\n")
+    model = motion_files.load(plain)
+    assert type(model).__name__ == "Scaled" and model.scale == 2.0
+    cases = {"syntax.py": ("x = 1\ndef motion_model(config)\n    pass\n", r"syntax.py:2: not valid Python"),
+             "top.py": ("x = 1\nimport no_such_module_here\n", r"top.py:2: running the file: ModuleNotFoundError"),
+             "fails.py": ("def motion_model(config):\n    return 1 / 0\n", r"fails.py:2: motion_model\(config\) failed: ZeroDivisionError"),
+             "none.py": ("x = 1\n", r"none.py: defines no function motion_model"),
+             "other.py": ("def motion_model(config):\n    return 3\n", r"other.py: motion_model\(config\) returned int")}
+    for name, (text, message) in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(motion_files.MotionModelError, match=message):
+            motion_files.load(tmp_path / name)
+
+
+def test_the_shipped_prior_and_the_earlier_prior_format_load_to_the_same_weights(tmp_path):
+    import equinox as eqx
+
+    shipped = motion_files.load("learned")
+    header = motion_files.read_header(motion_files.SHIPPED_PRIOR)
+    assert header["format"] == motion_files.FORMAT and header["builder"] == "learned-prior"
+    # the earlier prior format: its own header line, then the same leaves
+    old = {"format": motion_files.PRIOR_FORMAT, "version": 1, "features": header["features"],
+           "process_noise": header["process_noise"], "width": header["width"], "depth": header["depth"], **header["info"]}
+    leaves = motion_files.SHIPPED_PRIOR.read_bytes().split(b"\n", 1)[1]
+    (tmp_path / "old.eqx").write_bytes((json.dumps(old) + "\n").encode() + leaves)
+    back = motion_files.load(tmp_path / "old.eqx")
+    assert eqx.tree_equal(back, shipped) and back.details == shipped.details

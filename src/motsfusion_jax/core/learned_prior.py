@@ -21,14 +21,13 @@ without a trusted region stays in place with the covariance growing by
 moving ends.  Everything is pure JAX: ``jax.grad`` of a loss on the
 predictions (or on `motion_model.candidate_distances`) reaches the weights.
 
-A prior is saved as one line of JSON (its sizes and how it was trained), then
-equinox's serialised leaves (`prior_bytes`, `load_prior`).
+`tracking.motion_files` saves a prior (its sizes and how it was trained in a JSON header line, then
+equinox's serialised leaves) and loads it back.
 """
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -53,8 +52,6 @@ FEATURES = (
     "pedestrian",
 )
 OUTPUTS = 6
-FORMAT = "motsfusion-jax motion prior"
-VERSION = 1
 
 
 def _safe_norm(v, eps=1e-6):
@@ -179,40 +176,3 @@ def new_prior(key: PRNGKeyArray, width: int = 32, depth: int = 2, process_noise:
     bias = jnp.zeros(OUTPUTS, jnp.float32).at[4:6].set(-8.0)  # rho starts near zero
     mlp = eqx.tree_at(lambda m: (m.layers[-1].weight, m.layers[-1].bias), mlp, (jnp.zeros_like(last.weight), bias))
     return LearnedPrior(mlp, float(process_noise), json.dumps(dict(info or {}, width=width, depth=depth), sort_keys=True))
-
-
-def prior_bytes(prior: LearnedPrior) -> bytes:
-    """The prior as its file holds it: a JSON header line, then its leaves (`prior.training.save_prior` writes it)."""
-    import io
-
-    header = {"format": FORMAT, "version": VERSION, "features": list(FEATURES), "process_noise": prior.process_noise, **prior.details}
-    buf = io.BytesIO()
-    buf.write((json.dumps(header) + "\n").encode())
-    eqx.tree_serialise_leaves(buf, prior)
-    return buf.getvalue()
-
-
-def load_prior(path: str | Path) -> LearnedPrior:
-    """Read a prior file (`prior_bytes`; a `ValueError` naming the file if it is not one)."""
-    path = Path(path)
-    try:
-        with path.open("rb") as f:
-            line = f.readline()
-            try:
-                header = json.loads(line)
-            except ValueError:
-                header = None
-            if not isinstance(header, dict) or header.get("format") != FORMAT:
-                raise ValueError(f"{path}: not a motion prior file (its first line is not a '{FORMAT}' header)")
-            if header.get("version") != VERSION or header.get("features") != list(FEATURES):
-                raise ValueError(f"{path}: a motion prior of another version ({header.get('version')}); "
-                                 f"this motsfusion-jax reads version {VERSION}: train it again with train-prior")
-            info = {k: v for k, v in header.items() if k not in ("format", "version", "features", "process_noise")}
-            skeleton = new_prior(jax.random.key(0), header["width"], header["depth"], header["process_noise"], info)
-            try:
-                prior = eqx.tree_deserialise_leaves(f, skeleton)
-            except Exception as err:  # equinox raises several kinds on a truncated or mismatched file
-                raise ValueError(f"{path}: the prior's weights cannot be read ({type(err).__name__}: {err})") from None
-    except OSError as err:
-        raise ValueError(f"cannot read the motion prior {path}: {err.strerror or err}") from None
-    return prior

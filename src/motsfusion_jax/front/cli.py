@@ -206,11 +206,11 @@ def _cmd_track(args: argparse.Namespace) -> int:
     if args.evidence is not None:
         configs["fusion"] = dataclasses.replace(configs["fusion"], evidence=args.evidence)
     if args.motion_model is not None:
-        from ..tracking.merging import motion_model
+        from ..tracking.motion_files import load
 
         configs["merging"] = dataclasses.replace(configs["merging"], motion_model=args.motion_model)
         try:
-            motion_model(configs["merging"])  # a typo or a broken file is found before any work
+            load(args.motion_model, configs["merging"])  # a typo or a broken file is found before any work
         except ValueError as err:
             print(f"motsfusion-jax track: --motion-model: {err}", file=sys.stderr)
             return 2
@@ -282,7 +282,8 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
 
     from ..core.motion_model import ConstantTurn
     from ..prior.data import PriorSamples, collect_samples, samples_folder
-    from ..prior.training import TrainConfig, evaluate, loss_curve, save_model, save_prior, train_model, train_prior
+    from ..prior.training import TrainConfig, evaluate, loss_curve, train_model, train_prior
+    from ..tracking.motion_files import save
 
     folder = samples_folder(args.samples)
     workers = args.workers or min(os.cpu_count() or 1, len(training + held_out))
@@ -303,10 +304,10 @@ def _cmd_train_prior(args: argparse.Namespace) -> int:
             "seed": args.seed, "command": command}
     if args.model is None:
         result = train_prior(train, val, config, info=info)
-        save_prior(result.prior, args.out)
+        save(result.prior, args.out)
     else:
         result = train_model(model, train, val, config, loss=getattr(module, "loss", None))
-        save_model(result.prior, args.out, args.model, config.merge, info)
+        save(result.prior, args.out, source=args.model, config=config.merge, info=info)
     curve = args.out.with_suffix(".png")
     loss_curve(result, curve, f"motion prior: {len(training)} training sequence(s)")
     baseline = ConstantTurn()
@@ -361,18 +362,13 @@ def _model_file(path: Path):
     """The module of a ``--model`` file and its untrained model (a ValueError saying what is wrong)."""
     import equinox as eqx
 
-    from ..core.motion_model import MotionModel
-    from ..tracking.config import MergeConfig
-    from ..tracking.model_files import module_from_source
+    from ..tracking.motion_files import MotionModelError, load_source
 
-    if not path.is_file():
-        raise ValueError(f"--model {path}: no such file")
-    module = module_from_source(path.read_text(), str(path))
-    model = module.motion_model(MergeConfig())
-    if not isinstance(model, MotionModel) or not isinstance(model, eqx.Module):
-        raise ValueError(f"{path}: motion_model(config) returned {type(model).__name__}, not an equinox module with summarise and predict")
+    module, model = load_source(path)
+    if not isinstance(model, eqx.Module):
+        raise MotionModelError(path, f"motion_model(config) returned {type(model).__name__}, not an equinox module with summarise and predict")
     if not any(eqx.is_inexact_array(leaf) for leaf in jax_leaves(model)):
-        raise ValueError(f"{path}: the model has no floating-point array to train (parameters are jnp arrays, not Python floats)")
+        raise MotionModelError(path, "the model has no floating-point array to train (parameters are jnp arrays, not Python floats)")
     return module, model
 
 
@@ -409,11 +405,10 @@ def _cmd_eval_prior(args: argparse.Namespace) -> int:
     if not horizons or min(horizons) < 1:
         print(f"motsfusion-jax eval-prior: --horizons must be positive frame counts, e.g. 5,10,20; got {args.horizons!r}", file=sys.stderr)
         return 2
-    from ..tracking.config import MergeConfig
-    from ..tracking.merging import motion_model
+    from ..tracking.motion_files import load
 
     try:
-        model = motion_model(MergeConfig(motion_model=args.model))
+        model = load(args.model)
     except ValueError as err:
         print(f"motsfusion-jax eval-prior: {err}", file=sys.stderr)
         return 2

@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.learned_prior import LearnedPrior, new_prior, prior_bytes
+from ..core.learned_prior import new_prior
 from ..core.motion import inverse_quadratic
 from ..core.motion_model import MotionModel, MotionState, candidate_distances
 from ..host.formats.mots import CAR
@@ -290,19 +289,3 @@ def prediction_errors(centres: np.ndarray, covariances: np.ndarray, samples: Pri
                 "nll": float(np.mean((nll[rows, :h] * m).sum(1) / count)) if rows.any() else float("nan"),
             }
     return out
-
-
-def save_prior(prior: LearnedPrior, path: str | Path) -> None:
-    """Write the prior file atomically (`core.learned_prior.load_prior` reads it)."""
-    from ..host.textfile import write_bytes_atomic
-
-    write_bytes_atomic(path, prior_bytes(prior))
-
-
-def save_model(model, path: str | Path, model_file: str | Path, config: MergeConfig, info: dict | None = None) -> None:
-    """Write a model trained from ``model_file`` (``train-prior --model``) as a motion-model file, atomically
-    (`tracking.model_files`; ``track --motion-model PATH`` loads it)."""
-    from ..host.textfile import write_bytes_atomic
-    from ..tracking.model_files import model_file_bytes
-
-    write_bytes_atomic(path, model_file_bytes(model, Path(model_file).read_text(), str(model_file), config, info))

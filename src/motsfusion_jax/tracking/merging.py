@@ -25,17 +25,16 @@ distances come from one call.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..core import bucket, recentre
-from ..core.motion_model import MOTION_MODELS, MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
+from ..core.motion_model import MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
 from .config import LinkKind, MergeConfig
 from .fusion import TrackletMotion, moved_into_many
+from .motion_files import load as load_motion_model
 from .tracklets import Tracklet
 
 BATCH_BUCKET = 64  # batches are padded to a power of two, at least this: few compilations
@@ -257,7 +256,7 @@ def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
                   model: MotionModel | None = None, starts: bool = True) -> dict[int, TrackletEnds]:
     """Both ends of every tracklet with a 3D centre (`end_geometry`, ``starts`` as there); their TMR steps summarised
     by the model in one call."""
-    model = motion_model(config) if model is None else model
+    model = load_motion_model(config.motion_model, config) if model is None else model
     ends, trusted = end_geometry(tracklets, motions, config, starts)
     if trusted is not None:
         sides = [getattr(ends[tid], name) for tid, name in trusted.keys]
@@ -270,67 +269,6 @@ def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
                 side.step = summary[r]
                 side.features = None if features is None else features[r]
     return ends
-
-
-def motion_model(config: MergeConfig) -> MotionModel:
-    """The motion model ``config.motion_model`` names, with the config's parameters (or that model itself,
-    where it is a `core.motion_model.MotionModel` object).
-
-    A name of `core.motion_model.MOTION_MODELS` (``constant-turn``, the
-    paper's, or ``stationary``), ``learned`` (the prior trained on the KITTI
-    replay that ships with the package, docs/motion_prior.md), the path of a
-    prior written by ``train-prior`` (``.eqx``), or the path of a Python file
-    whose ``motion_model(config)`` returns a `core.motion_model.MotionModel`.
-    """
-    name = config.motion_model
-    if isinstance(name, MotionModel):  # a model object (MergeConfig(motion_model=ConstantTurn(0.2, 0.5)))
-        return name
-    if not isinstance(name, str):
-        raise ValueError(f"motion_model must be a name, a file or a MotionModel (summarise and predict), got {type(name).__name__}")
-    if name in MOTION_MODELS:
-        return MOTION_MODELS[name](config)
-    if name == "learned":
-        return _shipped_prior()
-    if name.endswith(".eqx"):
-        from ..core.learned_prior import load_prior
-        from .model_files import FORMAT, load_model_file, read_header
-
-        if not Path(name).is_file():
-            raise ValueError(f"motion prior file {name} does not exist")
-        header = read_header(name)
-        return load_model_file(name) if header and header.get("format") == FORMAT else load_prior(name)
-    if name.endswith(".py"):
-        return _model_from_file(name, config)
-    raise ValueError(f"unknown motion model {name!r} (known: {', '.join(MOTION_MODELS)}, learned; "
-                     "or a prior.eqx from train-prior, or a .py file defining motion_model(config))")
-
-
-SHIPPED_PRIOR = Path(__file__).resolve().parent.parent / "data" / "learned_prior.eqx"
-
-
-@functools.cache
-def _shipped_prior() -> MotionModel:
-    from ..core.learned_prior import load_prior
-
-    return load_prior(SHIPPED_PRIOR)
-
-
-def _model_from_file(path: str, config: MergeConfig) -> MotionModel:
-    import importlib.util
-
-    file = Path(path)
-    if not file.is_file():
-        raise ValueError(f"motion model file {path} does not exist")
-    spec = importlib.util.spec_from_file_location(f"motsfusion_motion_model_{abs(hash(file.resolve()))}", file)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    factory = getattr(module, "motion_model", None)
-    if not callable(factory):
-        raise ValueError(f"{path} defines no function motion_model(config) returning the motion model")
-    model = factory(config)
-    if not isinstance(model, MotionModel):
-        raise ValueError(f"{path}: motion_model(config) returned {type(model).__name__}, which has no summarise and predict")
-    return model
 
 
 def end_states(sides: list[EndMotion], rows: int) -> MotionState:
@@ -395,7 +333,7 @@ def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: Mer
     """
     if not pairs:
         return []
-    model = motion_model(config) if model is None else model
+    model = load_motion_model(config.motion_model, config) if model is None else model
     rows = bucket(len(pairs), BATCH_BUCKET)
     gaps = np.zeros(rows, np.int32)
     gaps[: len(pairs)] = [b.start.frame - a.end.frame for a, b in pairs]
@@ -493,7 +431,7 @@ def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion
 
     ``model`` replaces the motion model ``config.motion_model`` names."""
     config = config or MergeConfig()
-    model = motion_model(config) if model is None else model
+    model = load_motion_model(config.motion_model, config) if model is None else model
     ends = tracklet_ends(tracklets, motions, config, model)
     by_id = {tr.id: tr for tr in tracklets}
     pairs = candidate_pairs(ends, by_id, config)

@@ -26,8 +26,9 @@ from ..host.progress import Progress, steps
 from ..host.sequence import Sequence
 from .fusion import FusionConfig, TrackletMotion, first_frame_centres
 from .merging import (EndMotion, Link, MergeConfig, MergeResult, TrackletEnds, box_end_covariance, choose_links, end_covariance,
-                      extrapolate_ends, extrapolation_steps, motion_model, score_candidates, tracklet_ends)
+                      extrapolate_ends, extrapolation_steps, score_candidates, tracklet_ends)
 from .recovery import Recoverer, RecoveryConfig, Segmenter, as_tracklet
+from .motion_files import load as load_motion_model
 from .tracklets import Tracklet
 
 
@@ -197,7 +198,7 @@ def track_online(seq: Sequence, tracklets: list[Tracklet], motions: dict[int, Tr
     ``recoverer(merge)`` makes the fills' recoverer (default `recovery.Recoverer`; box evidence:
     `boxes.BoxRecoverer`) and ``first`` the new tracklets' first-frame centres (`online_ends`)."""
     config = config or MergeConfig()
-    model = motion_model(config) if model is None else model
+    model = load_motion_model(config.motion_model, config) if model is None else model
     ends = online_ends(seq, tracklets, motions, config, fusion_config, model, first)
     ended = {tid: e for tid, e in ends.items() if e.end is not None}
     tracks_x = extrapolate_ends(ended, extrapolation_steps(config, (recovery or RecoveryConfig()).max_extension), model)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ..version import __version__
 from .config import config_toml
+from .motion_files import describe
 
 
 @functools.cache
@@ -28,23 +29,12 @@ def git_describe() -> str | None:
     return (done.stdout.strip() or None) if done.returncode == 0 else None
 
 
-def motion_model_of(value) -> dict:
-    """The motion model a configuration names: ``{"name": ...}``, ``{"file": ..., "sha256": ...}`` for a prior
-    or a Python file, ``{"object": type name}`` for a model given as an object."""
-    if not isinstance(value, str):
-        return {"object": type(value).__name__}
-    path = Path(value)
-    if value.endswith((".py", ".eqx")) and path.is_file():
-        return {"file": str(path.resolve()), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
-    return {"name": value}
-
-
 def provenance(configs: dict, mode: str, evidence: str, input_root: str | Path | None = None) -> dict:
     """What made a result: ``version``, ``git`` (None outside a checkout), ``config`` (the full effective
     configuration as TOML text, `config.config_toml`), ``mode``, ``evidence``, ``motion_model``
-    (`motion_model_of`) and ``input_root`` (the sequence folder, None for a sequence in memory)."""
+    (`motion_files.describe`) and ``input_root`` (the sequence folder, None for a sequence in memory)."""
     return {"version": __version__, "git": git_describe(), "config": config_toml(configs), "mode": mode, "evidence": evidence,
-            "motion_model": motion_model_of(configs["merging"].motion_model),
+            "motion_model": describe(configs["merging"].motion_model),
             "input_root": None if input_root is None else str(Path(input_root).resolve())}
 
 

@@ -46,10 +46,11 @@ from .fusion import (
     iter_pair_points,
     point_information,
 )
-from .merging import MergeResult, extrapolate_ends, extrapolation_steps, motion_model, tracklet_ends
+from .merging import MergeResult, extrapolate_ends, extrapolation_steps, tracklet_ends
 from .online import OnlineMerger, first_frame_end
 from .output import separated_rles
 from .recovery import Recoverer, Segmenter
+from .motion_files import load as load_motion_model
 from .tracklets import CLASSES, Tracklet, TrackletBuilder
 
 #: Fitted pairs and LOF chunks of a frame are padded to a power of two, at least these: a few compiled shapes
@@ -160,7 +161,7 @@ class OnlineTracker:
         self.stream = _Stream(name, calib, image_size)
         self.builder = TrackletBuilder(self.stream, configs["tracklets"])
         self.frame_cache = _FrameCache(self.stream)  # each frame's depth mask, read once for its two pairs
-        model = motion_model(configs["merging"]) if model is None else model
+        model = load_motion_model(configs["merging"].motion_model, configs["merging"]) if model is None else model
         self.merge = MergeResult([], [], {}, {}, {}, model)
         recoverer = Recoverer(self.stream, [], self.merge, configs["recovery"], segmenter)
         self.merger = OnlineMerger(self.merge, configs["merging"], recoverer)
