@@ -74,8 +74,7 @@ def lof_timing(frames: int, repeats: int) -> dict:
 
     config = FusionConfig()
     src, dst, valid = street_sets(frames, config)
-    run = lambda: [lof_inlier_mask(s, d, v, k=config.lof_neighbours, min_points=config.lof_min_points,
-                                   min_inliers=config.lof_min_inliers) for s, d, v in zip(src, dst, valid)]
+    run = lambda: [lof_inlier_mask(s, d, v, **config.lof.keywords()) for s, d, v in zip(src, dst, valid)]
     jax.block_until_ready(run())
     times = []
     for _ in range(repeats):

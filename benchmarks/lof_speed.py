@@ -2,7 +2,7 @@
 
 Takes the fusion stage's real point sets (the synthetic street, seed 0: flow
 correspondences inside the masks, world points from stereo depth, at most 200
-per pair), keeps the sets the filter scores (more than ``lof_min_points``
+per pair), keeps the sets the filter scores (more than ``lof.min_points``
 points), and times `core.lof_inlier_mask` on chunks of `fusion.LOF_CHUNK` sets
 with ``selection="top_k"`` and ``selection="host"``, interleaved in one
 process, median of several runs; and checks that both keep the same points.
@@ -37,9 +37,9 @@ SELECTIONS = ("top_k", "host")
 def street_sets(frames: int, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Chunks of the street's scored point sets: ``(points_t, points_t1, valid)``, each (chunks, LOF_CHUNK, ...)."""
     seq = generate(synth_street(seed=0, num_frames=frames))[0].in_memory()
-    pairs = [(a, b) for _, _, a, b in pair_points(seq, build_tracklets(seq), config) if len(a) > config.lof_min_points]
+    pairs = [(a, b) for _, _, a, b in pair_points(seq, build_tracklets(seq), config) if len(a) > config.lof.min_points]
     if not pairs:
-        raise SystemExit(f"no point set of the first {frames} street frames has more than {config.lof_min_points} points")
+        raise SystemExit(f"no point set of the first {frames} street frames has more than {config.lof.min_points} points")
     chunks = max(1, len(pairs) // LOF_CHUNK)
     pairs = (pairs * -(-LOF_CHUNK // len(pairs)))[: chunks * LOF_CHUNK]  # whole chunks (repeated sets if too few)
     src, dst, valid = pad_point_sets(pairs, len(pairs), config.max_points)
@@ -59,8 +59,8 @@ def main(argv=None) -> int:
     src, dst, valid = street_sets(args.frames, config)
 
     def run(selection):
-        return [np.asarray(lof_inlier_mask(s, d, v, k=config.lof_neighbours, min_points=config.lof_min_points,
-                                           min_inliers=config.lof_min_inliers, selection=selection))
+        return [np.asarray(lof_inlier_mask(s, d, v, k=config.lof.neighbours, min_points=config.lof.min_points,
+                                           min_inliers=config.lof.min_inliers, selection=selection))
                 for s, d, v in zip(src, dst, valid)]
 
     kept = {sel: run(sel) for sel in SELECTIONS}  # compiles, and the results to compare
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     ms = {sel: 1e3 * float(np.median(t)) for sel, t in times.items()}
     report = {
         "chunks": int(len(src)), "sets_per_chunk": LOF_CHUNK, "max_points": config.max_points,
-        "mean_points_per_set": float(valid.sum(-1).mean()), "k": config.lof_neighbours, "repeats": args.repeats,
+        "mean_points_per_set": float(valid.sum(-1).mean()), "k": config.lof.neighbours, "repeats": args.repeats,
         "top_k_ms_per_chunk": ms["top_k"], "host_ms_per_chunk": ms["host"],
         "speedup": ms["top_k"] / ms["host"], "host_threads": HOST_THREADS,
         "identical_masks": all(np.array_equal(a, b) for a, b in zip(kept["top_k"], kept["host"])),

@@ -23,12 +23,11 @@ def _sequence(data: str, seq: str, step: int, median: int) -> tuple[str, dict]:
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.tracking import load_config
     from motsfusion_jax.tracking.boxes import measure_boxes
-    from motsfusion_jax.tracking.config import box_configs
     from motsfusion_jax.tracking.recovery import BoxSilhouetteSegmenter, PredictedObject
 
     s = Sequence.load(data, seq)
-    configs = box_configs(load_config(None))
-    frames = measure_boxes(s, configs["tracklets"], configs["fusion"])
+    config = load_config(None).for_evidence("boxes")
+    frames = measure_boxes(s, config.tracklets, config.fusion)
     segment = BoxSilhouetteSegmenter(median=median)
     out: dict = {1: [], 2: []}
     for t in range(0, s.num_frames, step):

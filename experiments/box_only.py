@@ -100,10 +100,9 @@ def policy(cls: str, base: tuple, gap: int, delay: int = 0):
 
 def _track_one(kitti_root: str, seq_name: str, out: str) -> tuple[str, dict]:
     """Every variant and mode on one sequence, the policy off: boxes and details under OUT/VARIANT/MODE/."""
-    import dataclasses
-
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.tracking import load_config, track_sequence
+    from motsfusion_jax.tracking.config import BoxOverlay
     from motsfusion_jax.tracking.pipeline import write_result
 
     seq = Sequence.load(kitti_root, seq_name)
@@ -113,8 +112,7 @@ def _track_one(kitti_root: str, seq_name: str, out: str) -> tuple[str, dict]:
     for k in range(len(VARIANTS)):
         overrides = {**variant_configs(k), "confirmation": {**common.POLICY_OFF}}
         # the settings box evidence would take from its overlay are the grid's here
-        configs = {name: dataclasses.replace(cfg, **overrides.get(name, {})) if name != "boxes" else type(cfg)()
-                   for name, cfg in base.items()}
+        configs = base.replace(boxes=BoxOverlay(), **overrides)
         for mode in MODES:
             result = track_sequence(seq, mode, configs, cache=cache)
             folder = Path(out) / variant_name(k) / mode

@@ -142,9 +142,9 @@ def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, 
         # the paper's stages measure objects by depth; a script that compares evidences (tune.py, peers.py: --evidence)
         # says which it wants
         overrides["fusion"] = {"evidence": "depth", **overrides.get("fusion", {})}
-        configs = {k: dataclasses.replace(v, **overrides.get(k, {})) for k, v in load_config(None).items()}
+        configs = load_config(None).replace(**overrides)
         # the policy set here holds for box evidence too (its own defaults would report fewer tracks)
-        configs["boxes"] = dataclasses.replace(configs["boxes"], confirmation=())
+        configs = configs.replace(boxes=dataclasses.replace(configs.boxes, confirmation=()))
         result = track_sequence(seq_obj, mode, configs, cache=cache)
         write_result(Path(results) / tag, result, seq_obj, Path(results) / f"{tag}-boxes")
         timings[tag] = {"frames": seq_obj.num_frames, **result.seconds}

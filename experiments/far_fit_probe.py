@@ -59,7 +59,7 @@ def main(argv=None) -> int:
             depth[k] = (T[:3, :3] @ np.median(pts, axis=0) + T[:3, 3])[2]
     plain = fit_se2(src, dst, inliers)
     whitened = fit_se2(src, dst, inliers, information=info)
-    use = np.asarray(plain.valid & whitened.valid)[:n] & (inliers[:n].sum(1) > config.lof_min_inliers) & (depth[:n] >= args.min_depth)
+    use = np.asarray(plain.valid & whitened.valid)[:n] & (inliers[:n].sum(1) > config.lof.min_inliers) & (depth[:n] >= args.min_depth)
     err = lambda fit: np.abs(np.asarray(fit.xi)[:n, 2])[use]
     r = np.stack([depth[:n][use], err(plain), err(whitened)], 1)
     table = []

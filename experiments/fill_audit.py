@@ -148,7 +148,7 @@ def fold_rows(variant: str, fills_of: dict[str, list[dict]]) -> list[list]:
     from motsfusion_jax.tracking.confirmation import fill_confidence
 
     # the shipped policy of the variant's detector (PointRCNN has its own, configs/pointrcnn.toml)
-    config = load_config(common.HERE.parent / "configs" / "pointrcnn.toml" if variant.startswith("pointrcnn") else None)["confirmation"]
+    config = load_config(common.HERE.parent / "configs" / "pointrcnn.toml" if variant.startswith("pointrcnn") else None).confirmation
     rows = []
     classes = sorted({f["class"] for fills in fills_of.values() for f in fills})
     for cls in classes:

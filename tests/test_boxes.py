@@ -97,14 +97,9 @@ POLICY_OFF = {"min_detections": 1, "min_mean_score": 0.0, "min_detection_score":
 
 def _configs(**sections):
     """The default stages with ``sections``' settings, and nothing of box evidence's own defaults on top."""
-    import dataclasses
-
     from motsfusion_jax.tracking.config import BoxOverlay
 
-    configs = load_config(None)
-    for name, values in sections.items():
-        configs[name] = dataclasses.replace(configs[name], **values)
-    return {**configs, "boxes": BoxOverlay()}
+    return load_config(None).replace(boxes=BoxOverlay(), **sections)
 
 
 @pytest.fixture(scope="module")
@@ -230,19 +225,19 @@ def test_implausible_3d_detections_are_refused_by_file_and_line(folder, tmp_path
 
 
 def test_box_settings_are_their_own_toml_tables(tmp_path):
-    from motsfusion_jax.tracking.config import BOX_DEFAULTS, box_configs
+    from motsfusion_jax.tracking.config import BOX_DEFAULTS
 
     path = tmp_path / "my.toml"
     path.write_text("[merging]\nthreshold = {car = 2.5}\nmax_gap = 15\n[boxes.merging]\nthreshold = {car = 9.0}\n"
                     "[fusion]\nbox_heading = {pedestrian = true}\n[boxes.confirmation]\nscore_average = 'mean'\n")
     configs = load_config(path)
-    assert configs["merging"].threshold.car == 2.5 and configs["fusion"].box_heading.pedestrian is True
-    boxed = box_configs(configs)
+    assert configs.merging.threshold.car == 2.5 and configs.fusion.box_heading.pedestrian is True
+    boxed = configs.for_evidence("boxes")
     # the file's [boxes.merging] over box evidence's defaults over the file's [merging]
-    assert boxed["merging"].threshold.car == 9.0 and boxed["confirmation"].score_average == "mean"
-    assert boxed["merging"].threshold.pedestrian == BOX_DEFAULTS["merging"]["threshold"].pedestrian != configs["merging"].threshold.pedestrian
-    assert boxed["merging"].max_gap == 15 and boxed["fusion"].box_heading[2] is True
-    assert box_configs(load_config(None))["confirmation"].min_detections == BOX_DEFAULTS["confirmation"]["min_detections"]
+    assert boxed.merging.threshold.car == 9.0 and boxed.confirmation.score_average == "mean"
+    assert boxed.merging.threshold.pedestrian == BOX_DEFAULTS["merging"]["threshold"].pedestrian != configs.merging.threshold.pedestrian
+    assert boxed.merging.max_gap == 15 and boxed.fusion.box_heading[2] is True
+    assert load_config(None).for_evidence("boxes").confirmation.min_detections == BOX_DEFAULTS["confirmation"]["min_detections"]
     for bad, message in (("[boxes.merge]\nthreshold = 1.0\n", r"unknown section \[boxes.merge\]"),
                          ("[boxes.merging]\ntreshold = 1.0\n", "has no setting 'treshold'"),
                          ("[fusion]\nbox_heading = {car = 1}\n", "box_heading.car must be true or false"),
@@ -291,7 +286,7 @@ def test_candidate_pairs_are_every_pair_within_the_gap():
     for tr in tracklets:
         ends[tr.id] = TrackletEnds(tr.id, tr.class_id, end(tr.start), end(tr.end))
     by_id = {tr.id: tr for tr in tracklets}
-    config = load_config(None)["merging"]
+    config = load_config(None).merging
     found = [(a.tracklet_id, b.tracklet_id) for a, b in candidate_pairs(ends, by_id, config)]
     every = [(a.tracklet_id, b.tracklet_id) for a in ends.values() for b in ends.values()
              if a.class_id == b.class_id and by_id[a.tracklet_id].end < by_id[b.tracklet_id].start <= by_id[a.tracklet_id].end + config.max_gap]
@@ -325,7 +320,7 @@ def test_scores_averaged_as_log_odds_and_the_online_delay():
 def test_the_box_model_defaults_are_the_configurations():
     from motsfusion_jax.tracking.boxes import box_model
 
-    default, configured = RangeBoxNoise(), box_model(load_config(None)["fusion"])
+    default, configured = RangeBoxNoise(), box_model(load_config(None).fusion)
     assert np.allclose(default.range_sigma, configured.range_sigma) and np.allclose(default.lateral_sigma, configured.lateral_sigma)
 
 

@@ -181,15 +181,14 @@ def test_the_online_mode_judges_by_its_own_thresholds_at_its_own_delay(tmp_path)
     with pytest.raises(ValueError, match="online_min_mean_score's car must be a number"):
         dataclasses.replace(own, online_min_mean_score={"car": "later"})
     # unset stays unset through a configuration file: `config --print` writes what reads back the same
-    from motsfusion_jax.tracking.config import config_toml
 
     path = tmp_path / "online.toml"
     path.write_text("[confirmation]\nonline_min_detections = {car = 6}\nonline_min_mean_score = 0.85\nonline_extra_delay = {car = 4}\n")
     loaded = load_config(path)
-    config = loaded["confirmation"]
+    config = loaded.confirmation
     assert (config.online_min_detections, config.online_min_mean_score) == (PerClass(6, None), PerClass(0.85, 0.85))
     assert config.online_extra_delay == PerClass(4, 0) and config.online_delay(CAR) == 9
-    path.write_text(config_toml(loaded))
+    path.write_text(loaded.toml())
     assert load_config(path) == loaded and 'online_min_detections = {car = 6, pedestrian = "offline"}' in path.read_text()
     path.write_text("[confirmation]\nonline_min_detections = {car = 6.5}\n")
     with pytest.raises(FormatError, match="online_min_detections's car must be a whole number"):
@@ -197,8 +196,8 @@ def test_the_online_mode_judges_by_its_own_thresholds_at_its_own_delay(tmp_path)
     # "offline" is the offline threshold (None), in a file and in what config --print writes
     path.write_text('[confirmation]\nonline_min_mean_score = {car = "offline"}\n')
     loaded = load_config(path)
-    assert loaded["confirmation"].thresholds(CAR, online=True) == (3, 0.9)
-    path.write_text(config_toml(loaded))
+    assert loaded.confirmation.thresholds(CAR, online=True) == (3, 0.9)
+    path.write_text(loaded.toml())
     assert load_config(path) == loaded and 'online_min_mean_score = {car = "offline", pedestrian = "offline"}' in path.read_text()
     path.write_text('[confirmation]\nonline_min_mean_score = "later"\n')
     with pytest.raises(FormatError, match='online_min_mean_score must be a number or "offline", got \'later\''):
@@ -282,7 +281,7 @@ def test_evidence_ignores_recovered_entries():
 def test_config_reads_a_fill_model_as_a_list(tmp_path):
     path = tmp_path / "model.toml"
     path.write_text("[confirmation]\nfill_model = {car = [1, 0, 0, 0, 0, 0, 0, 0, 0, -1.5]}\n")
-    config = load_config(path)["confirmation"]
+    config = load_config(path).confirmation
     assert config.fill_model.car == (1.0,) + (0.0,) * 8 + (-1.5,) and config.fill_model.pedestrian == ConfirmationConfig().fill_model.pedestrian
     path.write_text("[confirmation]\nfill_model = {car = 0.5}\n")
     with pytest.raises(FormatError, match=r"fill_model.car must be a list of numbers"):
@@ -313,9 +312,9 @@ def test_config_rejects_a_policy_without_detections(tmp_path):
     with pytest.raises(FormatError, match=r"bad.toml.*\[confirmation\] min_detections's car must be at least 1"):
         load_config(path)
     path.write_text("[confirmation]\nmin_mean_score = {pedestrian = 0.5}\n")
-    assert load_config(path)["confirmation"].min_mean_score == PerClass(ConfirmationConfig().min_mean_score.car, 0.5)
+    assert load_config(path).confirmation.min_mean_score == PerClass(ConfirmationConfig().min_mean_score.car, 0.5)
     path.write_text("[confirmation]\nmin_mean_score = 0.25\n")  # one value: both classes
-    assert load_config(path)["confirmation"].min_mean_score == PerClass(0.25, 0.25)
+    assert load_config(path).confirmation.min_mean_score == PerClass(0.25, 0.25)
 
 
 @pytest.mark.slow
@@ -406,11 +405,10 @@ def test_the_shipped_pointrcnn_policy_is_tunes_choice_for_pointrcnn():
     from pathlib import Path
 
     from motsfusion_jax.tracking import load_config
-    from motsfusion_jax.tracking.config import box_configs
 
     root = Path(__file__).resolve().parents[1]
     configs = load_config(root / "configs" / "pointrcnn.toml")
-    for results, config in (("tune.json", box_configs(configs)["confirmation"]), ("tune_depth.json", configs["confirmation"])):
+    for results, config in (("tune.json", configs.for_evidence("boxes").confirmation), ("tune_depth.json", configs.confirmation)):
         chosen = json.loads((root / "experiments" / "results" / results).read_text())
         assert config.score_average == "mean"  # what tune.py scores its settings with
         for cls, picks in chosen["pointrcnn"]["chosen"].items():

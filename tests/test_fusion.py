@@ -133,11 +133,10 @@ def test_the_chunked_filter_on_its_worker_scores_each_set_as_alone():
     src, dst, inliers = padded_pairs(pairs, config)
     assert len(src) % 256 == 0
     want_src, want_dst, valid = pad_point_sets([(a, b) for _, _, a, b in pairs], len(pairs), config.max_points)
-    want = np.asarray(lof_inlier_mask(want_src, want_dst, valid, k=config.lof_neighbours, min_points=config.lof_min_points,
-                                      min_inliers=config.lof_min_inliers))
+    want = np.asarray(lof_inlier_mask(want_src, want_dst, valid, **config.lof.keywords()))
     np.testing.assert_array_equal(inliers[: len(pairs)], want)
     assert not inliers[len(pairs):].any()
-    small = sizes <= config.lof_min_points
+    small = sizes <= config.lof.min_points
     assert small.any() and (inliers[: len(pairs)][small].sum(1) == sizes[small]).all()  # small sets keep all
 
 

@@ -326,7 +326,7 @@ def test_online_mode_never_reads_a_future_frame():
     """What the online mode reports for frame t depends on frames up to t + its confirmation delay alone."""
     from motsfusion_jax.tracking import load_config
 
-    delay = max(load_config(None)["confirmation"].online_delay(c) for c in (1, 2))
+    delay = max(load_config(None).confirmation.online_delay(c) for c in (1, 2))
     street = _exact(synth_street(seed=0, num_frames=30))
     full = track_sequence(street, "online")
     for cut in (14, 22):

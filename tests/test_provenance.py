@@ -20,7 +20,7 @@ def test_details_carry_the_provenance_and_eval_prints_it(tmp_path, capsys):
     # the configuration is the whole effective one, as a file load_config reads back
     (tmp_path / "back.toml").write_text(made["config"])
     back, given = load_config(tmp_path / "back.toml"), load_config(config)
-    assert back == given and back["merging"].threshold.car == 2.25 and dict(back["boxes"].confirmation)["min_detections"].car == 7
+    assert back == given and back.merging.threshold.car == 2.25 and dict(back.boxes.confirmation)["min_detections"].car == 7
     capsys.readouterr()
     assert main(["eval", "--gt", str(data), "--results", str(out)]) == 0
     said = capsys.readouterr().out

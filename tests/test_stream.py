@@ -51,12 +51,11 @@ def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
     # every rule of the output policy at work: a minimum mask area (pedestrians; the cars keep their small far
     # masks, one of which starts a track from its first frame though its fused points give no centre) and an
     # entry model (pedestrians), which reads each detection's own mask's pixels against what it kept of them
-    configs = load_config(None)
-    configs["confirmation"] = dataclasses.replace(configs["confirmation"], min_mask_area=PerClass(0, 300),
-                                                  entry_model=PerClass((), (-7.0, 0.0, 3.0, 2.5, 0.0, 0.0, 0.3)))
+    configs = load_config(None).replace(confirmation={"min_mask_area": PerClass(0, 300),
+                                                      "entry_model": PerClass((), (-7.0, 0.0, 3.0, 2.5, 0.0, 0.0, 0.3))})
     batch = track_sequence(street, "online", configs)
-    unjudged = dataclasses.replace(configs["confirmation"], entry_model=PerClass((), (50.0,) + (0.0,) * 6))  # keeps every entry
-    assert len(batch.tracks.records) < len(track_sequence(street, "online", {**configs, "confirmation": unjudged}).tracks.records)
+    unjudged = dataclasses.replace(configs.confirmation, entry_model=PerClass((), (50.0,) + (0.0,) * 6))  # keeps every entry
+    assert len(batch.tracks.records) < len(track_sequence(street, "online", configs.replace(confirmation=unjudged)).tracks.records)
     tracker = OnlineTracker(street.calib, street.image_size, configs, name=street.name)
     records, seen, buffers = [], [], {}
     for t in range(street.num_frames):

@@ -211,8 +211,8 @@ def test_config_file(tmp_path):
     good = tmp_path / "c.toml"
     good.write_text("[tracklets]\niou_threshold = {car = 0.1}\nmin_mask_area = 5\n[merging]\nthreshold = {car = 2.5}\nlink_rule = 'hungarian'\n")
     configs = load_config(good)
-    assert configs["merging"].threshold.car == 2.5 and configs["merging"].link_rule == "hungarian"
-    cfg = configs["tracklets"]
+    assert configs.merging.threshold.car == 2.5 and configs.merging.link_rule == "hungarian"
+    cfg = configs.tracklets
     assert cfg.iou_threshold.car == 0.1 and cfg.iou_threshold.pedestrian == TrackletConfig().iou_threshold.pedestrian
     assert cfg.min_mask_area == 5 and cfg.score_threshold[2] == 0.9289
     from motsfusion_jax.host import FormatError
@@ -223,7 +223,8 @@ def test_config_file(tmp_path):
                           ("[tracklets]\nmin_mask_area = 2.5\n", "must be a int"), ("[tracklets\n", "not valid TOML"),
                           ("[merging]\nlink_rule = 'nearst'\n",
                            r"\[merging\] link_rule must be one of 'nearest', 'hungarian', 'closest', got 'nearst'"),
-                          ("[fusion]\nrobust = 'tukey'\n", r"\[fusion\] robust must be one of 'none', 'huber', 'cauchy'")]:
+                          ("[fusion.fit]\nrobust = 'tukey'\n", r"\[fusion.fit\] robust must be None \(plain least squares; \"none\" in TOML\), 'huber' or 'cauchy'"),
+                          ("[fusion]\nrobust = 'huber'\n", r"\[fusion\] has no setting 'robust': it is 'robust' of the table \[fusion.fit\]")]:
         bad = tmp_path / "bad.toml"
         bad.write_text(text)
         with pytest.raises(FormatError, match=message):
@@ -262,7 +263,7 @@ def test_config_print_round_trips_and_track_resumes(tmp_path):
     printed = run("config", "--print")
     assert printed.returncode == 0 and "[tracklets]" in printed.stdout
     (tmp_path / "defaults.toml").write_text(printed.stdout)
-    assert load_config(tmp_path / "defaults.toml")["tracklets"] == TrackletConfig()
+    assert load_config(tmp_path / "defaults.toml").tracklets == TrackletConfig()
 
     write_sequence(synth_street(seed=2, num_frames=3), SensorConfig(seed=2), tmp_path / "root", progress=False)
     first = run("track", "--seq-root", str(tmp_path / "root"), "--out", str(tmp_path / "res"), "--config", str(tmp_path / "defaults.toml"))

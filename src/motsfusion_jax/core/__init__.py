@@ -3,53 +3,52 @@
 Nothing here does I/O or Python loops over pairs; the host layer gathers work
 into padded arrays and makes one call per stage and sequence.
 
-Importing it configures nothing: the tracker's entry points (`tracking.track_sequence`,
+Importing it configures nothing and imports no JAX (each name comes from its module on first use,
+and `settings` needs no JAX at all): the tracker's entry points (`tracking.track_sequence`,
 `OnlineTracker`, `train-prior`) turn on the persistent compilation cache (`enable_compilation_cache`)
 when they are called; a program using the core alone calls it first, if it wants the cache.
 """
 
-from .camera import (
-    PIXEL_VARIANCE,
-    back_project,
-    pixels_to_world,
-    project,
-    projection_jacobian,
-    stereo_position_covariance,
-    transform_points,
-    world_to_pixels,
-)
-from .compilation import bucket, cache_folder, enable_compilation_cache
-from .fit import MIN_POINTS, FitConfig, Se2Fit, fit_se2
-from .lof import local_outlier_factor, lof_inlier_mask
-from .motion import extrapolate, mahalanobis
-from .se2 import SE2, apply_object_centric, box_corners, cumulative_poses, recentre, transfer, uncentre, wrap_angle
+import importlib
 
-__all__ = [
-    "MIN_POINTS",
-    "PIXEL_VARIANCE",
-    "SE2",
-    "FitConfig",
-    "Se2Fit",
-    "apply_object_centric",
-    "back_project",
-    "box_corners",
-    "bucket",
-    "cache_folder",
-    "cumulative_poses",
-    "enable_compilation_cache",
-    "extrapolate",
-    "fit_se2",
-    "local_outlier_factor",
-    "lof_inlier_mask",
-    "mahalanobis",
-    "pixels_to_world",
-    "project",
-    "projection_jacobian",
-    "recentre",
-    "stereo_position_covariance",
-    "transfer",
-    "transform_points",
-    "uncentre",
-    "world_to_pixels",
-    "wrap_angle",
-]
+# where each public name lives; imported on first use, so that reading a configuration (`settings`)
+# does not pay for importing JAX
+_HOME = {
+    "apply_object_centric": "se2",
+    "back_project": "camera",
+    "box_corners": "se2",
+    "bucket": "compilation",
+    "cache_folder": "compilation",
+    "cumulative_poses": "se2",
+    "enable_compilation_cache": "compilation",
+    "extrapolate": "motion",
+    "fit_se2": "fit",
+    "FitConfig": "settings",
+    "local_outlier_factor": "lof",
+    "lof_inlier_mask": "lof",
+    "LofConfig": "settings",
+    "mahalanobis": "motion",
+    "MIN_POINTS": "fit",
+    "PIXEL_VARIANCE": "camera",
+    "pixels_to_world": "camera",
+    "project": "camera",
+    "projection_jacobian": "camera",
+    "recentre": "se2",
+    "SE2": "se2",
+    "Se2Fit": "fit",
+    "stereo_position_covariance": "camera",
+    "transfer": "se2",
+    "transform_points": "camera",
+    "uncentre": "se2",
+    "world_to_pixels": "camera",
+    "wrap_angle": "se2",
+}
+
+
+def __getattr__(name: str):
+    if name in _HOME:
+        return getattr(importlib.import_module(f".{_HOME[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = sorted(_HOME)

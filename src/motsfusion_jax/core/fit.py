@@ -29,10 +29,7 @@ which is linear, so the covariance maps back exactly too.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
 from functools import partial
-from typing import Literal
 
 import equinox as eqx
 import jax
@@ -54,6 +51,7 @@ from .linalg3 import (
     spd_pivots_ok,
 )
 from .se2 import SE2
+from .settings import FitConfig, Init, RobustLoss
 
 #: A pair needs at least this many valid points to be fitted.
 MIN_POINTS = 3
@@ -61,8 +59,6 @@ MIN_POINTS = 3
 #: a user's batches of every size share a few compiled fits (each costs seconds to compile on a CPU).
 FIT_BUCKET = 64
 
-RobustLoss = Literal["huber", "cauchy"] | None
-Init = Literal["closed_form", "zero"]
 
 
 class Se2Fit(eqx.Module):
@@ -100,24 +96,6 @@ class Se2Fit(eqx.Module):
         return SE2.exp(self.xi)
 
 
-@dataclass(frozen=True)
-class FitConfig:
-    """How `fit_se2` fits: its settings as one typed value (`tracking.config.FusionConfig.fit_config` builds
-    it from ``[fusion]``), each field the `fit_se2` keyword of its name."""
-
-    robust: RobustLoss = None  # None: plain least squares (the paper); "huber" or "cauchy": reweighted
-    robust_scale: float = 0.3  # metres of point distance (whitened: standard deviations)
-    robust_iterations: int = 4  # reweighting rounds after the first plain fit
-    max_steps: int = 20  # Gauss-Newton steps per whitened solve
-    rtol: float | None = None  # Gauss-Newton tolerances on xi (None: 1e-5 in float32, 1e-11 in float64)
-    atol: float | None = None
-    init: Init = "closed_form"  # the whitened solve's start: the plain fit's motion, or "zero"
-
-    def fit(self, points_src, points_dst, valid=None, weights=None, information=None) -> Se2Fit:
-        """`fit_se2` with these settings."""
-        return fit_se2(points_src, points_dst, valid, weights, information, **dataclasses.asdict(self))
-
-
 def fit_se2(
     points_src: Float[Array, "*pairs points dim"],
     points_dst: Float[Array, "*pairs points dim"],
@@ -125,13 +103,13 @@ def fit_se2(
     weights: Float[Array, "*pairs points"] | None = None,
     information: Float[Array, "*pairs points 2 2"] | None = None,
     *,
-    robust: RobustLoss = None,
-    robust_scale: float = 0.3,
-    robust_iterations: int = 4,
-    max_steps: int = 20,
-    rtol: float | None = None,
-    atol: float | None = None,
-    init: Init = "closed_form",
+    robust: RobustLoss = FitConfig.robust,
+    robust_scale: float = FitConfig.robust_scale,
+    robust_iterations: int = FitConfig.robust_iterations,
+    max_steps: int = FitConfig.max_steps,
+    rtol: float | None = FitConfig.rtol,
+    atol: float | None = FitConfig.atol,
+    init: Init = FitConfig.init,
 ) -> Se2Fit:
     """Fit the bird's-eye rigid motion of every pair in one jit-compiled call.
 

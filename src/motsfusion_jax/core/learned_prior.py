@@ -36,6 +36,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from .motion import constant_turn_path
 from .motion_model import MotionState, Prediction, grown_covariance, masked_median
+from .settings import PROCESS_NOISE
 
 FEATURES = (
     "speed",  # metres per frame of the median step
@@ -122,7 +123,7 @@ class LearnedPrior(eqx.Module):
     """
 
     mlp: eqx.nn.MLP
-    process_noise: float = eqx.field(static=True, default=0.3)
+    process_noise: float = eqx.field(static=True, default=PROCESS_NOISE)
     info: str = eqx.field(static=True, default="{}")
 
     @property
@@ -167,7 +168,7 @@ class LearnedPrior(eqx.Module):
         return Prediction(centres, turns, covariances)
 
 
-def new_prior(key: PRNGKeyArray, width: int = 32, depth: int = 2, process_noise: float = 0.3,
+def new_prior(key: PRNGKeyArray, width: int = 32, depth: int = 2, process_noise: float = PROCESS_NOISE,
               info: dict | None = None) -> LearnedPrior:
     """An untrained prior (it predicts what ``ConstantTurn(process_noise)`` predicts)."""
     # float32 whatever JAX's default: the file format, and the precision of the tracker's arrays

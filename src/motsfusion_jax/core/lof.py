@@ -29,13 +29,8 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .checks import bool_array, finite_rows, real_array
+from .settings import LOF_MIN_INLIERS, LOF_MIN_POINTS, LOF_NEIGHBOURS
 
-#: Neighbourhood size of the released code.
-LOF_NEIGHBOURS = 20
-#: The LOF filter only runs on sets with more than this many points.
-LOF_MIN_POINTS = 100
-#: The LOF filter's result is kept only if more than this many points survive.
-LOF_MIN_INLIERS = 10
 
 _REACH_EPS = 1e-10  # scikit-learn's guard against a zero mean reachability
 

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .motion import constant_turn_path, mahalanobis
+from .settings import PROCESS_NOISE
 
 
 class MotionState(eqx.Module):
@@ -93,7 +94,7 @@ class ConstantTurn(eqx.Module):
         turn_weight: scales the extrapolated turn rate (0: straight lines).
     """
 
-    process_noise: Float[Array, ""] | float = 0.3
+    process_noise: Float[Array, ""] | float = PROCESS_NOISE
     turn_weight: Float[Array, ""] | float = 1.0
 
     def summarise(self, steps: Steps, valid: StepsValid, centre: Centres, covariance: Covariances,
@@ -114,7 +115,7 @@ class ConstantTurn(eqx.Module):
 class Stationary(eqx.Module):
     """Every object stays where it was last seen; the covariance grows as in `ConstantTurn`."""
 
-    process_noise: Float[Array, ""] | float = 0.3
+    process_noise: Float[Array, ""] | float = PROCESS_NOISE
 
     def summarise(self, steps: Steps, valid: StepsValid, centre: Centres, covariance: Covariances,
                   class_id: ClassIds = None) -> MotionState:

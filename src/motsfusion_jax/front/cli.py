@@ -201,22 +201,20 @@ def _cmd_track(args: argparse.Namespace) -> int:
     except FormatError as err:
         print(f"motsfusion-jax track: {err}", file=sys.stderr)
         return 2
-    import dataclasses
-
     if args.evidence is not None:
-        configs["fusion"] = dataclasses.replace(configs["fusion"], evidence=args.evidence)
+        configs = configs.replace(fusion={"evidence": args.evidence})
     if args.motion_model is not None:
         from ..tracking.motion_files import load
 
-        configs["merging"] = dataclasses.replace(configs["merging"], motion_model=args.motion_model)
+        configs = configs.replace(merging={"motion_model": args.motion_model})
         try:
-            load(args.motion_model, configs["merging"])  # a typo or a broken file is found before any work
+            load(args.motion_model, configs.merging)  # a typo or a broken file is found before any work
         except ValueError as err:
             print(f"motsfusion-jax track: --motion-model: {err}", file=sys.stderr)
             return 2
     report = validate_sequences(args.seq_root, names)
     problems, notes = list(report.problems), []
-    requested = configs["fusion"].evidence
+    requested = configs.fusion.evidence
     inputs = {name: SequenceFolder(args.seq_root, name).inputs() for name in names}
     boxed = [name for name in names if evidence_for(requested, inputs[name]) == "boxes"]
     for name in names:
@@ -364,6 +362,8 @@ def _model_file(path: Path):
 
     from ..tracking.motion_files import MotionModelError, load_source
 
+    if not path.is_file():
+        raise ValueError(f"--model {path}: no such file")
     module, model = load_source(path)
     if not isinstance(model, eqx.Module):
         raise MotionModelError(path, f"motion_model(config) returned {type(model).__name__}, not an equinox module with summarise and predict")

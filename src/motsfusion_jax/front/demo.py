@@ -46,7 +46,7 @@ def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True)
     from ..host.sequence import Sequence
     from ..host.textfile import write_text_atomic
     from ..scenes import SensorConfig, synth_street, write_sequence
-    from ..tracking import load_config, track_sequence
+    from ..tracking import TrackerConfig, track_sequence
     from ..tracking.pipeline import write_result
     from . import plots
 
@@ -55,12 +55,12 @@ def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True)
     scene = synth_street(seed=seed, num_frames=frames)
     stats = write_sequence(scene, SensorConfig(seed=seed), data)
     seq = Sequence.load(data, scene.name).in_memory()
-    configs = load_config(None)
+    config = TrackerConfig()
     cache: dict = {}
     metrics, results = {}, {}
     for mode in tqdm(DEMO_MODES, desc="tracking and scoring", unit="mode"):
         start = time.perf_counter()
-        result = track_sequence(seq, mode, configs, cache=cache)
+        result = track_sequence(seq, mode, config, cache=cache)
         seconds = time.perf_counter() - start
         folder = out / "results" / mode
         write_result(folder, result, seq)

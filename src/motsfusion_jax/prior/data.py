@@ -1,7 +1,7 @@
 """Training data for motion priors: the tracker's own tracklet ends, with the ground-truth futures.
 
 For one replayed sequence, stages 1 and 3 run exactly as ``track`` runs them
-(the default configs, the rendered detections, flow and depth); every
+(the default settings, the rendered detections, flow and depth); every
 tracklet end with a trusted motion region (TMR) becomes a sample: its
 object-centric TMR steps, its measured bird's-eye centre and covariance and
 its class, as `merging.end_geometry` gives them to the motion model.  The
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..host.formats.mots import CAR, PEDESTRIAN
-from ..tracking.config import MergeConfig
+from ..tracking.config import MergeConfig, TrackerConfig
 
 HORIZON = 20  # frames predicted: merging's largest gap
 HISTORY = 10  # measured centres kept per end for the Kalman baseline
@@ -185,7 +185,7 @@ def sequence_samples(scene, source, seq, tracklets, motions, config: MergeConfig
     return PriorSamples(**stacked, pairs=np.array(pairs, int).reshape(-1, 2), gap=np.array(gaps, int), same=np.array(same, bool))
 
 
-def replay_samples(kitti_root: str | Path, seq_name: str, configs: dict | None = None, frames=None,
+def replay_samples(kitti_root: str | Path, seq_name: str, config: TrackerConfig | None = None, frames=None,
                    progress: bool = False) -> PriorSamples:
     """Replay one KITTI sequence in memory (simulated detections, stereo depth: what ``replay``
     writes), run stages 1 and 3 on it and return its samples."""
@@ -194,15 +194,14 @@ def replay_samples(kitti_root: str | Path, seq_name: str, configs: dict | None =
     enable_compilation_cache()
     from ..scenes import replay_kitti
     from ..scenes.generate import generate
-    from ..tracking.config import load_config
     from ..tracking.fusion import fuse_with_tracklets
 
-    configs = configs or load_config(None)
+    config = config or TrackerConfig()
     scene = replay_kitti(kitti_root, seq_name, frames=frames)
     seq, source = generate(scene, kitti_root=Path(kitti_root))
     # stages 1 and 3 together: each frame's inputs rendered and read once for both
-    tracklets, motions, _, _ = fuse_with_tracklets(seq, configs["tracklets"], configs["fusion"], progress=progress)
-    return sequence_samples(scene, source, seq, tracklets, motions, configs["merging"])
+    tracklets, motions, _, _ = fuse_with_tracklets(seq, config.tracklets, config.fusion, progress=progress)
+    return sequence_samples(scene, source, seq, tracklets, motions, config.merging)
 
 
 def samples_folder(root: str | Path | None = None) -> Path:
@@ -212,13 +211,12 @@ def samples_folder(root: str | Path | None = None) -> Path:
     import hashlib
     import os
 
-    from ..tracking.config import load_config
     from ..version import __version__
 
     if root is None:
         base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
         root = base / "motsfusion-jax" / "prior-samples"
-    settings = repr(sorted((k, repr(v)) for k, v in load_config(None).items())) + __version__ + str(HORIZON)
+    settings = TrackerConfig().toml() + __version__ + str(HORIZON)
     return Path(root) / hashlib.sha1(settings.encode()).hexdigest()[:12]
 
 

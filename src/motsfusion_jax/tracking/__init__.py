@@ -18,6 +18,7 @@ import importlib
 # (`motsfusion-jax config`, `track`'s argument checks) does not pay for importing JAX
 _HOME = {
     "TrackletConfig": "config",
+    "TrackerConfig": "config",
     "load_config": "config",
     "ConfirmationConfig": "confirmation",
     "TrackEvidence": "confirmation",
@@ -78,6 +79,7 @@ __all__ = [
     "Segmenter",
     "TrackingResult",
     "Tracklet",
+    "TrackerConfig",
     "TrackletConfig",
     "TrackletMotion",
     "build_tracklets",

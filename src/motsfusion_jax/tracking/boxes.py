@@ -254,7 +254,8 @@ def _corners(centres, headings, dims):
 def fuse_boxes(seq: Sequence, tracklets: list[Tracklet], frames: list[BoxFrame], config: FusionConfig | None = None, *,
                fit: PairFit = batched_fit) -> dict[int, TrackletMotion]:
     """Stage 3 from boxes: every tracklet's motion, one batched fit for all its frame pairs (module docstring)."""
-    config = dataclasses.replace(config or FusionConfig(), point_weighting="none", robust="none")
+    config = config or FusionConfig()
+    config = dataclasses.replace(config, point_weighting="none", fit=dataclasses.replace(config.fit, robust=None))
     geometry = {tr.id: entry_geometry(tr, frames, config) for tr in tracklets}
     n = sum(len(tr.frames) for tr in tracklets)
     size = bucket(n, BOX_BUCKET)

@@ -9,6 +9,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Generic, Literal, Protocol, TypeVar, get_args, get_origin, get_type_hints
 
+from ..core.settings import PROCESS_NOISE, FitConfig, LofConfig
 from ..host.errors import FormatError
 from ..host.formats.mots import CAR, PEDESTRIAN, ObjectClass
 
@@ -21,6 +22,7 @@ class Tracklet(Protocol):
     frames: list[int]
 
 NO_GAP_LIMIT = 1_000_000  # a gap bound that never binds
+OFFLINE = "offline"  # an online threshold that is the offline one (`ConfirmationConfig.online_min_detections`), in TOML
 
 T = TypeVar("T")
 
@@ -152,14 +154,11 @@ class FusionConfig(_Choices):
     """Stage 3, dynamic 3D object fusion (released values)."""
 
     max_points: int = 200
-    lof_neighbours: int = 20
-    lof_min_points: int = 100
-    lof_min_inliers: int = 10
-    robust: Literal["none", "huber", "cauchy"] = "none"  # none (the paper: plain least squares), huber or cauchy
-    robust_scale: float = 0.3  # the robust loss's scale: metres of point distance (stereo-whitened: standard deviations)
-    robust_iterations: int = 4  # its reweighting rounds after the first plain fit
-    max_steps: int = 20  # Gauss-Newton steps per pair of the stereo-whitened fit
-    fit_init: Literal["closed_form", "zero"] = "closed_form"  # where that fit starts: the plain fit's motion, or the identity
+    lof: LofConfig = LofConfig()  # the Local Outlier Factor filter of each pair's correspondences (core.LofConfig)
+    # how every pair's motion is fitted (core.FitConfig): robust None (the paper: plain least squares), "huber" or
+    # "cauchy", its scale (metres of point distance; stereo-whitened: standard deviations) and reweighting rounds;
+    # the Gauss-Newton steps of the stereo-whitened fit and where it starts (the plain fit's motion, or "zero")
+    fit: FitConfig = FitConfig()
     point_weighting: Literal["none", "stereo"] = "none"  # none: the paper's plain fit; stereo: each residual whitened by its points'
     # stereo covariances (better turns of far objects, but measured no better for merging: docs/tracking.md)
     point_noise: float = 0.05  # metres (each axis) added to a point's stereo std: flow and mask-edge error
@@ -179,11 +178,9 @@ class FusionConfig(_Choices):
 
     def __post_init__(self):
         super().__post_init__()
-        if not self.robust_scale > 0:
-            raise ValueError(f"robust_scale must be positive, got {self.robust_scale}")
-        for name in ("robust_iterations", "max_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name, cls in (("lof", LofConfig), ("fit", FitConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name} must be a core.{cls.__name__}, got {type(getattr(self, name)).__name__}")
         noise = {}
         for cls, value in self.box_noise.items():
             value = noise[cls.label] = tuple(float(v) for v in value)
@@ -191,13 +188,6 @@ class FusionConfig(_Choices):
                 raise ValueError(f"box_noise's {cls.label} must be four non-negative numbers (sigma at 0 m and per metre along "
                                  f"the ray, then across it), not all zero at 0 m, got {list(value)}")
         object.__setattr__(self, "box_noise", PerClass(**noise))
-
-    def fit_config(self):
-        """The `core.FitConfig` of these settings (what `fusion.fuse` hands the pair fit)."""
-        from ..core.fit import FitConfig
-
-        return FitConfig(None if self.robust == "none" else self.robust, self.robust_scale, self.robust_iterations,
-                         self.max_steps, init=self.fit_init)
 
 
 @dataclass(frozen=True)
@@ -217,7 +207,7 @@ class MergeConfig(_Choices):
     # frames a link between two ends without trusted motion ("stationary": both predicted standing still, their
     # covariance growing with the gap) may bridge
     max_stationary_gap: PerClass[int] = PerClass(NO_GAP_LIMIT, NO_GAP_LIMIT)
-    process_noise: float = 0.3  # metres per extrapolated frame added (in quadrature) to the stereo std
+    process_noise: float = PROCESS_NOISE  # metres per extrapolated frame added (in quadrature) to the stereo std
     centre_noise: float = 0.5  # metres added (in quadrature) to every centre's stereo std: a partly seen object's centre
     independent_points: int = 20  # the centre's stereo covariance is a point's x (pi/2) / min(points, this); 1: the paper's
     reconstruction_frames: int = 10  # an end's centre comes from the fused points of this many frames
@@ -381,9 +371,9 @@ class ConfirmationConfig(_Choices):
         return self.thresholds(class_id, online=True)[0] - 1 + self.online_extra_delay[class_id]
 
 
-def _sections() -> dict[str, type]:
-    return {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig,
-            "confirmation": ConfirmationConfig}
+#: the stage sections of a `TrackerConfig` (and the tables of its TOML file)
+SECTIONS: dict[str, type] = {"tracklets": TrackletConfig, "fusion": FusionConfig, "merging": MergeConfig, "recovery": RecoveryConfig,
+                             "confirmation": ConfirmationConfig}
 
 
 #: The settings box evidence uses instead of the general defaults (a 3D detector's boxes measure an object
@@ -404,8 +394,8 @@ class BoxOverlay:
     """What box evidence sets instead of the stage sections: ``(setting, value)`` pairs per section.
 
     `load_config` fills it from `BOX_DEFAULTS` and then from the TOML file's ``[boxes.SECTION]``
-    tables; `box_configs` applies it to the stage configurations when a sequence is tracked from
-    3D boxes (``FusionConfig.evidence``)."""
+    tables; `TrackerConfig.for_evidence` applies it to the stage sections when a sequence is tracked
+    from 3D boxes (``FusionConfig.evidence``)."""
 
     tracklets: tuple[tuple[str, object], ...] = ()
     fusion: tuple[tuple[str, object], ...] = ()
@@ -421,22 +411,85 @@ class BoxOverlay:
         return dataclasses.replace(self, **{section: tuple(sorted({**dict(getattr(self, section)), **values}.items()))})
 
 
-def box_configs(configs: dict[str, object]) -> dict[str, object]:
-    """The stage configurations box evidence uses: each section with its `BoxOverlay` settings."""
-    overlay = configs.get("boxes", BoxOverlay.of(BOX_DEFAULTS))
-    return {name: dataclasses.replace(cfg, **dict(getattr(overlay, name))) if name in _sections() else cfg
-            for name, cfg in configs.items()}
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Every setting of the tracker: one typed section per stage, where every default is written, and what
+    box evidence uses instead (``boxes``, a `BoxOverlay` on top of `BOX_DEFAULTS`).
+
+    ``load_config(path)`` reads one from TOML (``[tracklets]``, ``[fusion]`` with ``[fusion.fit]`` and
+    ``[fusion.lof]``, ``[merging]``, ``[recovery]``, ``[confirmation]``, ``[boxes.SECTION]``); `replace`
+    changes sections or settings in Python; `for_evidence` gives the settings a sequence is tracked with.
+    `tracking.resolve` turns the names in it (the motion model, the depth and box models) into objects,
+    once, at the entry point."""
+
+    tracklets: TrackletConfig = TrackletConfig()
+    fusion: FusionConfig = FusionConfig()
+    merging: MergeConfig = MergeConfig()
+    recovery: RecoveryConfig = RecoveryConfig()
+    confirmation: ConfirmationConfig = ConfirmationConfig()
+    boxes: BoxOverlay = BoxOverlay.of(BOX_DEFAULTS)
+
+    def replace(self, **changes) -> "TrackerConfig":
+        """These settings with sections replaced: ``replace(merging=MergeConfig(...))``, or some of a section's
+        settings changed: ``replace(merging={"threshold": PerClass(2.0, 0.5)})``."""
+        out = {}
+        for name, value in changes.items():
+            if name not in SECTIONS and name != "boxes":
+                raise ValueError(f"TrackerConfig has no section {name!r} (sections: {', '.join(SECTIONS)}, boxes)")
+            out[name] = dataclasses.replace(getattr(self, name), **value) if isinstance(value, dict) and name != "boxes" else value
+        return dataclasses.replace(self, **out)
+
+    def for_evidence(self, evidence: str) -> "TrackerConfig":
+        """The settings a sequence tracked from this evidence uses: for ``boxes`` each section with its `BoxOverlay`
+        settings (box evidence's own defaults, then the file's ``[boxes.SECTION]``), else these."""
+        if evidence != "boxes":
+            return self
+        return dataclasses.replace(self, **{name: dataclasses.replace(getattr(self, name), **dict(getattr(self.boxes, name)))
+                                            for name in SECTIONS})
+
+    def toml(self) -> str:
+        """These settings as a TOML file that `load_config` reads back: every section's settings, then the
+        ``[boxes.SECTION]`` settings box evidence uses instead."""
+        lines = []
+        for name, cls in SECTIONS.items():
+            lines.append(f"[{name}]")
+            lines += [f"{f.name} = {_toml_value(getattr(getattr(self, name), f.name), f.name)}" for f in dataclasses.fields(cls)]
+            lines.append("")
+        for name in SECTIONS:
+            values = dict(getattr(self.boxes, name))
+            if values:
+                lines.append(f"[boxes.{name}]")
+                lines += [f"{key} = {_toml_value(value, key)}" for key, value in values.items()]
+                lines.append("")
+        return "\n".join(lines)
 
 
-#: how TOML spells an online threshold that is the offline one (`ConfirmationConfig.online_min_detections`: None)
-OFFLINE = "offline"
+#: how TOML spells a setting whose value is None: an online threshold that is the offline one
+#: (`ConfirmationConfig.online_min_detections`, `OFFLINE`), the plain fit (`core.FitConfig.robust`), a fit's default tolerance
+NONE_SPELLING = {"online_min_detections": OFFLINE, "online_min_mean_score": OFFLINE, "robust": "none", "rtol": "default",
+                 "atol": "default"}
+#: what such a setting is when it is not None
+NONE_OR = {"online_min_detections": "number", "online_min_mean_score": "number", "robust": "string", "rtol": "number",
+           "atol": "number"}
+#: settings that moved into a table of their own: the old key, then the table and the key there
+MOVED = {"fusion": {"lof_neighbours": ("lof", "neighbours"), "lof_min_points": ("lof", "min_points"),
+                    "lof_min_inliers": ("lof", "min_inliers"), "robust": ("fit", "robust"), "robust_scale": ("fit", "robust_scale"),
+                    "robust_iterations": ("fit", "robust_iterations"), "max_steps": ("fit", "max_steps"),
+                    "fit_init": ("fit", "init")}}
 
 
-def _toml_value(value) -> str:
+def _is_table(value) -> bool:
+    """Whether a setting's value is a table of settings of its own (`FusionConfig.fit` and ``lof``)."""
+    return dataclasses.is_dataclass(value) and not isinstance(value, (PerClass, type))
+
+
+def _toml_value(value, name: str | None = None) -> str:
     if isinstance(value, PerClass):
-        return "{" + ", ".join(f"{name} = {_toml_value(getattr(value, name))}" for name in CLASS_NAMES) + "}"
-    if value is None:  # only the online thresholds may be None
-        return f'"{OFFLINE}"'
+        return "{" + ", ".join(f"{cls} = {_toml_value(getattr(value, cls), name)}" for cls in CLASS_NAMES) + "}"
+    if value is None:
+        return f'"{NONE_SPELLING.get(name, OFFLINE)}"'
+    if _is_table(value):  # a table of its own (fusion's fit and lof), written inline
+        return "{" + ", ".join(f"{f.name} = {_toml_value(getattr(value, f.name), f.name)}" for f in dataclasses.fields(value)) + "}"
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, tuple):
@@ -450,52 +503,33 @@ def defaults_toml() -> str:
     """Every setting with its default, as a TOML file `load_config` reads back; then the settings box
     evidence uses instead (``[boxes.SECTION]``)."""
     lines = []
-    for name, cls in _sections().items():
+    defaults = TrackerConfig()
+    for name, cls in SECTIONS.items():
         lines.append(f"[{name}]")
         doc = (cls.__doc__ or "").strip().splitlines()[0]
         lines.append(f"# {doc}")
         for f in dataclasses.fields(cls):
-            lines.append(f"{f.name} = {_toml_value(getattr(cls(), f.name))}")
+            lines.append(f"{f.name} = {_toml_value(getattr(getattr(defaults, name), f.name), f.name)}")
         lines.append("")
     for name, values in BOX_DEFAULTS.items():
         if values:
             lines.append(f"[boxes.{name}]")
             lines.append(f"# what box evidence (3D detections) uses instead of [{name}]'s value")
-            lines += [f"{key} = {_toml_value(value)}" for key, value in values.items()]
+            lines += [f"{key} = {_toml_value(value, key)}" for key, value in values.items()]
             lines.append("")
     return "\n".join(lines)
 
 
-def config_toml(configs: dict[str, object]) -> str:
-    """The effective configuration (`load_config`'s dict) as a TOML file that `load_config` reads back: every
-    section's settings, then the ``[boxes.SECTION]`` settings box evidence uses instead."""
-    lines = []
-    for name, cls in _sections().items():
-        lines.append(f"[{name}]")
-        lines += [f"{f.name} = {_toml_value(getattr(configs[name], f.name))}" for f in dataclasses.fields(cls)]
-        lines.append("")
-    overlay = configs.get("boxes", BoxOverlay.of(BOX_DEFAULTS))
-    for name in _sections():
-        values = dict(getattr(overlay, name))
-        if values:
-            lines.append(f"[boxes.{name}]")
-            lines += [f"{key} = {_toml_value(value)}" for key, value in values.items()]
-            lines.append("")
-    return "\n".join(lines)
-
-
-#: the settings whose value may be None (the offline threshold), spelled `OFFLINE` in TOML
-NULLABLE = ("online_min_detections", "online_min_mean_score")
-
-
-def _checked_value(path, where: str, default, value, nullable: bool = False):
-    """One TOML value against its default's type (FormatError naming ``where``, the table and the key);
-    ``nullable``: a number, or `OFFLINE` for None."""
-    if nullable:
-        if value == OFFLINE:
+def _checked_value(path, where: str, default, value, name: str):
+    """One TOML value against its default's type (FormatError naming ``where``, the table and the key); a
+    setting that may be None takes its `NONE_SPELLING` for None."""
+    if name in NONE_SPELLING:  # the online thresholds, a tolerance, the robust loss (their sections check the rest)
+        if value == NONE_SPELLING[name]:
             return None
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise FormatError(path, f'{where} must be a number or "{OFFLINE}", got {value!r}')
+        if NONE_OR[name] == "string" and not isinstance(value, str):
+            raise FormatError(path, f'{where} must be a string ("{NONE_SPELLING[name]}" for none), got {value!r}')
+        if NONE_OR[name] == "number" and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise FormatError(path, f'{where} must be a number or "{NONE_SPELLING[name]}", got {value!r}')
         return value
     if isinstance(default, tuple):
         if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
@@ -516,75 +550,81 @@ def _checked(path, section: str, cls, values: dict, base) -> dict:
     """A TOML table's values for ``cls``'s fields, type-checked (FormatError naming the table and the key).
 
     A per-class setting is a table of ``car`` and ``pedestrian`` (a class left out keeps ``base``'s value)
-    or one value for both."""
+    or one value for both; a setting that is a table of its own (``[fusion.fit]``) is a table of its fields."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     defaults = cls()
     out = {}
     for key, value in values.items():
         if key not in fields:
             prefix, _, rest = key.partition("_")
+            moved = MOVED.get(section.removeprefix("boxes."), {}).get(key)
+            if moved is not None:
+                raise FormatError(path, f"[{section}] has no setting {key!r}: it is {moved[1]!r} of the table [{section}.{moved[0]}] "
+                                        f"(or {moved[0]} = {{{moved[1]} = ...}} in [{section}])")
             if prefix in CLASS_NAMES and isinstance(getattr(defaults, rest, None), PerClass):
                 raise FormatError(path, f"[{section}] has no setting {key!r}: per-class settings are tables, "
                                         f"{rest} = {{{prefix} = ...}} (or {rest} = {{car = ..., pedestrian = ...}})")
             raise FormatError(path, f"[{section}] has no setting {key!r} (known: {', '.join(fields)})")
         default = getattr(defaults, key)
+        if _is_table(default):
+            if not isinstance(value, dict):
+                raise FormatError(path, f"[{section}] {key} must be a table of {', '.join(f.name for f in dataclasses.fields(default))}, "
+                                        f"got {value!r}")
+            inner = getattr(base, key)
+            out[key] = dataclasses.replace(inner, **_checked(path, f"{section}.{key}", type(default), value, inner))
+            continue
         if not isinstance(default, PerClass):
-            out[key] = _checked_value(path, f"[{section}] {key}", default, value)
+            out[key] = _checked_value(path, f"[{section}] {key}", default, value, key)
             continue
         if isinstance(value, dict):
             try:
                 _check_classes(key, value)
             except ValueError as err:
                 raise FormatError(path, f"[{section}] {err}") from None
-            out[key] = dataclasses.replace(getattr(base, key), **{c: _checked_value(path, f"[{section}] {key}.{c}", getattr(default, c), v,
-                                                                                    key in NULLABLE)
+            out[key] = dataclasses.replace(getattr(base, key), **{c: _checked_value(path, f"[{section}] {key}.{c}", getattr(default, c), v, key)
                                                                   for c, v in value.items()})
         else:
-            out[key] = PerClass(*(_checked_value(path, f"[{section}] {key}", getattr(default, c), value, key in NULLABLE)
-                                  for c in CLASS_NAMES))
+            out[key] = PerClass(*(_checked_value(path, f"[{section}] {key}", getattr(default, c), value, key) for c in CLASS_NAMES))
     try:
-        dataclasses.replace(defaults, **out)
+        dataclasses.replace(base, **out)
     except ValueError as err:
         raise FormatError(path, f"[{section}] {err}") from None
     return out
 
 
-def load_config(path: str | Path | None) -> dict[str, object]:
-    """The stage configurations: defaults, overridden by the tables of a TOML file.
+def load_config(path: str | Path | None) -> TrackerConfig:
+    """The tracker's settings: defaults, overridden by the tables of a TOML file (`TrackerConfig`).
 
-    ``[tracklets]``, ``[fusion]``, ``[merging]``, ``[recovery]`` and ``[confirmation]``
-    set the fields of `TrackletConfig`, `FusionConfig`, `MergeConfig`, `RecoveryConfig`
-    and `ConfirmationConfig`; ``[boxes.SECTION]`` tables set what box evidence uses
-    instead (``"boxes"``: a `BoxOverlay` on top of `BOX_DEFAULTS`, see `box_configs`).
-    Unknown tables or keys and values of the wrong type are FormatErrors naming the
-    file and the key.
+    Unknown tables or keys and values of the wrong type are FormatErrors naming the file and the key.
     """
-    sections = _sections()
-    configs: dict[str, object] = {name: cls() for name, cls in sections.items()}
-    overlay = BoxOverlay.of(BOX_DEFAULTS)
+    config = TrackerConfig()
     if path is None:
-        return {**configs, "boxes": overlay}
+        return config
     try:
         data = tomllib.loads(Path(path).read_text())
     except OSError as err:
         raise FormatError(path, f"cannot read the file: {err.strerror or err}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise FormatError(path, f"not valid TOML: {err}") from None
-    known = ", ".join([f"[{s}]" for s in sections] + ["[boxes.SECTION]"])
+    known = ", ".join([f"[{s}]" for s in SECTIONS] + ["[boxes.SECTION]"])
+    overlay = config.boxes
+    sections = {}
     for section, values in data.items():
         if section == "boxes" and isinstance(values, dict):
             for inner, table in values.items():
-                if inner not in sections or not isinstance(table, dict):
-                    raise FormatError(path, f"unknown section [boxes.{inner}] (known: {', '.join(f'[boxes.{s}]' for s in sections)})")
-                base = dataclasses.replace(sections[inner](), **dict(getattr(overlay, inner)))
-                overlay = overlay.updated(inner, _checked(path, f"boxes.{inner}", sections[inner], table, base))
+                if inner not in SECTIONS or not isinstance(table, dict):
+                    raise FormatError(path, f"unknown section [boxes.{inner}] (known: {', '.join(f'[boxes.{s}]' for s in SECTIONS)})")
+                base = dataclasses.replace(SECTIONS[inner](), **dict(getattr(overlay, inner)))
+                overlay = overlay.updated(inner, _checked(path, f"boxes.{inner}", SECTIONS[inner], table, base))
             continue
-        if section not in sections or not isinstance(values, dict):
+        if section not in SECTIONS or not isinstance(values, dict):
             raise FormatError(path, f"unknown section [{section}] (known: {known})")
-        configs[section] = dataclasses.replace(configs[section], **_checked(path, section, sections[section], values, configs[section]))
-    for name in sections:  # the overlay on this file's sections must make valid settings too
+        base = getattr(config, section)
+        sections[section] = dataclasses.replace(base, **_checked(path, section, SECTIONS[section], values, base))
+    config = dataclasses.replace(config, boxes=overlay, **sections)
+    for name in SECTIONS:  # the overlay on this file's sections must make valid settings too
         try:
-            dataclasses.replace(configs[name], **dict(getattr(overlay, name)))
+            dataclasses.replace(getattr(config, name), **dict(getattr(overlay, name)))
         except ValueError as err:
             raise FormatError(path, f"[boxes.{name}] {err}") from None
-    return {**configs, "boxes": overlay}
+    return config

@@ -27,7 +27,7 @@ from itertools import groupby
 import jax
 import numpy as np
 
-from ..core import FitConfig, Se2Fit, bucket, cumulative_poses, lof_inlier_mask, pixels_to_world, transfer
+from ..core import FitConfig, Se2Fit, bucket, cumulative_poses, fit_se2, lof_inlier_mask, pixels_to_world, transfer
 from ..core.depth_model import depth_model, point_covariances, residual_information
 from ..host.progress import Progress, steps
 from ..host.rle import rle_pixels
@@ -332,7 +332,7 @@ class _LofChunks:
 
     A full chunk is scored on a worker thread while the caller gathers the
     next pairs (XLA and NumPy's sort release the GIL).  Only the sets with
-    more than ``lof_min_points`` correspondences are scored (the others keep
+    more than ``lof.min_points`` correspondences are scored (the others keep
     all); each set's result depends on that set alone, not on its chunk.
     """
 
@@ -340,7 +340,7 @@ class _LofChunks:
         self.config, self.worker, self.chunk, self.waiting, self.running = config, worker, chunk, [], []
 
     def add(self, row: int, points_t: np.ndarray, points_u: np.ndarray) -> None:
-        if len(points_t) > self.config.lof_min_points:
+        if len(points_t) > self.config.lof.min_points:
             self.waiting.append((row, points_t, points_u))
             if len(self.waiting) == self.chunk:
                 self._dispatch()
@@ -348,8 +348,7 @@ class _LofChunks:
     def _dispatch(self) -> None:
         c = self.config
         src, dst, valid = pad_point_sets([(a, b) for _, a, b in self.waiting], self.chunk, c.max_points)  # one compilation
-        job = self.worker.submit(lambda: np.asarray(lof_inlier_mask(
-            src, dst, valid, k=c.lof_neighbours, min_points=c.lof_min_points, min_inliers=c.lof_min_inliers)))
+        job = self.worker.submit(lambda: np.asarray(lof_inlier_mask(src, dst, valid, **c.lof.keywords())))
         self.running.append(([row for row, _, _ in self.waiting], job))
         self.waiting = []
 
@@ -384,7 +383,7 @@ def padded_pairs(pairs, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, n
     """The pairs' points padded for the batched calls, and which of them the LOF filter kept: ``(src, dst, inliers)``.
 
     Padded to `core.bucket` pairs (at least `PAIR_BUCKET`) and ``max_points`` points; the
-    filter scores only the sets with more than ``lof_min_points``
+    filter scores only the sets with more than ``lof.min_points``
     correspondences (the others keep all), in chunks of `LOF_CHUNK`.
     """
     return _gather_and_filter(pairs, config)[1:]
@@ -397,7 +396,7 @@ PairFit = Callable[[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None", Fit
 
 def batched_fit(src, dst, valid, information=None, config: FitConfig | None = None) -> Se2Fit:
     """Every pair in one `core.fit_se2` call (the tracker's fit), its fields as host arrays."""
-    fit = (config or FitConfig()).fit(src, dst, valid, information=information)
+    fit = fit_se2(src, dst, valid, information=information, **(config or FitConfig()).keywords())
     return jax.tree_util.tree_map(np.asarray, fit)
 
 
@@ -485,7 +484,7 @@ def _fit_and_fuse(seq: Sequence, tracklets: list[Tracklet], gathered, singles: d
         if not isinstance(fit, Se2Fit):
             info = point_information(seq, pairs, src, dst, inliers, config)
             # the padded pairs (a power-of-two bucket: a few compilations serve every sequence; padding has no valid points)
-            fit = fit(src, dst, inliers, info, config.fit_config())
+            fit = fit(src, dst, inliers, info, config.fit)
         fit = jax.tree_util.tree_map(lambda v: np.asarray(v)[:n_pairs], fit)
         cumulative = _cumulative(list(by_tracklet.values()), fit.xi, padded)
     out = {}

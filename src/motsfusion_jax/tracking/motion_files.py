@@ -59,7 +59,7 @@ def load(spec, config: MergeConfig | None = None):
     if isinstance(spec, Path):
         spec = str(spec)
     if not isinstance(spec, str):
-        raise ValueError(f"a motion model is a name, a file or a MotionModel (summarise and predict), got {type(spec).__name__}")
+        raise ValueError(f"motion_model must be a name, a file or a MotionModel (summarise and predict), got {type(spec).__name__}")
     if spec in MOTION_MODELS:
         return MOTION_MODELS[spec](config)
     if spec == "learned":

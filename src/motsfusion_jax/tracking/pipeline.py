@@ -27,7 +27,7 @@ import numpy as np
 from ..core.compilation import enable_compilation_cache
 from ..host.progress import Progress
 from ..host.sequence import Sequence, Tracks, evidence_for
-from .config import MODES, box_configs, load_config
+from .config import MODES, TrackerConfig
 from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
 from .fusion import PairFit, TrackletMotion, batched_fit, fuse, fuse_with_tracklets
 from .merging import MergeResult, merge_tracklets
@@ -71,9 +71,9 @@ def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> dict[t
     return {(f, track_ids[tr.id]): x for tr in recovered for f, x in zip(tr.frames, tr.fill_features)}
 
 
-def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = None, *, segmenter: Segmenter | None = None,
+def track_sequence(seq: Sequence, mode: str = "full", config: TrackerConfig | None = None, *, segmenter: Segmenter | None = None,
                    progress: Progress = False, fit: PairFit | None = None, cache: dict | None = None, model=None) -> TrackingResult:
-    """Run one mode on one sequence.  ``configs`` is `load_config`'s dict (defaults when None).
+    """Run one mode on one sequence under ``config`` (`TrackerConfig`; defaults when None).
 
     Objects may stand where the configuration names: ``segmenter`` (`recovery.Segmenter`) makes the
     recovered masks (given, with depth evidence, the object's fused points; with box evidence, its box
@@ -90,10 +90,10 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     enable_compilation_cache()  # before anything compiles: no-op when already on or turned off
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
-    configs = configs or load_config(None)
-    evidence = resolve_evidence(seq, configs["fusion"].evidence)
+    config = config or TrackerConfig()
+    evidence = resolve_evidence(seq, config.fusion.evidence)
     if evidence == "boxes":
-        return _track_boxes(seq, mode, box_configs(configs), progress, fit, {} if cache is None else cache, model, segmenter)
+        return _track_boxes(seq, mode, config.for_evidence("boxes"), progress, fit, {} if cache is None else cache, model, segmenter)
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -106,46 +106,46 @@ def track_sequence(seq: Sequence, mode: str = "full", configs: dict | None = Non
     cache = {} if cache is None else cache
     fit = batched_fit if fit is None else fit
     fused = mode in ("nofill", "full", "online")
-    tracklet_key = ("tracklets", seq.name, configs["tracklets"])
-    fusion_key = ("fusion", seq.name, configs["tracklets"], dataclasses.replace(configs["fusion"], evidence="depth"), fit)
+    tracklet_key = ("tracklets", seq.name, config.tracklets)
+    fusion_key = ("fusion", seq.name, config.tracklets, dataclasses.replace(config.fusion, evidence="depth"), fit)
     if fused and tracklet_key not in cache and fusion_key not in cache:
         # stages 1 and 3 frame by frame together: each frame's inputs decoded once for both
-        tracklets, motions, first, third = fuse_with_tracklets(seq, configs["tracklets"], configs["fusion"], fit=fit,
+        tracklets, motions, first, third = fuse_with_tracklets(seq, config.tracklets, config.fusion, fit=fit,
                                                               progress=progress)
         cache[tracklet_key], cache[fusion_key] = (tracklets, first), (motions, third)
     if mode == "oracle":
-        tracklets = oracle_tracklets(seq, configs["tracklets"])
+        tracklets = oracle_tracklets(seq, config.tracklets)
         lap("tracklets")
     else:
         if tracklet_key not in cache:
-            cache[tracklet_key] = (build_tracklets(seq, configs["tracklets"], progress=progress), time.perf_counter() - clock)
+            cache[tracklet_key] = (build_tracklets(seq, config.tracklets, progress=progress), time.perf_counter() - clock)
         tracklets, seconds["tracklets"] = cache[tracklet_key]
         clock = time.perf_counter()
     merge = motions = None
     recovered: list[Tracklet] = []
     if fused:
         if fusion_key not in cache:
-            cache[fusion_key] = (fuse(seq, tracklets, configs["fusion"], fit=fit, progress=progress),
+            cache[fusion_key] = (fuse(seq, tracklets, config.fusion, fit=fit, progress=progress),
                                  time.perf_counter() - clock)
         motions, seconds["fusion"] = cache[fusion_key]
         clock = time.perf_counter()
         if evidence == "both":
             from .boxes import measure_boxes, with_box_centres
 
-            motions = with_box_centres(tracklets, motions, measure_boxes(seq, configs["tracklets"], configs["fusion"]))
+            motions = with_box_centres(tracklets, motions, measure_boxes(seq, config.tracklets, config.fusion))
             seconds["fusion"] += time.perf_counter() - clock
             clock = time.perf_counter()
         if mode == "online":
-            merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], segmenter,
-                                            fill=True, fusion_config=configs["fusion"], progress=progress, model=model)
+            merge, recovered = track_online(seq, tracklets, motions, config.merging, config.recovery, segmenter,
+                                            fill=True, fusion_config=config.fusion, progress=progress, model=model)
             lap("merging+recovery")
         else:
-            merge = merge_tracklets(tracklets, motions, configs["merging"], model)
+            merge = merge_tracklets(tracklets, motions, config.merging, model)
             lap("merging")
             if mode == "full":
-                recovered = recover(seq, tracklets, merge, configs["recovery"], segmenter, progress=progress)
+                recovered = recover(seq, tracklets, merge, config.recovery, segmenter, progress=progress)
                 lap("recovery")
-    return _result(seq, mode, configs, tracklets, recovered, merge, motions, seconds, lap, evidence)
+    return _result(seq, mode, config, tracklets, recovered, merge, motions, seconds, lap, evidence)
 
 
 def resolve_evidence(seq: Sequence, requested: str) -> str:
@@ -153,7 +153,7 @@ def resolve_evidence(seq: Sequence, requested: str) -> str:
     return evidence_for(requested, seq.inputs)
 
 
-def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fit: PairFit | None, cache: dict,
+def _track_boxes(seq: Sequence, mode: str, config: TrackerConfig, progress: Progress, fit: PairFit | None, cache: dict,
                  model=None, segmenter: Segmenter | None = None) -> TrackingResult:
     """`track_sequence` from 3D boxes (`boxes`): stage 1 by 3D distance, the boxes' motions, merging, box recovery."""
     from .boxes import BoxRecoverer, build_box_tracklets, first_frame_boxes, fuse_boxes, measure_boxes, recover_boxes
@@ -171,39 +171,39 @@ def _track_boxes(seq: Sequence, mode: str, configs: dict, progress: Progress, fi
         clock = now
 
     fit = batched_fit if fit is None else fit
-    tracklet_key = ("box tracklets", seq.name, configs["tracklets"], configs["fusion"])
+    tracklet_key = ("box tracklets", seq.name, config.tracklets, config.fusion)
     if tracklet_key not in cache:
-        frames = measure_boxes(seq, configs["tracklets"], configs["fusion"])
-        tracklets = build_box_tracklets(frames, configs["tracklets"], progress=progress, name=seq.name)
+        frames = measure_boxes(seq, config.tracklets, config.fusion)
+        tracklets = build_box_tracklets(frames, config.tracklets, progress=progress, name=seq.name)
         cache[tracklet_key] = (frames, tracklets, time.perf_counter() - clock)
     frames, tracklets, seconds["tracklets"] = cache[tracklet_key]
     motions = None
     if mode != "2d":
-        fusion_key = ("box fusion", seq.name, configs["tracklets"], configs["fusion"], fit)
+        fusion_key = ("box fusion", seq.name, config.tracklets, config.fusion, fit)
         if fusion_key not in cache:
             clock = time.perf_counter()
-            cache[fusion_key] = (fuse_boxes(seq, tracklets, frames, configs["fusion"], fit=fit), time.perf_counter() - clock)
+            cache[fusion_key] = (fuse_boxes(seq, tracklets, frames, config.fusion, fit=fit), time.perf_counter() - clock)
         motions, seconds["fusion"] = cache[fusion_key]
     clock = time.perf_counter()
     merge, recovered = None, []
     if mode != "2d":
         if mode == "online":
-            merge, recovered = track_online(seq, tracklets, motions, configs["merging"], configs["recovery"], fill=True,
-                                            fusion_config=configs["fusion"], progress=progress, first=first_frame_boxes(motions), model=model,
-                                            recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, configs["recovery"], configs["fusion"],
+            merge, recovered = track_online(seq, tracklets, motions, config.merging, config.recovery, fill=True,
+                                            fusion_config=config.fusion, progress=progress, first=first_frame_boxes(motions), model=model,
+                                            recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, config.recovery, config.fusion,
                                                                                segmenter))
             lap("merging+recovery")
         else:
-            merge = merge_tracklets(tracklets, motions, configs["merging"], model)
+            merge = merge_tracklets(tracklets, motions, config.merging, model)
             lap("merging")
             if mode == "full":
-                recovered = recover_boxes(seq, tracklets, merge, frames, configs["recovery"], configs["fusion"], segmenter,
+                recovered = recover_boxes(seq, tracklets, merge, frames, config.recovery, config.fusion, segmenter,
                                           progress=progress)
                 lap("recovery")
-    return _result(seq, mode, configs, tracklets, recovered, merge, motions, seconds, lap, "boxes")
+    return _result(seq, mode, config, tracklets, recovered, merge, motions, seconds, lap, "boxes")
 
 
-def _result(seq: Sequence, mode: str, configs: dict, tracklets: list[Tracklet], recovered: list[Tracklet], merge, motions,
+def _result(seq: Sequence, mode: str, config: TrackerConfig, tracklets: list[Tracklet], recovered: list[Tracklet], merge, motions,
             seconds: dict, lap, measured_by: str) -> TrackingResult:
     """The result tracks of a run's tracklets (merged and recovered ones included) under the output policy."""
     everything = tracklets + recovered
@@ -213,13 +213,13 @@ def _result(seq: Sequence, mode: str, configs: dict, tracklets: list[Tracklet], 
                             reference_offset=seq.calib.reference_offset, depth_of=depth_reader(seq))
     track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
     evidence = track_evidence(everything, track_ids)
-    tracks = confirmed_tracks(unconfirmed, evidence, configs["confirmation"], online=mode == "online",
+    tracks = confirmed_tracks(unconfirmed, evidence, config.confirmation, online=mode == "online",
                               recovered=fill_entries(recovered, track_ids))
     lap("output")
     from .provenance import provenance
 
     layout = getattr(seq.source, "layout", None)  # a sequence read from a folder knows its root
-    made = provenance(configs, mode, measured_by, None if layout is None else layout.root)
+    made = provenance(config, mode, measured_by, None if layout is None else layout.root)
     return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds, measured_by,
                           made)
 

@@ -12,7 +12,7 @@ import subprocess
 from pathlib import Path
 
 from ..version import __version__
-from .config import config_toml
+from .config import TrackerConfig
 from .motion_files import describe
 
 
@@ -29,12 +29,12 @@ def git_describe() -> str | None:
     return (done.stdout.strip() or None) if done.returncode == 0 else None
 
 
-def provenance(configs: dict, mode: str, evidence: str, input_root: str | Path | None = None) -> dict:
+def provenance(config: TrackerConfig, mode: str, evidence: str, input_root: str | Path | None = None) -> dict:
     """What made a result: ``version``, ``git`` (None outside a checkout), ``config`` (the full effective
-    configuration as TOML text, `config.config_toml`), ``mode``, ``evidence``, ``motion_model``
+    configuration as TOML text, `TrackerConfig.toml`), ``mode``, ``evidence``, ``motion_model``
     (`motion_files.describe`) and ``input_root`` (the sequence folder, None for a sequence in memory)."""
-    return {"version": __version__, "git": git_describe(), "config": config_toml(configs), "mode": mode, "evidence": evidence,
-            "motion_model": describe(configs["merging"].motion_model),
+    return {"version": __version__, "git": git_describe(), "config": config.toml(), "mode": mode, "evidence": evidence,
+            "motion_model": describe(config.merging.motion_model),
             "input_root": None if input_root is None else str(Path(input_root).resolve())}
 
 

@@ -32,7 +32,7 @@ from ..core.compilation import enable_compilation_cache
 from ..host.formats.kitti import ROTATION_TOLERANCE, Calibration
 from ..host.rle import mask_area
 from ..host.sequence import DEFAULT_IMAGE_SIZE, Depth, Detections, Flow, TrackRecord
-from .config import load_config
+from .config import TrackerConfig
 from .confirmation import FILL_FEATURES, TrackEvidence, mask_areas, reported
 from .fusion import (
     PAIR_BUCKET,
@@ -140,7 +140,7 @@ class OnlineTracker:
     Args:
         calib: the stereo calibration (`host.formats.kitti.Calibration`, e.g. ``read_calibration``).
         image_size: ``(height, width)`` of the left colour camera's images.
-        configs: `tracking.load_config`'s stage configurations (defaults when None).
+        config: the settings (`tracking.TrackerConfig`, e.g. ``load_config(path)``; defaults when None).
         name: the sequence name the records carry.
         segmenter: replaces the recovered masks' segmenter (`recovery.Segmenter`).
         model: replaces the motion model ``[merging] motion_model`` names.
@@ -148,25 +148,25 @@ class OnlineTracker:
     Depth evidence only: a 3D detector's boxes are tracked by ``track`` (box evidence).
     """
 
-    def __init__(self, calib: Calibration, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE, configs: dict | None = None, *,
+    def __init__(self, calib: Calibration, image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE, config: TrackerConfig | None = None, *,
                  name: str = "stream", segmenter: Segmenter | None = None, model=None):
         enable_compilation_cache()
-        configs = configs or load_config(None)
-        if configs["fusion"].evidence not in ("auto", "depth"):
-            raise ValueError(f"OnlineTracker tracks from depth evidence; [fusion] evidence is {configs['fusion'].evidence!r} "
+        config = config or TrackerConfig()
+        if config.fusion.evidence not in ("auto", "depth"):
+            raise ValueError(f"OnlineTracker tracks from depth evidence; [fusion] evidence is {config.fusion.evidence!r} "
                              "(box evidence: motsfusion-jax track --mode online)")
         if not isinstance(calib, Calibration):
             raise ValueError(f"calib must be a Calibration (host.formats.kitti.read_calibration), got {type(calib).__name__}")
-        self.configs = configs
+        self.config = config
         self.stream = _Stream(name, calib, image_size)
-        self.builder = TrackletBuilder(self.stream, configs["tracklets"])
+        self.builder = TrackletBuilder(self.stream, config.tracklets)
         self.frame_cache = _FrameCache(self.stream)  # each frame's depth mask, read once for its two pairs
-        model = load_motion_model(configs["merging"].motion_model, configs["merging"]) if model is None else model
+        model = load_motion_model(config.merging.motion_model, config.merging) if model is None else model
         self.merge = MergeResult([], [], {}, {}, {}, model)
-        recoverer = Recoverer(self.stream, [], self.merge, configs["recovery"], segmenter)
-        self.merger = OnlineMerger(self.merge, configs["merging"], recoverer)
-        self.horizon = extrapolation_steps(configs["merging"], configs["recovery"].max_extension)
-        self.delay = max(configs["confirmation"].online_delay(c) for c in CLASSES)
+        recoverer = Recoverer(self.stream, [], self.merge, config.recovery, segmenter)
+        self.merger = OnlineMerger(self.merge, config.merging, recoverer)
+        self.horizon = extrapolation_steps(config.merging, config.recovery.max_extension)
+        self.delay = max(config.confirmation.online_delay(c) for c in CLASSES)
         self.pairs: dict[int, list] = {}  # tracklet id -> its fitted pairs: (pair, fit row, src, dst, inliers)
         self.singles: dict[int, np.ndarray] = {}  # each active tracklet's first-frame points (a one-frame tracklet's fused points)
         self.starts: dict[int, object] = {}  # tracklet id -> its start as an online tracker knows it
@@ -266,7 +266,7 @@ class OnlineTracker:
         groups = [(t - 1, [e for e in _entries(previous, t - 1) if e[3] is not None])] if t > 0 else []
         groups.append((t, [(t, tr.id, tr, None) for tr in sorted(new, key=lambda tr: tr.id)]))
         first: dict[int, np.ndarray] = {}
-        pairs = list(iter_pair_points(self.stream, None, self.configs["fusion"], first, groups=groups, frames=self.frame_cache))
+        pairs = list(iter_pair_points(self.stream, None, self.config.fusion, first, groups=groups, frames=self.frame_cache))
         if pairs:
             job = self.worker.submit(self._fit_pairs, pairs)
             for k, pair in enumerate(pairs):
@@ -275,11 +275,11 @@ class OnlineTracker:
 
     def _fit_pairs(self, pairs: list) -> list[tuple]:
         """``(pair, fit row, src, dst, inliers)`` of each pair: the LOF filter and the fit, as `fusion.fuse` does them."""
-        fusion = self.configs["fusion"]
-        lof = sum(len(p[2]) > fusion.lof_min_points for p in pairs)
+        fusion = self.config.fusion
+        lof = sum(len(p[2]) > fusion.lof.min_points for p in pairs)
         kept, src, dst, inliers = _gather_and_filter(pairs, fusion, bucket(max(lof, 1), STREAM_LOF), STREAM_PAIRS)
         info = point_information(self.stream, kept, src, dst, inliers, fusion)
-        fit = batched_fit(src, dst, inliers, info, fusion.fit_config())
+        fit = batched_fit(src, dst, inliers, info, fusion.fit)
         return [(pair, jax.tree_util.tree_map(lambda v: v[k], fit), src[k], dst[k], inliers[k]) for k, pair in enumerate(kept)]
 
     def _ends(self, ended: list[Tracklet], new: list[Tracklet], first: dict[int, np.ndarray]) -> None:
@@ -290,7 +290,7 @@ class OnlineTracker:
             self.pairs.pop(tr.id, None)
             self.singles.pop(tr.id, None)
         ended = [tr for tr in ended if tr.id in self.starts]
-        fusion = self.configs["fusion"]
+        fusion = self.config.fusion
         starting = [tr for tr in new if len(first[tr.id])]
         centres = [(tr.start, np.median(first[tr.id], axis=0)) for tr in starting]
         # the motions' centre covariances are filled below, in the call that gives the new tracklets' too
@@ -301,7 +301,7 @@ class OnlineTracker:
             return
         for tr in ended:
             self.singles.pop(tr.id, None)
-        ends = tracklet_ends(ended, motions, self.configs["merging"], self.merge.model, starts=False)
+        ends = tracklet_ends(ended, motions, self.config.merging, self.merge.model, starts=False)
         for tr in ended:
             start = self.starts.pop(tr.id)
             if tr.id in ends:
@@ -317,7 +317,7 @@ class OnlineTracker:
         rows = [job.result()[k] for tr in ended for job, k in self.pairs.pop(tr.id, [])]
         n = len(rows)
         padded = bucket(n, PAIR_BUCKET)
-        max_points = self.configs["fusion"].max_points
+        max_points = self.config.fusion.max_points
         src, dst, inliers = (np.zeros((padded, max_points, 3), np.float32), np.zeros((padded, max_points, 3), np.float32),
                              np.zeros((padded, max_points), bool))
         for k, (_, _, a, b, keep) in enumerate(rows):
@@ -325,7 +325,7 @@ class OnlineTracker:
         # the rows' fits stacked as one padded `Se2Fit`
         pad = lambda *values: np.concatenate([np.stack(values), np.zeros((padded - n,) + np.shape(values[0]), np.asarray(values[0]).dtype)])
         fit = jax.tree_util.tree_map(pad, *[r[1] for r in rows]) if rows else None
-        return _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.configs["fusion"], fit,
+        return _fit_and_fuse(self.stream, ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.config.fusion, fit,
                              covariances)
 
     def _started(self, starting: list[Tracklet], centres: list, covariances: np.ndarray, first: dict[int, np.ndarray]) -> None:
@@ -335,7 +335,7 @@ class OnlineTracker:
 
         for tr, (_, centre), cov in zip(starting, centres, covariances):
             self.singles[tr.id] = first[tr.id]
-            self.starts[tr.id] = first_frame_end(tr.start, centre, cov, first[tr.id], self.configs["merging"])
+            self.starts[tr.id] = first_frame_end(tr.start, centre, cov, first[tr.id], self.config.merging)
             self.merge.ends[tr.id] = TrackletEnds(tr.id, tr.class_id, self.starts[tr.id], None)
 
     def _frame(self, t: int, fills: list) -> None:
@@ -382,7 +382,7 @@ class OnlineTracker:
                 for i in np.flatnonzero(is_fill):
                     features[i] = frame.fills[records[i].track_id]
                 keep = reported(np.full(len(records), t), np.array([r.track_id for r in records]), evidence,
-                                self.configs["confirmation"], online=True, recovered=is_fill, features=features,
+                                self.config.confirmation, online=True, recovered=is_fill, features=features,
                                 areas=mask_areas(records))
                 out += [r for r, k in zip(records, keep) if k]
             self.emitted = t + 1
