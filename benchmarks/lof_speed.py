@@ -26,7 +26,8 @@ from motsfusion_jax.core.lof import HOST_THREADS
 from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import generate, synth_street
 from motsfusion_jax.tracking import FusionConfig, build_tracklets
-from motsfusion_jax.tracking.fusion import LOF_CHUNK, pad_point_sets, pair_points
+from motsfusion_jax.tracking.evidence.depth import LOF_CHUNK, pad_point_sets
+from motsfusion_jax.tracking.pipeline import frame_pairs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from outputs import add_output_options, output_path  # noqa: E402
@@ -37,7 +38,7 @@ SELECTIONS = ("top_k", "host")
 def street_sets(frames: int, config: FusionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Chunks of the street's scored point sets: ``(points_t, points_t1, valid)``, each (chunks, LOF_CHUNK, ...)."""
     seq = generate(synth_street(seed=0, num_frames=frames))[0].in_memory()
-    pairs = [(a, b) for _, _, a, b in pair_points(seq, build_tracklets(seq), config) if len(a) > config.lof.min_points]
+    pairs = [(p.points_t, p.points_u) for p in frame_pairs(seq, build_tracklets(seq), config) if len(p.points_t) > config.lof.min_points]
     if not pairs:
         raise SystemExit(f"no point set of the first {frames} street frames has more than {config.lof.min_points} points")
     chunks = max(1, len(pairs) // LOF_CHUNK)

@@ -22,25 +22,24 @@ def _sequence(data: str, seq: str, step: int, median: int) -> tuple[str, dict]:
     from motsfusion_jax.host.rle import rle_pixels
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.tracking import load_config
-    from motsfusion_jax.tracking.boxes import measure_boxes
-    from motsfusion_jax.tracking.recovery import BoxSilhouetteSegmenter, PredictedObject
+    from motsfusion_jax.tracking.evidence import resolve
+    from motsfusion_jax.tracking.evidence.boxes import measure_boxes
+    from motsfusion_jax.tracking.segmenters import BoxSilhouetteSegmenter, PredictedObject
 
     s = Sequence.load(data, seq)
     config = load_config(None).for_evidence("boxes")
-    frames = measure_boxes(s, config.tracklets, config.fusion)
+    frames = measure_boxes(s, range(s.num_frames), config, resolve(config).box)
     segment = BoxSilhouetteSegmenter(median=median)
     out: dict = {1: [], 2: []}
     for t in range(0, s.num_frames, step):
-        f = frames[t]
-        for k in range(len(f.detection)):
-            if f.scores[k] < 0.5:
+        for d in frames[t]:
+            if d.score < 0.5:
                 continue
-            cls = int(f.class_ids[k])
-            found = PredictedObject(t, cls, f.centres[k], float(f.headings[k]), np.zeros((0, 3)), np.inf, f.boxes3d[k][:3])
+            found = PredictedObject(t, d.class_id, d.centre, d.heading, np.zeros((0, 3)), np.inf, d.dims)
             pixels = segment(s, t, None, found)
-            truth = rle_pixels(f.masks[k])
+            truth = rle_pixels(d.mask)
             inter = 0 if pixels is None else len(np.intersect1d(pixels, truth))
-            out[cls].append(inter / (len(truth) + (0 if pixels is None else len(pixels)) - inter))
+            out[d.class_id].append(inter / (len(truth) + (0 if pixels is None else len(pixels)) - inter))
     return seq, out
 
 

@@ -103,7 +103,7 @@ def _track_one(kitti_root: str, seq_name: str, out: str) -> tuple[str, dict]:
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.tracking import load_config, track_sequence
     from motsfusion_jax.tracking.config import BoxOverlay
-    from motsfusion_jax.tracking.pipeline import write_result
+    from motsfusion_jax.tracking.result import write_result
 
     seq = Sequence.load(kitti_root, seq_name)
     base = load_config(None)

@@ -132,7 +132,7 @@ def _track_one(data: str, seq: str, variants: list, results: str) -> tuple[str, 
 
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.tracking import load_config, track_sequence
-    from motsfusion_jax.tracking.pipeline import write_result
+    from motsfusion_jax.tracking.result import write_result
 
     seq_obj = Sequence.load(data, seq)
     cache: dict = {}  # variants with equal stage-1 and fusion settings share those stages

@@ -42,20 +42,20 @@ def main(argv=None) -> int:
     from motsfusion_jax.core import fit_se2
     from motsfusion_jax.scenes import generate, synth_street
     from motsfusion_jax.tracking import FusionConfig, build_tracklets
-    from motsfusion_jax.tracking.fusion import padded_pairs, pair_points, point_information
+    from motsfusion_jax.tracking.evidence.depth import gather_and_filter, point_information
+    from motsfusion_jax.tracking.pipeline import frame_pairs
 
     seq = generate(synth_street(seed=0, num_frames=args.frames))[0].in_memory()
     tracklets = build_tracklets(seq, progress=True)
     config = FusionConfig(point_weighting="stereo")
-    pairs = pair_points(seq, tracklets, config)  # the fusion stage's correspondences and LOF filter
-    src, dst, inliers = padded_pairs(pairs, config)
+    pairs, src, dst, inliers = gather_and_filter(frame_pairs(seq, tracklets, config), config)  # the fusion stage's correspondences and LOF filter
     info = point_information(seq, pairs, src, dst, inliers, config)
     n = len(pairs)
     depth = np.zeros(len(src))  # of each pair's object: its source points' median, in the camera
-    for k, (tr, i, _, _) in enumerate(pairs):
+    for k, pair in enumerate(pairs):
         pts = src[k][inliers[k]].astype(np.float64)
         if len(pts):
-            T = np.linalg.inv(seq.poses[tr.frames[i]])
+            T = np.linalg.inv(seq.poses[pair.tracklet.frames[pair.index]])
             depth[k] = (T[:3, :3] @ np.median(pts, axis=0) + T[:3, 3])[2]
     plain = fit_se2(src, dst, inliers)
     whitened = fit_se2(src, dst, inliers, information=info)

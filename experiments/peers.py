@@ -103,9 +103,9 @@ def run_ab3dmot(seq, data: Path, options: dict):
     import ab3dmot
     import numpy as np
 
-    from motsfusion_jax.tracking import Tracklet, to_tracks
+    from motsfusion_jax.tracking import Detection, Tracklet, to_tracks
     from motsfusion_jax.tracking.output import depth_reader
-    from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS
+    from motsfusion_jax.tracking.records import CLASSES as CLASS_IDS
 
     h, w = seq.image_size
     class_id = {"Car": CLASS_IDS[0], "Pedestrian": CLASS_IDS[1]}
@@ -126,7 +126,7 @@ def run_ab3dmot(seq, data: Path, options: dict):
             j = int(same[0])
             tr = tracklets.setdefault((cls, e.track_id), Tracklet(len(tracklets) + 1, class_id[cls]))
             if e.frame not in tr.frames:
-                tr.add(e.frame, (class_id[cls], float(d.scores[j]), tuple(d.boxes[j]), d.masks[j], None, j))
+                tr.add(e.frame, Detection(j, class_id[cls], float(d.scores[j]), tuple(d.boxes[j]), d.masks[j]))
     return to_tracks(list(tracklets.values()), seq.name, seq.num_frames, seq.image_size, depth_of=depth_reader(seq)), seconds
 
 
@@ -140,8 +140,8 @@ def run_peer(seq, peer: str, options: dict):
 
     from motsfusion_jax.tracking import Tracklet, TrackletConfig, to_tracks
     from motsfusion_jax.tracking.output import depth_reader
-    from motsfusion_jax.tracking.tracklets import CLASSES as CLASS_IDS
-    from motsfusion_jax.tracking.tracklets import filtered_detections
+    from motsfusion_jax.tracking.evidence.depth import filtered_detections
+    from motsfusion_jax.tracking.records import CLASSES as CLASS_IDS
 
     config = TrackletConfig()
     per_frame = [filtered_detections(seq, t, config) for t in range(seq.num_frames)]
@@ -150,9 +150,9 @@ def run_peer(seq, peer: str, options: dict):
     for cid in CLASS_IDS:
         tracker = getattr(trackers, peer)(**options)
         for t, dets in enumerate(per_frame):
-            mine = [d for d in dets if d[0] == cid]
-            scores = np.array([d[1] for d in mine], float)
-            boxes = np.array([d[2] for d in mine], float).reshape(-1, 4)
+            mine = [d for d in dets if d.class_id == cid]
+            scores = np.array([d.score for d in mine], float)
+            boxes = np.array([d.box for d in mine], float).reshape(-1, 4)
             detections = sv.Detections(xyxy=boxes, confidence=scores, data={"index": np.arange(len(mine))})
             start = time.perf_counter()
             with warnings.catch_warnings():

@@ -272,8 +272,8 @@ def test_a_pointrcnn_replay_gives_every_mask_its_3d_box(tmp_path):
 
 
 def test_candidate_pairs_are_every_pair_within_the_gap():
-    from motsfusion_jax.tracking.merging import EndMotion, TrackletEnds, candidate_pairs
-    from motsfusion_jax.tracking.tracklets import Tracklet
+    from motsfusion_jax.tracking.merging import candidate_pairs
+    from motsfusion_jax.tracking.records import EndMotion, TrackletEnds, Tracklet
 
     rng = np.random.default_rng(3)
     tracklets, ends = [], {}
@@ -318,9 +318,9 @@ def test_scores_averaged_as_log_odds_and_the_online_delay():
 
 
 def test_the_box_model_defaults_are_the_configurations():
-    from motsfusion_jax.tracking.boxes import box_model
+    from motsfusion_jax.tracking.evidence import resolve
 
-    default, configured = RangeBoxNoise(), box_model(load_config(None).fusion)
+    default, configured = RangeBoxNoise(), resolve(load_config(None)).box
     assert np.allclose(default.range_sigma, configured.range_sigma) and np.allclose(default.lateral_sigma, configured.lateral_sigma)
 
 
@@ -345,7 +345,7 @@ def test_a_recovered_box_shows_the_visible_part_of_its_silhouette():
     the nearest surface, and without a depth map its whole silhouette."""
     from motsfusion_jax.host.sequence import Depth
     from motsfusion_jax.scenes.render import Box3D
-    from motsfusion_jax.tracking.recovery import BoxSilhouetteSegmenter, PredictedObject
+    from motsfusion_jax.tracking.segmenters import BoxSilhouetteSegmenter, PredictedObject
 
     size = (375, 1242)
     boxes = [Box3D(1, "Car", CAR, (1.0, 1.65, 16.0), 0.3), Box3D(2, "Car", CAR, (0.0, 1.65, 8.0), -math.pi / 2)]
@@ -394,12 +394,20 @@ def test_box_evidence_fills_the_gap_with_masks_where_the_detections_have_masks()
 
 
 def _pedestrian_boxes(centres: np.ndarray):
-    """One frame's `boxes.BoxFrame` of pedestrians at ``centres`` (m, 3), the world frame being the camera's."""
-    from motsfusion_jax.tracking.boxes import BoxFrame
+    """One frame's 3D detections of pedestrians whose boxes stand at ``centres`` (m, 3), the world frame being the camera's."""
+    from motsfusion_jax.host.sequence import Detections
 
     m = len(centres)
-    return BoxFrame(np.arange(m), np.full(m, 2), np.full(m, 0.9), np.tile([0.0, 0.0, 10.0, 30.0], (m, 1)),
-                    np.array([[1.75, 0.6, 0.8, *c, 0.0] for c in centres]), None, centres, np.zeros(m), np.tile(np.eye(3), (m, 1, 1)))
+    return Detections.of(None, np.full(m, 2), np.full(m, 0.9), (375, 1242), boxes=np.tile([0.0, 0.0, 10.0, 30.0], (m, 1)),
+                         boxes3d=np.array([[1.75, 0.6, 0.8, *c, 0.0] for c in centres]).reshape(-1, 7))
+
+
+def _box_tracklets(frames: list, config) -> list:
+    """Stage 1 under box evidence over these frames' detections (`_pedestrian_boxes`), the camera standing still."""
+    from motsfusion_jax.tracking import FusionConfig, TrackerConfig, build_tracklets
+
+    seq = Sequence.from_arrays("walk", SYNTH_CALIB, np.tile(np.eye(4), (len(frames), 1, 1)), (375, 1242), detections=frames)
+    return build_tracklets(seq, TrackerConfig(tracklets=config, fusion=FusionConfig(evidence="boxes")))
 
 
 def _walker_frames(offsets: dict[int, float]) -> list:
@@ -411,11 +419,10 @@ def _walker_frames(offsets: dict[int, float]) -> list:
 def test_box_tracklets_predict_at_the_mean_velocity_of_their_last_frames():
     """One far box 0.3 m off (the noise of a box at 80 m): the velocity of the last two frames alone (the default)
     carries it twice into the next prediction, 0.6 m off, beyond the pedestrians' 0.5 m; the mean over five does not."""
-    from motsfusion_jax.tracking.boxes import build_box_tracklets
     from motsfusion_jax.tracking.config import TrackletConfig
 
     frames = _walker_frames({6: 0.3})
-    spans = lambda config: [(tr.start, tr.end) for tr in build_box_tracklets(frames, config)]
+    spans = lambda config: [(tr.start, tr.end) for tr in _box_tracklets(frames, config)]
     assert spans(TrackletConfig()) == spans(TrackletConfig(box_velocity_frames=2)) == [(0, 6), (7, 11)]
     assert spans(TrackletConfig(box_velocity_frames=5)) == [(0, 11)]
     with pytest.raises(ValueError, match="box_velocity_frames must be a whole number of frames, at least 2"):
@@ -426,7 +433,6 @@ def test_a_missed_box_tracklet_claims_its_detections_against_its_neighbour():
     """Two pedestrians 12 m ahead walk side by side 0.45 m apart, each missed in turn (frame 6 the far one, 7 the
     near one): without claims the near one's tracklet takes the far one's detections from 7 on; with a claim of one
     frame (the default) every tracklet stays on one pedestrian, the far one's continued by a new tracklet at 7 (merging joins them)."""
-    from motsfusion_jax.tracking.boxes import build_box_tracklets
     from motsfusion_jax.tracking.config import TrackletConfig
 
     missed = {6: 1, 7: 0}
@@ -434,7 +440,7 @@ def test_a_missed_box_tracklet_claims_its_detections_against_its_neighbour():
               for t in range(12)]
 
     def tracklets(config):
-        return {(tr.start, tr.end): {round(float(b[5]), 2) for b in tr.boxes3d} for tr in build_box_tracklets(frames, config)}
+        return {(tr.start, tr.end): {round(float(b[5]), 2) for b in tr.boxes3d} for tr in _box_tracklets(frames, config)}
 
     assert tracklets(TrackletConfig(box_claim_frames=0)) == {(0, 11): {12.0, 12.45}, (0, 5): {12.45}, (8, 11): {12.0}}
     assert tracklets(TrackletConfig()) == tracklets(TrackletConfig(box_claim_frames=1)) == {

@@ -10,7 +10,7 @@ from motsfusion_jax.host.errors import FormatError
 from motsfusion_jax.tracking import ConfirmationConfig, TrackEvidence, load_config, reported
 from motsfusion_jax.tracking.config import NO_GAP_LIMIT, PerClass
 from motsfusion_jax.tracking.confirmation import track_evidence
-from motsfusion_jax.tracking.tracklets import Tracklet
+from motsfusion_jax.tracking.records import FILL_FEATURES, FillEntry, RecoveredTracklet, Tracklet
 
 CAR, PED = 1, 2
 OFF = ConfirmationConfig(min_detections=1, min_mean_score=0.0, min_detections_to_fill=1, max_fill_gap=NO_GAP_LIMIT, fill_model=(),
@@ -272,7 +272,7 @@ def test_a_confident_fill_is_kept_and_an_unconfident_one_is_not():
 def test_evidence_ignores_recovered_entries():
     real = Tracklet(1, CAR, frames=[3, 4], scores=[0.8, 0.6])
     later = Tracklet(2, CAR, frames=[8], scores=[1.0])
-    filled = Tracklet(3, CAR, frames=[5, 6, 7], scores=[1.0, 1.0, 1.0], recovered=True)
+    filled = RecoveredTracklet.of(3, CAR, [FillEntry(f, (0, 0, 1, 1), None, np.zeros(3), np.zeros(len(FILL_FEATURES))) for f in (5, 6, 7)])
     ev = track_evidence([later, real, filled], {1: 7, 2: 7, 3: 7})[7]
     assert ev.frames.tolist() == [3, 4, 8] and ev.detections == 3
     assert ev.mean_score == pytest.approx(0.8)

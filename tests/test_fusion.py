@@ -9,8 +9,10 @@ from motsfusion_jax.scenes import Box3D, FlowModel, SensorConfig, SimulatedDetec
 from motsfusion_jax.scenes.render import CAMERA_HEIGHT
 from motsfusion_jax.scenes.scene import Scene
 from motsfusion_jax.scenes.synth import CAR_DIMS, SYNTH_CALIB
-from motsfusion_jax.tracking import TrackletConfig, build_tracklets
-from motsfusion_jax.tracking.fusion import LOF_CHUNK, FusionConfig, fuse, pad_point_sets, padded_pairs
+from motsfusion_jax.tracking import FusionConfig, TrackletConfig, build_tracklets, fuse
+from motsfusion_jax.tracking.evidence.depth import LOF_CHUNK, gather_and_filter, pad_point_sets
+from motsfusion_jax.tracking.geometry import object_centric_points
+from motsfusion_jax.tracking.records import PairToFit
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)
@@ -74,7 +76,7 @@ def test_object_centric_reconstruction_is_tight(fused):
     box = scene.boxes[0][0]  # the reference frame's box (camera = world here)
     h, w, l = box.dimensions
     half = np.array([l / 2, h / 2, w / 2])
-    for points in motion.object_centric_points(reference=0):
+    for points in object_centric_points(motion, reference=0):
         local = box.to_local(points) - np.array([0.0, -h / 2, 0.0])
         surface_distance = np.max(np.abs(local) - half, axis=1)  # 0 on the surface, < 0 inside
         assert np.all(np.abs(surface_distance) < 0.2)
@@ -129,10 +131,10 @@ def test_the_chunked_filter_on_its_worker_scores_each_set_as_alone():
     rng = np.random.default_rng(4)
     config = FusionConfig()
     sizes = rng.choice([40, 101, 150, 200], size=2 * LOF_CHUNK + 9)
-    pairs = [(None, 0, p, p + rng.normal(0, 0.05, p.shape)) for p in (rng.normal(0, 1, (n, 3)) for n in sizes)]
-    src, dst, inliers = padded_pairs(pairs, config)
+    pairs = [PairToFit(None, 0, p, p + rng.normal(0, 0.05, p.shape)) for p in (rng.normal(0, 1, (n, 3)) for n in sizes)]
+    _, src, dst, inliers = gather_and_filter(pairs, config)
     assert len(src) % 256 == 0
-    want_src, want_dst, valid = pad_point_sets([(a, b) for _, _, a, b in pairs], len(pairs), config.max_points)
+    want_src, want_dst, valid = pad_point_sets([(p.points_t, p.points_u) for p in pairs], len(pairs), config.max_points)
     want = np.asarray(lof_inlier_mask(want_src, want_dst, valid, **config.lof.keywords()))
     np.testing.assert_array_equal(inliers[: len(pairs)], want)
     assert not inliers[len(pairs):].any()
@@ -158,7 +160,7 @@ def counting_depth_reads(seq):
 
 
 def test_fusion_reads_each_frames_depth_once_also_for_one_frame_tracklets(fused):
-    from motsfusion_jax.tracking.tracklets import Tracklet
+    from motsfusion_jax.tracking.records import Tracklet
 
     _, seq, tracklets, motions = fused
     counted, reads = counting_depth_reads(seq)
@@ -174,7 +176,7 @@ def test_fusion_reads_each_frames_depth_once_also_for_one_frame_tracklets(fused)
 
 def test_world_points_use_two_call_sizes_and_equal_one_unpadded_call(monkeypatch):
     from motsfusion_jax.core import pixels_to_world
-    from motsfusion_jax.tracking import fusion
+    from motsfusion_jax.tracking import geometry as fusion
 
     poses = np.tile(np.eye(4), (3, 1, 1))
     poses[:, 0, 3] = [0.0, 1.0, 2.0]  # a different pose per frame
@@ -199,7 +201,7 @@ def test_world_points_use_two_call_sizes_and_equal_one_unpadded_call(monkeypatch
 @pytest.mark.slow
 def test_stages_1_and_3_together_equal_them_in_turn_and_read_each_depth_map_once():
     from motsfusion_jax.scenes import synth_street
-    from motsfusion_jax.tracking.fusion import fuse_with_tracklets
+    from motsfusion_jax.tracking.pipeline import fuse_with_tracklets
 
     memory = generate(synth_street(seed=1, num_frames=30), SensorConfig())[0].in_memory()
     counted, reads = counting_depth_reads(memory)
@@ -210,8 +212,7 @@ def test_stages_1_and_3_together_equal_them_in_turn_and_read_each_depth_map_once
     assert set(reads.values()) == {1} and len(reads) == memory.num_frames  # stage 1's read of a frame serves fusion too
     assert first > 0 and third > 0
     assert any(len(tr.frames) == 1 for tr in apart) and len(apart) > 10
-    assert [(tr.id, tr.class_id, tr.frames, tr.masks, tr.depth) for tr in together] == \
-        [(tr.id, tr.class_id, tr.frames, tr.masks, tr.depth) for tr in apart]
+    assert [(tr.id, tr.class_id, tr.frames, tr.masks) for tr in together] == [(tr.id, tr.class_id, tr.frames, tr.masks) for tr in apart]
     assert motions.keys() == apart_motions.keys()
     for k, mo in motions.items():
         other = apart_motions[k]

@@ -90,3 +90,44 @@ def test_importing_the_core_configures_nothing():
             "assert jax.config.jax_compilation_cache_dir == before, jax.config.jax_compilation_cache_dir")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+
+
+#: the tracker's stages (docs/tracking.md, "The layout"): sibling modules of `motsfusion_jax.tracking`
+STAGES = ("tracklets", "fusion", "merging", "recovery", "output", "confirmation", "oracle")
+ORCHESTRATOR = "motsfusion_jax.tracking.pipeline"
+
+
+def _stage(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[2] if len(parts) == 3 and parts[1] == "tracking" and parts[2] in STAGES else None
+
+
+def test_the_stages_are_siblings_that_one_orchestrator_drives():
+    edges = _imports(_modules())
+    chained = [f"{source} -> {target}" for source, targets in edges.items() if _stage(source)
+               for target in targets if _stage(target) and target != source]
+    assert not chained, "a stage imports another stage:\n" + "\n".join(sorted(chained))
+    drivers = {source for source, targets in edges.items() if len({_stage(t) for t in targets} - {None}) > 1}
+    assert drivers == {ORCHESTRATOR}
+    # the evidences (what a stage measures with) and what travels between the stages import no stage either
+    support = [m for m in edges if m.startswith(("motsfusion_jax.tracking.evidence", "motsfusion_jax.tracking.records",
+                                                 "motsfusion_jax.tracking.geometry", "motsfusion_jax.tracking.segmenters"))]
+    assert support and not [f"{m} -> {t}" for m in support for t in edges[m] if _stage(t)]
+
+
+def test_no_module_imports_a_private_name_of_another():
+    found = []
+    for name, (path, init) in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("motsfusion_jax")):
+                found += [f"{name}: {node.module}.{a.name}" for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not found, "private names imported across modules:\n" + "\n".join(found)
+
+
+def test_no_configuration_is_a_dict_of_sections():
+    import re
+
+    pattern = re.compile(r"\bconfigs?\[\s*[\"']")
+    found = [f"{path.relative_to(PACKAGE)}:{k + 1}" for path, _ in _modules().values()
+             for k, line in enumerate(path.read_text().splitlines()) if pattern.search(line)]
+    assert not found, "configuration sections read as dict keys:\n" + "\n".join(found)

@@ -25,10 +25,9 @@ from motsfusion_jax.tracking import (
     fuse,
     merge_tracklets,
     recover,
-    track_online,
     track_sequence,
 )
-from motsfusion_jax.tracking.pipeline import fill_entries
+from motsfusion_jax.tracking.result import fill_entries
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=True)
@@ -174,7 +173,7 @@ def test_candidate_distances_are_differentiable_in_the_model_parameters(passing)
 
     seq, tracklets, motions = passing
     config = MergeConfig()
-    ends = tracklet_ends(tracklets, motions, config)
+    ends = tracklet_ends(tracklets, motions, config, ConstantTurn())
     order = sorted(ends.values(), key=lambda e: e.end.frame)
     pairs = [(a, b) for a in order for b in order if 1 <= b.start.frame - a.end.frame <= config.max_gap]
     assert len(pairs) >= 3
@@ -288,7 +287,7 @@ def test_full_mode_result_has_one_track_for_the_car(passing):
 def test_every_fill_records_what_the_tracker_knew(passing):
     """Stage 5 records each fill's `FILL_FEATURES`: the misses at 3 and 4 lie a frame from a detection (2 and 5),
     the car drives (an extrapolated motion), its mask covers part of its box, the depth check passed."""
-    from motsfusion_jax.tracking.confirmation import FILL_FEATURES
+    from motsfusion_jax.tracking.records import FILL_FEATURES
 
     seq, _, _ = passing
     result = track_sequence(seq, "full", cache={})
@@ -337,9 +336,13 @@ def test_online_mode_never_reads_a_future_frame():
 
 
 def test_online_merges_the_reappearing_car(passing):
-    seq, tracklets, motions = passing
-    merge, recovered = track_online(seq, tracklets, motions)
-    car = _by_object(seq, tracklets)[1]
+    from motsfusion_jax.tracking import TrackerConfig
+
+    seq, tracklets, _ = passing
+    result = track_sequence(seq, "online", TrackerConfig(tracklets=TRACKLETS))
+    merge, recovered = result.merge, result.recovered
+    assert [tr.frames for tr in result.tracklets] == [tr.frames for tr in tracklets]
+    car = _by_object(seq, result.tracklets)[1]
     assert len({merge.track_of[tr.id] for tr in car}) == 1
     # forward filling of the current frame only: the miss at frame 20 comes after enough detections
     # to trust the track; the misses at 3-4 come after only three, and the hidden frames are refused
@@ -352,9 +355,10 @@ def test_an_online_track_keeps_its_motion_through_a_one_frame_tracklet():
     """A car at 1.5 m per frame: a long tracklet, a missed frame, one frame seen, then a tracklet from the next
     frame on.  The one-frame tracklet has no motion of its own, and held in place it does not reach the next
     tracklet; the online mode predicts it with the track's motion since its last tracklet with one."""
-    from motsfusion_jax.tracking.merging import EndMotion, MergeResult, TrackletEnds, extrapolation_steps, score_candidates
-    from motsfusion_jax.tracking.online import OnlineMerger
-    from motsfusion_jax.tracking.tracklets import Tracklet
+    from motsfusion_jax.core.motion_model import ConstantTurn
+    from motsfusion_jax.tracking import RecoveryConfig
+    from motsfusion_jax.tracking.merging import OnlineMerger, carried_end, extrapolation_steps, score_candidates
+    from motsfusion_jax.tracking.records import EndMotion, MergeResult, TrackletEnds, Tracklet
 
     speed, cov = 1.5, np.eye(2) * 0.05**2
 
@@ -363,14 +367,15 @@ def test_an_online_track_keeps_its_motion_through_a_one_frame_tracklet():
         return EndMotion(frame, np.array([speed * frame, 20.0]), 1.0, cov, step, None, 0.5, np.zeros((0, 3)))
 
     tracklets = [Tracklet(1, 1, list(range(0, 10))), Tracklet(2, 1, [11]), Tracklet(3, 1, list(range(12, 20)))]
-    # as `online.online_ends` knows them: starts from their first frame, ends from their motion
+    # as the online mode knows them: starts from their first frame, ends from their motion
     ends = {1: TrackletEnds(1, 1, end(0), end(9, True)), 2: TrackletEnds(2, 1, end(11), end(11)),
             3: TrackletEnds(3, 1, end(12), end(19, True))}
     config = MergeConfig()
-    still = score_candidates([(ends[2], ends[3])], config, extrapolation_steps(config))[0]
+    model = ConstantTurn()
+    still = score_candidates([(ends[2], ends[3])], config, extrapolation_steps(config), model)[0]
     assert still.kind == "stationary" and still.distance > config.threshold[1]
-    merge = MergeResult([], [], ends)
-    merger = OnlineMerger(merge, config, None, fill=False)
+    merge = MergeResult(ends=ends, model=model)
+    merger = OnlineMerger(merge, config, RecoveryConfig(), None, fill=False)
     for t in range(20):
         merger.step(t, [tr for tr in tracklets if tr.start == t])
     assert [(link.earlier, link.later, link.kind) for link in merge.links] == [(1, 2, "earlier"), (2, 3, "earlier")]
@@ -378,13 +383,12 @@ def test_an_online_track_keeps_its_motion_through_a_one_frame_tracklet():
     # a motion more than max_gap frames old is not carried: the third one-frame tracklet is held in place
     tracklets = [tracklets[0], Tracklet(2, 1, [11]), Tracklet(4, 1, [13]), Tracklet(5, 1, list(range(15, 20)))]
     ends = {1: ends[1], 2: ends[2], 4: TrackletEnds(4, 1, end(13), end(13)), 5: TrackletEnds(5, 1, end(15), end(19, True))}
-    merge = MergeResult([], [], ends)
-    merger = OnlineMerger(merge, MergeConfig(max_gap=3), None, fill=False)
+    merge = MergeResult(ends=ends, model=model)
+    merger = OnlineMerger(merge, MergeConfig(max_gap=3), RecoveryConfig(), None, fill=False)
     for t in range(20):
         merger.step(t, [tr for tr in tracklets if tr.start == t])
     assert [(link.earlier, link.later) for link in merge.links] == [(1, 2), (2, 4)]
     # the step carried: the earlier one turned on (depth evidence), or the displacement since (whole centres)
-    from motsfusion_jax.tracking.online import carried_end
 
     turning = EndMotion(9, np.array([0.0, 20.0]), 1.0, cov, np.array([1.0, 0.0, 0.1]), None, 0.5, np.zeros((0, 3)))
     latest = end(11)
@@ -412,7 +416,7 @@ def test_a_track_of_one_frame_tracklets_is_not_filled():
 
 
 def test_recovery_jobs_run_in_one_sweep_over_the_frames_with_each_jobs_own_result():
-    from motsfusion_jax.tracking.recovery import run_in_frame_order
+    from motsfusion_jax.tracking.evidence.depth import run_in_frame_order
 
     visits = []
 
@@ -449,8 +453,10 @@ def test_a_bound_on_stationary_links_keeps_a_long_unexplained_gap_apart():
     gap = tracklets[1].start - tracklets[0].end
     for bound, merged in ((None, True), (gap, True), (gap - 1, False)):
         config = MergeConfig() if bound is None else MergeConfig(max_stationary_gap={"car": bound})
+        from motsfusion_jax.tracking import TrackerConfig
+
         offline = merge_tracklets(tracklets, motions, config)
-        online, _ = track_online(seq, tracklets, motions, config)
+        online = track_sequence(seq, "online", TrackerConfig(tracklets=TRACKLETS, merging=config)).merge
         for merge in (offline, online):
             assert (len(set(merge.track_of.values())) == 1) == merged, (bound, merge.links)
             assert all(link.kind == "stationary" for link in merge.links)

@@ -13,7 +13,7 @@ from motsfusion_jax.scenes.synth import SYNTH_CALIB
 from motsfusion_jax.scenes.write import occlusion_gaps
 from motsfusion_jax.tracking import TrackletConfig, build_tracklets, load_config, oracle_tracklets, to_tracks
 from motsfusion_jax.tracking.output import separate_masks
-from motsfusion_jax.tracking.tracklets import flow_targets, mask_depths, warp_pixels
+from motsfusion_jax.tracking.evidence.depth import flow_targets, mask_depths, warp_pixels
 
 PERFECT = SimulatedDetector(base_miss=0, occlusion_miss=0, truncation_miss=0, distance_miss=0, small_miss=0,
                             mask_jitter_px=0, box_jitter_px=0, false_positives_per_frame=0, scripted_dropouts=False)

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from .camera import aligned_poses, to_world
+from .settings import BOX_NOISE
 
 Boxes = Float[Array, "*boxes 7"]  # h, w, l, x, y, z (bottom centre), rotation_y: camera frame, KITTI order
 Poses = Float[Array, "*boxes 4 4"]
@@ -45,8 +46,8 @@ class BoxModel(Protocol):
 #: `RangeBoxNoise`'s defaults, per class (car, pedestrian): ``(sigma at 0 m, growth per metre)`` along the viewing
 #: ray and across it, in metres; fitted to PointRCNN by ``experiments/box_noise.py`` (experiments/results/box_noise.md),
 #: the values `tracking.config.FusionConfig` carries as ``box_noise``
-RANGE_SIGMA = ((0.0523, 0.00349), (0.0478, 0.00152))
-LATERAL_SIGMA = ((0.0587, 0.00149), (0.0530, 0.00180))
+RANGE_SIGMA = tuple(row[:2] for row in BOX_NOISE)
+LATERAL_SIGMA = tuple(row[2:] for row in BOX_NOISE)
 
 
 class RangeBoxNoise(eqx.Module):

@@ -17,6 +17,10 @@ Init = Literal["closed_form", "zero"]
 #: Metres per extrapolated frame added (in quadrature, on each axis) to a predicted centre's standard deviation.
 PROCESS_NOISE = 0.3
 
+#: A 3D detector's box-centre noise per class (car, pedestrian): the standard deviation at 0 m and its growth per
+#: metre along the viewing ray, then across it (`box_model.RangeBoxNoise`; fitted to PointRCNN by experiments/box_noise.py).
+BOX_NOISE = ((0.0523, 0.00349, 0.0587, 0.00149), (0.0478, 0.00152, 0.0530, 0.00180))
+
 #: Neighbourhood size of the released code's LOF filter.
 LOF_NEIGHBOURS = 20
 #: The LOF filter only runs on sets with more than this many points.

@@ -47,7 +47,7 @@ def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True)
     from ..host.textfile import write_text_atomic
     from ..scenes import SensorConfig, synth_street, write_sequence
     from ..tracking import TrackerConfig, track_sequence
-    from ..tracking.pipeline import write_result
+    from ..tracking.result import write_result
     from . import plots
 
     out = Path(out)

@@ -36,7 +36,8 @@ def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxe
     `host.workers.worker_pool` by default to its pool's queue."""
     from ..host.sequence import Sequence
     from ..host.workers import worker_events
-    from ..tracking.pipeline import result_files, track_sequence
+    from ..tracking.pipeline import track_sequence
+    from ..tracking.result import result_files
 
     events = worker_events() if events is None else events
     progress = False if events is None else (lambda stage, done, total: events.put((name, stage, done, total)))
@@ -157,7 +158,7 @@ def drive(args, todo: list[str], configs, executor) -> int:
     from tqdm import tqdm
 
     from ..host.errors import FormatError
-    from ..tracking.pipeline import write_result_files
+    from ..tracking.result import write_result_files
 
     print(executor.banner.format(count=len(todo)), file=sys.stderr)
     where = (str(args.out) if args.mots else None, None if args.boxes_out is None else str(args.boxes_out))
@@ -207,7 +208,8 @@ def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_ou
               mots: bool = True) -> str:
     """Track one sequence, write its files (the details last) and return the summary line."""
     from ..host.sequence import Sequence
-    from ..tracking.pipeline import track_sequence, write_result
+    from ..tracking.pipeline import track_sequence
+    from ..tracking.result import write_result
 
     seq = Sequence.load(seq_root, name)
     result = track_sequence(seq, mode, configs, progress=progress)
@@ -218,7 +220,7 @@ def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_ou
 def summary_line(seq, result, out: Path | None, boxes_out: Path | None = None) -> str:
     """What `track` prints when a sequence is finished: tracks, merges, fills (recovered, and reported by the
     output policy), speed per stage, the file."""
-    from ..tracking.pipeline import fill_entries
+    from ..tracking.result import fill_entries
 
     seconds = sum(result.seconds.values())
     stages = ", ".join(f"{k} {1e3 * v / seq.num_frames:.1f}" for k, v in result.seconds.items())

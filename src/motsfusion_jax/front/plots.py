@@ -359,10 +359,12 @@ def reconstruction(motion, out: Path, title: str = "") -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..tracking.geometry import object_centric_points
+
     fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     cmap = plt.get_cmap("viridis")
     n = len(motion.frames)
-    fused = motion.object_centric_points(reference=n - 1)
+    fused = object_centric_points(motion, reference=n - 1)
     for j, (world, centric) in enumerate(zip(motion.points, fused)):
         if len(world) == 0:
             continue
@@ -428,7 +430,8 @@ def reconstructions(seq_root: Path, results: Path, out: Path, seq_names: list[st
     where ``details/SEQ.json`` has the same tracklet."""
     from tqdm import tqdm
 
-    from ..tracking import build_tracklets, fuse
+    from ..tracking import TrackerConfig, build_tracklets, fuse
+    from ..tracking.evidence import evidence_for, resolve
 
     names = seq_names or sorted(p.stem for p in results.glob("*.txt"))
     written = []
@@ -439,8 +442,10 @@ def reconstructions(seq_root: Path, results: Path, out: Path, seq_names: list[st
         for tid, t in (details or {}).get("tracks", {}).items():
             for tr in t["tracklets"]:
                 owner[(tr["id"], tr["start"], tr["end"])] = (int(tid), [x["id"] for x in t["tracklets"] if not x["recovered"]])
-        tracklets = sorted(build_tracklets(seq, progress=True), key=lambda tr: -len(tr.frames))[:count]
-        for mo in tqdm(fuse(seq, tracklets).values(), desc=f"reconstructions of {name}", unit="tracklet", leave=False):
+        config = TrackerConfig()
+        evidence = evidence_for(seq, config, resolve(config), "depth")  # the reconstruction of the masks' depth points
+        tracklets = sorted(build_tracklets(seq, evidence=evidence, progress=True), key=lambda tr: -len(tr.frames))[:count]
+        for mo in tqdm(fuse(seq, tracklets, evidence=evidence).values(), desc=f"reconstructions of {name}", unit="tracklet", leave=False):
             tr = next(t for t in tracklets if t.id == mo.tracklet_id)
             track = owner.get((tr.id, tr.start, tr.end))
             title = (f"{name}, track {track[0]} (tracklets {', '.join(map(str, track[1]))}; this one {tr.id}): dynamic 3D reconstruction"

@@ -194,7 +194,7 @@ def replay_samples(kitti_root: str | Path, seq_name: str, config: TrackerConfig 
     enable_compilation_cache()
     from ..scenes import replay_kitti
     from ..scenes.generate import generate
-    from ..tracking.fusion import fuse_with_tracklets
+    from ..tracking.pipeline import fuse_with_tracklets
 
     config = config or TrackerConfig()
     scene = replay_kitti(kitti_root, seq_name, frames=frames)

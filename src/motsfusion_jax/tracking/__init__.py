@@ -1,15 +1,12 @@
-"""The tracker's stages (NumPy bookkeeping around the JAX core; imports only `core` and `host`).
+"""The tracker (NumPy bookkeeping around the JAX core; imports only `core` and `host`); docs/tracking.md, "The layout".
 
-Stage 1 (`build_tracklets`): short 2D tracklets from flow-warped mask IoU and
-Hungarian assignment.  Stage 3 (`fuse`): every tracklet's per-frame-pair 3D
-motion from one batched se(2) fit, object centres and their covariances.
-Stage 4 (`merge_tracklets`, online: `track_online`): tracklets linked through
-occlusions by the consistency of their extrapolated 3D motion.  Stage 5
-(`recover`): missing detections filled from that motion, masks from a
-`Segmenter`.  The output policy (`ConfirmationConfig`) reports only tracks
-whose detections confirm them.  `track_sequence` runs any mode end to end; `oracle_tracklets`
-associates detections to the ground truth (the upper bound); `to_tracks`
-makes non-overlapping masks and renumbered ids, as MOTS result files require.
+The stages are sibling modules that one orchestrator (`pipeline`) drives, each given the sequence's evidence
+(`evidence`: masks with depth, 3D boxes, or both): stage 1 (`tracklets`), stage 3 (`fusion`), stage 4
+(`merging`, offline and online), stage 5 (`recovery`), the output (`output`, `confirmation`).  What travels
+between them are the types of `records`; `geometry` holds the host side of the geometry they share; the
+settings are one `TrackerConfig` (`config`).  `track_sequence` runs any mode end to end, `OnlineTracker` the
+online mode on a live stream, `build_tracklets`, `fuse`, `merge_tracklets` and `recover` one stage each with
+the evidence a configuration chooses.
 """
 
 import importlib
@@ -26,29 +23,34 @@ _HOME = {
     "reported": "confirmation",
     "track_evidence": "confirmation",
     "FusionConfig": "config",
-    "TrackletMotion": "fusion",
-    "fuse": "fusion",
     "MergeConfig": "config",
-    "MergeResult": "merging",
-    "merge_tracklets": "merging",
-    "track_online": "online",
-    "oracle_tracklets": "oracle",
-    "to_tracks": "output",
+    "RecoveryConfig": "config",
     "MODES": "config",
     "Mode": "config",
     "LinkKind": "config",
     "PerClass": "config",
-    "TrackingResult": "pipeline",
+    "Detection": "records",
+    "FillEntry": "records",
+    "MergeResult": "records",
+    "PairToFit": "records",
+    "RecoveredTracklet": "records",
+    "Tracklet": "records",
+    "TrackletMotion": "records",
+    "Evidence": "evidence",
+    "resolve": "evidence",
+    "oracle_tracklets": "oracle",
+    "to_tracks": "output",
+    "TrackingResult": "result",
     "track_sequence": "pipeline",
-    "BoxSilhouetteSegmenter": "recovery",
-    "PredictedObject": "recovery",
-    "ReconstructionSegmenter": "recovery",
-    "RecoveryConfig": "config",
-    "Segmenter": "recovery",
-    "recover": "recovery",
+    "build_tracklets": "pipeline",
+    "fuse": "pipeline",
+    "merge_tracklets": "pipeline",
+    "recover": "pipeline",
+    "BoxSilhouetteSegmenter": "segmenters",
+    "PredictedObject": "segmenters",
+    "ReconstructionSegmenter": "segmenters",
+    "Segmenter": "segmenters",
     "OnlineTracker": "stream",
-    "Tracklet": "tracklets",
-    "build_tracklets": "tracklets",
 }
 
 
@@ -58,37 +60,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = [
-    "BoxSilhouetteSegmenter",
-    "ConfirmationConfig",
-    "TrackEvidence",
-    "confirmed_tracks",
-    "reported",
-    "track_evidence",
-    "FusionConfig",
-    "LinkKind",
-    "MODES",
-    "Mode",
-    "PerClass",
-    "MergeConfig",
-    "MergeResult",
-    "OnlineTracker",
-    "PredictedObject",
-    "ReconstructionSegmenter",
-    "RecoveryConfig",
-    "Segmenter",
-    "TrackingResult",
-    "Tracklet",
-    "TrackerConfig",
-    "TrackletConfig",
-    "TrackletMotion",
-    "build_tracklets",
-    "fuse",
-    "load_config",
-    "merge_tracklets",
-    "oracle_tracklets",
-    "recover",
-    "to_tracks",
-    "track_online",
-    "track_sequence",
-]
+__all__ = sorted(_HOME)

@@ -9,7 +9,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Generic, Literal, Protocol, TypeVar, get_args, get_origin, get_type_hints
 
-from ..core.settings import PROCESS_NOISE, FitConfig, LofConfig
+from ..core.settings import BOX_NOISE, PROCESS_NOISE, FitConfig, LofConfig
 from ..host.errors import FormatError
 from ..host.formats.mots import CAR, PEDESTRIAN, ObjectClass
 
@@ -174,7 +174,7 @@ class FusionConfig(_Choices):
     box_heading: PerClass[bool] = PerClass(True, False)
     # Box evidence: (sigma at 0 m, growth per metre) along the viewing ray, then across it, of a box centre
     # (core.box_model.RangeBoxNoise; fitted to PointRCNN by experiments/box_noise.py).
-    box_noise: PerClass[tuple[float, ...]] = PerClass((0.0523, 0.00349, 0.0587, 0.00149), (0.0478, 0.00152, 0.0530, 0.00180))
+    box_noise: PerClass[tuple[float, ...]] = PerClass(*BOX_NOISE)
 
     def __post_init__(self):
         super().__post_init__()

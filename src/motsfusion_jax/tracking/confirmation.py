@@ -65,13 +65,8 @@ from ..host.sequence import Tracks
 
 # the output policy's settings live with every other setting; named here too, where they are used
 from .config import CAR_FILL_MODEL, ENTRY_INPUTS, FILL_INPUTS, NO_GAP_LIMIT, PEDESTRIAN_FILL_MODEL, ConfirmationConfig  # noqa: F401
+from .records import FILL_FEATURES
 
-#: what stage 5 records of every fill it makes (`recovery.fill_features`): frames from the track's nearest
-#: detection; bird's-eye metres from the nearest measured centre; the predicted centre's standard deviation
-#: (metres, the motion model's covariance); whether that prediction extrapolates a motion (1) or is the
-#: stationary fall-back (0); the mask's share of its box; the depth check's distance over its limit; the
-#: IoU of the projected 3D box with the interpolated / flow-warped box
-FILL_FEATURES = ("gap", "reach", "sigma", "moving", "visible", "check", "agreement")
 _SCALE = np.array([10.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0])
 
 @dataclass(frozen=True)

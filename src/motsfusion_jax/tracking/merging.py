@@ -1,4 +1,5 @@
-"""Stage 4: 3D tracklet merging (MOTSFusion paper, Sec. III "3D Tracklet Merging"; docs/tracking.md) and its online variant.
+"""Stage 4: 3D tracklet merging (MOTSFusion paper, Sec. III "3D Tracklet Merging"; docs/tracking.md) and its online variant
+(`OnlineMerger`, the paper's "Online Version": forward only, filling the current frame).
 
 Each tracklet's motion near its ends is summarised from its Trusted Motion
 Regions (TMR): the contiguous run of fitted transforms nearest that end whose
@@ -25,74 +26,19 @@ distances come from one call.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..core import bucket, recentre
 from ..core.motion_model import MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
-from .config import LinkKind, MergeConfig
-from .fusion import TrackletMotion, moved_into_many
-from .motion_files import load as load_motion_model
-from .tracklets import Tracklet
+from ..core.se2 import rotate
+from .config import LinkKind, MergeConfig, RecoveryConfig
+from .geometry import moved_into_many
+from .records import EndMotion, FillEntry, Link, MergeResult, RecoveredTracklet, Tracklet, TrackletEnds, TrackletMotion
 
 BATCH_BUCKET = 64  # batches are padded to a power of two, at least this: few compilations
-
-
-@dataclass
-class EndMotion:
-    """What merging and recovery use of one end of a tracklet."""
-
-    frame: int  # the reference frame: the last (first) frame with a 3D centre
-    centre: np.ndarray  # (2,) bird's-eye (x, z) world centre there
-    height: float  # world y of the centre there
-    covariance: np.ndarray  # (2, 2) its stereo covariance in (x, z)
-    step: np.ndarray | None  # (3,) the motion model's summary of the TMR (constant turn: the median step), None without a TMR
-    tmr: tuple[int, int] | None  # first and last pair index of the TMR
-    spread: float  # median bird's-eye distance of the points to the centre (metres)
-    points: np.ndarray  # (n, 3) the fused points near this end, in this frame (world coordinates)
-    features: np.ndarray | None = None  # what else the motion model keeps of the TMR (`MotionState.features`)
-
-
-@dataclass
-class TrackletEnds:
-    tracklet_id: int
-    class_id: int
-    start: EndMotion
-    end: EndMotion
-
-
-@dataclass
-class Link:
-    earlier: int  # tracklet ids
-    later: int
-    distance: float  # average Mahalanobis distance
-    kind: LinkKind  # which sides were extrapolated
-
-
-@dataclass
-class MergeResult:
-    links: list[Link]
-    candidates: list[Link]  # every candidate scored, merged or not
-    ends: dict[int, TrackletEnds]
-    track_of: dict[int, int] = field(default_factory=dict)  # tracklet id -> id of its track's first tracklet
-    extrapolations: dict = field(default_factory=dict)  # `extrapolate_ends` output, reused by recovery
-    model: MotionModel | None = None  # the motion model that predicted them
-
-    def chains(self) -> list[list[int]]:
-        """The merged tracks as lists of tracklet ids in time order."""
-        out: dict[int, list[int]] = {}
-        for tid, root in self.track_of.items():
-            out.setdefault(root, []).append(tid)
-        nxt = {link.earlier: link.later for link in self.links}
-        chains = []
-        for root in sorted(out):
-            chain = [root]
-            while chain[-1] in nxt:
-                chain.append(nxt[chain[-1]])
-            chains.append(chain)
-        return chains
 
 
 def end_centre(points: np.ndarray, how: str) -> np.ndarray:
@@ -253,10 +199,9 @@ def end_geometry(tracklets: list[Tracklet], motions: dict[int, TrackletMotion],
 
 
 def tracklet_ends(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
-                  model: MotionModel | None = None, starts: bool = True) -> dict[int, TrackletEnds]:
+                  model: MotionModel, starts: bool = True) -> dict[int, TrackletEnds]:
     """Both ends of every tracklet with a 3D centre (`end_geometry`, ``starts`` as there); their TMR steps summarised
     by the model in one call."""
-    model = load_motion_model(config.motion_model, config) if model is None else model
     ends, trusted = end_geometry(tracklets, motions, config, starts)
     if trusted is not None:
         sides = [getattr(ends[tid], name) for tid, name in trusted.keys]
@@ -322,8 +267,8 @@ def extrapolation_steps(config: MergeConfig, extra: int = 0) -> int:
 KINDS = (LinkKind.BOTH, LinkKind.EARLIER, LinkKind.LATER, LinkKind.STATIONARY)  # by `candidate_distances` index
 
 
-def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: MergeConfig, steps: int,
-                     one_sided_later: bool = False, model: MotionModel | None = None) -> list[Link]:
+def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: MergeConfig, steps: int, model: MotionModel,
+                     one_sided_later: bool = False) -> list[Link]:
     """Average Mahalanobis distance of every (earlier, later) pair, in one call (`core.motion_model.candidate_distances`).
 
     ``steps``: how far the ends are predicted (`extrapolation_steps`); pairs
@@ -333,7 +278,6 @@ def score_candidates(pairs: list[tuple[TrackletEnds, TrackletEnds]], config: Mer
     """
     if not pairs:
         return []
-    model = load_motion_model(config.motion_model, config) if model is None else model
     rows = bucket(len(pairs), BATCH_BUCKET)
     gaps = np.zeros(rows, np.int32)
     gaps[: len(pairs)] = [b.start.frame - a.end.frame for a, b in pairs]
@@ -425,21 +369,166 @@ def candidate_pairs(ends: dict[int, TrackletEnds], by_id: dict[int, Tracklet],
     return pairs
 
 
-def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
-                    model: MotionModel | None = None) -> MergeResult:
-    """Offline stage 4: link tracklets whose predicted 3D motions agree.
-
-    ``model`` replaces the motion model ``config.motion_model`` names."""
-    config = config or MergeConfig()
-    model = load_motion_model(config.motion_model, config) if model is None else model
+def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig,
+                    model: MotionModel) -> MergeResult:
+    """Offline stage 4: link tracklets whose predicted 3D motions agree under ``model`` (a
+    `core.motion_model.MotionModel`: `evidence.resolve` makes it from ``config.motion_model``)."""
     ends = tracklet_ends(tracklets, motions, config, model)
     by_id = {tr.id: tr for tr in tracklets}
     pairs = candidate_pairs(ends, by_id, config)
     steps = extrapolation_steps(config)
     tracks = extrapolate_ends(ends, steps, model)
-    candidates = score_candidates(pairs, config, steps, model=model)
+    candidates = score_candidates(pairs, config, steps, model)
     gaps = {(a.tracklet_id, b.tracklet_id): by_id[b.tracklet_id].start - by_id[a.tracklet_id].end for a, b in pairs}
     class_of = {tr.id: tr.class_id for tr in tracklets}
     links = choose_links(candidates, lambda c: config.link_threshold(class_of[c.earlier], c.kind, gaps[(c.earlier, c.later)]),
                          gaps, config.link_rule)
-    return MergeResult(links, candidates, ends, _track_of(tracklets, links), tracks, model)
+    return MergeResult(links=links, candidates=candidates, ends=ends, track_of=_track_of(tracklets, links), extrapolations=tracks,
+                       model=model)
+
+
+# ------------------------------------------------------------------------ the online variant
+
+
+@dataclass(eq=False)
+class OnlineTrack:
+    """A track of the online mode as it grows: its root tracklet, its latest and every tracklet so far, its fills."""
+
+    root: int
+    last: Tracklet  # its latest real tracklet
+    filling: bool = True
+    prev_box: tuple | None = None
+    fills: list[FillEntry] = field(default_factory=list)
+    members: list = field(default_factory=list)  # its real tracklets so far
+
+
+def first_frame_end(start: int, centre: np.ndarray, covariance: np.ndarray, points: np.ndarray, config: MergeConfig,
+                    from_boxes: bool = False) -> EndMotion:
+    """A tracklet's start side as an online tracker knows it at its first frame: that frame's centre, covariance
+    and points (a box's covariance as it is, depth points' as `merging.end_covariance` makes it)."""
+    spread = float(np.median(np.hypot(points[:, 0] - centre[0], points[:, 2] - centre[2]))) if len(points) else 0.0
+    cov = box_end_covariance(covariance) if from_boxes else end_covariance(covariance, len(points), config)
+    return EndMotion(start, centre[[0, 2]], float(centre[1]), cov, None, None, spread, points)
+
+
+def carried_end(moving: EndMotion, latest: EndMotion, whole_centres: bool = False) -> EndMotion:
+    """``latest``, an end without a motion of its own, moving on as its track has since ``moving``, the
+    track's last earlier end with one (the turn rate and the model's features are ``moving``'s).
+
+    A tracklet too short for a trusted motion (one frame between two misses) would end a moving track as
+    a stationary one, which does not reach its continuation.  Its step: ``moving``'s, turned at its turn rate
+    over the frames between; or, with ``whole_centres`` (the ends' centres are 3D boxes', of whole objects),
+    the displacement per frame from ``moving``'s centre to ``latest``'s, which follows a change of speed.  A
+    mask's centre is of the object's visible part, which moves as the view of it changes, so with depth
+    evidence the displacement is no measure of the motion (held out on the KITTI replay it linked worse).
+    """
+    n = latest.frame - moving.frame
+    if whole_centres:
+        step = (latest.centre - moving.centre) / n
+    else:
+        turn = n * moving.step[2]
+        step = np.asarray(rotate(np.cos(turn), np.sin(turn), moving.step[:2]), np.float64)
+    return replace(latest, step=np.append(step, moving.step[2]), features=moving.features)
+
+
+class OnlineMerger:
+    """The online variant of stages 4 and 5, one frame at a time (`step` frames 0, 1, ... in turn, then `finish`).
+
+    Every frame t, every tracklet that starts at t is matched against the active tracks (those whose last
+    tracklet ended before t, at most ``max_gap`` frames ago) by extrapolating each track forward only and
+    comparing with the new tracklet's centre at t (one-sided consistency, one assignment per frame; a track
+    whose latest tracklet is too short for a motion of its own moves on as it did before it, `carried_end`);
+    then every active track not seen at t is filled at t alone, from its forward prediction, by the
+    evidence's ``recoverer`` (`recovery.Recoverer.extend_one`), until its first failed check.
+
+    ``merge.ends`` must hold, by frame t, the end of every tracklet that ended before t (its start as
+    `first_frame_end` makes it) and the start of every tracklet starting at t; ``merge.extrapolations`` the
+    forward predictions of those ends (`pipeline.OnlineRun` adds them as the frames come).  ``whole_centres``:
+    the ends' centres are of whole objects (box evidence), which `carried_end` lets measure a track's motion."""
+
+    def __init__(self, merge: MergeResult, config: MergeConfig, recovery: RecoveryConfig, recoverer, fill: bool = True,
+                 whole_centres: bool = False):
+        self.merge, self.config, self.recovery, self.rec, self.fill, self.whole_centres = merge, config, recovery, recoverer, fill, whole_centres
+        self.active: dict[int, OnlineTrack] = {}
+
+    def step(self, t: int, new: list[Tracklet]) -> list[tuple[OnlineTrack, FillEntry]]:
+        """Frame t: link the tracklets starting at t to the waiting tracks, then fill every track not seen at t;
+        the fills made at t, as ``(track, fill entry)``."""
+        config, merge, ends, rec = self.config, self.merge, self.merge.ends, self.rec
+        new = sorted(new, key=lambda tr: tr.id)
+        waiting = [tk for tk in self.active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap and self._ended(tk)]
+        pairs = [(self._latest_ends(tk), ends[b.id]) for tk in waiting for b in new if tk.last.class_id == b.class_id and b.id in ends]
+        scored = score_candidates(pairs, config, extrapolation_steps(config), merge.model, one_sided_later=True)
+        merge.candidates += scored
+        end_of = {tk.last.id: tk.last.end for tk in waiting}
+        gaps = {(c.earlier, c.later): t - end_of[c.earlier] for c in scored}
+        links = choose_links(scored, lambda c: config.link_threshold(ends[c.earlier].class_id, c.kind, gaps[(c.earlier, c.later)]),
+                             gaps, config.link_rule)
+        root_of_last = {tk.last.id: tk for tk in waiting}
+        continued = set()
+        for link in links:
+            tk = root_of_last[link.earlier]
+            merge.links.append(Link(tk.last.id, link.later, link.distance, link.kind))
+            merge.track_of[link.later] = tk.root
+            tk.last, tk.filling, tk.prev_box = next(b for b in new if b.id == link.later), True, None
+            tk.members.append(tk.last)
+            continued.add(link.later)
+        for b in new:
+            if b.id not in continued:
+                merge.track_of[b.id] = b.id
+                self.active[b.id] = OnlineTrack(b.id, b, members=[b])
+        made = []
+        if not self.fill:
+            return made
+        for tk in self.active.values():
+            last = tk.last
+            recovery = self.recovery
+            if last.end >= t or not tk.filling or not self._ended(tk) or not recovery.fills(tk.members) or not recovery.extends(last):
+                continue
+            if t - last.end > recovery.max_extension:
+                tk.filling = False
+                continue
+            prev = tk.prev_box if tk.prev_box is not None else last.boxes[-1]
+            entry = rec.extend_one(last, t - 1, t, prev, last.boxes[-1])
+            if entry is None:
+                tk.filling = False
+                continue
+            tk.fills.append(entry)
+            tk.prev_box = entry.box
+            made.append((tk, entry))
+        return made
+
+    def _latest_ends(self, track: OnlineTrack) -> TrackletEnds:
+        """The ends the track is predicted forward from: its latest tracklet's, moving on as the last of its
+        tracklets with a motion, at most ``max_gap`` frames before (`carried_end`), where the latest has none."""
+        latest = self.merge.ends[track.last.id]
+        if latest.end.step is not None:
+            return latest
+        for member in reversed(track.members[:-1]):
+            e = self.merge.ends.get(member.id)
+            if e is None or e.end is None:
+                continue
+            if latest.end.frame - e.end.frame > self.config.max_gap:
+                break
+            if e.end.step is not None:
+                return replace(latest, end=carried_end(e.end, latest.end, self.whole_centres))
+        return latest
+
+    def _ended(self, track: OnlineTrack) -> bool:
+        """Whether the end of the track's latest tracklet is known (a tracklet without a 3D centre has none)."""
+        e = self.merge.ends.get(track.last.id)
+        return e is not None and e.end is not None
+
+    def finish(self, tracklets: list[Tracklet], next_id: int) -> list[RecoveredTracklet]:
+        """Every track's fills as one recovered tracklet each (ids from ``next_id`` on, in order of the tracks'
+        roots), added to ``merge.track_of``; every tracklet of ``tracklets`` not linked is a track of its own."""
+        for tr in tracklets:
+            self.merge.track_of.setdefault(tr.id, tr.id)
+        recovered = []
+        for tk in sorted(self.active.values(), key=lambda t: t.root):
+            if tk.fills:
+                tr = RecoveredTracklet.of(next_id, tk.last.class_id, tk.fills)
+                self.merge.track_of[tr.id] = tk.root
+                recovered.append(tr)
+                next_id += 1
+        return recovered

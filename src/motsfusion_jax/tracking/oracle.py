@@ -14,7 +14,8 @@ from ..host.masks import MaskStack, mask_iou
 from ..host.rle import rle_pixels
 from ..host.sequence import Sequence
 from .config import TrackletConfig
-from .tracklets import Tracklet, filtered_detections
+from .evidence.depth import filtered_detections
+from .records import Tracklet
 
 
 def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> list[Tracklet]:
@@ -31,11 +32,11 @@ def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> lis
         dets = filtered_detections(seq, t, config)
         owner = [None] * len(dets)
         for c in (CAR, PEDESTRIAN):
-            di = [j for j, d in enumerate(dets) if d[0] == c]
+            di = [j for j, d in enumerate(dets) if d.class_id == c]
             gi = [k for k in range(len(gt)) if gt.class_ids[k] == c]
             if not di or not gi:
                 continue
-            iou = mask_iou([dets[j][4] for j in di], [rle_pixels(gt.masks[k]) for k in gi], stack, h)
+            iou = mask_iou([dets[j].pixels for j in di], [rle_pixels(gt.masks[k]) for k in gi], stack, h)
             rows, cols = linear_sum_assignment(-iou)
             for r, col in zip(rows, cols):
                 if iou[r, col] > 0:
@@ -44,11 +45,8 @@ def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> lis
             key = owner[j]
             if key is None:
                 unmatched += 1
-                key = (d[0], -unmatched)
+                key = (d.class_id, -unmatched)
             if key not in by_identity:
-                by_identity[key] = Tracklet(len(by_identity) + 1, d[0])
+                by_identity[key] = Tracklet(len(by_identity) + 1, d.class_id)
             by_identity[key].add(t, d)
-    tracklets = list(by_identity.values())
-    for tr in tracklets:
-        tr.pixels = None
-    return sorted(tracklets, key=lambda tr: (tr.start, tr.id))
+    return sorted(by_identity.values(), key=lambda tr: (tr.start, tr.id))

@@ -1,210 +1,169 @@
-"""One sequence through the tracker, in any of its modes, with per-stage timings.
+"""The orchestrator: one sequence through the tracker's stages, in any mode (docs/tracking.md, "The layout").
 
-Modes (the paper's Table I; docs/tracking.md):
+The stages are siblings that only this module drives: stage 1 (`tracklets`), 3 (`fusion`), 4 (`merging`),
+5 (`recovery`) and the output (`output`, `confirmation`); what they measure comes from the sequence's
+`evidence.Evidence` (masks with depth, 3D boxes, or both), chosen once per sequence (`evidence.evidence_for`),
+with the models a configuration names made once (`evidence.resolve`).
 
-- ``oracle``: detections associated to the ground truth (the upper bound);
+Modes (the paper's Table I):
+
+- ``oracle``: detections associated to the ground truth (the upper bound; masks only);
 - ``2d``: stage-1 tracklets only;
 - ``nofill``: + 3D fusion and merging (stages 3-4), no recovery;
 - ``full``: + missing-detection recovery (stage 5);
-- ``online``: forward-only merging and filling of the current frame.
+- ``online``: frame by frame (`OnlineRun`, what `stream.OnlineTracker` runs on a live stream): forward-only
+  merging and filling of the current frame, each frame reported once the output policy's delay has passed.
 
-Every mode reports only the tracks its output policy confirms (`confirmation`:
-enough detections with a high enough mean score; online with a stated delay).
-
-MOT (box) results are the same tracks' boxes without the recovered entries
-(KITTI boxes are amodal; the paper does no recovery in MOT mode).
+Every mode reports only the tracks its output policy confirms (`confirmation`). MOT (box) results are the
+same tracks' boxes (`result.TrackingResult.box_tracks`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterator
 
+import jax
 import numpy as np
 
+from ..core import bucket
 from ..core.compilation import enable_compilation_cache
-from ..host.progress import Progress
-from ..host.sequence import Sequence, Tracks, evidence_for
-from .config import MODES, TrackerConfig
-from .confirmation import TrackEvidence, confirmed_tracks, track_evidence
-from .fusion import PairFit, TrackletMotion, batched_fit, fuse, fuse_with_tracklets
-from .merging import MergeResult, merge_tracklets
-from .online import track_online
+from ..host.progress import Progress, steps
+from ..host.rle import mask_area
+from ..host.sequence import Sequence, TrackRecord, Tracks
+from . import fusion, merging, recovery, tracklets as stage1
+from .config import MODES, FusionConfig, MergeConfig, RecoveryConfig, TrackerConfig, TrackletConfig
+from .confirmation import TrackEvidence, confirmed_tracks, mask_areas, reported, track_evidence
+from .evidence import Models, evidence_for, resolve
+from .fusion import PairFit, batched_fit
 from .oracle import oracle_tracklets
-from .output import depth_reader, to_tracks
-from .recovery import Segmenter, recover
-from .tracklets import Tracklet, build_tracklets
+from .output import depth_reader, separated_rles, to_tracks
+from .records import CLASSES, FILL_FEATURES, MergeResult, RecoveredTracklet, TrackletEnds, Tracklet, TrackletMotion
+from .result import TrackingResult, fill_entries
+from .segmenters import Segmenter
 
 
-@dataclass
-class TrackingResult:
-    """Everything one run produced: the result tracks and what led to them."""
+class Clock:
+    """Seconds per stage: `lap` closes the current one under a name."""
 
-    tracks: Tracks
-    mode: str
-    tracklets: list[Tracklet]
-    recovered: list[Tracklet]
-    merge: MergeResult | None
-    motions: dict[int, TrackletMotion] | None
-    track_ids: dict[int, int]  # tracklet id (recovered ones included) -> track id (reported or not)
-    evidence: dict[int, TrackEvidence]  # track id -> its detections, what the output policy judged
-    unconfirmed: Tracks  # every track, before the output policy
-    seconds: dict[str, float] = field(default_factory=dict)  # per stage
-    measured_by: str = "depth"  # the evidence the run used (`FusionConfig.evidence`): "depth", "boxes" or "both"
-    provenance: dict | None = None  # what made it (`provenance.provenance`): version, git, configuration, mode, inputs
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self.start = time.perf_counter()
 
-    def box_tracks(self) -> Tracks:
-        """What MOT (box) mode reports: with depth evidence the tracks without recovered entries (a recovered
-        mask's box is its visible part, KITTI's boxes are amodal); with box evidence every reported entry
-        (a recovered box is the projection of a whole 3D box)."""
-        if self.measured_by == "boxes":
-            return self.tracks
-        recovered = fill_entries(self.recovered, self.track_ids)
-        kept = tuple(r for r in self.tracks.records if (r.frame, r.track_id) not in recovered)
-        return Tracks(self.tracks.sequence, self.tracks.num_frames, kept)
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self.start
+        self.start = now
+
+    def restart(self) -> None:
+        self.start = time.perf_counter()
 
 
-def fill_entries(recovered: list[Tracklet], track_ids: dict[int, int]) -> dict[tuple[int, int], np.ndarray]:
-    """The (frame, track id) of every recovered entry, and its `confirmation.FILL_FEATURES`."""
-    return {(f, track_ids[tr.id]): x for tr in recovered for f, x in zip(tr.frames, tr.fill_features)}
-
-
-def track_sequence(seq: Sequence, mode: str = "full", config: TrackerConfig | None = None, *, segmenter: Segmenter | None = None,
-                   progress: Progress = False, fit: PairFit | None = None, cache: dict | None = None, model=None) -> TrackingResult:
+def track_sequence(seq: Sequence, mode: str = "full", config: TrackerConfig | None = None, *, evidence=None,
+                   segmenter: Segmenter | None = None, progress: Progress = False, fit: PairFit | None = None,
+                   cache: dict | None = None, model=None) -> TrackingResult:
     """Run one mode on one sequence under ``config`` (`TrackerConfig`; defaults when None).
 
-    Objects may stand where the configuration names: ``segmenter`` (`recovery.Segmenter`) makes the
-    recovered masks (given, with depth evidence, the object's fused points; with box evidence, its box
-    size, ``PredictedObject.dims``), ``model`` (a `core.motion_model.MotionModel`) predicts the ends' motions instead
-    of ``[merging] motion_model``'s, ``fit`` fits the frame pairs.
+    Objects may stand where the configuration names: ``evidence`` (an `evidence.Evidence` of ``seq``; by default
+    the one ``[fusion] evidence`` and the sequence's inputs choose), ``segmenter`` (`segmenters.Segmenter`) makes
+    the recovered masks (given, with depth evidence, the object's fused points; with box evidence, its box size,
+    ``PredictedObject.dims``), ``model`` (a `core.motion_model.MotionModel`) predicts the ends' motions instead
+    of ``[merging] motion_model``'s, ``fit`` fits the frame pairs (`benchmarks/pipeline_speed.py` passes the
+    released per-pair scipy loop).
 
-    ``fit`` replaces the batched se(2) fit (`fusion.fuse`; `benchmarks/pipeline_speed.py`
-    passes the released per-pair scipy loop).
-    ``cache``, a dict kept by the caller, lets several modes on the same
-    sequence share their stage-1 tracklets and stage-3 fusion (reused only
-    for equal settings); a reused stage reports the seconds it took when it ran,
-    so every mode's timings are those of running it alone.
+    ``cache``, a dict kept by the caller, lets several modes on the same sequence share their stage-1
+    tracklets and stage-3 fusion (reused only for equal settings); a reused stage reports the seconds it took
+    when it ran, so every mode's timings are those of running it alone.
     """
     enable_compilation_cache()  # before anything compiles: no-op when already on or turned off
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODES)})")
     config = config or TrackerConfig()
-    evidence = resolve_evidence(seq, config.fusion.evidence)
-    if evidence == "boxes":
-        return _track_boxes(seq, mode, config.for_evidence("boxes"), progress, fit, {} if cache is None else cache, model, segmenter)
-    seconds: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        seconds[name] = now - clock
-        clock = now
-
-    cache = {} if cache is None else cache
+    models = resolve(config, motion=model)
     fit = batched_fit if fit is None else fit
-    fused = mode in ("nofill", "full", "online")
-    tracklet_key = ("tracklets", seq.name, config.tracklets)
-    fusion_key = ("fusion", seq.name, config.tracklets, dataclasses.replace(config.fusion, evidence="depth"), fit)
-    if fused and tracklet_key not in cache and fusion_key not in cache:
-        # stages 1 and 3 frame by frame together: each frame's inputs decoded once for both
-        tracklets, motions, first, third = fuse_with_tracklets(seq, config.tracklets, config.fusion, fit=fit,
-                                                              progress=progress)
-        cache[tracklet_key], cache[fusion_key] = (tracklets, first), (motions, third)
+    cache = {} if cache is None else cache
+    if evidence is None:
+        evidence = evidence_for(seq, config, models)
+        key = (seq.name, evidence.name, evidence.config.tracklets, evidence.config.fusion)
+    else:
+        key = ("given", id(evidence))
+    config = getattr(evidence, "config", config)
+    if mode == "oracle" and evidence.name != "depth":
+        raise ValueError(f"sequence {seq.name}: mode oracle associates masks to the ground truth's; {evidence.name} evidence cannot "
+                         "(track it with --evidence depth, or choose another mode)")
+    if mode == "online":
+        return track_online(seq, config, cache.setdefault(("evidence", key), evidence), models, segmenter=segmenter, fit=fit,
+                            progress=progress)
+    clock = Clock()
+    motions = merge = None
+    recovered: list[RecoveredTracklet] = []
     if mode == "oracle":
         tracklets = oracle_tracklets(seq, config.tracklets)
-        lap("tracklets")
+        clock.lap("tracklets")
+    elif mode == "2d":
+        if ("tracklets", key) not in cache:
+            found = stage1.build(evidence, seq.num_frames, progress=progress, name=seq.name)
+            cache[("tracklets", key)] = (evidence, found, time.perf_counter() - clock.start)
+        evidence, tracklets, clock.seconds["tracklets"] = cache[("tracklets", key)]
+        clock.restart()
     else:
-        if tracklet_key not in cache:
-            cache[tracklet_key] = (build_tracklets(seq, config.tracklets, progress=progress), time.perf_counter() - clock)
-        tracklets, seconds["tracklets"] = cache[tracklet_key]
-        clock = time.perf_counter()
-    merge = motions = None
-    recovered: list[Tracklet] = []
-    if fused:
-        if fusion_key not in cache:
-            cache[fusion_key] = (fuse(seq, tracklets, config.fusion, fit=fit, progress=progress),
-                                 time.perf_counter() - clock)
-        motions, seconds["fusion"] = cache[fusion_key]
-        clock = time.perf_counter()
-        if evidence == "both":
-            from .boxes import measure_boxes, with_box_centres
+        if ("fused", key, fit) not in cache:
+            if ("tracklets", key) in cache:  # stage 1 ran alone before: fuse its tracklets
+                cached, found, first = cache[("tracklets", key)]
+                clock.restart()
+                motions = fusion.fuse(seq, found, cached, fit=fit, progress=progress)
+                cache[("fused", key, fit)] = (cached, found, motions, first, time.perf_counter() - clock.start)
+            else:
+                found, motions, first, third = tracklets_and_motions(seq, evidence, fit=fit, progress=progress)
+                cache[("fused", key, fit)] = (evidence, found, motions, first, third)
+                cache[("tracklets", key)] = (evidence, found, first)
+        evidence, tracklets, motions, clock.seconds["tracklets"], clock.seconds["fusion"] = cache[("fused", key, fit)]
+        clock.restart()
+        merge = merging.merge_tracklets(tracklets, motions, config.merging, models.motion)
+        clock.lap("merging")
+        if mode == "full":
+            recoverer = evidence.recoverer(tracklets, merge, config.recovery, segmenter)
+            recovered = recovery.recover(tracklets, merge, recoverer, config.recovery, progress=progress)
+            clock.lap("recovery")
+    return _result(seq, mode, config, tracklets, recovered, merge, motions, clock, evidence.name)
 
-            motions = with_box_centres(tracklets, motions, measure_boxes(seq, config.tracklets, config.fusion))
-            seconds["fusion"] += time.perf_counter() - clock
+
+def tracklets_and_motions(seq: Sequence, evidence, *, fit: PairFit = batched_fit, progress: Progress = False
+                          ) -> tuple[list[Tracklet], dict[int, TrackletMotion], float, float]:
+    """Stages 1 and 3 frame by frame together: ``(tracklets, motions, stage-1 seconds, fusion seconds)``.
+
+    The same tracklets as stage 1 alone and the same motions as fusing them after (tested). A frame pair's points
+    are gathered right after stage 1 has associated its second frame, so fusion reads that frame's inputs while
+    stage 1's read of them is still held (a sequence keeps a few decoded frames). The two stages' seconds are
+    told apart by timing stage 1's steps."""
+    builder = stage1.TrackletBuilder(evidence)
+    stage1_seconds = 0.0
+    start = time.perf_counter()
+
+    def groups() -> Iterator[tuple[int, list]]:
+        nonlocal stage1_seconds
+        previous: list[Tracklet] = []
+        for u in steps(range(seq.num_frames), desc=f"tracklets + fusion {seq.name}", unit="frame", progress=progress):
             clock = time.perf_counter()
-        if mode == "online":
-            merge, recovered = track_online(seq, tracklets, motions, config.merging, config.recovery, segmenter,
-                                            fill=True, fusion_config=config.fusion, progress=progress, model=model)
-            lap("merging+recovery")
-        else:
-            merge = merge_tracklets(tracklets, motions, config.merging, model)
-            lap("merging")
-            if mode == "full":
-                recovered = recover(seq, tracklets, merge, config.recovery, segmenter, progress=progress)
-                lap("recovery")
-    return _result(seq, mode, config, tracklets, recovered, merge, motions, seconds, lap, evidence)
+            builder.step(u)
+            stage1_seconds += time.perf_counter() - clock
+            if u > 0:  # every pair starting at u - 1, and every one-frame tracklet of u - 1, is known now
+                yield u - 1, fusion.frame_entries(previous, u - 1)
+            previous = builder.active
+        if previous:
+            yield seq.num_frames - 1, fusion.frame_entries(previous, seq.num_frames - 1)
 
-
-def resolve_evidence(seq: Sequence, requested: str) -> str:
-    """The evidence a sequence is tracked from (`FusionConfig.evidence`; `host.sequence.evidence_for` of its inputs)."""
-    return evidence_for(requested, seq.inputs)
-
-
-def _track_boxes(seq: Sequence, mode: str, config: TrackerConfig, progress: Progress, fit: PairFit | None, cache: dict,
-                 model=None, segmenter: Segmenter | None = None) -> TrackingResult:
-    """`track_sequence` from 3D boxes (`boxes`): stage 1 by 3D distance, the boxes' motions, merging, box recovery."""
-    from .boxes import BoxRecoverer, build_box_tracklets, first_frame_boxes, fuse_boxes, measure_boxes, recover_boxes
-
-    if mode == "oracle":
-        raise ValueError(f"sequence {seq.name}: mode oracle associates masks to the ground truth's; box evidence has none "
-                         "(track it with --evidence depth, or choose another mode)")
-    seconds: dict[str, float] = {}
+    gathered, singles = fusion.gather(evidence, groups())
     clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        seconds[name] = now - clock
-        clock = now
-
-    fit = batched_fit if fit is None else fit
-    tracklet_key = ("box tracklets", seq.name, config.tracklets, config.fusion)
-    if tracklet_key not in cache:
-        frames = measure_boxes(seq, config.tracklets, config.fusion)
-        tracklets = build_box_tracklets(frames, config.tracklets, progress=progress, name=seq.name)
-        cache[tracklet_key] = (frames, tracklets, time.perf_counter() - clock)
-    frames, tracklets, seconds["tracklets"] = cache[tracklet_key]
-    motions = None
-    if mode != "2d":
-        fusion_key = ("box fusion", seq.name, config.tracklets, config.fusion, fit)
-        if fusion_key not in cache:
-            clock = time.perf_counter()
-            cache[fusion_key] = (fuse_boxes(seq, tracklets, frames, config.fusion, fit=fit), time.perf_counter() - clock)
-        motions, seconds["fusion"] = cache[fusion_key]
-    clock = time.perf_counter()
-    merge, recovered = None, []
-    if mode != "2d":
-        if mode == "online":
-            merge, recovered = track_online(seq, tracklets, motions, config.merging, config.recovery, fill=True,
-                                            fusion_config=config.fusion, progress=progress, first=first_frame_boxes(motions), model=model,
-                                            recoverer=lambda m: BoxRecoverer(seq, tracklets, m, frames, config.recovery, config.fusion,
-                                                                               segmenter))
-            lap("merging+recovery")
-        else:
-            merge = merge_tracklets(tracklets, motions, config.merging, model)
-            lap("merging")
-            if mode == "full":
-                recovered = recover_boxes(seq, tracklets, merge, frames, config.recovery, config.fusion, segmenter,
-                                          progress=progress)
-                lap("recovery")
-    return _result(seq, mode, config, tracklets, recovered, merge, motions, seconds, lap, "boxes")
+    tracklets = builder.finish()
+    stage1_seconds += time.perf_counter() - clock
+    motions = fusion.fused_motions(tracklets, gathered, singles, evidence, fit)
+    return tracklets, motions, stage1_seconds, time.perf_counter() - start - stage1_seconds
 
 
-def _result(seq: Sequence, mode: str, config: TrackerConfig, tracklets: list[Tracklet], recovered: list[Tracklet], merge, motions,
-            seconds: dict, lap, measured_by: str) -> TrackingResult:
+def _result(seq: Sequence, mode: str, config: TrackerConfig, tracklets: list[Tracklet], recovered: list[RecoveredTracklet],
+            merge: MergeResult | None, motions, clock: Clock, measured_by: str) -> TrackingResult:
     """The result tracks of a run's tracklets (merged and recovered ones included) under the output policy."""
     everything = tracklets + recovered
     track_of = (lambda tr: merge.track_of[tr.id]) if merge is not None else None
@@ -213,104 +172,317 @@ def _result(seq: Sequence, mode: str, config: TrackerConfig, tracklets: list[Tra
                             reference_offset=seq.calib.reference_offset, depth_of=depth_reader(seq))
     track_ids = {tr.id: ids[track_of(tr) if track_of else tr.id] for tr in everything}
     evidence = track_evidence(everything, track_ids)
-    tracks = confirmed_tracks(unconfirmed, evidence, config.confirmation, online=mode == "online",
-                              recovered=fill_entries(recovered, track_ids))
-    lap("output")
+    tracks = confirmed_tracks(unconfirmed, evidence, config.confirmation, recovered=fill_entries(recovered, track_ids))
+    clock.lap("output")
+    return TrackingResult(tracks=tracks, mode=mode, tracklets=tracklets, recovered=recovered, merge=merge, motions=motions,
+                          track_ids=track_ids, evidence=evidence, unconfirmed=unconfirmed, seconds=clock.seconds,
+                          measured_by=measured_by, provenance=_provenance(seq, config, mode, measured_by))
+
+
+def _provenance(seq: Sequence, config: TrackerConfig, mode: str, measured_by: str) -> dict:
     from .provenance import provenance
 
     layout = getattr(seq.source, "layout", None)  # a sequence read from a folder knows its root
-    made = provenance(config, mode, measured_by, None if layout is None else layout.root)
-    return TrackingResult(tracks, mode, tracklets, recovered, merge, motions, track_ids, evidence, unconfirmed, seconds, measured_by,
-                          made)
+    return provenance(config, mode, measured_by, None if layout is None else layout.root)
 
 
-def details(result: TrackingResult, seq: Sequence) -> dict:
-    """What a person or `motsfusion-jax plot` wants beside the result file: per track its
-    frames, recovered frames (with their `confirmation.FILL_FEATURES`: ``fills``, one row
-    ``[frame, *features]`` per recovered frame) and 3D centres, its detections' scores and
-    whether the output policy reported it, the merges, the camera path and the timings."""
-    tracks: dict[int, dict] = {}
-    reported = {r.track_id for r in result.tracks.records}
-    for tr in result.tracklets + result.recovered:
-        tid = result.track_ids.get(tr.id)
-        if tid is None:
-            continue
-        entry = tracks.setdefault(tid, {"class_id": tr.class_id, "reported": tid in reported, "frames": [], "recovered_frames": [],
-                                        "fills": [], "tracklets": [], "centres": []})
-        (entry["recovered_frames"] if tr.recovered else entry["frames"]).extend(int(f) for f in tr.frames)
-        if tr.recovered:
-            entry["fills"] += [[int(f), *(float(v) for v in x)] for f, x in zip(tr.frames, tr.fill_features)]
-        entry["tracklets"].append({"id": tr.id, "start": tr.start, "end": tr.end, "recovered": tr.recovered})
-        mo = result.motions.get(tr.id) if result.motions else None
-        if tr.recovered:
-            entry["centres"] += [[int(f), *c] for f, c in zip(tr.frames, tr.centres)]
-        elif mo is not None:
-            for f, c in zip(mo.frames, mo.centres):
-                if np.all(np.isfinite(c)):
-                    entry["centres"].append([int(f), float(c[0]), float(c[1]), float(c[2])])
-    for tid, entry in tracks.items():
-        ev = result.evidence[tid]
-        entry["scores"] = [float(v) for v in ev.scores]  # of the detections, in frame order
-        entry["areas"] = [None if np.isnan(v) else int(v) for v in ev.areas]  # their masks' own pixels
-        entry["frames"].sort()
-        entry["recovered_frames"].sort()
-        entry["fills"].sort()
-        entry["centres"].sort()
-    by_id = {tr.id: tr for tr in result.tracklets}
-    links = []
-    if result.merge is not None:
-        for link in result.merge.links:
-            a, b = by_id.get(link.earlier), by_id.get(link.later)
-            if a is None or b is None:
-                continue
-            links.append({"track": result.track_ids[a.id], "earlier": a.id, "later": b.id, "end": a.end, "start": b.start,
-                          "distance": link.distance, "kind": link.kind})
-    return {
-        "sequence": seq.name, "mode": result.mode, "evidence": result.measured_by, "provenance": result.provenance,
-        "frames": seq.num_frames,
-        "image_size": list(seq.image_size),
-        "seconds": result.seconds,
-        "camera": [[float(p[0, 3]), float(p[1, 3]), float(p[2, 3])] for p in seq.poses],
-        "tracks": {str(k): v for k, v in sorted(tracks.items())},
-        "links": links,
-    }
+# ---------------------------------------------------------------------------- the online mode
 
 
-def result_files(result: TrackingResult, seq: Sequence, with_boxes: bool = False) -> dict[str, bytes]:
-    """The files `track` writes for one sequence, keyed by their path under its results folder, in the
-    order they are written: ``boxes/NAME.txt`` with ``with_boxes`` (`TrackingResult.box_tracks`, written
-    under ``--boxes-out``), the KITTI MOTS file ``NAME.txt`` where the detections have masks (a sequence
-    of 3D boxes alone has none to write), and last ``details/NAME.json`` (for `plot`, and the mark of a
-    finished sequence)."""
-    import json
+class OnlineRun:
+    """The online mode, one frame at a time: the one implementation behind ``track --mode online`` (`track_online`)
+    and `stream.OnlineTracker`.
 
-    from ..host.formats.mots import mots_text
-    from ..host.results import tracking_results_text
+    ``seq`` holds the frames given so far (a `host.sequence.Sequence`, or the stream's frame buffer); after frame t
+    is in it, `step` (t) runs every stage on it: stage 1's `tracklets.TrackletBuilder`; the points of each
+    tracklet's newest frame pair, LOF-filtered and fitted on a worker thread while the next frames run, and the
+    first-frame points of the new tracklets (one `evidence.Evidence.pair_points` call for both); a tracklet's fused
+    motion and ends when it ends; `merging.OnlineMerger`'s linking and filling of frame t; the frame's entries
+    made non-overlapping and numbered; and the output policy on what is known ``delay`` frames later.  `step`
+    returns the records of frame ``t - delay`` (none for the first ``delay`` frames), `finish` the last ``delay``.
 
-    files = {}
-    if with_boxes:
-        files[f"boxes/{seq.name}.txt"] = tracking_results_text(result.box_tracks()).encode()
-    if "masks" in seq.inputs:
-        files[f"{seq.name}.txt"] = mots_text(result.tracks.to_mots_records()).encode()
-    files[f"details/{seq.name}.json"] = (json.dumps(details(result, seq)) + "\n").encode()
-    return files
+    Memory is bounded: the inputs of the last few frames, the active tracklets' masks, the fitted pairs of
+    tracklets that may still be merged.  With ``keep`` it keeps what a whole-sequence result holds beside its
+    tracks (every tracklet, fused motion and record before the policy) for `result`.
+    """
+
+    def __init__(self, seq, config: TrackerConfig, evidence, models: Models, *, segmenter: Segmenter | None = None,
+                 fit: PairFit = batched_fit, keep: bool = False):
+        self.seq, self.config, self.evidence, self.fit, self.keep = seq, config, evidence, fit, keep
+        self.builder = stage1.TrackletBuilder(evidence)
+        self.merge = MergeResult(model=models.motion)
+        recoverer = evidence.recoverer([], self.merge, config.recovery, segmenter)
+        self.merger = merging.OnlineMerger(self.merge, config.merging, config.recovery, recoverer, whole_centres=evidence.whole_objects)
+        self.horizon = merging.extrapolation_steps(config.merging, config.recovery.max_extension)
+        self.delay = max(config.confirmation.online_delay(c) for c in CLASSES)
+        self.depth_of = depth_reader(seq)
+        self.pairs: dict[int, list] = {}  # tracklet id -> its fitted pairs: (job, row)
+        self.singles: dict[int, np.ndarray] = {}  # each active tracklet's first-frame points (a one-frame tracklet's fused points)
+        self.starts: dict[int, object] = {}  # tracklet id -> its start as an online tracker knows it
+        self.ids: dict[int, int] = {}  # track key (root tracklet id) -> output id
+        self.track_evidence: dict[int, list] = {}  # output id -> [class id, detected frames, their scores, their masks' pixels]
+        self.frames: dict[int, _Frame] = {}  # frames not yet reported
+        self.emitted = 0
+        self.motions: dict[int, TrackletMotion] = {}  # with keep: every fused motion
+        self.unconfirmed: list[TrackRecord] = []  # with keep: every record before the policy
+        self.worker = ThreadPoolExecutor(1, thread_name_prefix="online-fit")  # fits pairs while the next frames run
+        self.clock = Clock()
+        self.finished = False
+
+    def step(self, t: int) -> list[TrackRecord]:
+        """Track frame t (the next frame of ``seq``); the records of the frames that became final, in order."""
+        clock = self.clock
+        clock.restart()
+        previous = list(self.builder.active)
+        self.builder.step(t)
+        new = [tr for tr in self.builder.active if tr.start == t]
+        clock.lap("tracklets")
+        first = self._project(t, previous, new)
+        self._ends([tr for tr in previous if tr.frames[-1] != t], new, first)
+        clock.lap("fusion")
+        fills = self.merger.step(t, new)
+        clock.lap("merging+recovery")
+        self._frame(t, fills)
+        out = self._emit(t - self.delay)
+        clock.lap("output")
+        return out
+
+    def finish(self) -> list[TrackRecord]:
+        """The records of the frames not yet reported (the last ``delay`` frames); the run takes no more frames."""
+        self.finished = True
+        out = self._emit(self.seq.num_frames - 1)
+        if self.keep:  # the motions of the tracklets still active (for the details; they decide nothing now)
+            rest = [tr for tr in self.builder.active if tr.id in self.pairs or tr.id in self.singles]
+            self.motions.update(self._fused(rest))
+        self.worker.shutdown(wait=False, cancel_futures=True)
+        return out
+
+    def result(self, records: list[TrackRecord], mode: str = "online") -> TrackingResult:
+        """The whole run as a `TrackingResult` (``keep``), its tracks ``records`` (what `step` and `finish` returned)."""
+        seq = self.seq
+        tracklets = self.builder.finish()
+        recovered = self.merger.finish(tracklets, max((tr.id for tr in tracklets), default=0) + 1)
+        track_ids = {tr.id: self.ids[self.merge.track_of[tr.id]] for tr in tracklets + recovered}
+        evidence = {tid: TrackEvidence(c, np.asarray(f, int), np.asarray(s, float), np.asarray(a, float))
+                    for tid, (c, f, s, a) in self.track_evidence.items()}
+        made = _provenance(seq, self.config, mode, self.evidence.name)
+        return TrackingResult(tracks=Tracks(seq.name, seq.num_frames, tuple(records)), mode=mode, tracklets=tracklets,
+                              recovered=recovered, merge=self.merge, motions=self.motions, track_ids=track_ids, evidence=evidence,
+                              unconfirmed=Tracks(seq.name, seq.num_frames, tuple(self.unconfirmed)), seconds=dict(self.clock.seconds),
+                              measured_by=self.evidence.name, provenance=made)
+
+    def _project(self, t: int, previous: list[Tracklet], new: list[Tracklet]) -> dict[int, np.ndarray]:
+        """Frame t's world points in one call: those of the frame pairs (t - 1, t) of the tracklets active at t - 1,
+        filtered and fitted on a worker thread while the next frames' stages run (a tracklet's pairs are waited for
+        when it ends), and the first-frame points of the tracklets starting at t (returned by tracklet id)."""
+        # a one-frame tracklet's fused points are its first frame's: the pairs leave them out
+        groups = [(t - 1, [e for e in fusion.frame_entries(previous, t - 1) if e[3] is not None])] if t > 0 else []
+        groups.append((t, [(t, tr.id, tr, None) for tr in sorted(new, key=lambda tr: tr.id)]))
+        first: dict[int, np.ndarray] = {}
+        pairs = list(self.evidence.pair_points(groups, first))
+        if pairs:
+            job = self.worker.submit(self._fit_pairs, pairs)
+            for k, pair in enumerate(pairs):
+                self.pairs.setdefault(pair.tracklet.id, []).append((job, k))
+        return first
+
+    def _fit_pairs(self, pairs: list) -> list[tuple]:
+        """``(pair, fit row, src, dst, inliers)`` of each pair: the filter and the fit, as whole-sequence fusion does them."""
+        evidence = self.evidence
+        kept, src, dst, inliers = evidence.padded(pairs, streaming=True)
+        fit = self.fit(src, dst, inliers, evidence.information(kept, src, dst, inliers), evidence.fit_config)
+        return [(pair, jax.tree_util.tree_map(lambda v: np.asarray(v)[k], fit), src[k], dst[k], inliers[k]) for k, pair in enumerate(kept)]
+
+    def _ends(self, ended: list[Tracklet], new: list[Tracklet], first: dict[int, np.ndarray]) -> None:
+        """The fused motions and ends of the tracklets that ended, and their forward predictions; the starts
+        of the ``new`` tracklets (their first points' centre), whose covariances come in the same call."""
+        unlinked = [tr for tr in ended if tr.id not in self.starts]  # no first-frame centre: never linked or filled
+        if self.keep and unlinked:
+            self.motions.update(self._fused(unlinked))
+        for tr in unlinked:
+            self.pairs.pop(tr.id, None)
+            self.singles.pop(tr.id, None)
+        ended = [tr for tr in ended if tr.id in self.starts]
+        starting = [(tr, centre) for tr in new if (centre := self.evidence.first_centre(tr, first[tr.id])) is not None]
+        # the motions' centre covariances come from the call that gives the new tracklets' too
+        motions = self._fused(ended, covariances=False) if ended else {}
+        started = self.evidence.centre_covariances(list(motions.values()), starting)
+        config = self.config.merging
+        for (tr, centre), cov in zip(starting, started):
+            self.singles[tr.id] = first[tr.id]
+            self.starts[tr.id] = merging.first_frame_end(tr.start, centre, cov, first[tr.id], config, self.evidence.whole_object(tr))
+            self.merge.ends[tr.id] = TrackletEnds(tr.id, tr.class_id, self.starts[tr.id], None)
+        if not ended:
+            return
+        if self.keep:
+            self.motions.update(motions)
+        for tr in ended:
+            self.singles.pop(tr.id, None)
+        ends = merging.tracklet_ends(ended, motions, config, self.merge.model, starts=False)
+        for tr in ended:
+            start = self.starts.pop(tr.id)
+            if tr.id in ends:
+                ends[tr.id].start = start
+            else:  # no 3D centre at all: not an end merging can use
+                self.merge.ends.pop(tr.id, None)
+        self.merge.ends.update(ends)
+        self.merge.extrapolations.update(merging.extrapolate_ends(ends, self.horizon, self.merge.model))
+
+    def _fused(self, ended: list[Tracklet], covariances: bool = True) -> dict[int, TrackletMotion]:
+        """The tracklets' motions from their fitted pairs (each fitted when its second frame came), as whole-sequence
+        fusion makes them."""
+        rows = [job.result()[k] for tr in ended for job, k in self.pairs.pop(tr.id, [])]
+        padded = bucket(len(rows), 64)
+        shape = rows[0][2].shape if rows else (1, 3)
+        src, dst = np.zeros((padded,) + shape, np.float32), np.zeros((padded,) + shape, np.float32)
+        inliers = np.zeros((padded, shape[0]), bool)
+        for k, (_, _, a, b, keep) in enumerate(rows):
+            src[k], dst[k], inliers[k] = a, b, keep
+        fits = fusion.stacked_fits([r[1] for r in rows], padded)
+        return fusion.fused_motions(ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.evidence, fits, covariances)
+
+    def _frame(self, t: int, fills: list) -> None:
+        """Frame t's entries made non-overlapping (`output.separated_rles`, as `output.to_tracks`) and numbered."""
+        h, w = self.seq.image_size
+        offset = self.seq.calib.reference_offset
+        entries = []
+        for tr in sorted(self.builder.active, key=lambda tr: (tr.start, tr.id)):
+            if tr.frames[-1] == t:
+                box3d = tr.boxes3d[-1] if tr.boxes3d else None
+                entries.append(_Entry(tr.scores[-1], self.merge.track_of[tr.id], tr.class_id, tr.masks[-1], tr.boxes[-1], box3d))
+        for track, fill in sorted(fills, key=lambda f: f[0].root):
+            entries.append(_Entry(0.0, track.root, track.last.class_id, fill.mask, tuple(float(v) for v in fill.box), fill.box3d,
+                                  fill.features))
+        for key in sorted({e.key for e in entries if e.key not in self.ids}, key=str):
+            self.ids[key] = len(self.ids) + 1
+        frame = self.frames.setdefault(t, _Frame())
+        entries.sort(key=lambda e: -e.score)
+        for e, mask in zip(entries, separated_rles([e.mask for e in entries], (h, w), self.depth_of, t)):
+            tid = self.ids[e.key]
+            if e.fill is None:
+                found = self.track_evidence.setdefault(tid, [e.class_id, [], [], []])
+                found[1].append(t)
+                found[2].append(e.score)
+                found[3].append(np.nan if e.mask is None else mask_area(e.mask))
+            if e.mask is not None and mask is None:
+                continue  # every pixel went to other masks
+            box3d = None
+            if e.box3d is not None:
+                box3d = np.array(e.box3d, float)
+                box3d[3:6] -= offset
+                box3d = tuple(float(v) for v in box3d)
+            frame.records.append(TrackRecord(t, tid, e.class_id, e.score, e.box, mask, (h, w), box3d))
+            if e.fill is not None:
+                frame.fills[tid] = e.fill
+        frame.records.sort(key=lambda r: r.track_id)
+        if self.keep:
+            self.unconfirmed += frame.records
+
+    def _emit(self, last: int) -> list[TrackRecord]:
+        """The records of frames ``emitted .. last`` under the output policy, judged on what is known now."""
+        out = []
+        evidence = {}  # the evidence of the tracks in these frames (a track whose every detection lost its pixels has some)
+        for t in range(self.emitted, last + 1):
+            frame = self.frames.pop(t, _Frame())
+            records = frame.records
+            for r in records:
+                if r.track_id not in evidence:
+                    c, f, s, a = self.track_evidence.get(r.track_id, (r.class_id, [], [], []))
+                    evidence[r.track_id] = TrackEvidence(c, np.asarray(f, int), np.asarray(s, float), np.asarray(a, float))
+            if records:
+                is_fill = np.array([r.track_id in frame.fills for r in records], bool)
+                features = np.full((len(records), len(FILL_FEATURES)), np.nan)
+                for i in np.flatnonzero(is_fill):
+                    features[i] = frame.fills[records[i].track_id]
+                keep = reported(np.full(len(records), t), np.array([r.track_id for r in records]), evidence,
+                                self.config.confirmation, online=True, recovered=is_fill, features=features,
+                                areas=mask_areas(records))
+                out += [r for r, k in zip(records, keep) if k]
+            self.emitted = t + 1
+        return out
 
 
-def write_result_files(files: dict[str, bytes], out: Path, boxes_out: Path | None = None, mots: bool = True) -> None:
-    """`result_files` under ``out`` (``boxes/`` under ``boxes_out``; the KITTI MOTS file only with ``mots``), each
-    atomically, in their order: the details JSON last, so its presence marks the sequence finished (`track
-    --resume` skips exactly those)."""
-    from ..host.textfile import write_bytes_atomic
+class _Entry:
+    """One entry of a frame before the output policy: a tracklet's detection or a fill."""
 
-    for key, data in files.items():
-        if key.startswith("boxes/"):
-            if boxes_out is not None:
-                write_bytes_atomic(boxes_out / key.split("/", 1)[1], data)
-        elif "/" in key or mots:
-            write_bytes_atomic(out / key, data)
+    __slots__ = ("score", "key", "class_id", "mask", "box", "box3d", "fill")
+
+    def __init__(self, score, key, class_id, mask, box, box3d=None, fill=None):
+        self.score, self.key, self.class_id, self.mask, self.box, self.box3d, self.fill = score, key, class_id, mask, box, box3d, fill
 
 
-def write_result(out: Path, result: TrackingResult, seq: Sequence, boxes_out: Path | None = None, mots: bool = True) -> None:
-    """Optionally the boxes, the KITTI MOTS file where there are masks, and the details JSON of one sequence
-    (`result_files`), each written atomically, the details last."""
-    write_result_files(result_files(result, seq, boxes_out is not None), out, boxes_out, mots)
+class _Frame:
+    """A frame's records before the output policy, and its fills' features by track id."""
+
+    def __init__(self):
+        self.records: list[TrackRecord] = []
+        self.fills: dict[int, np.ndarray] = {}
+
+
+def track_online(seq: Sequence, config: TrackerConfig, evidence, models: Models, *, segmenter: Segmenter | None = None,
+                 fit: PairFit = batched_fit, progress: Progress = False) -> TrackingResult:
+    """The online mode over a whole sequence: `OnlineRun` fed its frames in turn (what `stream.OnlineTracker`
+    does with frames as they come), kept whole for the result."""
+    run = OnlineRun(seq, config, evidence, models, segmenter=segmenter, fit=fit, keep=True)
+    records = []
+    for t in steps(range(seq.num_frames), desc=f"online {seq.name}", unit="frame", progress=progress):
+        records += run.step(t)
+    records += run.finish()
+    return run.result(records)
+
+
+# ---------------------------------------------------------------------------- one stage with a default evidence
+
+
+def _evidence(seq: Sequence, config: TrackerConfig, evidence, models: Models | None = None):
+    return evidence if evidence is not None else evidence_for(seq, config, models or resolve(config))
+
+
+def _config(config) -> TrackerConfig:
+    """A whole configuration from a stage's section (or None: the defaults)."""
+    if config is None or isinstance(config, TrackerConfig):
+        return config or TrackerConfig()
+    sections = {TrackletConfig: "tracklets", FusionConfig: "fusion", MergeConfig: "merging", RecoveryConfig: "recovery"}
+    return TrackerConfig().replace(**{sections[type(config)]: config})
+
+
+def build_tracklets(seq: Sequence, config=None, *, evidence=None, progress: Progress = False) -> list[Tracklet]:
+    """Stage 1 over a whole sequence (``config``: a `TrackletConfig` or a `TrackerConfig`; ``evidence`` by default
+    the one the configuration and the sequence's inputs choose)."""
+    return stage1.build(_evidence(seq, _config(config), evidence), seq.num_frames, progress=progress, name=seq.name)
+
+
+def fuse(seq: Sequence, tracklets: list[Tracklet], config=None, *, evidence=None, fit: PairFit = batched_fit,
+         progress: Progress = False) -> dict[int, TrackletMotion]:
+    """Stage 3 for every tracklet of a sequence (``config``: a `FusionConfig` or a `TrackerConfig`)."""
+    return fusion.fuse(seq, tracklets, _evidence(seq, _config(config), evidence), fit=fit, progress=progress)
+
+
+def frame_pairs(seq: Sequence, tracklets: list[Tracklet], config=None, *, evidence=None) -> list:
+    """Every frame pair of the tracklets with its corresponding points (`records.PairToFit`, before any filter), as
+    stage 3 gathers them (``config``: a `FusionConfig` or a `TrackerConfig`)."""
+    return list(_evidence(seq, _config(config), evidence).pair_points(fusion.pair_groups(tracklets), {}))
+
+
+def fuse_with_tracklets(seq: Sequence, tracklet_config: TrackletConfig | None = None, fusion_config: FusionConfig | None = None, *,
+                        evidence=None, fit: PairFit = batched_fit, progress: Progress = False):
+    """Stages 1 and 3 together (`tracklets_and_motions`): ``(tracklets, motions, stage-1 seconds, fusion seconds)``."""
+    config = TrackerConfig().replace(tracklets=tracklet_config or TrackletConfig(), fusion=fusion_config or FusionConfig())
+    return tracklets_and_motions(seq, _evidence(seq, config, evidence), fit=fit, progress=progress)
+
+
+def merge_tracklets(tracklets: list[Tracklet], motions: dict[int, TrackletMotion], config: MergeConfig | None = None,
+                    model=None) -> MergeResult:
+    """Stage 4 offline; ``model`` (a `core.motion_model.MotionModel`) replaces the one ``config.motion_model`` names."""
+    from .motion_files import load
+
+    config = config or MergeConfig()
+    return merging.merge_tracklets(tracklets, motions, config, load(config.motion_model, config) if model is None else model)
+
+
+def recover(seq: Sequence, tracklets: list[Tracklet], merge: MergeResult, config: RecoveryConfig | None = None,
+            segmenter: Segmenter | None = None, *, evidence=None, progress: Progress = False) -> list[RecoveredTracklet]:
+    """Stage 5 offline: the merged tracks' recovered entries (``segmenter`` makes their masks)."""
+    config = config or RecoveryConfig()
+    evidence = _evidence(seq, TrackerConfig().replace(recovery=config), evidence)
+    return recovery.recover(tracklets, merge, evidence.recoverer(tracklets, merge, config, segmenter), config, progress=progress)
