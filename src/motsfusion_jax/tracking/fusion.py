@@ -20,6 +20,7 @@ import numpy as np
 
 from ..core import FitConfig, Se2Fit, cumulative_poses, fit_se2
 from ..host.progress import Progress, steps
+from .geometry import median_point
 from .records import Tracklet, TrackletMotion
 
 #: ``fit(src, dst, valid, information, config) -> core.Se2Fit`` (``config`` a `core.FitConfig`): how `fuse`
@@ -90,7 +91,7 @@ def fused_motions(tracklets: list[Tracklet], gathered, singles: dict, evidence, 
 
     ``fit`` fits the pairs, or is their fits already made (an `Se2Fit` padded like the pairs; None where there
     are no pairs).  With ``covariances`` the evidence fills the centres' covariances (the online mode asks for
-    them itself, together with its new tracklets')."""
+    those of the ends alone, together with its new tracklets')."""
     pairs, src, dst, inliers = gathered
     n_pairs = len(pairs)
     padded = len(src)
@@ -115,7 +116,7 @@ def fused_motions(tracklets: list[Tracklet], gathered, singles: dict, evidence, 
             else:
                 pts = singles[tr.id]
             frame_points.append(pts)
-        centres = np.array([np.median(p, axis=0) if len(p) else np.full(3, np.nan) for p in frame_points]).reshape(-1, 3)
+        centres = np.array([median_point(p) if len(p) else np.full(3, np.nan) for p in frame_points]).reshape(-1, 3)
         pick = lambda name, shape: getattr(fit, name)[ks] if ks else np.zeros(shape)
         out[tr.id] = TrackletMotion(
             tr.id, list(tr.frames), pick("xi", (0, 3)), pick("rms", (0,)), pick("residual_norm", (0,)), pick("reduced_chi2", (0,)),

@@ -29,6 +29,14 @@ CENTRE_BUCKET = 256  # more centres are padded to a power of two, at least this
 BOX_BATCH = 64  # `project_boxes` pads its boxes to a power of two, at least this
 
 
+def median_point(points: np.ndarray) -> np.ndarray:
+    """``np.median(points, axis=0)`` of ``(k, d)`` points, k >= 1, to the bit (the middle one, or the mean of the two
+    middle ones, of each coordinate), at a third of its cost on the few hundred points of a frame."""
+    n = len(points)
+    ordered = np.sort(points, axis=0)
+    return ordered[n // 2].copy() if n % 2 else (ordered[n // 2 - 1] + ordered[n // 2]) / 2
+
+
 def padded_points(points: np.ndarray, size: int | None = None) -> np.ndarray:
     """``(k, d)`` points as float32 rows of an array of ``size`` rows (by default the power-of-two bucket
     of k, at least `POINT_BUCKET`, so a few compilations serve every call), zeros after them."""

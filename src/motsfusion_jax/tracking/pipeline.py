@@ -21,7 +21,6 @@ same tracks' boxes (`result.TrackingResult.box_tracks`).
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Iterator
 
 import jax
@@ -39,7 +38,7 @@ from .evidence import Models, evidence_for, resolve
 from .fusion import PairFit, batched_fit
 from .oracle import oracle_tracklets
 from .output import depth_reader, separated_rles, to_tracks
-from .records import CLASSES, FILL_FEATURES, MergeResult, RecoveredTracklet, TrackletEnds, Tracklet, TrackletMotion
+from .records import CLASSES, FILL_FEATURES, MergeResult, PairToFit, RecoveredTracklet, TrackletEnds, Tracklet, TrackletMotion
 from .result import TrackingResult, fill_entries
 from .segmenters import Segmenter
 
@@ -189,20 +188,26 @@ def _provenance(seq: Sequence, config: TrackerConfig, mode: str, measured_by: st
 # ---------------------------------------------------------------------------- the online mode
 
 
+#: the online mode fits an ended tracklet's pairs in batches of at most this many (a fit's rounding does not depend on
+#: the batch up to this size)
+FIT_BATCH = 256
+
+
 class OnlineRun:
     """The online mode, one frame at a time: the one implementation behind ``track --mode online`` (`track_online`)
     and `stream.OnlineTracker`.
 
     ``seq`` holds the frames given so far (a `host.sequence.Sequence`, or the stream's frame buffer); after frame t
     is in it, `step` (t) runs every stage on it: stage 1's `tracklets.TrackletBuilder`; the points of each
-    tracklet's newest frame pair, LOF-filtered and fitted on a worker thread while the next frames run, and the
-    first-frame points of the new tracklets (one `evidence.Evidence.pair_points` call for both); a tracklet's fused
-    motion and ends when it ends; `merging.OnlineMerger`'s linking and filling of frame t; the frame's entries
-    made non-overlapping and numbered; and the output policy on what is known ``delay`` frames later.  `step`
+    tracklet's newest frame pair and the first-frame points of the new tracklets (one `evidence.Evidence.pair_points`
+    call for both); for each tracklet that ended at t - 1, its pairs filtered and fitted in one batch, its fused
+    motion, its ends and their predictions; `merging.OnlineMerger`'s linking and filling of frame t; the frame's
+    entries made non-overlapping and numbered; and the output policy on what is known ``delay`` frames later.  `step`
     returns the records of frame ``t - delay`` (none for the first ``delay`` frames), `finish` the last ``delay``.
+    A frame that ends long tracklets costs more than one that ends none (docs/api.md gives the figures).
 
-    Memory is bounded: the inputs of the last few frames, the active tracklets' masks, the fitted pairs of
-    tracklets that may still be merged.  With ``keep`` it keeps what a whole-sequence result holds beside its
+    Memory is bounded: the inputs of the last few frames, the active tracklets' masks and their pairs' points
+    (at most ``max_points`` a pair), the ends of tracklets that may still be merged.  With ``keep`` it keeps what a whole-sequence result holds beside its
     tracks (every tracklet, fused motion and record before the policy) for `result`.
     """
 
@@ -216,7 +221,7 @@ class OnlineRun:
         self.horizon = merging.extrapolation_steps(config.merging, config.recovery.max_extension)
         self.delay = max(config.confirmation.online_delay(c) for c in CLASSES)
         self.depth_of = depth_reader(seq)
-        self.pairs: dict[int, list] = {}  # tracklet id -> its fitted pairs: (job, row)
+        self.pairs: dict[int, list[PairToFit]] = {}  # tracklet id -> its frame pairs' points, fitted when it ends
         self.singles: dict[int, np.ndarray] = {}  # each active tracklet's first-frame points (a one-frame tracklet's fused points)
         self.starts: dict[int, object] = {}  # tracklet id -> its start as an online tracker knows it
         self.ids: dict[int, int] = {}  # track key (root tracklet id) -> output id
@@ -225,7 +230,6 @@ class OnlineRun:
         self.emitted = 0
         self.motions: dict[int, TrackletMotion] = {}  # with keep: every fused motion
         self.unconfirmed: list[TrackRecord] = []  # with keep: every record before the policy
-        self.worker = ThreadPoolExecutor(1, thread_name_prefix="online-fit")  # fits pairs while the next frames run
         self.clock = Clock()
         self.finished = False
 
@@ -254,7 +258,6 @@ class OnlineRun:
         if self.keep:  # the motions of the tracklets still active (for the details; they decide nothing now)
             rest = [tr for tr in self.builder.active if tr.id in self.pairs or tr.id in self.singles]
             self.motions.update(self._fused(rest))
-        self.worker.shutdown(wait=False, cancel_futures=True)
         return out
 
     def result(self, records: list[TrackRecord], mode: str = "online") -> TrackingResult:
@@ -279,19 +282,20 @@ class OnlineRun:
         groups = [(t - 1, [e for e in fusion.frame_entries(previous, t - 1) if e[3] is not None])] if t > 0 else []
         groups.append((t, [(t, tr.id, tr, None) for tr in sorted(new, key=lambda tr: tr.id)]))
         first: dict[int, np.ndarray] = {}
-        pairs = list(self.evidence.pair_points(groups, first))
-        if pairs:
-            job = self.worker.submit(self._fit_pairs, pairs)
-            for k, pair in enumerate(pairs):
-                self.pairs.setdefault(pair.tracklet.id, []).append((job, k))
+        for pair in self.evidence.pair_points(groups, first):
+            self.pairs.setdefault(pair.tracklet.id, []).append(pair)
         return first
 
-    def _fit_pairs(self, pairs: list) -> list[tuple]:
-        """``(pair, fit row, src, dst, inliers)`` of each pair: the filter and the fit, as whole-sequence fusion does them."""
-        evidence = self.evidence
-        kept, src, dst, inliers = evidence.padded(pairs, streaming=True)
-        fit = self.fit(src, dst, inliers, evidence.information(kept, src, dst, inliers), evidence.fit_config)
-        return [(pair, jax.tree_util.tree_map(lambda v: np.asarray(v)[k], fit), src[k], dst[k], inliers[k]) for k, pair in enumerate(kept)]
+    def _fit_pairs(self, pairs: list[PairToFit]) -> list[tuple]:
+        """``(pair, fit row, src, dst, inliers)`` of each pair: the filter and the fit, as whole-sequence fusion does
+        them, in batches of at most `FIT_BATCH` pairs."""
+        evidence, rows = self.evidence, []
+        for a in range(0, len(pairs), FIT_BATCH):
+            kept, src, dst, inliers = evidence.padded(pairs[a:a + FIT_BATCH], streaming=True)
+            fit = self.fit(src, dst, inliers, evidence.information(kept, src, dst, inliers), evidence.fit_config)
+            rows += [(pair, jax.tree_util.tree_map(lambda v: np.asarray(v)[k], fit), src[k], dst[k], inliers[k])
+                     for k, pair in enumerate(kept)]
+        return rows
 
     def _ends(self, ended: list[Tracklet], new: list[Tracklet], first: dict[int, np.ndarray]) -> None:
         """The fused motions and ends of the tracklets that ended, and their forward predictions; the starts
@@ -306,7 +310,7 @@ class OnlineRun:
         starting = [(tr, centre) for tr in new if (centre := self.evidence.first_centre(tr, first[tr.id])) is not None]
         # the motions' centre covariances come from the call that gives the new tracklets' too
         motions = self._fused(ended, covariances=False) if ended else {}
-        started = self.evidence.centre_covariances(list(motions.values()), starting)
+        started = self.evidence.centre_covariances(list(motions.values()), starting, ends_only=True)
         config = self.config.merging
         for (tr, centre), cov in zip(starting, started):
             self.singles[tr.id] = first[tr.id]
@@ -331,7 +335,7 @@ class OnlineRun:
     def _fused(self, ended: list[Tracklet], covariances: bool = True) -> dict[int, TrackletMotion]:
         """The tracklets' motions from their fitted pairs (each fitted when its second frame came), as whole-sequence
         fusion makes them."""
-        rows = [job.result()[k] for tr in ended for job, k in self.pairs.pop(tr.id, [])]
+        rows = self._fit_pairs([pair for tr in ended for pair in self.pairs.pop(tr.id, [])])
         padded = bucket(len(rows), 64)
         shape = rows[0][2].shape if rows else (1, 3)
         src, dst = np.zeros((padded,) + shape, np.float32), np.zeros((padded,) + shape, np.float32)

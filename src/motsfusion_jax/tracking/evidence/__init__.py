@@ -71,9 +71,11 @@ class Evidence(Protocol):
     def information(self, pairs: list[PairToFit], src: np.ndarray, dst: np.ndarray, inliers: np.ndarray) -> np.ndarray | None:
         """Per-point 2x2 information matrices of the fit's residuals (padded like ``src``), or None (unweighted)."""
 
-    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = ()) -> np.ndarray:
-        """Fill every motion's ``centre_covariance``; return the covariances ``(len(starts), 3, 3)`` of
-        ``starts``' first-frame centres (a new tracklet and its centre)."""
+    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = (),
+                           ends_only: bool = False) -> np.ndarray:
+        """Fill every motion's ``centre_covariance`` (``ends_only``: at least that of its last centre, what the online
+        mode's ends need); return the covariances ``(len(starts), 3, 3)`` of ``starts``' first-frame centres (a new
+        tracklet and its centre)."""
 
     def first_centre(self, tracklet: Tracklet, points: np.ndarray) -> np.ndarray | None:
         """A new tracklet's centre from its first frame's points (None where they give none)."""

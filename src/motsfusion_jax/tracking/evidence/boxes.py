@@ -40,7 +40,7 @@ from ...core.box_model import box_measurements
 from ...host.rle import pixels_to_rle
 from ...host.sequence import Sequence
 from ..config import RecoveryConfig, TrackerConfig
-from ..geometry import Reconstruction, box_iou, predicted_centre, predicted_covariance, predicted_turn, project_boxes
+from ..geometry import Reconstruction, box_iou, median_point, predicted_centre, predicted_covariance, predicted_turn, project_boxes
 from ..records import CLASSES, FILL_FEATURES, Detection, FillEntry, MergeResult, PairToFit, Tracklet, TrackletMotion, fill_features
 from ..segmenters import BoxSilhouetteSegmenter, PredictedObject, Segmenter, box_share
 from .depth import STREAM_PAIRS, DepthEvidence, pad_point_sets
@@ -213,8 +213,9 @@ class BoxEvidence:
     def information(self, pairs, src, dst, inliers) -> None:
         return None
 
-    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = ()) -> np.ndarray:
-        """Each centre's covariance is its box's (the box model's, measured with it)."""
+    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = (),
+                           ends_only: bool = False) -> np.ndarray:
+        """Each centre's covariance is its box's (the box model's, measured with it), for every frame."""
         for mo in motions:
             mo.from_boxes = True
             for j, cov in enumerate(self._geometry[mo.tracklet_id].covariances[:len(mo.frames)]):
@@ -222,7 +223,7 @@ class BoxEvidence:
         return np.array([self.geometry(tr).covariances[0] for tr, _ in starts]).reshape(-1, 3, 3)
 
     def first_centre(self, tracklet: Tracklet, points: np.ndarray) -> np.ndarray:
-        return np.median(points, axis=0)
+        return median_point(points)
 
     def whole_object(self, tracklet: Tracklet) -> bool:
         return True
@@ -289,8 +290,9 @@ class BoxCentredDepthEvidence(DepthEvidence):
         box = self._first_box(tracklet)
         return super().first_centre(tracklet, points) if box is None else box.centre
 
-    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = ()) -> np.ndarray:
-        found = np.array(super().centre_covariances(motions, starts))
+    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = (),
+                           ends_only: bool = False) -> np.ndarray:
+        found = np.array(super().centre_covariances(motions, starts, ends_only))
         for k, (tr, _) in enumerate(starts):
             box = self._first_box(tr)
             if box is not None:

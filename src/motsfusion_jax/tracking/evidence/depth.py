@@ -33,7 +33,7 @@ from ...host.progress import Progress, steps
 from ...host.rle import pixels_to_rle, rle_pixels
 from ...host.sequence import Depth, Flow, Sequence
 from ..config import FusionConfig, RecoveryConfig, TrackerConfig, TrackletConfig
-from ..geometry import (Reconstruction, box_iou, padded_points, position_covariances, predicted_centre, predicted_covariance,
+from ..geometry import (Reconstruction, box_iou, median_point, padded_points, position_covariances, predicted_centre, predicted_covariance,
                         project_boxes, world_points, world_points_of)
 from ..records import CLASSES, Detection, EndMotion, FillEntry, MergeResult, PairToFit, Tracklet, TrackletMotion, fill_features
 from ..segmenters import PredictedObject, ReconstructionSegmenter, Segmenter, box_share
@@ -115,14 +115,17 @@ class DepthEvidence:
             return gather_and_filter(pairs, self.fusion)
         pairs = list(pairs)
         lof = sum(len(p.points_t) > self.fusion.lof.min_points for p in pairs)
-        return gather_and_filter(pairs, self.fusion, bucket(max(lof, 1), STREAM_LOF), STREAM_PAIRS)
+        return gather_and_filter(pairs, self.fusion, min(bucket(max(lof, 1), STREAM_LOF), LOF_CHUNK), STREAM_PAIRS)
 
     def information(self, pairs: list[PairToFit], src: np.ndarray, dst: np.ndarray, inliers: np.ndarray) -> np.ndarray | None:
         return point_information(self.seq, pairs, src, dst, inliers, self.fusion, self.models.depth)
 
-    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = ()) -> np.ndarray:
-        """The depth model's covariance at every finite centre, and at ``starts``' first-frame centres, in one call."""
-        entries = [(mo, j) for mo in motions for j in range(len(mo.frames)) if np.all(np.isfinite(mo.centres[j]))]
+    def centre_covariances(self, motions: list[TrackletMotion], starts: list[tuple[Tracklet, np.ndarray]] = (),
+                           ends_only: bool = False) -> np.ndarray:
+        """The depth model's covariance at every finite centre (``ends_only``: at each motion's last), and at
+        ``starts``' first-frame centres, in one call."""
+        finite = [(mo, np.flatnonzero(np.all(np.isfinite(mo.centres), axis=1))) for mo in motions]
+        entries = [(mo, int(j)) for mo, js in finite for j in (js[-1:] if ends_only else js)]
         frames = [mo.frames[j] for mo, j in entries] + [tr.start for tr, _ in starts]
         centres = np.array([mo.centres[j] for mo, j in entries] + [c for _, c in starts]).reshape(-1, 3)
         cov = position_covariances(self.seq, frames, centres, self.models.depth)
@@ -131,7 +134,7 @@ class DepthEvidence:
         return cov[len(entries):]
 
     def first_centre(self, tracklet: Tracklet, points: np.ndarray) -> np.ndarray | None:
-        return np.median(points, axis=0) if len(points) else None
+        return median_point(points) if len(points) else None
 
     def whole_object(self, tracklet: Tracklet) -> bool:
         return False
