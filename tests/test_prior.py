@@ -230,7 +230,7 @@ def _fake_root(tmp_path: Path, names=("0007", "0008")) -> Path:
 
 @pytest.mark.slow
 def test_a_model_file_of_your_own_trains_saves_and_tracks_as_a_file(tmp_path, synthetic):
-    from motsfusion_jax.front.cli import _model_file
+    from motsfusion_jax.front.commands.train_prior import model_file as _model_file
     from motsfusion_jax.prior.training import train_model
     from motsfusion_jax.tracking.config import MergeConfig
 
@@ -253,7 +253,7 @@ def test_a_model_file_of_your_own_trains_saves_and_tracks_as_a_file(tmp_path, sy
 
 @pytest.mark.slow
 def test_the_built_in_prior_as_a_model_file_trains_what_train_prior_trains(synthetic):
-    from motsfusion_jax.front.cli import _model_file
+    from motsfusion_jax.front.commands.train_prior import model_file as _model_file
     from motsfusion_jax.prior.training import train_model
 
     config = TrainConfig(epochs=2)

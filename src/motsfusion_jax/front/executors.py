@@ -1,8 +1,9 @@
-"""How `track` runs sequences side by side: worker processes here (``--workers``) or Ray tasks (``--executor ray``).
+"""How `track` runs its sequences: in this process (``--workers 1``), in worker processes here (``--workers``) or as
+Ray tasks (``--executor ray``): three executors of one interface (`Executor`) that one loop drives (`drive`).
 
-Both executors run `track_sequence_files` per sequence: it tracks the sequence and returns the
+Every executor runs `track_sequence_files` per sequence: it tracks the sequence and returns the
 summary line and the result files' bytes; the driver (`drive`) writes them under
-``--out`` atomically as they arrive, the MOTS file last (its presence marks a sequence finished).
+``--out`` atomically as they arrive, the details file last (its presence marks a sequence finished).
 So a task that fails, is retried or is killed never leaves a part of a result, the results folder
 needs to be reachable from the driver only, and a sequence whose files the driver has written is
 skipped by ``--resume``.  The files are the same whichever executor computed them.
@@ -17,7 +18,9 @@ from __future__ import annotations
 
 import queue
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Protocol
 
 #: How often Ray runs a sequence again after its worker process or node died.
 RAY_RETRIES = 3
@@ -47,6 +50,63 @@ def track_sequence_files(seq_root: str, name: str, mode: str, configs, with_boxe
     return summary_line(seq, result, mots, boxes), result_files(result, seq, with_boxes)
 
 
+class Executor(Protocol):
+    """Runs `track_sequence_files` tasks: `submit` one, `wait_any` until one is done (passing on the stages'
+    progress), `result` of a done one, `cancel` what has not started, `close` at the end."""
+
+    banner: str  # what the run says first ({count}: the number of sequences)
+
+    def submit(self, *task_args): ...
+
+    def wait_any(self, pending: set, timeout: float, on_event: Callable) -> tuple[set, set]: ...
+
+    def result(self, job): ...
+
+    def cancel(self, pending: set) -> set: ...
+
+    def close(self, interrupted: bool = False) -> None: ...
+
+
+class SerialExecutor:
+    """Each task in this process, one at a time, when `wait_any` asks for one (its stages' progress passed on as
+    they go); Ctrl-C stops the one running."""
+
+    banner = "tracking {count} sequence(s) in this process"
+
+    def __init__(self):
+        self.tasks: dict[int, tuple] = {}
+        self.results: dict[int, object] = {}
+
+    def submit(self, *task_args) -> int:
+        job = len(self.tasks)
+        self.tasks[job] = task_args
+        return job
+
+    def wait_any(self, pending: set, timeout: float, on_event: Callable) -> tuple[set, set]:
+        job = min(pending)
+
+        class Events:
+            put = staticmethod(on_event)
+
+        try:
+            self.results[job] = (True, track_sequence_files(*self.tasks[job], events=Events()))
+        except Exception as err:  # handed to the driver by `result`, as the other executors do
+            self.results[job] = (False, err)
+        return {job}, pending - {job}
+
+    def result(self, job):
+        ok, value = self.results.pop(job)
+        if not ok:
+            raise value
+        return value
+
+    def cancel(self, pending: set) -> set:
+        return set()
+
+    def close(self, interrupted: bool = False) -> None:
+        pass
+
+
 class LocalExecutor:
     """``workers`` spawned worker processes on this machine (`host.workers.worker_pool`)."""
 
@@ -60,13 +120,13 @@ class LocalExecutor:
     def submit(self, *task_args):
         return self.pool.submit(track_sequence_files, *task_args)
 
-    def wait_any(self, pending, timeout: float):
+    def wait_any(self, pending, timeout: float, on_event: Callable):
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        return wait(pending, timeout=timeout, return_when=FIRST_COMPLETED)
-
-    def events(self) -> list:
-        return _drain(self.queue, queue.Empty)
+        done, rest = wait(pending, timeout=timeout, return_when=FIRST_COMPLETED)
+        for event in _drain(self.queue, queue.Empty):
+            on_event(event)
+        return done, rest
 
     def result(self, job):
         return job.result()
@@ -110,14 +170,13 @@ class RayExecutor:
             self.shared = (configs, self.ray.put(configs))  # one copy in the object store, not one per task
         return self.task.remote(seq_root, name, mode, self.shared[1], with_boxes, out, self.queue)
 
-    def wait_any(self, pending, timeout: float):
-        done, rest = self.ray.wait(list(pending), num_returns=1, timeout=timeout)
-        return set(done), set(rest)
-
-    def events(self) -> list:
+    def wait_any(self, pending, timeout: float, on_event: Callable):
         from ray.util.queue import Empty
 
-        return _drain(self.queue, Empty)
+        done, rest = self.ray.wait(list(pending), num_returns=1, timeout=timeout)
+        for event in _drain(self.queue, Empty):
+            on_event(event)
+        return set(done), set(rest)
 
     def result(self, job):
         try:
@@ -153,45 +212,71 @@ def _stages_line(running: dict) -> str:
     return ", ".join(parts)
 
 
-def drive(args, todo: list[str], configs, executor) -> int:
-    """Every sequence of ``todo`` through ``executor``; one progress bar; each result written as it arrives."""
+@dataclass
+class RunState:
+    """Which of a run's sequences are finished and which are being tracked (what an interrupted run says)."""
+
+    total: list[str]
+    finished: list[str] = field(default_factory=list)
+    current: list[str] = field(default_factory=list)
+
+    def say(self, how: str) -> None:
+        """One line: which sequences are finished, which are not, and how to go on."""
+        left = [n for n in self.total if n not in self.finished]
+        if not left:
+            return
+        current = (f" ({', '.join(self.current)}: stopped before the details file, the mark of a finished sequence, was written)"
+                   if self.current else "")
+        print(f"motsfusion-jax track: {how}; {len(self.finished)} of {len(self.total)} sequence(s) finished"
+              f"{' (' + ', '.join(self.finished) + ')' if self.finished else ''}, not finished: {', '.join(left)}{current}; "
+              f"run the same command with --resume to go on", file=sys.stderr)
+
+
+def drive(job, todo: list[str], executor: Executor, state: RunState) -> int:
+    """Every sequence of ``todo`` (of the `commands.track.TrackJob` ``job``) through ``executor``; one progress bar
+    with the running sequences' stages; each result written as it arrives."""
     from tqdm import tqdm
 
     from ..host.errors import FormatError
     from ..tracking.result import write_result_files
 
     print(executor.banner.format(count=len(todo)), file=sys.stderr)
-    where = (str(args.out) if args.mots else None, None if args.boxes_out is None else str(args.boxes_out))
-    jobs = {executor.submit(str(args.seq_root.resolve()), name, args.mode, configs, args.boxes_out is not None, where): name
+    where = (str(job.details) if job.mots else None, None if job.boxes_out is None else str(job.boxes_out))
+    jobs = {executor.submit(str(job.seq_root.resolve()), name, job.mode, job.config, job.boxes_out is not None, where): name
             for name in todo}
-    args.progress["current"] = list(todo)
+    state.current = list(todo)
     failed = None
     try:
         with tqdm(total=len(todo), desc="sequences", unit="seq") as bar:
             pending = set(jobs)
             running: dict[str, tuple] = {}  # sequence -> its latest (stage, done, total)
+
+            def on_event(event) -> None:
+                name, stage, count, total = event
+                if name in state.current:
+                    running[name] = (stage, count, total)
+                    bar.set_postfix_str(_stages_line(running), refresh=True)
+
             while pending:
-                done, pending = executor.wait_any(pending, timeout=POLL_S)
-                for name, stage, count, total in executor.events():
-                    if name in args.progress["current"]:
-                        running[name] = (stage, count, total)
-                for job in done:
-                    name = jobs[job]
+                done, pending = executor.wait_any(pending, POLL_S, on_event)
+                for task in done:
+                    name = jobs[task]
                     running.pop(name, None)
-                    args.progress["current"].remove(name)
                     try:
-                        line, files = executor.result(job)
+                        line, files = executor.result(task)
                     except (FormatError, ValueError) as err:
                         failed = failed or err
+                        state.current.remove(name)
                         continue
-                    write_result_files(files, args.out, args.boxes_out, args.mots)
-                    args.progress["finished"].append(name)
+                    write_result_files(files, job.details, job.boxes_out, job.mots)  # (an interrupt here: still current)
+                    state.current.remove(name)
+                    state.finished.append(name)
                     bar.write(line)
                     bar.update()
                 bar.set_postfix_str(_stages_line(running), refresh=True)
                 if failed is not None and pending:
                     pending = executor.cancel(pending)
-                    args.progress["current"] = [jobs[job] for job in pending]
+                    state.current = [jobs[task] for task in pending]
     except KeyboardInterrupt:
         executor.cancel(set(jobs))
         executor.close(interrupted=True)
@@ -199,22 +284,9 @@ def drive(args, todo: list[str], configs, executor) -> int:
     executor.close()
     if failed is not None:
         print(f"motsfusion-jax track: {failed}", file=sys.stderr)
-        say_what_is_done(args, "stopped")
+        state.say("stopped")
         return 2
     return 0
-
-
-def track_one(seq_root: Path, name: str, mode: str, configs, out: Path, boxes_out: Path | None, progress: bool,
-              mots: bool = True) -> str:
-    """Track one sequence, write its files (the details last) and return the summary line."""
-    from ..host.sequence import Sequence
-    from ..tracking.pipeline import track_sequence
-    from ..tracking.result import write_result
-
-    seq = Sequence.load(seq_root, name)
-    result = track_sequence(seq, mode, configs, progress=progress)
-    write_result(out, result, seq, boxes_out, mots)
-    return summary_line(seq, result, out if mots else None, boxes_out)
 
 
 def summary_line(seq, result, out: Path | None, boxes_out: Path | None = None) -> str:
@@ -237,20 +309,3 @@ def summary_line(seq, result, out: Path | None, boxes_out: Path | None = None) -
     return (f"{seq.name}: {len(result.tracks.track_ids())} tracks over {seq.num_frames} frames ({links} merges, {len(fills)} "
             f"recovered, {shown} of them reported, {dropped} unconfirmed tracks not reported; {result.measured_by} evidence), "
             f"{seconds / seq.num_frames:.3f} s/frame [ms/frame: {stages}] -> {where}")
-
-
-def say_what_is_done(args, how: str) -> None:
-    """One line: which sequences are finished, which are not, and how to go on."""
-    state = getattr(args, "progress", None)
-    if not state:
-        print(f"motsfusion-jax {args.command}: {how} before any result was written", file=sys.stderr)
-        return
-    done = state["finished"]
-    left = [n for n in state["total"] if n not in done]
-    if not left:
-        return
-    current = (f" ({', '.join(state['current'])}: stopped before the details file, the mark of a finished sequence, was written)"
-               if state["current"] else "")
-    print(f"motsfusion-jax {args.command}: {how}; {len(done)} of {len(state['total'])} sequence(s) finished"
-          f"{' (' + ', '.join(done) + ')' if done else ''}, not finished: {', '.join(left)}{current}; "
-          f"run the same command with --resume to go on", file=sys.stderr)

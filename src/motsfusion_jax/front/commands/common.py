@@ -1,0 +1,103 @@
+"""What several subcommands share: the KITTI folder option, argparse types, the sensor options, short lists."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+KITTI_ROOT_VARIABLE = "MOTSFUSION_KITTI_ROOT"
+
+
+def sensor_config(args: argparse.Namespace):
+    """The sensors `add_sensor_options` chose."""
+    from ...scenes import DepthModel, SensorConfig
+
+    return SensorConfig(depth=DepthModel(kind=args.depth), detections=args.detections, seed=args.seed)
+
+
+def report_scene(stats: dict, out) -> None:
+    """What a rendered sequence holds, and where it was written."""
+    from ...scenes.write import summary_lines
+
+    for line in summary_lines(stats):
+        print(line)
+    print(f"wrote {out} (ground truth: {out}/instances_txt/{stats['sequence']}.txt)")
+
+
+def add_kitti_root(parser: argparse.ArgumentParser) -> None:
+    """``--kitti-root``, the KITTI tracking folder (default: `KITTI_ROOT_VARIABLE`)."""
+    parser.add_argument("--kitti-root", type=Path, default=None,
+                        help=f"KITTI tracking folder with calib/, poses/, label_02/ (default: ${KITTI_ROOT_VARIABLE}; "
+                        "docs/data.md says where to get it)")
+
+
+def kitti_root(args: argparse.Namespace, command: str) -> Path | None:
+    """``--kitti-root``, else the environment's ``MOTSFUSION_KITTI_ROOT``; None (and a line saying so) if neither."""
+    root = args.kitti_root or os.environ.get(KITTI_ROOT_VARIABLE)
+    if not root:
+        print(f"motsfusion-jax {command}: give the KITTI tracking folder with --kitti-root DIR or {KITTI_ROOT_VARIABLE}=DIR "
+              "(calib/, poses/, label_02/; docs/data.md says where to get it)", file=sys.stderr)
+        return None
+    return Path(root)
+
+
+def short_list(names: list[str], shown: int = 4) -> str:
+    """``0000, 0001, 0003 and 9 more``."""
+    return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
+
+
+def prior_samples(args, command: str, wanted: list[str]):
+    """The kept (or newly made) samples of the sequences ``wanted``, or None after saying why not."""
+    root = kitti_root(args, command)
+    if root is None:
+        return None
+    missing = [s for s in wanted if not all((root / d / f"{s}.txt").is_file() for d in ("calib", "poses", "label_02"))]
+    if not wanted or missing:
+        print(f"motsfusion-jax {command}: " + (f"no KITTI sequence {', '.join(missing)} under {root} (need calib/, "
+              "poses/, label_02/; see docs/data.md)" if missing else "--seqs names no sequence"), file=sys.stderr)
+        return None
+    from ...prior.data import collect_samples, samples_folder
+
+    workers = args.workers or min(os.cpu_count() or 1, len(wanted))
+    return collect_samples(root, wanted, samples_folder(args.samples), workers)
+
+
+def add_sample_options(parser: argparse.ArgumentParser, what: str) -> None:
+    """The options of a command that reads kept prior samples (eval-prior, export-prior-data)."""
+    add_kitti_root(parser)
+    parser.add_argument("--seqs", required=True, help=f"comma-separated KITTI sequences {what}")
+    parser.add_argument("--workers", type=at_least(1), default=None, help="sequences replayed in parallel processes (default one per core)")
+    parser.add_argument("--samples", type=Path, default=None,
+                        help="folder of the kept per-sequence samples (default ~/.cache/motsfusion-jax/prior-samples, as train-prior)")
+
+
+def at_least(minimum: int):
+    """An argparse type: an integer >= ``minimum`` (argparse's own message and exit status 2 otherwise)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+    return parse
+
+
+def add_sensor_options(parser: argparse.ArgumentParser, detections: list[str]) -> None:
+    """The options of a command that renders a sequence (synth, replay)."""
+    parser.add_argument("--depth", choices=["stereo", "lidar", "mono", "none"], default="stereo", help="depth sensor model (default stereo)")
+    parser.add_argument("--detections", choices=detections, default="simulated", help="detection source (default simulated)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="sequence folder to write (docs/data.md layout)")
+    parser.add_argument("--png-compression", type=int, choices=range(10), metavar="0-9", default=None,
+                        help="zlib level of the flow and depth PNGs: 0 writes and decodes fastest (the tracker reads "
+                        "faster) for about 2.3 times the disk; default OpenCV's (docs/scenes.md)")
+
+
+def render_interrupted(args: argparse.Namespace) -> None:
+    """What Ctrl-C left of a render (synth, replay): nothing half-written in the sequence folder."""
+    print(f"motsfusion-jax {args.command}: interrupted; nothing of this sequence was moved into {args.out} (an earlier "
+          f"render of it is unchanged; the partial one is in {args.out}/.rendering-*, removed by the next run)", file=sys.stderr)

@@ -1,0 +1,45 @@
+"""``motsfusion-jax demo``: every mode on the built-in synthetic street, scored, with pictures."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .common import at_least
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    parser = sub.add_parser("demo", help="run every mode on the built-in synthetic street, score them, draw pictures",
+                            description="Generates the synthetic street (seed 0), tracks it as oracle / 2D / no fill / full / online, "
+                            "prints the paper's table and writes results, metrics and pictures.")
+    parser.add_argument("--out", type=Path, default=Path("motsfusion-demo"), help="output folder (default ./motsfusion-demo)")
+    parser.add_argument("--frames", type=at_least(2), default=100, help="frames of the street, at least 2 (default 100)")
+    parser.add_argument("--seed", type=int, default=0, help="scene and sensor seed (default 0)")
+    parser.add_argument("--no-pictures", action="store_true", help="skip the pictures")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """The main job on the built-in default: every mode on the synthetic street, scored, with pictures."""
+    import time
+
+    from ..demo import run_demo, table_rows
+
+    start = time.perf_counter()
+    metrics = run_demo(args.out, frames=args.frames, seed=args.seed, pictures=not args.no_pictures)
+    print("\n".join(table_rows(metrics)))
+    full = metrics["full"].get("merges", {})
+    if full:
+        print(f"3D merging (full): {full['links']} merges, {full['correct_links']} correct, {full['wrong_links']} wrong; "
+              f"{full['gaps_bridged']} of {full['gaps_detected_both_sides']} full-occlusion gaps bridged "
+              f"(of {full['gaps']}; the others lack a detection on one side)")
+    print(f"wrote {args.out}/ (data/, results/MODE/, metrics.json, table.md, pictures/) in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+def interrupted(args: argparse.Namespace) -> None:
+    """What Ctrl-C left."""
+    print(f"motsfusion-jax demo: interrupted; what {args.out} holds is whole but not every file is there: "
+          f"run the demo again", file=sys.stderr)

@@ -1,0 +1,72 @@
+"""``motsfusion-jax eval``: KITTI MOTS (or, with --boxes, KITTI tracking) results scored against the ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .common import short_list
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    parser = sub.add_parser("eval", help="score KITTI MOTS results (HOTA, sMOTSA, MOTSA, IDS, ...)",
+                            description="Ground truth at GT/instances_txt/SEQ.txt, results at RESULTS/SEQ.txt; metrics from TrackEval.")
+    parser.add_argument("--gt", type=Path, required=True, help="sequence folder with instances_txt/")
+    parser.add_argument("--results", type=Path, required=True, help="folder of KITTI MOTS result files")
+    parser.add_argument("--seqmap", type=Path, help="sequences and frame counts (default: every ground-truth file)")
+    parser.add_argument("--json", type=Path, help="also write every number to this JSON file")
+    parser.add_argument("--boxes", action="store_true",
+                        help="KITTI MOT on boxes instead: ground truth GT/label_02/SEQ.txt, KITTI tracking result files; IDS and IDS*")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Score KITTI MOTS results against the ground truth of a sequence folder."""
+    from ...evaluation import evaluate_mots, summary_table
+    from ...evaluation.mot import REPORTED_BOXES, evaluate_boxes
+    from ...host.errors import FormatError
+    from ...host.textfile import write_text_atomic
+
+    try:
+        if args.boxes:
+            result = evaluate_boxes(args.gt, args.results, seqmap=args.seqmap)
+        else:
+            result = evaluate_mots(args.gt, args.results, seqmap=args.seqmap)
+    except FormatError as err:
+        print(f"motsfusion-jax eval: {err}", file=sys.stderr)
+        return 2
+    print(f"{len(result['sequences'])} sequence(s), {sum(result['sequences'].values())} frames: {args.results}")
+    for line in _provenance_lines(args.results, result["sequences"]):
+        print(line)
+    if args.boxes:
+        print(f"{'class':<12}" + "".join(f"{k:>8}" for k in REPORTED_BOXES))
+        for name, r in [*result["per_class"].items(), ("overall", result["overall"])]:
+            print(f"{name:<12}" + "".join(f"{r[k]:>8.2f}" if isinstance(r[k], float) else f"{r[k]:>8d}" for k in REPORTED_BOXES))
+    else:
+        print(summary_table(result))
+    if args.json:
+        write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _provenance_lines(results: Path, names) -> list[str]:
+    """What made the results being scored, from the details `track` wrote beside them (RESULTS/details/SEQ.json):
+    one line per distinct provenance with the sequences it covers, and the sequences without details."""
+    from ...tracking.provenance import summary
+
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        path = Path(results) / "details" / f"{name}.json"
+        try:
+            found = json.loads(path.read_text()).get("provenance")
+        except (OSError, ValueError):
+            found = None
+        groups.setdefault(summary(found) if found else "", []).append(name)
+    lines = [f"made by {key} ({short_list(seqs)})" for key, seqs in groups.items() if key]
+    if "" in groups:
+        lines.append(f"provenance unknown for {short_list(groups[''])}: no details/SEQ.json with a provenance beside the results")
+    return lines
