@@ -233,11 +233,22 @@ def section_speed() -> list[str]:
     stream = BENCH / "stream_speed.json"
     if stream.is_file():
         st = json.loads(stream.read_text())
-        out += ["", f"The streaming API (`{st['command']}`): `OnlineTracker.step` frame by frame against "
+        out += ["", f"The streaming API (`{st['command']}`; the online mode and the stream are one implementation, the stream adds "
+                f"the checking and copying of each frame's arrays): `OnlineTracker.step` frame by frame against "
                 f"`track_sequence(..., \"online\")` on the same frames held in memory, {st['stream_median']:.1f} against "
                 f"{st['online_median']:.1f} ms/frame (median of the per-round ratios {st['stream_over_online_median']:.2f}), and against "
                 f"the online mode reading the sequence folder as `track --mode online` does, {st['online_disk_median']:.1f} ms/frame "
                 f"(ratio {st['stream_over_online_disk_median']:.2f}); records identical: {yes(st['identical_records'])}."]
+        if "step_ms" in st:
+            out[-1] += (f" A step (one frame in, the decided records out) took {st['step_ms']['median']:.1f} ms (median; 90 % under "
+                        f"{st['step_ms']['p90']:.1f}, the slowest {st['step_ms']['max']:.1f}: a frame that ends long tracklets fits their "
+                        f"pairs), and a frame's records come {st['delay_frames']} frames after it (the output policy's delay).")
+        if "against_version" in st:
+            ratios = st["stream_over_against_online"]
+            out[-1] += (f" Against the online mode of {st['against_version']} (a checkout of its commit), which fused a whole sequence "
+                        f"in one batch before it merged frame by frame: {st['against_online_median']:.1f} ms/frame, the stream "
+                        f"{st['stream_over_against_online_median']:.2f} times it (median of the per-round ratios, range "
+                        f"{min(ratios):.2f} to {max(ratios):.2f}).")
     lof = load(BENCH, "lof_speed")
     out += ["", f"LOF outlier removal (`python benchmarks/lof_speed.py`): {lof['top_k_ms_per_chunk']:.1f} ms per chunk of "
             f"{lof['sets_per_chunk']} point sets in the JAX top-k against {lof['host_ms_per_chunk']:.1f} on the host "

@@ -10,7 +10,7 @@ BLOCKS = re.findall(r"```python\n(.*?)```", API.read_text(), re.S)
 
 
 def test_the_page_has_its_examples():
-    assert len(BLOCKS) == 4
+    assert len(BLOCKS) == 5
 
 
 @pytest.mark.slow

@@ -78,17 +78,72 @@ def test_the_stream_reports_what_the_online_mode_does_frame_by_frame(street):
         tracker.step(*frame_arrays(street, 0)[0])
 
 
-@pytest.mark.slow
-def test_the_example_writes_the_file_track_writes(tmp_path):
-    write_sequence(synth_street(num_frames=12), SensorConfig(), tmp_path / "data", progress=False)
+KITTI = ROOT.parent / "shared" / "kitti"
+
+
+def _example_and_track(root: Path, name: str, out: Path, flag: str) -> tuple[bytes, bytes]:
+    """What ``examples/online_stream.py`` writes for a sequence, and what ``track --mode online`` writes (``flag``:
+    ``--out`` for KITTI MOTS files, ``--boxes-out`` for KITTI tracking files)."""
     from motsfusion_jax.front.cli import main
 
-    assert main(["track", "--seq-root", str(tmp_path / "data"), "--out", str(tmp_path / "track"), "--mode", "online",
-                 "--workers", "1"]) == 0
-    done = subprocess.run([sys.executable, str(ROOT / "examples" / "online_stream.py"), str(tmp_path / "data"), "synth",
-                           str(tmp_path / "stream")], capture_output=True, text=True)
+    assert main(["track", "--seq-root", str(root), flag, str(out / "track"), "--mode", "online", "--workers", "1"]) == 0
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / "online_stream.py"), str(root), name, str(out / "stream")],
+                          capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    assert (tmp_path / "stream" / "synth.txt").read_bytes() == (tmp_path / "track" / "synth.txt").read_bytes()
+    return (out / "stream" / f"{name}.txt").read_bytes(), (out / "track" / f"{name}.txt").read_bytes()
+
+
+@pytest.mark.slow
+def test_the_example_writes_the_file_track_writes_for_masks_with_depth(tmp_path):
+    write_sequence(synth_street(num_frames=12), SensorConfig(), tmp_path / "data", progress=False)
+    stream, track = _example_and_track(tmp_path / "data", "synth", tmp_path, "--out")
+    assert stream == track and len(track.splitlines()) > 20
+
+
+@pytest.mark.slow
+def test_the_example_writes_the_file_track_writes_for_3d_boxes_alone(tmp_path):
+    from test_boxes import write_box_folder
+
+    write_box_folder(tmp_path / "data")
+    stream, track = _example_and_track(tmp_path / "data", "road", tmp_path, "--boxes-out")
+    assert stream == track and len(track.splitlines()) > 20
+    assert all(float(line.split()[15]) > 0 for line in track.decode().splitlines())  # every record carries its 3D box
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (KITTI / "detections" / "pointrcnn").is_dir(), reason=f"real KITTI files not found at {KITTI}")
+def test_the_example_writes_the_file_track_writes_for_masks_with_3d_boxes(tmp_path):
+    from motsfusion_jax.scenes import replay_kitti
+
+    write_sequence(replay_kitti(KITTI, "0012", frames=(0, 40)), SensorConfig(detections="pointrcnn"), tmp_path / "data",
+                   kitti_root=KITTI, progress=False)
+    stream, track = _example_and_track(tmp_path / "data", "0012", tmp_path, "--out")
+    assert stream == track and len(track.splitlines()) > 20
+
+
+def test_a_stream_of_3d_boxes_alone_reports_tracks_with_their_boxes():
+    """The docs' example: a car driving away, missed for three frames, is one track, its boxes in KITTI's frame."""
+    from motsfusion_jax.scenes.synth import SYNTH_CALIB
+
+    tracker = OnlineTracker(SYNTH_CALIB, (375, 1242))
+    records = []
+    for t in range(30):
+        n = 0 if 12 <= t <= 14 else 1
+        car = np.array([[1.6, 1.7, 4.0, 2.0, 1.65, 12.0 + 0.8 * t, -np.pi / 2]])[:n]
+        records += tracker.step(boxes3d=car, class_ids=np.ones(n, int), scores=np.full(n, 0.99), pose=np.eye(4))
+    records += tracker.finish()
+    assert tracker.evidence == "boxes" and {r.track_id for r in records} == {1}
+    detected = [r for r in records if r.score > 0]
+    assert [r.frame for r in detected] == [t for t in range(30) if not 12 <= t <= 14]
+    for r in detected:  # as given: KITTI's reference frame
+        np.testing.assert_allclose(r.box3d[3:6], [2.0, 1.65, 12.0 + 0.8 * r.frame], atol=1e-9)
+        assert r.rle is None and 0 <= r.box[0] < r.box[2] <= 1242
+    with pytest.raises(ValueError, match="frame 30: the tracker has finished"):
+        tracker.step(boxes3d=car, class_ids=[1], scores=[0.99], pose=np.eye(4))
+    fresh = OnlineTracker(SYNTH_CALIB, (375, 1242))
+    fresh.step(boxes3d=car, class_ids=[1], scores=[0.99], pose=np.eye(4))
+    with pytest.raises(ValueError, match="frame 1: every frame gives what the first gave"):
+        fresh.step(["not rle"], [1], [0.99], np.eye(4))
 
 
 @pytest.mark.parametrize("change, message", [

@@ -275,9 +275,9 @@ class OnlineRun:
                               measured_by=self.evidence.name, provenance=made)
 
     def _project(self, t: int, previous: list[Tracklet], new: list[Tracklet]) -> dict[int, np.ndarray]:
-        """Frame t's world points in one call: those of the frame pairs (t - 1, t) of the tracklets active at t - 1,
-        filtered and fitted on a worker thread while the next frames' stages run (a tracklet's pairs are waited for
-        when it ends), and the first-frame points of the tracklets starting at t (returned by tracklet id)."""
+        """Frame t's world points in one call: those of the frame pairs (t - 1, t) of the tracklets active at t - 1
+        (kept until their tracklet ends), and the first-frame points of the tracklets starting at t (returned by
+        tracklet id)."""
         # a one-frame tracklet's fused points are its first frame's: the pairs leave them out
         groups = [(t - 1, [e for e in fusion.frame_entries(previous, t - 1) if e[3] is not None])] if t > 0 else []
         groups.append((t, [(t, tr.id, tr, None) for tr in sorted(new, key=lambda tr: tr.id)]))
@@ -333,8 +333,8 @@ class OnlineRun:
         self.merge.extrapolations.update(merging.extrapolate_ends(ends, self.horizon, self.merge.model))
 
     def _fused(self, ended: list[Tracklet], covariances: bool = True) -> dict[int, TrackletMotion]:
-        """The tracklets' motions from their fitted pairs (each fitted when its second frame came), as whole-sequence
-        fusion makes them."""
+        """The tracklets' motions from their pairs, filtered and fitted now in one batch, as whole-sequence fusion
+        makes them."""
         rows = self._fit_pairs([pair for tr in ended for pair in self.pairs.pop(tr.id, [])])
         padded = bucket(len(rows), 64)
         shape = rows[0][2].shape if rows else (1, 3)

@@ -192,6 +192,10 @@ class OnlineTracker:
             raise ValueError(f"frame {t}: class_ids and scores are needed (one per detection)")
         if masks is None and boxes3d is None:
             raise ValueError(f"frame {t}: give the detections' masks, their 3D boxes (boxes3d), or both")
+        if self.frames is not None and ((masks is not None) != ("masks" in self.frames.inputs)
+                                        or (boxes3d is not None) != ("boxes3d" in self.frames.inputs)):
+            had = " and ".join(sorted({"masks", "boxes3d"} & self.frames.inputs))
+            raise ValueError(f"frame {t}: every frame gives what the first gave ({had})")
         pose = self._pose(t, pose)
         n = len(np.asarray(class_ids).reshape(-1))
         boxes3d = self._boxes3d(t, boxes3d, n)
@@ -216,9 +220,6 @@ class OnlineTracker:
             flows.append(None if value is None else Flow.marked(value.astype(np.float32)))
         if self.frames is None:
             self._start(masks is not None, boxes3d is not None, depth is not None)
-        elif (masks is not None) != ("masks" in self.frames.inputs) or (boxes3d is not None) != ("boxes3d" in self.frames.inputs):
-            had = " and ".join(sorted({"masks", "boxes3d"} & self.frames.inputs))
-            raise ValueError(f"frame {t}: every frame gives what the first gave ({had})")
         self.frames.add(detections, pose, depth, *flows)
         return self.run.step(t)
 
