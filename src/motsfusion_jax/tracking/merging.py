@@ -450,11 +450,15 @@ class OnlineMerger:
                  whole_centres: bool = False):
         self.merge, self.config, self.recovery, self.rec, self.fill, self.whole_centres = merge, config, recovery, recoverer, fill, whole_centres
         self.active: dict[int, OnlineTrack] = {}
+        self.retired: list[OnlineTrack] = []  # tracks too long unseen to be linked or filled again
 
     def step(self, t: int, new: list[Tracklet]) -> list[tuple[OnlineTrack, FillEntry]]:
         """Frame t: link the tracklets starting at t to the waiting tracks, then fill every track not seen at t;
         the fills made at t, as ``(track, fill entry)``."""
         config, merge, ends, rec = self.config, self.merge, self.merge.ends, self.rec
+        horizon = max(config.max_gap, self.recovery.max_extension)
+        for root in [root for root, tk in self.active.items() if t - tk.last.end > horizon]:
+            self.retired.append(self.active.pop(root))
         new = sorted(new, key=lambda tr: tr.id)
         waiting = [tk for tk in self.active.values() if tk.last.end < t and t - tk.last.end <= config.max_gap and self._ended(tk)]
         pairs = [(self._latest_ends(tk), ends[b.id]) for tk in waiting for b in new if tk.last.class_id == b.class_id and b.id in ends]
@@ -525,7 +529,7 @@ class OnlineMerger:
         for tr in tracklets:
             self.merge.track_of.setdefault(tr.id, tr.id)
         recovered = []
-        for tk in sorted(self.active.values(), key=lambda t: t.root):
+        for tk in sorted([*self.active.values(), *self.retired], key=lambda t: t.root):
             if tk.fills:
                 tr = RecoveredTracklet.of(next_id, tk.last.class_id, tk.fills)
                 self.merge.track_of[tr.id] = tk.root

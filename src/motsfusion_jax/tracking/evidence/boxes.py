@@ -52,6 +52,7 @@ BOX_BUCKET = 1024  # boxes of one core call are padded to a power of two, at lea
 #: KITTI training sequence's pairs
 BOX_PAIR_BUCKET = 8192
 CORNERS = 8
+CORNER_BUCKET = 64  # the boxes of one corners call are padded to a power of two, at least this (the online mode's frame has a few)
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,7 +112,7 @@ def _corners(centres, headings, dims):
 def corners_of(boxes: list[tuple[np.ndarray, float, np.ndarray]]) -> list[np.ndarray]:
     """Each ``(centre, heading, dims)`` box's 8 world corners, one core call (padded to a power of two)."""
     n = len(boxes)
-    size = bucket(n, BOX_BUCKET)
+    size = bucket(n, CORNER_BUCKET)
     centres = np.zeros((size, 3), np.float32)
     headings = np.zeros(size, np.float32)
     dims = np.ones((size, 3), np.float32)
