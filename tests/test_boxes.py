@@ -447,3 +447,16 @@ def test_a_missed_box_tracklet_claims_its_detections_against_its_neighbour():
         (0, 6): {12.0}, (0, 5): {12.45}, (7, 11): {12.45}, (8, 11): {12.0}}
     with pytest.raises(ValueError, match="box_claim_frames must be a whole number of frames, at least 0"):
         TrackletConfig(box_claim_frames=-1)
+
+
+def test_modes_sharing_a_cache_each_track_as_alone(folder):
+    """Several modes and settings on one sequence with one cache (as the demo and the experiments run them) give what
+    each gives alone: a stage reused from the cache is the same, and no run inherits another's per-tracklet state."""
+    seq = Sequence.load(folder, "road")
+    alone = {mode: track_sequence(seq, mode, _configs(confirmation=POLICY_OFF)) for mode in ("online", "full")}
+    cache: dict = {}
+    for _ in range(2):
+        for mode in ("2d", "online", "nofill", "online", "full"):
+            shared = track_sequence(seq, mode, _configs(confirmation=POLICY_OFF), cache=cache)
+            if mode in alone:
+                assert shared.tracks.records == alone[mode].tracks.records, mode

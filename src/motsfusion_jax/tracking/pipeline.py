@@ -92,8 +92,7 @@ def track_sequence(seq: Sequence, mode: str = "full", config: TrackerConfig | No
         raise ValueError(f"sequence {seq.name}: mode oracle associates masks to the ground truth's; {evidence.name} evidence cannot "
                          "(track it with --evidence depth, or choose another mode)")
     if mode == "online":
-        return track_online(seq, config, cache.setdefault(("evidence", key), evidence), models, segmenter=segmenter, fit=fit,
-                            progress=progress)
+        return track_online(seq, config, evidence, models, segmenter=segmenter, fit=fit, progress=progress)
     clock = Clock()
     motions = merge = None
     recovered: list[RecoveredTracklet] = []
