@@ -146,6 +146,19 @@ def test_a_stream_of_3d_boxes_alone_reports_tracks_with_their_boxes():
         fresh.step(["not rle"], [1], [0.99], np.eye(4))
 
 
+@pytest.mark.parametrize("size, message", [
+    ((1242, 375), r"image_size must be \(height, width\): .* give image_size=\(375, 1242\)"),
+    ((375.5, 1242), r"two positive integers; got \(375.5, 1242\)"),
+    ((0, 1242), "two positive integers"),
+    ((375,), "two positive integers"),
+])
+def test_an_image_size_in_the_wrong_order_or_of_bad_numbers_is_refused(size, message):
+    from motsfusion_jax.scenes.synth import SYNTH_CALIB
+
+    with pytest.raises(ValueError, match=message):
+        OnlineTracker(SYNTH_CALIB, size)
+
+
 @pytest.mark.parametrize("change, message", [
     (lambda a, k, h, w: ((np.zeros((len(a[1]), h, w + 1), bool),) + a[1:], k), r"frame 0: masks must be a \(\d+, 375, 1242\) boolean array"),
     (lambda a, k, h, w: ((["not rle"] * len(a[1]),) + a[1:], k), r"frame 0: masks\[0\] is not an RLE of a 375x1242 mask"),

@@ -81,6 +81,24 @@ class FrameBuffer:
         return None
 
 
+def checked_image_size(image_size, calib: Calibration) -> tuple[int, int]:
+    """``(height, width)`` as two positive integers; a pair in the other order (the calibration's principal
+    point lies inside the image only with height and width swapped) is refused, naming the order expected."""
+    try:
+        h, w = (int(v) for v in image_size)
+        whole = all(float(v) == int(v) for v in image_size)
+    except (TypeError, ValueError):
+        raise ValueError(f"image_size must be (height, width), two positive integers; got {image_size!r}") from None
+    if not whole or h <= 0 or w <= 0:
+        raise ValueError(f"image_size must be (height, width), two positive integers; got {image_size!r}")
+    cx, cy = float(calib.K[0, 2]), float(calib.K[1, 2])
+    if not (0 <= cx <= w and 0 <= cy <= h) and (0 <= cx <= h and 0 <= cy <= w):
+        raise ValueError(f"image_size must be (height, width): the calibration's principal point ({cx:.1f}, {cy:.1f}) "
+                         f"lies outside a {w}-wide, {h}-high image but inside a {h}-wide, {w}-high one; "
+                         f"give image_size=({w}, {h})")
+    return h, w
+
+
 class OnlineTracker:
     """The online tracker, fed frame by frame with plain arrays.
 
@@ -100,7 +118,7 @@ class OnlineTracker:
         enable_compilation_cache()
         if not isinstance(calib, Calibration):
             raise ValueError(f"calib must be a Calibration (host.formats.kitti.read_calibration), got {type(calib).__name__}")
-        self.calib, self.image_size, self.name = calib, tuple(image_size), name
+        self.calib, self.image_size, self.name = calib, checked_image_size(image_size, calib), name
         self.config = config or TrackerConfig()
         self.models = resolve(self.config, motion=model)
         self.segmenter, self.make_evidence = segmenter, evidence
