@@ -249,6 +249,12 @@ def section_speed() -> list[str]:
                         f"in one batch before it merged frame by frame: {st['against_online_median']:.1f} ms/frame, the stream "
                         f"{st['stream_over_against_online_median']:.2f} times it (median of the per-round ratios, range "
                         f"{min(ratios):.2f} to {max(ratios):.2f}).")
+        if "against_stream_median" in st:
+            ratios = st["stream_over_against_stream"]
+            out[-1] += (f" Its stream, which kept a second implementation of the online mode: {st['against_stream_median']:.1f} "
+                        f"ms/frame, this stream {st['stream_over_against_stream_median']:.2f} times it (range {min(ratios):.2f} to "
+                        f"{max(ratios):.2f}). The difference to that online mode is mostly stage 2's outlier filter (LOF), "
+                        f"which a stream runs on the frames as they come instead of in one batch over the sequence.")
     lof = load(BENCH, "lof_speed")
     out += ["", f"LOF outlier removal (`python benchmarks/lof_speed.py`): {lof['top_k_ms_per_chunk']:.1f} ms per chunk of "
             f"{lof['sets_per_chunk']} point sets in the JAX top-k against {lof['host_ms_per_chunk']:.1f} on the host "

@@ -7,7 +7,7 @@
   program's camera, detector, flow and depth would hand them over), then `finish`;
 - with ``--against CHECKOUT``: that checkout's online mode in memory too (``track_sequence`` of another
   version of the package, imported beside this one as `pipeline_speed.other_version` does), the baseline the
-  stream's cost is measured against.
+  stream's cost is measured against, and that version's stream where it has one (its ``OnlineTracker``).
 
 The online mode and the stream are one implementation (`tracking.pipeline.OnlineRun`): the stream adds the
 checking and copying of each frame's arrays.  The street is written to a scratch folder first (the folder's
@@ -67,6 +67,9 @@ def main(argv=None) -> int:
         print(f"against {args.against}: its online mode {report['against_online_median']:.1f} ms/frame in memory; the stream over it "
               f"{report['stream_over_against_online_median']:.3f} (median of the per-round ratios, range "
               f"{min(report['stream_over_against_online']):.3f} to {max(report['stream_over_against_online']):.3f})")
+        if "against_stream_median" in report:
+            print(f"against {args.against}: its stream {report['against_stream_median']:.1f} ms/frame; this stream over it "
+                  f"{report['stream_over_against_stream_median']:.3f}")
     write_report(output_path(args, "stream_speed"), report)
     return 0
 
@@ -100,6 +103,16 @@ def measure(root: str, name: str, repeats: int, against: Path | None = None) -> 
         other_seq = importlib.import_module("motsfusion_against.host.sequence").Sequence.load(root, name).in_memory()
         other_configs = other["tracking"].load_config(None)
         runs["against_online"] = lambda: mots_text(other["tracking"].track_sequence(other_seq, "online", other_configs).tracks.to_mots_records())
+        other_stream = getattr(importlib.import_module("motsfusion_against"), "OnlineTracker", None)
+        if other_stream is not None:  # that version's streaming tracker, fed the same frames
+            other_tracks = importlib.import_module("motsfusion_against.host.sequence").Tracks
+
+            def against_stream() -> str:
+                tracker = other_stream(other_seq.calib, other_seq.image_size, other_configs, name=seq.name)
+                records = [r for a, k in frames for r in tracker.step(*a, **k)] + tracker.finish()
+                return mots_text(other_tracks(seq.name, seq.num_frames, tuple(records)).to_mots_records())
+
+            runs["against_stream"] = against_stream
     texts = {run: how() for run, how in runs.items()}  # also compiles each
     times = {run: [] for run in runs}
     for _ in range(repeats):
@@ -129,6 +142,9 @@ def measure(root: str, name: str, repeats: int, against: Path | None = None) -> 
         report["against_version"] = done.stdout.strip() if done.returncode == 0 else "another checkout"
         report["stream_over_against_online"] = [s / o for s, o in zip(times["stream"], times["against_online"])]
         report["stream_over_against_online_median"] = ratio("against_online")
+        if "against_stream" in times:
+            report["stream_over_against_stream"] = [s / o for s, o in zip(times["stream"], times["against_stream"])]
+            report["stream_over_against_stream_median"] = ratio("against_stream")
     return report
 
 
