@@ -189,7 +189,7 @@ def test_track_on_a_box_folder_writes_boxes_and_says_why_no_mots_file(folder, tm
     assert not out.exists()
     assert main(["track", "--seq-root", str(folder), "--out", str(out), "--boxes-out", str(boxes), "--workers", "1"]) == 0
     said = capsys.readouterr()
-    assert "tracked from their 3D boxes" in said.err and "no MOTS file" in said.out
+    assert "tracked from their 3D boxes (box evidence: they lack the masks" in said.err and "no MOTS file" in said.out
     assert (boxes / "road.txt").is_file() and (out / "details" / "road.json").is_file() and not (out / "road.txt").exists()
     assert main(["eval", "--gt", str(folder), "--results", str(boxes), "--boxes"]) == 0
     assert main(["track", "--seq-root", str(folder), "--out", str(out), "--boxes-out", str(boxes), "--resume"]) == 0

@@ -112,13 +112,15 @@ def test_the_example_writes_the_file_track_writes_for_3d_boxes_alone(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not (KITTI / "detections" / "pointrcnn").is_dir(), reason=f"real KITTI files not found at {KITTI}")
-def test_the_example_writes_the_file_track_writes_for_masks_with_3d_boxes(tmp_path):
+def test_the_example_writes_the_file_track_writes_for_masks_with_3d_boxes(tmp_path, capsys):
     from motsfusion_jax.scenes import replay_kitti
 
     write_sequence(replay_kitti(KITTI, "0012", frames=(0, 40)), SensorConfig(detections="pointrcnn"), tmp_path / "data",
                    kitti_root=KITTI, progress=False)
     stream, track = _example_and_track(tmp_path / "data", "0012", tmp_path, "--out")
     assert stream == track and len(track.splitlines()) > 20
+    said = capsys.readouterr().err  # every input is there: the note gives auto's reason, not a missing input
+    assert 'evidence = "auto" takes a 3D detector\'s boxes' in said and "they lack" not in said
 
 
 def test_a_stream_of_3d_boxes_alone_reports_tracks_with_their_boxes():

@@ -141,9 +141,18 @@ def job_of(args: argparse.Namespace) -> TrackJob | int:
             print(problem, file=sys.stderr)
         return fail(f"{len(problems)} problem(s) in the input of {len(names)} sequence(s), nothing tracked "
                     f"(motsfusion-jax validate {args.seq_root} checks every file)")
-    if boxed:
-        why = "" if requested == "boxes" else ": they lack the masks, flow or depth the paper's fusion reads"
-        notes.append(f"{short_list(boxed)}: tracked from their 3D boxes (box evidence{why}; docs/tracking.md)")
+    if boxed and requested == "boxes":
+        notes.append(f"{short_list(boxed)}: tracked from their 3D boxes (box evidence; docs/tracking.md)")
+    elif boxed:
+        lacking = [name for name in boxed if {"masks", "depth", "flow"} - inputs[name]]
+        complete = [name for name in boxed if name not in lacking]
+        if lacking:
+            notes.append(f"{short_list(lacking)}: tracked from their 3D boxes (box evidence: they lack the masks, flow or depth "
+                         "the paper's fusion reads; docs/tracking.md)")
+        if complete:
+            notes.append(f"{short_list(complete)}: tracked from their 3D boxes (box evidence: [fusion] evidence = \"auto\" takes "
+                         "a 3D detector's boxes where the detections carry them; --evidence depth measures objects by the "
+                         "depth under their masks, as the paper does; docs/tracking.md)")
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
     return TrackJob(args.seq_root, tuple(names), args.mode, config, args.boxes_out if args.out is None else args.out,
