@@ -198,6 +198,7 @@ def test_track_on_a_box_folder_writes_boxes_and_says_why_no_mots_file(folder, tm
 
 @pytest.mark.parametrize("line, message", [
     ("0,2,10,20,30,40,5.0", "the 3D fields are absent"),
+    ("0,2,10,20,30,40,5.0,1.5,1.6,3.9,2.0,1.6", "rotation_y, alpha); missing: z, rotation_y, alpha"),
     ("0,2,10,20,30,40,5.0,1.5,1.6,3.9,2.0,1.6,nan,-1.57,0.0", "column 13 (z) must be finite"),
     ("0,2,10,20,30,40,5.0,-1.5,1.6,3.9,2.0,1.6,12.0,-1.57,0.0", "column 8 (h, metres) must be in (0, 30]"),
     ("0,2,10,20,30,40,5.0,1.5,1.6,0.0,2.0,1.6,12.0,-1.57,0.0", "column 10 (l, metres) must be in (0, 30]"),

@@ -325,9 +325,13 @@ def read_pointrcnn(path: str | Path, *, num_frames: int | None = None) -> list[P
     out = []
     for number, fields in lines(path, sep=","):
         line = Line(path, number, fields)
-        if 7 <= len(fields) < 15:
+        if len(fields) == 7:  # frame, class, the 2D box and the score: a 2D detector's line
             raise line.error(f"the 3D fields are absent: a PointRCNN line has 15 columns ({POINTRCNN_COLUMNS}), "
-                             f"this one {len(fields)}")
+                             "this one the first 7")
+        if 7 < len(fields) < 15:
+            missing = POINTRCNN_COLUMNS.split(", ")[len(fields):]
+            raise line.error(f"the line is short: {len(fields)} of the 15 columns of a PointRCNN line ({POINTRCNN_COLUMNS}); "
+                             f"missing: {', '.join(missing)}")
         line.expect_columns(15, what=f"a PointRCNN line ({POINTRCNN_COLUMNS})")
         frame = line.int(0, "frame", minimum=0)
         class_id = line.int(1, "class")
