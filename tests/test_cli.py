@@ -94,3 +94,16 @@ def test_persistent_compilation_cache_folder_follows_the_environment(tmp_path):
     off = tmp_path / "off"
     assert _compile_something({"MOTSFUSION_CACHE": "", "XDG_CACHE_HOME": str(off)}, tmp_path) == "None"
     assert not off.exists()
+
+
+def test_replay_of_an_absent_sequence_lists_those_there_and_the_one_meant(tmp_path, capsys):
+    (tmp_path / "poses").mkdir()
+    for name in ("0001", "0017"):
+        (tmp_path / "poses" / f"{name}.txt").write_text("")
+    assert main(["replay", "--kitti-root", str(tmp_path), "--seq", "17", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "no sequence 17" in err and "the sequences there: 0001, 0017; did you mean 0017?" in err
+    assert main(["replay", "--kitti-root", str(tmp_path), "--seq", "0002", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "the sequences there: 0001, 0017)" in err and "did you mean" not in err
+    assert not (tmp_path / "out").exists()

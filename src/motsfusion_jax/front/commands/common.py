@@ -43,6 +43,21 @@ def kitti_root(args: argparse.Namespace, command: str) -> Path | None:
     return Path(root)
 
 
+def missing_sequence(name: str, there: list[str]) -> str:
+    """What to say of a sequence ``name`` that is not among ``there``: the sequences there, and the one meant
+    (``0017`` for ``17``; for a name not a number, the closest spelling)."""
+    import difflib
+
+    if not there:
+        return "there are no sequences there"
+    if name.isdigit():  # a number names one sequence, written with its leading zeros (no spelling is near another)
+        near = [n for n in there if n.isdigit() and int(n) == int(name)]
+    else:
+        near = difflib.get_close_matches(name, there, n=1)
+    said = f"the sequences there: {short_list(there, 12)}"
+    return said + (f"; did you mean {near[0]}?" if near else "")
+
+
 def short_list(names: list[str], shown: int = 4) -> str:
     """``0000, 0001, 0003 and 9 more``."""
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_kitti_root, add_sensor_options, kitti_root, render_interrupted, report_scene, sensor_config
+from .common import (add_kitti_root, add_sensor_options, kitti_root, missing_sequence, render_interrupted, report_scene,
+                     sensor_config)
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -31,7 +32,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     poses = root / "poses" / f"{args.seq}.txt"
     if not poses.is_file():
-        print(f"motsfusion-jax replay: no sequence {args.seq} under {root} ({poses} is missing)", file=sys.stderr)
+        there = sorted(p.stem for p in (root / "poses").glob("*.txt"))
+        print(f"motsfusion-jax replay: no sequence {args.seq} under {root} ({poses} is missing; "
+              f"{missing_sequence(args.seq, there)})", file=sys.stderr)
         return 2
     try:
         frames = parse_frame_range(args.frames, len(read_poses(poses)))
