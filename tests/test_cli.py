@@ -107,3 +107,17 @@ def test_replay_of_an_absent_sequence_lists_those_there_and_the_one_meant(tmp_pa
     err = capsys.readouterr().err
     assert "the sequences there: 0001, 0017)" in err and "did you mean" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_eval_on_ground_truth_of_the_other_layout_names_the_option_to_give(tmp_path, capsys):
+    boxes, masks, results = tmp_path / "boxes", tmp_path / "masks", tmp_path / "results"
+    (boxes / "label_02").mkdir(parents=True)
+    (boxes / "label_02" / "0001.txt").write_text("")
+    (masks / "instances_txt").mkdir(parents=True)
+    (masks / "instances_txt" / "0001.txt").write_text("")
+    results.mkdir()
+    assert main(["eval", "--gt", str(boxes), "--results", str(results)]) == 2
+    assert "holds KITTI tracking labels: give --boxes" in capsys.readouterr().err
+    assert main(["eval", "--boxes", "--gt", str(masks), "--results", str(results)]) == 2
+    err = capsys.readouterr().err
+    assert "label_02: no ground-truth sequences found" in err and "leave out --boxes" in err and "Traceback" not in err

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from ..host.errors import FormatError
 from ..host.formats.kitti import read_tracking_labels
 from ..host.textfile import check_strict_lines
 from .mots import CLASS_NAMES, check_results_present, quiet, sequence_lengths
@@ -145,6 +146,8 @@ def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: l
     if sequences is None and seqmap is None:
         sequences = sorted(p.stem for p in (gt_root / "label_02").glob("*.txt"))
     lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None)
+    if not lengths:
+        raise FormatError(gt_root / "label_02", "no ground-truth sequences found (KITTI tracking labels, label_02/SEQ.txt)")
     loaded = load_box_sequences(gt_root, results_dir, lengths)
     hota, clear = _box_metrics()
     per_class, per_sequence, pooled = {}, {}, {}

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             result = evaluate_mots(args.gt, args.results, seqmap=args.seqmap)
     except FormatError as err:
-        print(f"motsfusion-jax eval: {err}", file=sys.stderr)
+        print(f"motsfusion-jax eval: {err}{_other_layout(args)}", file=sys.stderr)
         return 2
     print(f"{len(result['sequences'])} sequence(s), {sum(result['sequences'].values())} frames: {args.results}")
     for line in _provenance_lines(args.results, result["sequences"]):
@@ -51,6 +51,17 @@ def run(args: argparse.Namespace) -> int:
         write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
+
+
+def _other_layout(args: argparse.Namespace) -> str:
+    """A hint where the ground truth is in the layout of the other scoring: KITTI tracking labels (label_02/)
+    without --boxes, KITTI MOTS instances (instances_txt/) with it."""
+    label, instances = Path(args.gt) / "label_02", Path(args.gt) / "instances_txt"
+    if not args.boxes and not instances.is_dir() and label.is_dir():
+        return f" ({label} holds KITTI tracking labels: give --boxes to score KITTI tracking box results against them)"
+    if args.boxes and not label.is_dir() and instances.is_dir():
+        return f" ({instances} holds KITTI MOTS ground truth: leave out --boxes to score KITTI MOTS results against it)"
+    return ""
 
 
 def _provenance_lines(results: Path, names) -> list[str]:
