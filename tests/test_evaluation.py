@@ -142,6 +142,26 @@ def test_a_gap_is_bridged_only_when_the_same_result_id_holds_both_sides(tmp_path
     assert bridged_gaps(frames, gaps, class_id=2) == {"gaps": 1, "detected_both_sides": 0, "bridged": 0}
 
 
+def test_a_class_without_ground_truth_is_reported_as_such_not_as_a_score(tmp_path, capsys):
+    from motsfusion_jax.evaluation import marked_without_ground_truth, summary_table
+    from motsfusion_jax.front.cli import main
+
+    # cars only in the ground truth; one false pedestrian
+    r = _case(tmp_path, [((0, 1001, 1), _square(0, 0))], [((0, 1, 1), _square(0, 0)), ((0, 2002, 2), _square(10, 10))], 1)
+    assert r["per_class"]["pedestrian"]["sMOTSA"] < 0  # TrackEval's number: minus the false positives
+    marked = marked_without_ground_truth(r)
+    ped, car = marked["per_class"]["pedestrian"], marked["per_class"]["car"]
+    assert ped["HOTA"] is None and ped["sMOTSA"] is None and ped["LocA"] is None and (ped["FP"], ped["TP"]) == (1, 0)
+    assert car == r["per_class"]["car"] and marked["per_sequence"]["pedestrian"]["s"]["HOTA"] is None
+    table = summary_table(r)
+    assert "pedestrian    no ground truth in these sequences (1 false positives)" in table and "-100.00" not in table
+    out = tmp_path / "m.json"
+    assert main(["eval", "--gt", str(tmp_path), "--results", str(tmp_path / "res"), "--seqmap", str(tmp_path / "map.seqmap"),
+                 "--json", str(out)]) == 0
+    assert "no ground truth" in capsys.readouterr().out
+    assert json.loads(out.read_text())["per_class"]["pedestrian"]["HOTA"] is None
+
+
 def test_eval_command_prints_and_writes_json(scored, tmp_path):
     root, trackers = scored
     out = tmp_path / "m.json"

@@ -9,6 +9,6 @@ results (MOTA with KITTI's and MOTChallenge's ID switches, MOTP, HOTA).
 
 from ..host.results import write_tracking_results
 from .mot import evaluate_boxes
-from .mots import CLASS_NAMES, evaluate_mots, summary_table
+from .mots import CLASS_NAMES, evaluate_mots, marked_without_ground_truth, summary_table
 
-__all__ = ["CLASS_NAMES", "evaluate_boxes", "evaluate_mots", "summary_table", "write_tracking_results"]
+__all__ = ["CLASS_NAMES", "evaluate_boxes", "evaluate_mots", "marked_without_ground_truth", "summary_table", "write_tracking_results"]

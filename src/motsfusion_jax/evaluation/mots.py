@@ -213,10 +213,27 @@ def evaluate_mots(gt_root: str | Path, results_dir: str | Path, *, sequences: li
     }
 
 
-def summary_table(result: dict) -> str:
-    """The per-class and overall table a person reads."""
-    head = f"{'class':<12}" + "".join(f"{k:>8}" for k in REPORTED)
+def marked_without_ground_truth(result: dict) -> dict:
+    """``result`` (`evaluate_mots`, `evaluate_boxes`) with ``None`` for every score of a row whose class has no
+    ground truth in its sequences (no TP and no FN): TrackEval gives such a row HOTA 0 and LocA 100, or an sMOTSA
+    of minus its false positives, numbers that are no score.  The counts (TP, FP, FN, IDS) are kept."""
+    def mark(row: dict) -> dict:
+        if row["TP"] + row["FN"] > 0:
+            return row
+        return {k: None if isinstance(v, float) else v for k, v in row.items()}
+
+    return {**result, "per_class": {c: mark(r) for c, r in result["per_class"].items()}, "overall": mark(result["overall"]),
+            "per_sequence": {c: {s: mark(r) for s, r in seqs.items()} for c, seqs in result["per_sequence"].items()}}
+
+
+def summary_table(result: dict, columns: tuple[str, ...] = REPORTED) -> str:
+    """The per-class and overall table a person reads; a class without ground truth in the scored sequences
+    says so (and how many false positives it has) instead of showing numbers that are no score."""
+    head = f"{'class':<12}" + "".join(f"{k:>8}" for k in columns)
     rows = [head]
     for name, r in [*result["per_class"].items(), ("overall", result["overall"])]:
-        rows.append(f"{name:<12}" + "".join(f"{r[k]:>8.2f}" if isinstance(r[k], float) else f"{r[k]:>8d}" for k in REPORTED))
+        if r["TP"] + r["FN"] == 0:
+            rows.append(f"{name:<12}  no ground truth in these sequences ({r['FP']} false positives)")
+            continue
+        rows.append(f"{name:<12}" + "".join(f"{r[k]:>8.2f}" if isinstance(r[k], float) else f"{r[k]:>8d}" for k in columns))
     return "\n".join(rows)

@@ -25,7 +25,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Score KITTI MOTS results against the ground truth of a sequence folder."""
-    from ...evaluation import evaluate_mots, summary_table
+    from ...evaluation import evaluate_mots, marked_without_ground_truth, summary_table
     from ...evaluation.mot import REPORTED_BOXES, evaluate_boxes
     from ...host.errors import FormatError
     from ...host.textfile import write_text_atomic
@@ -41,14 +41,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(result['sequences'])} sequence(s), {sum(result['sequences'].values())} frames: {args.results}")
     for line in _provenance_lines(args.results, result["sequences"]):
         print(line)
-    if args.boxes:
-        print(f"{'class':<12}" + "".join(f"{k:>8}" for k in REPORTED_BOXES))
-        for name, r in [*result["per_class"].items(), ("overall", result["overall"])]:
-            print(f"{name:<12}" + "".join(f"{r[k]:>8.2f}" if isinstance(r[k], float) else f"{r[k]:>8d}" for k in REPORTED_BOXES))
-    else:
-        print(summary_table(result))
-    if args.json:
-        write_text_atomic(args.json, json.dumps(result, indent=2) + "\n")
+    print(summary_table(result, REPORTED_BOXES) if args.boxes else summary_table(result))
+    if args.json:  # a class without ground truth has null scores (marked_without_ground_truth)
+        write_text_atomic(args.json, json.dumps(marked_without_ground_truth(result), indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
 
