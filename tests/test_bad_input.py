@@ -336,7 +336,12 @@ def test_track_checks_its_output_paths_and_every_listed_sequence_first(street, t
     seqmap.write_text("synth empty 000000 000003\nmissing empty 000000 000003\n")
     assert _track(root, tmp_path / "res", "--seqmap", str(seqmap)) == 2
     err = capsys.readouterr().err
-    assert "calib/missing.txt: missing: sequence missing needs its calibration" in err and "nothing tracked" in err
+    assert "names 1 sequence(s)" in err and "(missing: no calib/ or poses/ file); the sequences there: synth" in err
+    shutil.copy(root / "calib" / "synth.txt", root / "calib" / "half.txt")  # a sequence begun: its every file is checked
+    seqmap.write_text("synth empty 000000 000003\nhalf empty 000000 000003\n")
+    assert _track(root, tmp_path / "res", "--seqmap", str(seqmap)) == 2
+    err = capsys.readouterr().err
+    assert "poses/half.txt: missing: sequence half needs its camera poses" in err and "nothing tracked" in err
     assert not (tmp_path / "res").exists()
 
 

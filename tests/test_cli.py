@@ -121,3 +121,15 @@ def test_eval_on_ground_truth_of_the_other_layout_names_the_option_to_give(tmp_p
     assert main(["eval", "--boxes", "--gt", str(masks), "--results", str(results)]) == 2
     err = capsys.readouterr().err
     assert "label_02: no ground-truth sequences found" in err and "leave out --boxes" in err and "Traceback" not in err
+
+
+def test_track_on_a_seqmap_naming_an_absent_sequence_says_so_and_names_the_one_meant(tmp_path, capsys):
+    for d in ("calib", "poses"):
+        (tmp_path / "root" / d).mkdir(parents=True)
+        (tmp_path / "root" / d / "0017.txt").write_text("")
+    (tmp_path / "map.seqmap").write_text("17 empty 000000 000002\n")
+    assert main(["track", "--seq-root", str(tmp_path / "root"), "--seqmap", str(tmp_path / "map.seqmap"),
+                 "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "names 1 sequence(s)" in err and "(17: no calib/ or poses/ file)" in err and "did you mean 0017?" in err
+    assert "validate" not in err and not (tmp_path / "out").exists()
