@@ -43,12 +43,19 @@ def to_tracks(tracklets, seq_name: str, num_frames: int, image_size: tuple[int, 
         for (score, k, class_id, mask, box, box3d), rle in zip(entries, kept):
             if mask is not None and rle is None:
                 continue  # every pixel went to other masks
-            if box3d is not None:
-                box3d = np.array(box3d, float)
-                box3d[3:6] -= reference_offset
-                box3d = tuple(float(v) for v in box3d)
-            records.append(TrackRecord(frame, new_id[k], class_id, score, box, rle, (height, width), box3d))
+            records.append(TrackRecord(frame, new_id[k], class_id, score, box, rle, (height, width),
+                                       reference_box3d(box3d, reference_offset)))
     return Tracks(seq_name, num_frames, tuple(sorted(records, key=lambda r: (r.frame, r.track_id))))
+
+
+def reference_box3d(box3d, reference_offset: np.ndarray) -> tuple | None:
+    """A 3D box ``h, w, l, x, y, z, rotation_y`` of the left colour camera's frame in KITTI's reference frame, as a
+    record carries it (`Calibration.reference_offset`); None stays None."""
+    if box3d is None:
+        return None
+    box3d = np.array(box3d, float)
+    box3d[3:6] -= reference_offset
+    return tuple(float(v) for v in box3d)
 
 
 def separate_masks(masks: list, image_size: tuple[int, int], depth_of=None, frame: int = 0) -> list:

@@ -37,7 +37,7 @@ from .confirmation import TrackEvidence, confirmed_tracks, mask_areas, reported,
 from .evidence import Models, evidence_for, resolve
 from .fusion import PairFit, batched_fit
 from .oracle import oracle_tracklets
-from .output import depth_reader, separated_rles, to_tracks
+from .output import depth_reader, reference_box3d, separated_rles, to_tracks
 from .records import CLASSES, FILL_FEATURES, MergeResult, PairToFit, RecoveredTracklet, TrackletEnds, Tracklet, TrackletMotion
 from .result import TrackingResult, fill_entries
 from .segmenters import Segmenter
@@ -265,8 +265,7 @@ class OnlineRun:
         tracklets = self.builder.finish()
         recovered = self.merger.finish(tracklets, max((tr.id for tr in tracklets), default=0) + 1)
         track_ids = {tr.id: self.ids[self.merge.track_of[tr.id]] for tr in tracklets + recovered}
-        evidence = {tid: TrackEvidence(c, np.asarray(f, int), np.asarray(s, float), np.asarray(a, float))
-                    for tid, (c, f, s, a) in self.track_evidence.items()}
+        evidence = {tid: _track_evidence(found) for tid, found in self.track_evidence.items()}
         made = _provenance(seq, self.config, mode, self.evidence.name)
         return TrackingResult(tracks=Tracks(seq.name, seq.num_frames, tuple(records)), mode=mode, tracklets=tracklets,
                               recovered=recovered, merge=self.merge, motions=self.motions, track_ids=track_ids, evidence=evidence,
@@ -369,12 +368,7 @@ class OnlineRun:
                 found[3].append(np.nan if e.mask is None else mask_area(e.mask))
             if e.mask is not None and mask is None:
                 continue  # every pixel went to other masks
-            box3d = None
-            if e.box3d is not None:
-                box3d = np.array(e.box3d, float)
-                box3d[3:6] -= offset
-                box3d = tuple(float(v) for v in box3d)
-            frame.records.append(TrackRecord(t, tid, e.class_id, e.score, e.box, mask, (h, w), box3d))
+            frame.records.append(TrackRecord(t, tid, e.class_id, e.score, e.box, mask, (h, w), reference_box3d(e.box3d, offset)))
             if e.fill is not None:
                 frame.fills[tid] = e.fill
         frame.records.sort(key=lambda r: r.track_id)
@@ -390,8 +384,7 @@ class OnlineRun:
             records = frame.records
             for r in records:
                 if r.track_id not in evidence:
-                    c, f, s, a = self.track_evidence.get(r.track_id, (r.class_id, [], [], []))
-                    evidence[r.track_id] = TrackEvidence(c, np.asarray(f, int), np.asarray(s, float), np.asarray(a, float))
+                    evidence[r.track_id] = _track_evidence(self.track_evidence.get(r.track_id, (r.class_id, [], [], [])))
             if records:
                 is_fill = np.array([r.track_id in frame.fills for r in records], bool)
                 features = np.full((len(records), len(FILL_FEATURES)), np.nan)
@@ -403,6 +396,12 @@ class OnlineRun:
                 out += [r for r, k in zip(records, keep) if k]
             self.emitted = t + 1
         return out
+
+
+def _track_evidence(found) -> TrackEvidence:
+    """`OnlineRun.track_evidence`'s ``[class id, detected frames, their scores, their masks' pixels]`` as arrays."""
+    class_id, frames, scores, areas = found
+    return TrackEvidence(class_id, np.asarray(frames, int), np.asarray(scores, float), np.asarray(areas, float))
 
 
 class _Entry:
