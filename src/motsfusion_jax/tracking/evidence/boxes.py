@@ -104,6 +104,32 @@ def measure_boxes(seq: Sequence, frames: range, config: TrackerConfig, model) ->
     return out
 
 
+class MeasuredBoxes:
+    """A sequence's usable boxes (`measure_boxes`), measured on first need: the frames not measured yet, up to the
+    last the sequence has (a whole sequence, or the frames a stream has given since), in one call."""
+
+    def __init__(self, seq: Sequence, config: TrackerConfig, model):
+        self.seq, self.config, self.model = seq, config, model
+        self.frames: list[list[BoxDetection]] = []
+        self.by_index: list[dict[int, BoxDetection]] = []  # the same, each frame's by detection index
+
+    def _measure(self, t: int) -> None:
+        if t >= len(self.frames):
+            found = measure_boxes(self.seq, range(len(self.frames), self.seq.num_frames), self.config, self.model)
+            self.frames += found
+            self.by_index += [{d.index: d for d in frame} for frame in found]
+
+    def at(self, t: int) -> list[BoxDetection]:
+        """Frame t's usable boxes."""
+        self._measure(t)
+        return self.frames[t]
+
+    def indexed(self, t: int) -> dict[int, BoxDetection]:
+        """Frame t's usable boxes by detection index."""
+        self._measure(t)
+        return self.by_index[t]
+
+
 @jax.jit
 def _corners(centres, headings, dims):
     return box_corners(centres, headings, dims)
@@ -134,19 +160,14 @@ class BoxEvidence:
         self.claim_frames = config.tracklets.box_claim_frames
         self.masks = "masks" in seq.inputs
         self.fit_config = dataclasses.replace(config.fusion.fit, robust=None)  # the plain fit: exact between two boxes
-        self.measured: list[list[BoxDetection]] = []  # every frame's detections measured so far
-        self.by_index: list[dict[int, BoxDetection]] = []  # the same by detection index
+        self.boxes = MeasuredBoxes(seq, config, models.box)
         self.history: dict[int, list[np.ndarray]] = {}  # tracklet id -> its last bird's-eye centres (stage 1's prediction)
         self._geometry: dict[int, _Geometry] = {}  # tracklet id -> its entries' geometry so far
 
     # ---------------------------------------------------------------- stage 1
     def detections(self, t: int) -> list[BoxDetection]:
         """Frame t's usable boxes; the frames not measured yet are measured in one call (a whole sequence at once)."""
-        if t >= len(self.measured):
-            found = measure_boxes(self.seq, range(len(self.measured), self.seq.num_frames), self.config, self.models.box)
-            self.measured += found
-            self.by_index += [{d.index: d for d in frame} for frame in found]
-        return self.measured[t]
+        return self.boxes.at(t)
 
     def predicted(self, tracklet: Tracklet, t: int) -> np.ndarray:
         """The tracklet's bird's-eye centre at frame t: its last centre moved on at its mean velocity over its last
@@ -178,10 +199,9 @@ class BoxEvidence:
         off by pi is the same box, flipped), or all zero for a class whose headings are not used."""
         found = self._geometry.setdefault(tracklet.id, _Geometry())
         if len(found.headings) < len(tracklet.frames):
-            self.detections(max(tracklet.frames))
             use = self.config.fusion.box_heading[tracklet.class_id]
             for t, j in zip(tracklet.frames[len(found.headings):], tracklet.detections[len(found.headings):]):
-                d = self.by_index[t][j]
+                d = self.boxes.indexed(t)[j]
                 heading = float(d.heading) if use else 0.0
                 if use and found.headings:
                     heading += np.pi * np.round((found.headings[-1] - heading) / np.pi)
@@ -262,7 +282,7 @@ class BoxCentredDepthEvidence(DepthEvidence):
 
     def __init__(self, seq: Sequence, config: TrackerConfig, models):
         super().__init__(seq, config, models)
-        self.measured: list[dict[int, BoxDetection]] = []  # every frame's boxes measured so far, by detection index
+        self.boxes = MeasuredBoxes(seq, config, models.box)
         self.indices: dict[int, list[int]] = {}  # tracklet id -> its detections' indices in their frames
 
     def pair_points(self, groups: Iterable[tuple[int, list]], singles: dict[int, np.ndarray]) -> Iterator[PairToFit]:
@@ -274,14 +294,8 @@ class BoxCentredDepthEvidence(DepthEvidence):
 
         return super().pair_points(noted(groups), singles)
 
-    def _measure(self, t: int) -> None:
-        if t >= len(self.measured):
-            frames = range(len(self.measured), self.seq.num_frames)
-            self.measured += [{d.index: d for d in frame} for frame in measure_boxes(self.seq, frames, self.config, self.models.box)]
-
     def _first_box(self, tracklet: Tracklet) -> BoxDetection | None:
-        self._measure(tracklet.start)
-        return self.measured[tracklet.start].get(tracklet.detections[0])
+        return self.boxes.indexed(tracklet.start).get(tracklet.detections[0])
 
     def whole_object(self, tracklet: Tracklet) -> bool:
         """Whether a new tracklet's start is its first detection's box."""
@@ -298,10 +312,8 @@ class BoxCentredDepthEvidence(DepthEvidence):
             box = self._first_box(tr)
             if box is not None:
                 found[k] = box.covariance
-        if motions:
-            self._measure(max(mo.frames[-1] for mo in motions))
         for mo in motions:
-            boxes = [self.measured[t].get(d) for t, d in zip(mo.frames, self.indices[mo.tracklet_id])]
+            boxes = [self.boxes.indexed(t).get(d) for t, d in zip(mo.frames, self.indices[mo.tracklet_id])]
             if any(b is None for b in boxes):
                 continue
             mo.centres = np.array([b.centre for b in boxes])
