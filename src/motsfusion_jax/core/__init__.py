@@ -9,7 +9,7 @@ and `settings` needs no JAX at all): the tracker's entry points (`tracking.track
 when they are called; a program using the core alone calls it first, if it wants the cache.
 """
 
-import importlib
+from .exports import lazy_exports
 
 # where each public name lives; imported on first use, so that reading a configuration (`settings`)
 # does not pay for importing JAX
@@ -45,10 +45,4 @@ _HOME = {
 }
 
 
-def __getattr__(name: str):
-    if name in _HOME:
-        return getattr(importlib.import_module(f".{_HOME[name]}", __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-__all__ = sorted(_HOME)
+__getattr__, __all__ = lazy_exports(__name__, _HOME)

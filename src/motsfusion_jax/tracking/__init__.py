@@ -9,7 +9,7 @@ online mode on a live stream, `build_tracklets`, `fuse`, `merge_tracklets` and `
 the evidence a configuration chooses.
 """
 
-import importlib
+from ..core.exports import lazy_exports
 
 # where each public name lives; imported on first use, so that reading the configuration
 # (`motsfusion-jax config`, `track`'s argument checks) does not pay for importing JAX
@@ -54,10 +54,4 @@ _HOME = {
 }
 
 
-def __getattr__(name: str):
-    if name in _HOME:
-        return getattr(importlib.import_module(f".{_HOME[name]}", __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-__all__ = sorted(_HOME)
+__getattr__, __all__ = lazy_exports(__name__, _HOME)
