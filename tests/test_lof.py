@@ -256,9 +256,9 @@ def test_outside_a_trace_the_host_search_runs_between_two_cacheable_programs():
     np.testing.assert_array_equal(np.asarray(local_outlier_factor(pts, valid, selection="host")),
                                   np.asarray(jax.jit(lambda a, v: local_outlier_factor(a, v, selection="host"))(pts, valid)))
     d_t, d_t1, flat = lof_module._pair_distances(pts, moved, valid)
-    idx = lof_module._nearest_host(np.asarray(d_t), k=20)[1]
+    near = lof_module._nearest_host(np.asarray(d_t), k=20)
     programs = [lof_module._pair_distances.lower(pts, moved, valid),
-                lof_module._mask_from_neighbours.lower(d_t, d_t1, idx, idx, flat, k=20, min_points=20, min_inliers=10, shape=valid.shape)]
+                lof_module._mask_from_neighbours.lower(*near, *near, flat, k=20, min_points=20, min_inliers=10, shape=valid.shape)]
     assert all("callback" not in p.as_text() for p in programs)
     assert "callback" in jax.jit(lambda a, b, v: lof_inlier_mask(a, b, v, selection="host")).lower(pts, moved, valid).as_text()
 

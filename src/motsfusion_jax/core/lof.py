@@ -33,6 +33,7 @@ from .settings import LOF_MIN_INLIERS, LOF_MIN_POINTS, LOF_NEIGHBOURS
 
 
 _REACH_EPS = 1e-10  # scikit-learn's guard against a zero mean reachability
+_LANES = 16  # `_sum_in_order`
 
 #: How every point's k nearest neighbours are found: ``"top_k"`` (XLA's
 #: ``lax.top_k``, everything on the device), ``"host"`` (NumPy's SIMD sort on
@@ -92,7 +93,7 @@ def local_outlier_factor(
     selection = _resolve(selection, points)
     if selection == "host" and not _traced(points, valid):  # see `lof_inlier_mask`
         dist, flat_valid = _set_distances(points, valid)
-        return _scores_from_neighbours(dist, _nearest_host(np.asarray(dist), k=k)[1], flat_valid, k=k, shape=valid.shape)
+        return _scores_from_neighbours(*_nearest_host(np.asarray(dist), k=k), flat_valid, k=k, shape=valid.shape)
     return _lof(points, valid, k=k, selection=selection)
 
 
@@ -159,7 +160,9 @@ def _nearest_host(dist: np.ndarray, *, k: int) -> tuple[np.ndarray, np.ndarray]:
         if m > 256 or k >= m:
             return exact(lo, hi)
         block = rows[lo:hi]
-        keys = (block.view(np.uint32) & np.uint32(0xFFFFFF00)) | column
+        # in place: a second temporary of this size costs more in fresh pages than the arithmetic does
+        keys = block.view(np.uint32) & np.uint32(0xFFFFFF00)
+        keys |= column
         keys.sort(axis=-1)
         head = keys[:, : k + 1]
         idx = (head & np.uint32(0xFF)).astype(np.intp)
@@ -239,7 +242,13 @@ def _distances(points, valid):
 def _scores(dist, idx, valid, k):
     """LOF of every point from the distances (`_distances`) and each point's k nearest (``idx``,
     ``(sets, m, k)``, nearest first); the scores are differentiated through ``dist``."""
-    knn_dist = jnp.take_along_axis(dist, idx, axis=-1)  # (sets, m, k)
+    return _neighbour_scores(jnp.take_along_axis(dist, idx, axis=-1), idx, valid, k)
+
+
+def _neighbour_scores(knn_dist, idx, valid, k):
+    """`_scores` from each point's distances to its k nearest (``knn_dist``, ``(sets, m, k)``, as the host
+    search returns them beside ``idx``): the program then never reads the (sets, m, m) distances again, a
+    third of a chunk's time on a CPU."""
     k_eff = jnp.minimum(k, jnp.sum(valid, axis=-1) - 1)  # (sets,)
     rank = jnp.arange(k)
     in_nbhd = rank < k_eff[..., None, None]  # neighbour slots that count
@@ -253,14 +262,28 @@ def _scores(dist, idx, valid, k):
 
     nbr_kdist = _gather_rows(k_distance, idx)
     reach = jnp.maximum(nbr_kdist, jnp.where(jnp.isfinite(knn_dist), knn_dist, 0.0))
-    count = jnp.maximum(k_eff, 1)[..., None].astype(dist.dtype)
-    mean_reach = jnp.sum(jnp.where(in_nbhd, reach, 0.0), axis=-1) / count
+    count = jnp.maximum(k_eff, 1)[..., None].astype(knn_dist.dtype)
+    mean_reach = _sum_in_order(jnp.where(in_nbhd, reach, 0.0)) / count
     lrd = 1.0 / (mean_reach + _REACH_EPS)
 
     nbr_lrd = _gather_rows(lrd, idx)
-    lof = jnp.sum(jnp.where(in_nbhd, nbr_lrd, 0.0), axis=-1) / count / lrd
+    lof = _sum_in_order(jnp.where(in_nbhd, nbr_lrd, 0.0)) / count / lrd
     usable = valid & (k_eff >= 1)[..., None]
     return jnp.where(usable, lof, jnp.inf)
+
+
+def _sum_in_order(values):
+    """The sum over the last axis in one fixed order: 16 lanes, lane j adding entries j, j + 16, ..., then the
+    lanes added pairwise, halving (the order XLA's CPU reduction vectorised for AVX-512 takes).  XLA orders a
+    reduction by how it fuses it (a reduction of a program's input and one of a gather inside it can round
+    differently); a chain of additions it keeps, so the host path's program and the traced one agree."""
+    lanes = [values[..., j] for j in range(min(values.shape[-1], _LANES))]
+    for j in range(_LANES, values.shape[-1]):
+        lanes[j % _LANES] = lanes[j % _LANES] + values[..., j]
+    while len(lanes) > 1:
+        half = len(lanes) // 2
+        lanes = [lanes[i] + lanes[i + half] for i in range(half)] + lanes[2 * half:]
+    return lanes[0]
 
 
 def _lof_traced(points, valid, k, selection):
@@ -318,7 +341,7 @@ def lof_inlier_mask(
         # callback: JAX's persistent cache does not keep programs with host callbacks, so the
         # callback form would be compiled again by every process
         d_t, d_t1, flat_valid = _pair_distances(points_t, points_t1, valid)
-        return _mask_from_neighbours(d_t, d_t1, _nearest_host(np.asarray(d_t), k=k)[1], _nearest_host(np.asarray(d_t1), k=k)[1],
+        return _mask_from_neighbours(*_nearest_host(np.asarray(d_t), k=k), *_nearest_host(np.asarray(d_t1), k=k),
                                      flat_valid, k=k, min_points=min_points, min_inliers=min_inliers, shape=valid.shape)
     return _lof_inlier_mask(points_t, points_t1, valid, k=k, min_points=min_points, min_inliers=min_inliers, selection=selection)
 
@@ -338,8 +361,8 @@ def _set_distances(points, valid):
 
 
 @partial(jax.jit, static_argnames=("k", "shape"))
-def _scores_from_neighbours(dist, idx, valid, *, k, shape):
-    return _scores(dist, idx, valid, k).reshape(shape)
+def _scores_from_neighbours(knn_dist, idx, valid, *, k, shape):
+    return _neighbour_scores(knn_dist.reshape(idx.shape), idx, valid, k).reshape(shape)
 
 
 @jax.jit
@@ -350,8 +373,10 @@ def _pair_distances(points_t, points_t1, valid):
 
 
 @partial(jax.jit, static_argnames=("k", "min_points", "min_inliers", "shape"))
-def _mask_from_neighbours(d_t, d_t1, idx_t, idx_t1, valid, *, k, min_points, min_inliers, shape):
-    mask = _filter(_scores(d_t, idx_t, valid, k), _scores(d_t1, idx_t1, valid, k), valid, min_points, min_inliers)
+def _mask_from_neighbours(knn_t, idx_t, knn_t1, idx_t1, valid, *, k, min_points, min_inliers, shape):
+    """The filter from each frame's neighbours and the distances to them (`_nearest_host`'s pair)."""
+    mask = _filter(_neighbour_scores(knn_t, idx_t, valid, k), _neighbour_scores(knn_t1, idx_t1, valid, k), valid, min_points,
+                   min_inliers)
     return mask.reshape(shape)
 
 
