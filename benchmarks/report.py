@@ -241,8 +241,8 @@ def section_speed() -> list[str]:
                 f"(ratio {st['stream_over_online_disk_median']:.2f}); records identical: {yes(st['identical_records'])}."]
         if "step_ms" in st:
             out[-1] += (f" A step (one frame in, the decided records out) took {st['step_ms']['median']:.1f} ms (median; 90 % under "
-                        f"{st['step_ms']['p90']:.1f}, the slowest {st['step_ms']['max']:.1f}: a frame that ends long tracklets fits their "
-                        f"pairs), and a frame's records come {st['delay_frames']} frames after it (the output policy's delay).")
+                        f"{st['step_ms']['p90']:.1f}, the slowest {st['step_ms']['max']:.1f}: a frame that ends long tracklets filters and "
+                        f"fits their pairs), and a frame's records come {st['delay_frames']} frames after it (the output policy's delay).")
         if "against_version" in st:
             ratios = st["stream_over_against_online"]
             out[-1] += (f" Against the online mode of {st['against_version']} (a checkout of its commit), which fused a whole sequence "
@@ -253,8 +253,9 @@ def section_speed() -> list[str]:
             ratios = st["stream_over_against_stream"]
             out[-1] += (f" Its stream, which kept a second implementation of the online mode: {st['against_stream_median']:.1f} "
                         f"ms/frame, this stream {st['stream_over_against_stream_median']:.2f} times it (range {min(ratios):.2f} to "
-                        f"{max(ratios):.2f}). The difference to that online mode is mostly stage 2's outlier filter (LOF), "
-                        f"which a stream runs on the frames as they come instead of in one batch over the sequence.")
+                        f"{max(ratios):.2f}). The difference to that online mode is stage 2's outlier filter (LOF): a stream filters "
+                        f"the pairs of the tracklets that ended at each frame, a few sets at a time, where a whole-sequence batch "
+                        f"filters them 64 at a time on a worker thread while it gathers the next.")
     lof = load(BENCH, "lof_speed")
     out += ["", f"LOF outlier removal (`python benchmarks/lof_speed.py`): {lof['top_k_ms_per_chunk']:.1f} ms per chunk of "
             f"{lof['sets_per_chunk']} point sets in the JAX top-k against {lof['host_ms_per_chunk']:.1f} on the host "
