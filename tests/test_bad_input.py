@@ -268,6 +268,29 @@ def test_eval_names_a_result_path_that_is_not_a_file(street, tmp_path, capsys, k
     assert f"{res / 'synth.txt'}: {message} (the result file of sequence synth)" in capsys.readouterr().err
 
 
+def test_eval_boxes_names_a_label_line_with_a_result_score_column(street, tmp_path, capfd):
+    # ground truth has 17 columns; an 18th (a result's score) is the reader's error, not TrackEval's traceback
+    root = _copy(street, tmp_path)
+    res = _results_of(root, tmp_path, "boxes")
+    labels = root / "label_02" / "synth.txt"
+    lines = labels.read_text().splitlines()
+    labels.write_text("".join(line + (" 0.5" if k == 2 else "") + "\n" for k, line in enumerate(lines)))
+    assert main(["eval", "--gt", str(root), "--results", str(res), "--boxes"]) == 2
+    out, err = capfd.readouterr()
+    assert f"{labels}:3: expected 17 columns for a KITTI tracking line, got 18" in err
+    assert "Traceback" not in out + err
+
+
+def test_eval_boxes_counts_frames_from_the_labels_without_poses_or_seqmap(street, tmp_path, capsys):
+    root = _copy(street, tmp_path)
+    res = _results_of(root, tmp_path, "boxes")
+    (root / "poses" / "synth.txt").unlink()
+    shutil.rmtree(root / "instances_txt")  # a KITTI tracking folder: labels only
+    frames = 1 + max(int(line.split()[0]) for line in (root / "label_02" / "synth.txt").read_text().splitlines())
+    assert main(["eval", "--gt", str(root), "--results", str(res), "--boxes"]) == 0
+    assert f"1 sequence(s), {frames} frames" in capsys.readouterr().out
+
+
 def test_an_empty_seqmap_is_named_by_track_and_eval(street, tmp_path, capsys):
     root, seqmap = _copy(street, tmp_path), tmp_path / "empty.seqmap"
     seqmap.write_text("")

@@ -97,7 +97,7 @@ def load_box_sequences(gt_root: str | Path, results_dir: str | Path, lengths: di
     gt_root, results_dir = Path(gt_root), Path(results_dir)
     check_results_present(results_dir, lengths)
     for name, n in lengths.items():
-        read_tracking_labels(gt_root / "label_02" / f"{name}.txt", num_frames=n)
+        read_tracking_labels(gt_root / "label_02" / f"{name}.txt", results=False, num_frames=n)
         read_tracking_labels(results_dir / f"{name}.txt", results=True, num_frames=n)
         check_strict_lines(gt_root / "label_02" / f"{name}.txt")
         check_strict_lines(results_dir / f"{name}.txt")
@@ -145,7 +145,7 @@ def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: l
     gt_root, results_dir = Path(gt_root), Path(results_dir)
     if sequences is None and seqmap is None:
         sequences = sorted(p.stem for p in (gt_root / "label_02").glob("*.txt"))
-    lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None)
+    lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None, boxes=True)
     if not lengths:
         raise FormatError(gt_root / "label_02", "no ground-truth sequences found (KITTI tracking labels, label_02/SEQ.txt)")
     loaded = load_box_sequences(gt_root, results_dir, lengths)

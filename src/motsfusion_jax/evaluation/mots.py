@@ -24,7 +24,7 @@ import numpy as np
 from trackeval.utils import TrackEvalException
 
 from ..host.errors import FormatError
-from ..host.formats.kitti import read_poses, read_seqmap
+from ..host.formats.kitti import read_poses, read_seqmap, read_tracking_labels
 from ..host.formats.mots import ObjectClass, read_mots_txt
 from ..host.textfile import check_strict_lines
 
@@ -137,23 +137,28 @@ def _report(res: dict) -> dict:
     }
 
 
-def sequence_lengths(gt_root: Path, names: list[str] | None, seqmap: Path | None) -> dict[str, int]:
-    """Sequences to score and their frame counts: from the seqmap, else poses, else the ground truth."""
+def sequence_lengths(gt_root: Path, names: list[str] | None, seqmap: Path | None, boxes: bool = False) -> dict[str, int]:
+    """Sequences to score and their frame counts: from the seqmap, else poses, else the ground truth
+    (``instances_txt/SEQ.txt``; with ``boxes`` the KITTI tracking labels ``label_02/SEQ.txt``)."""
     if seqmap is not None:
         entries = read_seqmap(seqmap)
         if not entries:
             raise FormatError(seqmap, "the seqmap lists no sequence")
         return {e.name: e.num_frames for e in entries}
+    folder = gt_root / ("label_02" if boxes else "instances_txt")
     if names is None:
-        names = sorted(p.stem for p in (gt_root / "instances_txt").glob("*.txt"))
+        names = sorted(p.stem for p in folder.glob("*.txt"))
     out = {}
     for name in names:
         poses = gt_root / "poses" / f"{name}.txt"
         if poses.is_file():
             out[name] = len(read_poses(poses))
+            continue
+        if boxes:
+            frames = [r.frame for r in read_tracking_labels(folder / f"{name}.txt", results=False)]
         else:
-            frames = [r.frame for r in read_mots_txt(gt_root / "instances_txt" / f"{name}.txt", ground_truth=True)]
-            out[name] = max(frames, default=-1) + 1
+            frames = [r.frame for r in read_mots_txt(folder / f"{name}.txt", ground_truth=True)]
+        out[name] = max(frames, default=-1) + 1
     return out
 
 
