@@ -291,6 +291,49 @@ def test_eval_boxes_counts_frames_from_the_labels_without_poses_or_seqmap(street
     assert f"1 sequence(s), {frames} frames" in capsys.readouterr().out
 
 
+def _as_npy_depth(street: Path, tmp_path: Path, name: str, write) -> Path:
+    """A copy of the street with its depth as per-frame arrays written by ``write(path_stem, depth, valid)``."""
+    from motsfusion_jax.host.sequence import Sequence
+
+    seq = Sequence.load(str(street), "synth")
+    root = tmp_path / name
+    shutil.copytree(street, root, symlinks=True)
+    shutil.rmtree(root / "disparity")
+    (root / "depth" / "synth").mkdir(parents=True)
+    for t in range(seq.num_frames):
+        d = seq.depth(t)
+        write(root / "depth" / "synth" / f"{t:06d}", np.where(d.valid, d.depth, 0).astype(np.float32), d.valid)
+    return root
+
+
+def test_other_spellings_of_the_same_inputs_read_as_the_same_inputs(street, tmp_path):
+    # the tracker sees only what the reader gives: same arrays, same tracking
+    from motsfusion_jax.host.sequence import Sequence
+
+    plain = _as_npy_depth(street, tmp_path, "plain", lambda p, z, v: np.save(f"{p}.npy", z))
+    variants = [_as_npy_depth(street, tmp_path, "fortran", lambda p, z, v: np.save(f"{p}.npy", np.asfortranarray(z))),
+                _as_npy_depth(street, tmp_path, "npz", lambda p, z, v: np.savez(f"{p}.npz", depth=z)),
+                _as_npy_depth(street, tmp_path, "npz-valid", lambda p, z, v: np.savez(f"{p}.npz", depth=z, valid=v))]
+    for ending in ("\r", "\r\n"):
+        root = tmp_path / f"ending-{len(ending)}"
+        shutil.copytree(plain, root, symlinks=True)
+        for f in ("calib/synth.txt", "poses/synth.txt"):
+            (root / f).write_bytes((root / f).read_text().replace("\n", ending).encode())
+        variants.append(root)
+    want = Sequence.load(str(plain), "synth")
+    for root in variants:
+        got = Sequence.load(str(root), "synth")
+        assert got.num_frames == want.num_frames, root
+        np.testing.assert_array_equal(got.poses, want.poses)
+        np.testing.assert_array_equal(got.calib.left_projection, want.calib.left_projection)
+        np.testing.assert_array_equal(got.calib.right_projection, want.calib.right_projection)
+        for t in range(want.num_frames):
+            a, b = got.depth(t), want.depth(t)
+            assert a.depth.flags.c_contiguous and a.valid.flags.c_contiguous, root
+            np.testing.assert_array_equal(a.depth, b.depth)
+            np.testing.assert_array_equal(a.valid, b.valid)
+
+
 def test_an_empty_seqmap_is_named_by_track_and_eval(street, tmp_path, capsys):
     root, seqmap = _copy(street, tmp_path), tmp_path / "empty.seqmap"
     seqmap.write_text("")

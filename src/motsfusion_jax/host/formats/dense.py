@@ -202,13 +202,15 @@ def write_disparity_png(path, depth: np.ndarray, *, focal: float, baseline: floa
 def _depth_from_array(path, depth, valid=None) -> tuple[np.ndarray, np.ndarray]:
     if not isinstance(depth, np.ndarray) or depth.ndim != 2 or depth.dtype.kind not in "fiu":
         raise FormatError(path, f"depth must be a 2-D numeric array, got {getattr(depth, 'shape', '?')} {getattr(depth, 'dtype', type(depth).__name__)}")
-    depth = depth.astype(np.float32)
+    # row-major whatever the file's order: the readers of a map index its flat pixels (a Fortran-order array is
+    # the same image, another layout)
+    depth = np.ascontiguousarray(depth, np.float32)
     ok = np.isfinite(depth) & (depth > 0)
     if valid is not None:
         if not isinstance(valid, np.ndarray) or valid.shape != depth.shape or valid.dtype != bool:
             raise FormatError(path, f"valid must be a boolean array of shape {depth.shape}")
         ok &= valid
-    return np.where(ok, depth, 0.0).astype(np.float32), ok
+    return np.ascontiguousarray(np.where(ok, depth, 0.0), np.float32), np.ascontiguousarray(ok)
 
 
 def read_depth(path, *, focal: float | None = None, baseline: float | None = None, disparity: bool = False):
