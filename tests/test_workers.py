@@ -67,3 +67,55 @@ def test_progress_steps_report_to_a_callback_or_stay_silent():
     assert said[-1] == ("x", 3, None)  # no length known
     plain = range(2)
     assert steps(plain, desc="x", unit="y", progress=False) is plain
+
+
+def test_an_interrupted_local_executor_stops_its_workers_instead_of_waiting_for_them():
+    # Ctrl-C during `track --workers N`: the driver has written every finished result, so the workers are
+    # stopped, not left to finish the sequence in hand (the command would wait for them before exiting)
+    from motsfusion_jax.front.executors import LocalExecutor
+
+    executor = LocalExecutor(1)
+    job = executor.pool.submit(time.sleep, 120)
+    for _ in range(600):  # handed to the worker: no longer cancellable
+        if job.running():
+            break
+        time.sleep(0.1)
+    processes = list(executor.pool._processes.values())
+    assert job.running() and processes
+    executor.close(interrupted=True)
+    for process in processes:
+        process.join(timeout=60)
+        assert not process.is_alive()
+    from concurrent.futures.process import BrokenProcessPool
+
+    assert isinstance(job.exception(timeout=60), BrokenProcessPool)  # the driver learns the job will not finish
+
+
+def test_an_interrupt_swallowed_by_a_garbage_collector_callback_is_raised_again():
+    # Python prints "Exception ignored in" for a KeyboardInterrupt raised in a gc callback and goes on; the
+    # command line raises it again in the main thread, silently
+    import gc
+
+    from motsfusion_jax.front.cli import _interrupts_not_swallowed
+
+    fired = []
+
+    def callback(phase, info):
+        if not fired:
+            fired.append(phase)
+            raise KeyboardInterrupt
+
+    printed = []
+    previous = sys.unraisablehook
+    sys.unraisablehook = printed.append  # what Python would print, were it not handled
+    gc.callbacks.append(callback)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _interrupts_not_swallowed():
+                gc.collect()
+                for _ in range(1000):  # the interrupt arrives at the main thread's next step
+                    time.sleep(0.01)
+    finally:
+        gc.callbacks.remove(callback)
+        sys.unraisablehook = previous
+    assert fired and not printed

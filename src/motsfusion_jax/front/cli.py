@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import _thread
 import argparse
+import contextlib
 import importlib
 import sys
+import threading
 from collections.abc import Sequence
 
 from ..version import __version__
@@ -24,6 +27,40 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: seconds after which a swallowed Ctrl-C is raised again (`_interrupts_not_swallowed`)
+AGAIN_AFTER_S = 0.05
+
+
+@contextlib.contextmanager
+def _interrupts_not_swallowed():
+    """Ctrl-C that lands in a garbage-collector callback (JAX registers one) or a destructor is not lost.
+
+    Python cannot raise there: it prints "Exception ignored in ..." and goes on, so the command would run
+    until its next Ctrl-C.  While the command runs, such an interrupt is raised again in the main thread
+    instead, silently, a moment later (from another thread: raised at once it would land in the same
+    callback)."""
+    previous, running = sys.unraisablehook, [True]
+
+    def interrupt() -> None:
+        if running[0]:  # not once the command has returned
+            _thread.interrupt_main()
+
+    def hook(unraisable) -> None:
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            again = threading.Timer(AGAIN_AFTER_S, interrupt)
+            again.daemon = True
+            again.start()
+            return
+        previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        running[0] = False
+        sys.unraisablehook = previous
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     parser.set_defaults(argv=list(sys.argv[1:] if argv is None else argv))  # what made a result (train-prior records it)
@@ -32,7 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(args.func(args))
+        with _interrupts_not_swallowed():
+            return int(args.func(args))
     except KeyboardInterrupt:
         # every file is written atomically, so what is there is whole; a command says what is not
         said = getattr(args.module, "interrupted", None)

@@ -138,7 +138,12 @@ class LocalExecutor:
         return {job for job in pending if not job.cancelled()}
 
     def close(self, interrupted: bool = False) -> None:
+        # interrupted: the workers hold nothing the driver has not written (it writes every result), so they are
+        # stopped now rather than waited for; the pool has no public way to do that before Python 3.14
+        processes = list((getattr(self.pool, "_processes", None) or {}).values()) if interrupted else []
         self.pool.shutdown(wait=not interrupted, cancel_futures=interrupted)
+        for process in processes:
+            process.terminate()
         self.queue.close()
         self.queue.cancel_join_thread()
 
