@@ -170,3 +170,12 @@ def test_a_reconstruction_names_the_frames_whose_points_are_not_the_object():
     share, frames = stray_points(background)
     assert share == pytest.approx(20 / 520) and frames == [3]
     assert stray_points([np.zeros((0, 3))]) == (0.0, [])
+
+
+def test_demo_small_keeps_only_results_and_says_where_the_street_goes(tmp_path, capsys):
+    out = tmp_path / "small"
+    assert main(["demo", "--small", "--frames", "6", "--no-pictures", "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "into the temporary folder" in said and "removed at the end" in said and "the street's data was removed" in said
+    assert not (out / "data").exists() and (out / "metrics.json").is_file() and (out / "results" / "full" / "synth.txt").is_file()
+    assert sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) < 50e6

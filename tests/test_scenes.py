@@ -332,3 +332,12 @@ def test_a_render_removes_only_the_staging_folders_of_gone_processes(tmp_path):
     assert not dead.exists() and not (root / ".rendering-synth").exists()
     assert live.exists() and other.exists()  # a render still running, another sequence's
     assert not (root / f".rendering-synth.{os.getpid()}").exists() and validate([root]).ok
+
+
+@pytest.mark.parametrize("kind, level", [("stereo", None), ("lidar", None), ("stereo", 0)])
+def test_what_a_render_announces_is_about_what_it_writes(tmp_path, kind, level):
+    from motsfusion_jax.scenes import DepthModel, SensorConfig, expected_bytes, synth_street, write_sequence
+
+    scene, config = synth_street(num_frames=4), SensorConfig(depth=DepthModel(kind=kind))
+    written = write_sequence(scene, config, tmp_path, progress=False, png_compression=level)["bytes"]
+    assert 0.8 < expected_bytes(scene, config, level) / written < 1.25

@@ -40,7 +40,10 @@ def table_rows(metrics: dict) -> list[str]:
     return lines
 
 
-def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True) -> dict:
+def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True, data: Path | None = None,
+             scratch: bool = False) -> dict:
+    """Every mode on the street, scored; the rendered street in ``data`` (default ``OUT/data``; ``scratch``: a
+    temporary folder the caller removes)."""
     from ..evaluation import evaluate_mots
     from ..evaluation.merges import merge_report
     from ..host.sequence import Sequence
@@ -50,9 +53,12 @@ def run_demo(out: Path, frames: int = 100, seed: int = 0, pictures: bool = True)
     from ..tracking.result import write_result
     from . import plots
 
+    from .commands.common import announce_render
+
     out = Path(out)
-    data = out / "data"
+    data = out / "data" if data is None else Path(data)
     scene = synth_street(seed=seed, num_frames=frames)
+    announce_render("demo", scene, SensorConfig(seed=seed), data, scratch=scratch)
     stats = write_sequence(scene, SensorConfig(seed=seed), data)
     seq = Sequence.load(data, scene.name).in_memory()
     config = TrackerConfig()

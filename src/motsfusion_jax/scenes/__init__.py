@@ -13,7 +13,7 @@ from .replay import replay_kitti
 from .scene import Scene
 from .sensors import DepthModel, FlowModel, SimulatedDetector
 from .synth import synth_street
-from .write import write_sequence
+from .write import expected_bytes, write_sequence
 
 __all__ = [
     "Box3D",
@@ -23,6 +23,7 @@ __all__ = [
     "Scene",
     "SensorConfig",
     "SimulatedDetector",
+    "expected_bytes",
     "generate",
     "render_frame",
     "replay_kitti",

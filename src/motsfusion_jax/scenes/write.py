@@ -54,6 +54,22 @@ def occlusion_gaps(visible: dict[int, list[int]], in_view: dict[int, list[int]],
 _FRAME_PARTS = ("flow", "flow_backward", "depth", "disparity")
 
 
+#: bytes a pixel of a frame's PNG takes, compressed at OpenCV's default zlib level, and uncompressed (level 0): a KITTI
+#: flow (forward or backward) and each depth sensor's map, measured on replays of KITTI 0001 and the street (their
+#: content changes them by a few per cent; docs/scenes.md)
+PNG_BYTES_PER_PIXEL = {"flow": (2.6, 6.0), "stereo": (1.5, 2.0), "mono": (1.7, 2.0), "lidar": (0.2, 2.0), "none": (0.0, 0.0)}
+
+
+def expected_bytes(scene: Scene, config: SensorConfig, png_compression: int | None = None) -> int:
+    """About how many bytes `write_sequence` writes for ``scene``: its per-frame PNGs (forward and backward flow
+    of every frame but one, the depth sensor's map of every frame) and 1 % more for the text files."""
+    level = 1 if png_compression == 0 else 0
+    pixels = scene.image_size[0] * scene.image_size[1]
+    maps = (2 * (scene.num_frames - 1) * PNG_BYTES_PER_PIXEL["flow"][level]
+            + scene.num_frames * PNG_BYTES_PER_PIXEL[config.depth.kind][level])
+    return int(1.01 * maps * pixels)
+
+
 def write_sequence(scene: Scene, config: SensorConfig, out: str | Path, *, kitti_root: Path | None = None, progress: bool = True,
                    png_compression: int | None = None) -> dict:
     """Render ``scene`` into the sequence folder ``out``; returns the measured statistics (those of

@@ -17,6 +17,25 @@ def sensor_config(args: argparse.Namespace):
     return SensorConfig(depth=DepthModel(kind=args.depth), detections=args.detections, seed=args.seed)
 
 
+def megabytes(count: float) -> str:
+    return f"{count / 1e6:,.0f} MB" if count >= 1e7 else f"{count / 1e6:.1f} MB"
+
+
+_DEPTH_MAPS = {"stereo": "stereo disparity", "mono": "monocular depth", "lidar": "LiDAR depth", "none": "no depth"}
+
+
+def announce_render(command: str, scene, config, out, png_compression: int | None = None, scratch: bool = False) -> None:
+    """Before a render starts: how much it will write, and where (`scenes.expected_bytes`); ``scratch``: ``out`` is a
+    temporary folder, removed at the end."""
+    from ...scenes import expected_bytes
+
+    size = expected_bytes(scene, config, png_compression)
+    smaller = "" if png_compression == 0 else "; fewer frames write less"
+    where = f"the temporary folder {out}, removed at the end" if scratch else str(out)
+    print(f"motsfusion-jax {command}: rendering {scene.num_frames} frames of {scene.name} into {where} (about {megabytes(size)}: "
+          f"flow and {_DEPTH_MAPS[config.depth.kind]} PNGs, {megabytes(size / scene.num_frames)} a frame{smaller})", flush=True)
+
+
 def report_scene(stats: dict, out) -> None:
     """What a rendered sequence holds, and where it was written."""
     from ...scenes.write import summary_lines

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import (add_kitti_root, add_sensor_options, kitti_root, missing_sequence, render_interrupted, report_scene,
+from .common import (add_kitti_root, add_sensor_options, announce_render, kitti_root, missing_sequence, render_interrupted, report_scene,
                      sensor_config)
 
 
@@ -39,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         frames = parse_frame_range(args.frames, len(read_poses(poses)))
         scene = replay_kitti(root, args.seq, frames=frames)
+        announce_render("replay", scene, sensor_config(args), args.out, args.png_compression)
         stats = write_sequence(scene, sensor_config(args), args.out, kitti_root=root, png_compression=args.png_compression)
     except (FormatError, ValueError) as err:
         print(f"motsfusion-jax replay: {err}", file=sys.stderr)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_sensor_options, at_least, render_interrupted, report_scene, sensor_config
+from .common import add_sensor_options, announce_render, at_least, render_interrupted, report_scene, sensor_config
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -26,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
         print("motsfusion-jax synth: PointRCNN detections exist for the KITTI replay only", file=sys.stderr)
         return 2
     scene = synth_street(seed=args.seed, num_frames=args.frames, name=args.name)
+    announce_render("synth", scene, sensor_config(args), args.out, args.png_compression)
     report_scene(write_sequence(scene, sensor_config(args), args.out, png_compression=args.png_compression), args.out)
     return 0
 
