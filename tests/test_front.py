@@ -179,3 +179,26 @@ def test_demo_small_keeps_only_results_and_says_where_the_street_goes(tmp_path, 
     assert "into the temporary folder" in said and "removed at the end" in said and "the street's data was removed" in said
     assert not (out / "data").exists() and (out / "metrics.json").is_file() and (out / "results" / "full" / "synth.txt").is_file()
     assert sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) < 50e6
+
+
+def test_no_depth_has_a_colour_of_its_own_and_the_sheet_a_full_size_legend(tmp_path):
+    from motsfusion_jax.front.plots import LEGEND_HEIGHT, NO_DEPTH, depth_image
+    from motsfusion_jax.scenes import DepthModel, generate
+
+    seq, _ = generate(synth_street(num_frames=2), SensorConfig(depth=DepthModel(kind="lidar")))
+    image = depth_image(seq, 1)
+    none = np.all(image == np.array(NO_DEPTH, np.uint8), axis=-1)
+    grey = (image[..., 0] == image[..., 1]) & (image[..., 1] == image[..., 2])
+    assert 0.3 < none.mean() < 0.95 and np.all(none ^ grey)  # every pixel is a depth's grey or the no-depth colour
+    assert not (seq.depth(1).valid & none).any()  # a measured pixel is never drawn as none
+    assert NO_DEPTH[0] != NO_DEPTH[1]  # not a grey
+
+
+def test_the_contact_sheet_has_one_legend_at_full_size(demo):
+    from motsfusion_jax.front.plots import LEGEND_HEIGHT
+    from motsfusion_jax.host.sequence import Sequence
+
+    h, w = Sequence.load(demo / "data", "synth").image_size
+    sheet = cv2.imread(str(demo / "pictures" / "overlays_synth.png"))
+    assert sheet.shape[1] == 2 * (w // 2) and (sheet.shape[0] - LEGEND_HEIGHT) % (h // 2) == 0
+    assert sheet[-LEGEND_HEIGHT:].mean() > 200  # the white legend band, under the tiles

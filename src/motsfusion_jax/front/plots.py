@@ -31,22 +31,31 @@ def track_colour(track_id: int) -> tuple[int, int, int]:
 
 
 def depth_image(seq: Sequence, frame: int) -> np.ndarray:
-    """The depth map as a grey BGR picture: near bright, far dark, no depth black."""
+    """The depth map as a grey BGR picture: near bright, far dark; `NO_DEPTH` (a colour, which no depth takes)
+    where there is none."""
     h, w = seq.image_size
     depth = seq.depth(frame)
     if depth is None:
-        return np.zeros((h, w, 3), np.uint8)
-    inv = np.where(depth.valid & (depth.depth > 0), 1.0 / np.maximum(depth.depth, 1e-3), 0.0)
+        return np.full((h, w, 3), NO_DEPTH, np.uint8)
+    known = depth.valid & (depth.depth > 0)
+    inv = np.where(known, 1.0 / np.maximum(depth.depth, 1e-3), 0.0)
     grey = np.clip(inv / NEAR_INVERSE * 255, 0, 255).astype(np.uint8)  # 4 m and nearer is white, linear in 1 / depth
     if depth.valid.mean() < 0.5:  # sparse LiDAR: visible dots
         grey = cv2.dilate(grey, np.ones((3, 3), np.uint8))
+        known = cv2.dilate(known.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     else:  # dense stereo or mono: its per-pixel noise and holes smoothed away, edges kept
         grey = cv2.medianBlur(grey, 5)
-    return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+        known = cv2.medianBlur(known.astype(np.uint8) * 255, 5) > 127
+    image = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    image[~known] = NO_DEPTH
+    return image
 
 
 #: the depth rendering's white point: 1 / 4 m
 NEAR_INVERSE = 0.25
+#: where a frame has no depth (BGR): a dark blue, which the grey depth rendering never takes and no track's
+#: colour (full brightness) comes near
+NO_DEPTH = (110, 40, 0)
 #: height of the band under each overlay: the depth scale and what the outlines mean
 LEGEND_HEIGHT = 34
 
@@ -63,7 +72,10 @@ def legend_band(width: int) -> np.ndarray:
         x = x0 + int(round((1 - 4.0 / metres) * (bar - 1)))
         cv2.line(band, (x, 15), (x, 19), (0, 0, 0), 1)
         cv2.putText(band, f"{metres} m", (max(x - 10, 0), 30), font, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(band, "depth (black: none)", (x0 + bar + 8, 14), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(band, "depth", (x0 + bar + 8, 14), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    swatch = x0 + bar + 56
+    band[4:16, swatch:swatch + 16] = NO_DEPTH
+    cv2.putText(band, "none", (swatch + 20, 14), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     x = x0 + bar + 170
     cv2.rectangle(band, (x, 5), (x + 22, 25), (200, 120, 40), 2)
     cv2.putText(band, "7  detected mask (id)", (x + 28, 21), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
@@ -164,11 +176,13 @@ def overlays(seq: Sequence, results: Path, out: Path, frames: list[int] | None =
         path = out / f"overlay_{seq.name}_{f:06d}.png"
         cv2.imwrite(str(path), image)
         written.append(path)
-        tiles.append(cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA))
+        frame_only = image[: seq.image_size[0]]  # the sheet's one legend is drawn at full size under it
+        tiles.append(cv2.resize(frame_only, (frame_only.shape[1] // 2, frame_only.shape[0] // 2), interpolation=cv2.INTER_AREA))
     if tiles:
         while len(tiles) % 2:
             tiles.append(np.zeros_like(tiles[0]))
         sheet = np.vstack([np.hstack(tiles[i:i + 2]) for i in range(0, len(tiles), 2)])
+        sheet = np.vstack([sheet, legend_band(sheet.shape[1])])
         path = out / f"overlays_{seq.name}.png"
         cv2.imwrite(str(path), sheet)
         written.append(path)
@@ -250,8 +264,8 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
         colour = np.array(track_colour(int(tid))[::-1]) / 255
         real = ~np.isin(c[:, 0], t["recovered_frames"])
         ax.plot(c[real, 1], c[real, 3], ".-", color=colour, ms=3, lw=1)
-        if (~real).any():
-            ax.plot(c[~real, 1], c[~real, 3], "x", color=colour, ms=6, label=None if recovered_label else "recovered")
+        if (~real).any():  # each track's crosses in its colour; the legend's in grey (`recovered_label`)
+            ax.plot(c[~real, 1], c[~real, 3], "x", color=colour, ms=6)
             recovered_label = True
         labels.append((tid, (c[0, 1], c[0, 3]), colour))
         centre_at.update({(int(tid), int(f)): (x, z) for f, x, _, z in c})
@@ -272,10 +286,14 @@ def birds_eye(details: dict, out: Path, title: str | None = None) -> Path:
     ax.set_ylabel("z (m, forward)")
     ax.set_aspect("equal", adjustable="box")
     ax.grid(alpha=0.3)
+    if recovered_label:
+        ax.plot([], [], "x", color="0.35", ms=6, label="recovered detection\n(in its track's colour)")
+    ax.plot([], [], ".-", color="0.35", ms=3, lw=1, label="a reported track's centres\n(one colour per track, id at its start)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)  # beside the tracks, never over them
     place_labels(ax, labels)
     reported = sum(t.get("reported", True) for t in details["tracks"].values())
-    ax.set_title(title or f"{details['sequence']}: {reported} tracks, {len(details['links'])} merges ({details['mode']})")
+    ax.set_title(title or f"{details['sequence']}, {details['mode']} mode: {reported} reported tracks; {len(details['links'])} 3D merges "
+                 f"(tracklets joined across a gap, red dashes)", fontsize=10)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120, bbox_inches="tight")
     plt.close(fig)
