@@ -9,7 +9,12 @@ KITTI-like motions, 0.1 m noise, 10 % gross outliers along the viewing ray,
       that objective, on a random subset of pairs.  For the plain objective
       this is the authors' released code (the unsquared norm of the residuals);
   (b) the batched jit-compiled ``fit_se2`` on all pairs, after warm-up,
-      median of several runs (inputs already on the device).
+      median of several runs (inputs already on the device);
+
+alternating, ``--rounds`` times (default 5: the baseline's own time varies
+several-fold between runs on a shared machine), so that each round's ratio
+compares the two under the same conditions; the speed-up reported is the
+median of the rounds' ratios, with their range.
 
 The objectives, and what does the work in ``fit_se2``:
 
@@ -198,6 +203,7 @@ def main(argv=None) -> int:
     parser.add_argument("--pairs", type=int, help="batched pairs (default 5000, quick 1000)")
     parser.add_argument("--baseline-pairs", type=int, help="scipy pairs (default 200, quick 100)")
     parser.add_argument("--repeats", type=int, default=7, help="timed runs of each batched call (median)")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating rounds of the baseline and the batched fit (default 5)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline-norm", choices=["l2", "spectral"], default="l2",
                         help="plain baseline: l2, the norm of all residuals (default); spectral: what np.linalg.norm(r, 2) computes in the released code")
@@ -209,6 +215,8 @@ def main(argv=None) -> int:
     n_base = args.baseline_pairs or (100 if args.quick else 200)
     if pairs < 1 or not 1 <= n_base <= pairs:
         parser.error("need 1 <= --baseline-pairs <= --pairs")
+    if args.rounds < 1:
+        parser.error("--rounds must be at least 1")
 
     import jax
     import jax.numpy as jnp
@@ -227,31 +235,36 @@ def main(argv=None) -> int:
     for name, spec in OBJECTIVES.items():
         robust = spec.get("robust")
         with_info = spec.get("information", False)
-        print(f"{name}: scipy.optimize.minimize on {n_base} pairs ...", flush=True)
-        base_pose = np.zeros((n_base, 3))
-        start = time.perf_counter()
-        for k, b in enumerate(subset):
-            n = valid[b].sum()
-            if name == "plain":
-                base_pose[k] = baseline_fit(src[b, :n], dst[b, :n], norm_ord)  # the released code
-            else:
-                base_pose[k] = scipy_fit(src[b, :n], dst[b, :n], info[b, :n] if with_info else None, robust)
-        baseline_us = (time.perf_counter() - start) / n_base * 1e6
-
         options = dict(robust=robust, **({"information": device_info} if with_info else {}))
-        print(f"{name}: fit_se2 on {pairs} pairs ...", flush=True)
         call = lambda: fit_se2(*device_inputs, **options)
-        median_s, times = time_batched(call, args.repeats)
+        base_rounds, batched_rounds, times = [], [], []
+        for r in range(args.rounds):
+            print(f"{name}, round {r + 1} of {args.rounds}: scipy.optimize.minimize on {n_base} pairs, fit_se2 on {pairs} ...", flush=True)
+            base_pose = np.zeros((n_base, 3))
+            start = time.perf_counter()
+            for k, b in enumerate(subset):
+                n = valid[b].sum()
+                if name == "plain":
+                    base_pose[k] = baseline_fit(src[b, :n], dst[b, :n], norm_ord)  # the released code
+                else:
+                    base_pose[k] = scipy_fit(src[b, :n], dst[b, :n], info[b, :n] if with_info else None, robust)
+            base_rounds.append((time.perf_counter() - start) / n_base * 1e6)
+            median_s, run_times = time_batched(call, args.repeats)
+            batched_rounds.append(median_s / pairs * 1e6)
+            times += run_times
+        ratios = [b / f for b, f in zip(base_rounds, batched_rounds)]
+        baseline_us, us = float(np.median(base_rounds)), float(np.median(batched_rounds))
         fit = call()
         pose = np.asarray(fit.transform.pose, dtype=np.float64)
         trans, rot = motion_errors(pose, true_pose, centres)
         base_trans, base_rot = motion_errors(base_pose, true_pose[subset], centres[subset])
-        us = median_s / pairs * 1e6
         results[name] = dict(
             us_per_pair=us,
             run_seconds=times,
             baseline_us_per_pair=baseline_us,
-            speedup=baseline_us / us,
+            speedup=float(np.median(ratios)),
+            speedup_range=[min(ratios), max(ratios)],
+            rounds=dict(baseline_us_per_pair=base_rounds, batched_us_per_pair=batched_rounds, speedup=ratios),
             converged_fraction=float(np.mean(np.asarray(fit.converged))),
             median_trans_err_m_all=float(np.median(trans)),
             median_rot_err_rad_all=float(np.median(rot)),
@@ -272,6 +285,8 @@ def main(argv=None) -> int:
         baseline_us_per_pair=plain["baseline_us_per_pair"],
         batched_us_per_pair=plain["us_per_pair"],
         speedup=plain["speedup"],
+        speedup_range=plain["speedup_range"],
+        rounds=args.rounds,
         baseline_median_trans_err_m=plain["baseline_median_trans_err_m"],
         batched_median_trans_err_m=plain["median_trans_err_m_subset"],
         baseline_median_rot_err_rad=plain["baseline_median_rot_err_rad"],
@@ -288,9 +303,10 @@ def main(argv=None) -> int:
 
     print()
     print(f"{pairs} pairs, <= {MAX_POINTS} points, device {report['device']}; errors on the {n_base} baseline pairs")
-    print(f"{'objective':<16} {'scipy us':>10} {'fit_se2 us':>11} {'speed-up':>9} {'scipy err m/rad':>16} {'fit_se2 err m/rad':>18} {'converged':>9}")
+    print(f"{'objective':<16} {'scipy us':>10} {'fit_se2 us':>11} {'speed-up (range)':>22} {'scipy err m/rad':>16} {'fit_se2 err m/rad':>18} {'converged':>9}")
     for name, r in results.items():
-        print(f"{name:<16} {r['baseline_us_per_pair']:>10.0f} {r['us_per_pair']:>11.2f} {r['speedup']:>9.0f} "
+        span = f"{r['speedup']:.0f} ({r['speedup_range'][0]:.0f}-{r['speedup_range'][1]:.0f})"
+        print(f"{name:<16} {r['baseline_us_per_pair']:>10.0f} {r['us_per_pair']:>11.2f} {span:>22} "
               f"{r['baseline_median_trans_err_m']:>8.4f}/{r['baseline_median_rot_err_rad']:.4f} "
               f"{r['median_trans_err_m_subset']:>9.4f}/{r['median_rot_err_rad_subset']:.4f} {r['converged_fraction']:>9.3f}")
     print()

@@ -200,10 +200,13 @@ def section_speed() -> list[str]:
            f"`python benchmarks/fit_speed.py`: realistic pairs ({fit['pairs']} for `fit_se2`, up to "
            f"{fit['points_per_pair_max']} points each, 10 % gross outliers), each objective against "
            f"`scipy.optimize.minimize` per pair on the same objective ({fit['baseline_pairs']} pairs; for the plain "
-           f"fit that is the released code), median of {fit['repeats']} runs.", ""]
+           f"fit that is the released code), median of {fit['repeats']} runs"
+           + (f"; the speed-up is the median of {fit['rounds']} alternating rounds' ratios (their range in brackets: the "
+              f"baseline's own time varies between runs)." if "rounds" in fit else "."), ""]
     work = {"plain": "closed-form weighted Procrustes, vectorised", "whitened": "optimistix Gauss-Newton under `vmap`",
             "huber": "reweighted closed form in a `lax` loop", "whitened+huber": "reweighted Gauss-Newton"}
-    rows = [[name, work.get(name, ""), f"{o['baseline_us_per_pair']:.0f}", o["us_per_pair"], f"{o['speedup']:.0f}",
+    span = lambda o: f"{o['speedup']:.0f}" + (f" ({o['speedup_range'][0]:.0f}-{o['speedup_range'][1]:.0f})" if "speedup_range" in o else "")
+    rows = [[name, work.get(name, ""), f"{o['baseline_us_per_pair']:.0f}", o["us_per_pair"], span(o),
              f"{o['converged_fraction']:.3f}", f"{o['baseline_median_trans_err_m']:.4f}", f"{o['median_trans_err_m_subset']:.4f}"]
             for name, o in fit["objectives"].items()]
     out += table(["objective", "what does the work", "scipy µs/pair", "fit_se2 µs/pair", "speed-up", "converged",

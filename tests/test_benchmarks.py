@@ -48,7 +48,7 @@ def test_baseline_recovers_a_noise_free_motion():
 def test_benchmark_writes_its_report(tmp_path):
     bench = load_benchmark()
     out = tmp_path / "fit.json"
-    assert bench.main(["--pairs", "24", "--baseline-pairs", "6", "--repeats", "1", "--out", str(out)]) == 0
+    assert bench.main(["--pairs", "24", "--baseline-pairs", "6", "--repeats", "1", "--rounds", "3", "--out", str(out)]) == 0
     report = json.loads(out.read_text())
     for key in (
         "pairs", "points_per_pair_max", "baseline_us_per_pair", "batched_us_per_pair", "speedup",
@@ -57,13 +57,17 @@ def test_benchmark_writes_its_report(tmp_path):
     ):
         assert key in report
     assert report["pairs"] == 24 and report["points_per_pair_max"] == 200
-    assert report["speedup"] == report["baseline_us_per_pair"] / report["batched_us_per_pair"]
+    # the speed-up is the median of the alternating rounds' ratios, each round's baseline over its batched time
+    rounds = report["objectives"]["plain"]["rounds"]
+    ratios = [b / f for b, f in zip(rounds["baseline_us_per_pair"], rounds["batched_us_per_pair"])]
+    assert len(ratios) == report["rounds"] == 3 and report["speedup"] == np.median(ratios)
+    assert report["speedup_range"] == [min(ratios), max(ratios)]
     # same least-squares optimum on the same pairs
     assert abs(report["batched_median_trans_err_m"] - report["baseline_median_trans_err_m"]) < 1e-3
     # and for every objective, scipy on that objective reaches what fit_se2 finds
     assert set(report["objectives"]) == {"plain", "whitened", "huber", "whitened+huber"}
     for name, row in report["objectives"].items():
-        assert row["speedup"] == row["baseline_us_per_pair"] / row["us_per_pair"]
+        assert row["speedup_range"][0] <= row["speedup"] <= row["speedup_range"][1]
         assert row["median_centre_difference_to_baseline_m"] < 0.02, (name, row)
 
 
