@@ -13,7 +13,6 @@ process, median of several runs; and checks that both keep the same points.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -23,14 +22,13 @@ import numpy as np
 
 from motsfusion_jax.core import lof_inlier_mask
 from motsfusion_jax.core.lof import HOST_THREADS
-from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.scenes import generate, synth_street
 from motsfusion_jax.tracking import FusionConfig, build_tracklets
 from motsfusion_jax.tracking.evidence.depth import LOF_CHUNK, pad_point_sets
 from motsfusion_jax.tracking.pipeline import frame_pairs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, output_path, write_report  # noqa: E402
 
 SELECTIONS = ("top_k", "host")
 
@@ -80,8 +78,7 @@ def main(argv=None) -> int:
         "identical_masks": all(np.array_equal(a, b) for a, b in zip(kept["top_k"], kept["host"])),
         "backend": jax.default_backend(),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
+    write_report(args.out, report)
     print(f"LOF filter, {report['chunks']} chunk(s) of {LOF_CHUNK} street point sets "
           f"({report['mean_points_per_set']:.0f} points each on average), median of {args.repeats}:")
     print(f"  lax.top_k:          {ms['top_k']:7.1f} ms per chunk")

@@ -34,8 +34,14 @@ def command_line(argv) -> str:
 
 
 def write_report(path: Path, report: dict) -> None:
-    """The report as indented JSON, written atomically, and a line saying where."""
+    """The report as indented JSON, written atomically, and a line saying where; ``made`` says what made it
+    (`tracking.provenance.run_provenance`: git checkout, versions, the command without machine paths)."""
     from motsfusion_jax.host.textfile import write_text_atomic
+    from motsfusion_jax.tracking.provenance import public_command, run_provenance
 
+    report = dict(report)
+    if "command" in report:
+        report["command"] = public_command(report["command"])
+    report["made"] = run_provenance(report.get("command") or command_line(None))
     write_text_atomic(path, json.dumps(report, indent=2) + "\n")
     print(f"wrote {path}")

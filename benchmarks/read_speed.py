@@ -19,7 +19,6 @@ result files.  One warm-up run first (compilation excluded, reported apart).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -31,11 +30,10 @@ import numpy as np
 from motsfusion_jax.host import sequence as sequence_module
 from motsfusion_jax.host.formats.dense import read_depth, read_flow
 from motsfusion_jax.host.sequence import Sequence, SequenceFolder
-from motsfusion_jax.host.textfile import write_text_atomic
 from motsfusion_jax.tracking import load_config, track_sequence
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from outputs import add_output_options, output_path  # noqa: E402
+from outputs import add_output_options, output_path, write_report  # noqa: E402
 
 
 def run(root: Path, name: str, ahead: int, configs) -> tuple[dict, float, list]:
@@ -107,8 +105,7 @@ def main(argv=None) -> int:
         print(f"{way:>8}: " + ", ".join(f"{k} {v:.1f}" for k, v in m.items()) + " ms/frame")
     print(f"wall speed-up of reading ahead: {report['speed_up_wall']:.2f}x; identical results: {report['identical_results']}")
     print("decode per file: " + ", ".join(f"{k} {v['ms']:.1f} ms ({v['bytes'] / 1e6:.2f} MB)" for k, v in report["decode_ms_per_file"].items()))
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_report(args.out, report)
     return 0
 
 

@@ -6,6 +6,8 @@ disagree with what was measured.
 
     python benchmarks/report.py            # rewrite docs/results.md and the README's headline table
     python benchmarks/report.py --check    # exit 1 (and say where) when either differs from what the JSON makes
+
+Both also warn of every result older than the last change to the code it measures (`stale_results`).
 """
 
 from __future__ import annotations
@@ -296,7 +298,11 @@ def section_more() -> list[str]:
 def results_md() -> str:
     parts = [["# Results", "",
               "Made by `python benchmarks/report.py` from `benchmarks/results/*.json` and "
-              "`experiments/results/*.json`; edit those (by rerunning their commands), not this file.", "", MACHINE]]
+              "`experiments/results/*.json`; edit those (by rerunning their commands), not this file.", "", MACHINE, "",
+              "A results JSON written by a benchmark or experiment records what made it under `made`: the git checkout, "
+              "the package versions and the command, with `$MOTSFUSION_KITTI_ROOT` for the data folder. "
+              "`python benchmarks/report.py` (and its `--check`) also lists every committed result older than the last "
+              "commit to the code it measures (the modules its script imports): those figures were measured on older code."]]
     parts += [section_peers(), section_boxes(), section_ablation(), section_speed(), section_more()]
     return "\n\n".join("\n".join(p) for p in parts) + "\n"
 
@@ -312,12 +318,75 @@ def _shown(path: Path) -> str:
     return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
+#: what writes a result rather than being measured by it: the helpers and modules `measured_code` leaves out
+WRITERS = ("outputs", "src/motsfusion_jax/host/textfile.py", "src/motsfusion_jax/tracking/provenance.py")
+
+
+def measured_code(script: Path, seen: set | None = None) -> set[Path]:
+    """The package's modules and packages ``script`` imports (``motsfusion_jax.a.b`` as ``src/motsfusion_jax/a/b.py``
+    or its folder), with those of the helper scripts beside it that it imports (``common``, ``outputs``, ...)."""
+    import ast
+
+    seen = set() if seen is None else seen
+    if script in seen or not script.is_file():
+        return set()
+    seen.add(script)
+    found: set[Path] = set()
+    for node in ast.walk(ast.parse(script.read_text())):
+        names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+            [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level else []
+        for name in names:
+            parts = name.split(".")
+            if parts[0] == "motsfusion_jax":
+                base = ROOT / "src" / Path(*parts)
+                found.add(base if base.is_dir() else base.with_suffix(".py"))
+            elif len(parts) == 1 and name not in WRITERS:  # a helper script beside it
+                found |= measured_code(script.parent / f"{name}.py", seen)
+    return {path for path in found if path.exists() and path.relative_to(ROOT).as_posix() not in WRITERS}
+
+
+def _git(*args: str) -> str | None:
+    import subprocess
+
+    try:
+        done = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def stale_results() -> list[str]:
+    """One line per committed result whose code changed in a commit after the one that wrote it: the code a
+    result measures being the modules its script imports (`measured_code`)."""
+    if _git("rev-parse", "--git-dir") is None:
+        return []
+    lines = []
+    for folder in (BENCH, EXPER):
+        for result in sorted(folder.glob("*.json")):
+            stem = result.stem
+            script = folder.parent / f"{stem}.py"
+            while not script.is_file() and "_" in stem:  # tune_depth.json is tune.py's
+                stem = stem.rsplit("_", 1)[0]
+                script = folder.parent / f"{stem}.py"
+            made = _git("log", "-1", "--format=%H", "--", str(result))
+            code = sorted(measured_code(script)) + [script]
+            if not made or not script.is_file():
+                continue
+            since = _git("rev-list", "--count", f"{made}..HEAD", "--", *map(str, code))
+            if since and int(since) > 0:
+                lines.append(f"  {_shown(result)}: {since} commit(s) since, to {len(code)} file(s) or package(s) it measures")
+    return ([f"stale: {len(lines)} committed result(s) older than the code they measure (the modules their script "
+             f"imports); rerun each with the command its section of docs/results.md names:"] + lines) if lines else []
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--check", action="store_true", help="change nothing; exit 1 when a document is not what the JSON makes")
     args = p.parse_args(argv)
     wanted = {RESULTS_MD: results_md(), README: readme_with_headline(README.read_text())}
     stale = [path for path, text in wanted.items() if not path.is_file() or path.read_text() != text]
+    for line in stale_results():  # a warning: the figures still say what was measured, only not on today's code
+        print(line, file=sys.stderr)
     if args.check:
         for path in stale:
             print(f"{_shown(path)}: differs from what the results JSON makes; run python benchmarks/report.py")

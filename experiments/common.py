@@ -222,8 +222,13 @@ def command_line() -> str:
 
 
 def save_json(path: Path, data) -> None:
+    """``data`` as indented JSON, written atomically; a dict also gets ``made`` (what made it:
+    `tracking.provenance.run_provenance`)."""
     from motsfusion_jax.host.textfile import write_text_atomic
+    from motsfusion_jax.tracking.provenance import run_provenance
 
+    if isinstance(data, dict):
+        data = {**data, "made": run_provenance(command_line())}
     write_text_atomic(path, json.dumps(data, indent=2, default=str) + "\n")
 
 

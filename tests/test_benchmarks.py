@@ -57,6 +57,7 @@ def test_benchmark_writes_its_report(tmp_path):
     ):
         assert key in report
     assert report["pairs"] == 24 and report["points_per_pair_max"] == 200
+    assert report["made"]["command"] == report["command"] and report["made"]["packages"]["jax"]  # what made it
     # the speed-up is the median of the alternating rounds' ratios, each round's baseline over its batched time
     rounds = report["objectives"]["plain"]["rounds"]
     ratios = [b / f for b, f in zip(rounds["baseline_us_per_pair"], rounds["batched_us_per_pair"])]

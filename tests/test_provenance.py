@@ -28,3 +28,18 @@ def test_details_carry_the_provenance_and_eval_prints_it(tmp_path, capsys):
     (out / "details" / "synth.json").unlink()
     assert main(["eval", "--gt", str(data), "--results", str(out)]) == 0
     assert "provenance unknown for synth" in capsys.readouterr().out
+
+
+def test_a_measurement_records_its_commit_versions_and_a_command_without_machine_paths(tmp_path, monkeypatch):
+    from motsfusion_jax.tracking.provenance import public_command, run_provenance
+
+    kitti = tmp_path / "kitti"
+    kitti.mkdir()
+    monkeypatch.delenv("MOTSFUSION_KITTI_ROOT", raising=False)
+    assert public_command(f"python b.py --kitti-root {kitti} --repeats 3") == "python b.py --kitti-root $MOTSFUSION_KITTI_ROOT --repeats 3"
+    monkeypatch.setenv("MOTSFUSION_KITTI_ROOT", str(kitti))
+    assert public_command(f"python b.py --seq-root {kitti}/label_02 --out /tmp/x") == \
+        "python b.py --seq-root $MOTSFUSION_KITTI_ROOT/label_02 --out /tmp/x"
+    made = run_provenance(f"python b.py --kitti-root {kitti}")
+    assert made["command"] == "python b.py --kitti-root $MOTSFUSION_KITTI_ROOT" and made["version"] == __version__
+    assert made["packages"]["jax"] and made["packages"]["numpy"] and set(made) == {"git", "version", "python", "packages", "command"}

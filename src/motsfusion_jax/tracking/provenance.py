@@ -38,6 +38,55 @@ def provenance(config: TrackerConfig, mode: str, evidence: str, input_root: str 
             "input_root": None if input_root is None else str(Path(input_root).resolve())}
 
 
+#: the packages whose versions a measurement records (`run_provenance`)
+MEASURED_WITH = ("jax", "jaxlib", "numpy", "scipy", "optimistix", "equinox", "opencv", "trackeval")
+_DISTRIBUTIONS = {"opencv": ("opencv-python-headless", "opencv-python", "opencv-contrib-python")}  # whichever is installed
+
+
+def public_command(command: str, kitti_root: str | Path | None = None) -> str:
+    """``command`` with the KITTI folder (``kitti_root``, else ``$MOTSFUSION_KITTI_ROOT``) written as
+    ``$MOTSFUSION_KITTI_ROOT``, so that a committed result names no machine's paths."""
+    import os
+
+    root = kitti_root or os.environ.get("MOTSFUSION_KITTI_ROOT")
+    words = command.split(" ")
+    if root is None and "--kitti-root" in words[:-1]:
+        root = words[words.index("--kitti-root") + 1]
+    if not root:
+        return command
+    root = Path(root).resolve()
+    out = []
+    for word in words:
+        try:
+            path = Path(word).resolve() if word and not word.startswith("-") else None
+        except (OSError, RuntimeError):
+            path = None
+        if path is not None and (path == root or root in path.parents):
+            word = "$MOTSFUSION_KITTI_ROOT" + ("/" + path.relative_to(root).as_posix() if path != root else "")
+        out.append(word)
+    return " ".join(out)
+
+
+def run_provenance(command: str) -> dict:
+    """What made a measurement (a benchmark's or an experiment's results JSON): the ``git`` checkout, the
+    package ``version``, ``python`` and the ``packages`` it ran on (`MEASURED_WITH`), and the ``command``
+    (`public_command`)."""
+    import platform
+    from importlib import metadata
+
+    packages = {}
+    for name in MEASURED_WITH:
+        packages[name] = None
+        for distribution in _DISTRIBUTIONS.get(name, (name,)):
+            try:
+                packages[name] = metadata.version(distribution)
+                break
+            except metadata.PackageNotFoundError:
+                continue
+    return {"git": git_describe(), "version": __version__, "python": platform.python_version(), "packages": packages,
+            "command": public_command(command)}
+
+
 def summary(found: dict) -> str:
     """One line of a provenance object (the configuration by its sha256)."""
     config = hashlib.sha256(found.get("config", "").encode()).hexdigest()[:12]
