@@ -28,7 +28,7 @@ from motsfusion_jax.tracking.evidence.depth import LOF_CHUNK, pad_point_sets
 from motsfusion_jax.tracking.pipeline import frame_pairs
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from outputs import add_output_options, output_path, write_report  # noqa: E402
+from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
 
 SELECTIONS = ("top_k", "host")
 
@@ -71,6 +71,7 @@ def main(argv=None) -> int:
             times[sel].append((time.perf_counter() - start) / len(src))
     ms = {sel: 1e3 * float(np.median(t)) for sel, t in times.items()}
     report = {
+        "command": command_line(argv),
         "chunks": int(len(src)), "sets_per_chunk": LOF_CHUNK, "max_points": config.max_points,
         "mean_points_per_set": float(valid.sum(-1).mean()), "k": config.lof.neighbours, "repeats": args.repeats,
         "top_k_ms_per_chunk": ms["top_k"], "host_ms_per_chunk": ms["host"],
