@@ -44,7 +44,16 @@ VALID_TEXT = {
     "poses": (lambda p: read_poses(p), "1 0 0 0 0 1 0 0 0 0 1 0\n0.6 0 0.8 1.5 0 1 0 0.1 -0.8 0 0.6 2.5\n"),
     "seqmap": (lambda p: read_seqmap(p), "0001 empty 000000 000446\n0019 empty 000000 001058\n"),
     "pointrcnn": (lambda p: read_pointrcnn(p), "0,2,300.5,160.25,450.0,290.75,7.5,1.5,1.6,3.9,-4.25,1.75,13.5,-2.0,-1.75\n"),
+    # a tracker configuration (TOML): every mutation is named as the file's problem
+    "config": (lambda p: _load_config(p), "[tracklets]\nscore_threshold = {car = 0.5, pedestrian = 0.8}\n[merging]\n"
+               "threshold = {car = 3.0, pedestrian = 0.7}\nmotion_model = \"constant_turn\"\n[fusion.fit]\nrobust = \"huber\"\n"),
 }
+
+
+def _load_config(path):
+    from motsfusion_jax.tracking import load_config
+
+    return load_config(path)
 
 
 def only_format_errors(reader, path):
