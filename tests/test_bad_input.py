@@ -334,6 +334,18 @@ def test_other_spellings_of_the_same_inputs_read_as_the_same_inputs(street, tmp_
             np.testing.assert_array_equal(a.valid, b.valid)
 
 
+def test_validate_checks_a_seqmap_as_track_does(street, tmp_path, capsys):
+    root, seqmap = _copy(street, tmp_path), tmp_path / "bad.seqmap"
+    seqmap.write_text("synth empty 000000 000004\nsynht empty 000000 000004\n")
+    assert _track(root, tmp_path / "out", "--seqmap", str(seqmap)) == 2
+    capsys.readouterr()
+    assert main(["validate", str(root), "--seqmap", str(seqmap)]) == 2  # not "valid": it says what track refused
+    out = capsys.readouterr().out
+    assert f"{seqmap}:2: sequence synht is not under {root} (the sequences there: synth; did you mean synth?)" in out
+    seqmap.write_text("synth empty 000000 000004\n")
+    assert main(["validate", str(root), "--seqmap", str(seqmap)]) == 0
+
+
 def test_an_empty_seqmap_is_named_by_track_and_eval(street, tmp_path, capsys):
     root, seqmap = _copy(street, tmp_path), tmp_path / "empty.seqmap"
     seqmap.write_text("")

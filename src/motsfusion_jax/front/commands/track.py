@@ -145,7 +145,7 @@ def job_of(args: argparse.Namespace) -> TrackJob | int:
         for problem in problems:
             print(problem, file=sys.stderr)
         return fail(f"{len(problems)} problem(s) in the input of {len(names)} sequence(s), nothing tracked "
-                    f"(motsfusion-jax validate {args.seq_root} checks every file)")
+                    f"(motsfusion-jax validate {args.seq_root}{f' --seqmap {args.seqmap}' if args.seqmap else ''} checks every file)")
     if boxed and requested == "boxes":
         notes.append(f"{short_list(boxed)}: tracked from their 3D boxes (box evidence; docs/tracking.md)")
     elif boxed:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -16,6 +17,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     parser.add_argument("paths", nargs="+", metavar="PATH",
                         help="a file (its format follows from its name and folder) or a folder of sequences")
     parser.add_argument("-v", "--verbose", action="store_true", help="name each sequence as it is checked")
+    parser.add_argument("--seqmap", type=Path, help="also check this seqmap against each folder PATH, as track --seqmap does: "
+                        "every sequence it names must be there")
     parser.set_defaults(func=run)
     return parser
 
@@ -31,8 +34,39 @@ def run(args: argparse.Namespace) -> int:
 
         with tqdm(desc="validating", unit="seq", leave=False) as bar:  # a bar over the sequences as they are checked
             report = validate(args.paths, progress=lambda p: (bar.set_postfix_str(p.name), bar.update()))
-    for problem in report.problems:
+    problems = list(report.problems)
+    if args.seqmap is not None:
+        problems += seqmap_problems(args.seqmap, [Path(p) for p in args.paths if Path(p).is_dir()])
+    for problem in problems:
         print(problem)
-    status = "valid" if report.ok else f"{len(report.problems)} problem(s)"
-    print(f"{report.files_checked} file(s) checked: {status}", file=sys.stderr)
-    return 0 if report.ok else 2
+    status = "valid" if not problems else f"{len(problems)} problem(s)"
+    print(f"{report.files_checked + (args.seqmap is not None)} file(s) checked: {status}", file=sys.stderr)
+    return 0 if not problems else 2
+
+
+def seqmap_problems(seqmap: Path, roots: list[Path]) -> list:
+    """The seqmap's problems for tracking each of ``roots`` with it: unreadable, empty, or naming a sequence a
+    root does not hold (its line, the sequences there and the one meant), as `track --seqmap` refuses them."""
+    from ...host.errors import FormatError
+    from ...host.formats.kitti import read_seqmap
+    from ...host.validate import Problem
+    from .common import missing_sequence
+
+    try:
+        entries = read_seqmap(seqmap)
+    except FormatError as err:
+        return [Problem.of(err)]
+    if not entries:
+        return [Problem(str(seqmap), None, "the seqmap lists no sequence")]
+    lines = {}
+    for number, line in enumerate(seqmap.read_text(encoding="utf-8-sig").splitlines(), 1):
+        if line.split():
+            lines.setdefault(line.split()[0], number)
+    out = []
+    for root in roots:
+        there = sorted(p.stem for p in (root / "poses").glob("*.txt") if (root / "calib" / p.name).is_file())
+        for entry in entries:
+            if not any((root / d / f"{entry.name}.txt").is_file() for d in ("calib", "poses")):
+                out.append(Problem(str(seqmap), lines.get(entry.name), f"sequence {entry.name} is not under {root} "
+                                   f"({missing_sequence(entry.name, there)})"))
+    return out
