@@ -69,6 +69,23 @@ def test_progress_steps_report_to_a_callback_or_stay_silent():
     assert steps(plain, desc="x", unit="y", progress=False) is plain
 
 
+def _gone(pid: int) -> bool:
+    """Whether process ``pid`` has exited (gone, or a zombie not yet reaped)."""
+    stat = f"/proc/{pid}/stat"
+    if not os.path.isdir("/proc"):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        return False
+    try:
+        with open(stat) as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return True
+    return state in ("Z", "X")
+
+
 def test_an_interrupted_local_executor_stops_its_workers_instead_of_waiting_for_them():
     # Ctrl-C during `track --workers N`: the driver has written every finished result, so the workers are
     # stopped, not left to finish the sequence in hand (the command would wait for them before exiting)
@@ -84,8 +101,11 @@ def test_an_interrupted_local_executor_stops_its_workers_instead_of_waiting_for_
     assert job.running() and processes
     executor.close(interrupted=True)
     for process in processes:
-        process.join(timeout=60)
-        assert not process.is_alive()
+        for _ in range(600):  # the pool's own thread may reap it first, so ask the system, not the Process object
+            if _gone(process.pid):
+                break
+            time.sleep(0.1)
+        assert _gone(process.pid)
     from concurrent.futures.process import BrokenProcessPool
 
     assert isinstance(job.exception(timeout=60), BrokenProcessPool)  # the driver learns the job will not finish
