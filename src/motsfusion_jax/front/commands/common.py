@@ -62,6 +62,16 @@ def kitti_root(args: argparse.Namespace, command: str) -> Path | None:
     return Path(root)
 
 
+def held_sequences(root: Path) -> list[str]:
+    """The sequences a seqmap may name in ``root``: those with both ``calib/SEQ.txt`` and ``poses/SEQ.txt``."""
+    return sorted(p.stem for p in (root / "poses").glob("*.txt") if (root / "calib" / p.name).is_file())
+
+
+def absent_sequences(root: Path, names) -> list[str]:
+    """Of ``names``, those ``root`` has nothing of (no calib/ or poses/ file): a wrong name, not a broken sequence."""
+    return [name for name in names if not any((root / d / f"{name}.txt").is_file() for d in ("calib", "poses"))]
+
+
 def missing_sequence(name: str, there: list[str]) -> str:
     """What to say of a sequence ``name`` that is not among ``there``: the sequences there, and the one meant
     (``0017`` for ``17``; for a name not a number, the closest spelling)."""

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ...tracking.config import MODES, TrackerConfig  # imports no JAX
-from .common import at_least, missing_sequence, short_list
+from .common import absent_sequences, at_least, held_sequences, missing_sequence, short_list
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -107,9 +107,9 @@ def job_of(args: argparse.Namespace) -> TrackJob | int:
     if not names:
         return fail(f"{args.seqmap}: the seqmap lists no sequence" if args.seqmap else
                     f"no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt, see docs/data.md)")
-    absent = [name for name in names if not any((args.seq_root / d / f"{name}.txt").is_file() for d in ("calib", "poses"))]
-    if absent:  # a seqmap's name the folder has nothing of: a wrong name, not a broken sequence (validate would check none)
-        there = sorted(p.stem for p in (args.seq_root / "poses").glob("*.txt") if (args.seq_root / "calib" / p.name).is_file())
+    absent = absent_sequences(args.seq_root, names)
+    if absent:  # a seqmap's name the folder has nothing of (validate --seqmap says the same)
+        there = held_sequences(args.seq_root)
         return fail(f"{args.seqmap}: names {len(absent)} sequence(s) {args.seq_root} does not hold ({short_list(absent)}: "
                     f"no calib/ or poses/ file); {missing_sequence(absent[0], there)}")
     try:

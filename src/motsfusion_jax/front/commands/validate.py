@@ -50,7 +50,7 @@ def seqmap_problems(seqmap: Path, roots: list[Path]) -> list:
     from ...host.errors import FormatError
     from ...host.formats.kitti import read_seqmap
     from ...host.validate import Problem
-    from .common import missing_sequence
+    from .common import absent_sequences, held_sequences, missing_sequence
 
     try:
         entries = read_seqmap(seqmap)
@@ -64,9 +64,7 @@ def seqmap_problems(seqmap: Path, roots: list[Path]) -> list:
             lines.setdefault(line.split()[0], number)
     out = []
     for root in roots:
-        there = sorted(p.stem for p in (root / "poses").glob("*.txt") if (root / "calib" / p.name).is_file())
-        for entry in entries:
-            if not any((root / d / f"{entry.name}.txt").is_file() for d in ("calib", "poses")):
-                out.append(Problem(str(seqmap), lines.get(entry.name), f"sequence {entry.name} is not under {root} "
-                                   f"({missing_sequence(entry.name, there)})"))
+        there = held_sequences(root)
+        for name in absent_sequences(root, [entry.name for entry in entries]):
+            out.append(Problem(str(seqmap), lines.get(name), f"sequence {name} is not under {root} ({missing_sequence(name, there)})"))
     return out
