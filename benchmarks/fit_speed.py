@@ -29,8 +29,17 @@ between the true and the estimated new position of the object centre, the
 rotation error the absolute heading difference.  Both methods' errors are
 reported on the same (baseline) pairs.
 
+The sweep then times each objective against the read-once bound: a jitted
+sum over the very arrays the fit reads (source and destination points, the
+mask, and the information matrices where the fit takes them), in the same
+process, alternating, ``--rounds`` times; reported is the median of the
+rounds' ratios.  Sizes are 1024, 5120 and 49152 pairs (`core.fit.fit_rows`
+buckets: nothing is padded, and a batch of another size is padded to the next
+bucket, a copy that is timed separately on 5000 pairs) of 20, 200 and 2000
+points, resampled from the realistic pairs above (all points valid).
+
     python benchmarks/fit_speed.py            # full: 5000 pairs
-    python benchmarks/fit_speed.py --quick    # 1000 pairs, well under a minute
+    python benchmarks/fit_speed.py --quick    # 1000 pairs, a small sweep: about a minute
 """
 
 from __future__ import annotations
@@ -176,6 +185,73 @@ def information_matrices(src, dst, valid, cameras):
     return info
 
 
+def sweep_pairs(base, pairs: int, points: int, seed: int):
+    """``pairs`` pairs of ``points`` points each, resampled (with replacement, 1 cm of jitter) from the
+    valid points of the ``base`` pairs in turn, float32, with their stereo-like information matrices."""
+    src_b, dst_b, valid_b, cameras_b = base
+    rng = np.random.default_rng(seed)
+    which = np.arange(pairs) % len(src_b)
+    counts = valid_b.sum(1)[which]
+    pick = (rng.random((pairs, points)) * counts[:, None]).astype(np.int64)
+    take = lambda a: np.take_along_axis(a[which], pick[..., None], axis=1).astype(np.float32)
+    src = take(src_b) + rng.normal(scale=0.01, size=(pairs, points, 2)).astype(np.float32)
+    dst = take(dst_b) + rng.normal(scale=0.01, size=(pairs, points, 2)).astype(np.float32)
+    # information_matrices' matrices in closed form (a unit ray u: the inverse of 2 (across^2 (I - u u^T)
+    # + along^2 u u^T)), in float32, without its float64 temporaries
+    ray = src - cameras_b[which][:, None, :].astype(np.float32)
+    dist = np.linalg.norm(ray, axis=-1)
+    u = ray / np.maximum(dist, 1e-9)[..., None]
+    uu = u[..., :, None] * u[..., None, :]
+    along, across = 0.1 * (dist / 10.0) ** 2, 0.1
+    info = (np.eye(2, dtype=np.float32) - uu) / (2 * across**2) + uu / (2 * along**2)[..., None, None]
+    return src, dst, np.ones((pairs, points), bool), info.astype(np.float32)
+
+
+def run_sweep(base, pair_counts, point_counts, rounds, repeats, seed):
+    """Each objective's time against the read-once bound on the same arrays, per size (see the module's notes)."""
+    import jax
+    import jax.numpy as jnp
+
+    from motsfusion_jax.core import fit_se2
+
+    read = jax.jit(lambda *arrays: sum(jnp.sum(a) for a in arrays))
+    rows = []
+    for pairs in pair_counts:
+        for points in point_counts:
+            src, dst, valid, info = (jax.device_put(a) for a in sweep_pairs(base, pairs, points, seed))
+            for name, spec in OBJECTIVES.items():
+                inputs = (src, dst, valid) + ((info,) if spec.get("information") else ())
+                options = dict(robust=spec.get("robust"), **({"information": info} if spec.get("information") else {}))
+                call = lambda a=(src, dst, valid), o=options: fit_se2(*a, **o)
+                fit_us, bound_us = [], []
+                for _ in range(rounds):
+                    fit_us.append(time_batched(call, repeats)[0] / pairs * 1e6)
+                    bound_us.append(time_batched(lambda a=inputs: read(*a), repeats)[0] / pairs * 1e6)
+                ratios = [f / b for f, b in zip(fit_us, bound_us)]
+                rows.append(dict(pairs=pairs, points=points, objective=name, us_per_pair=float(np.median(fit_us)),
+                                 bound_us_per_pair=float(np.median(bound_us)), over_bound=float(np.median(ratios)),
+                                 over_bound_range=[min(ratios), max(ratios)]))
+                print(f"  {pairs:>6} pairs x {points:>4} points  {name:<15} {rows[-1]['us_per_pair']:9.3f} us/pair, "
+                      f"read-once {rows[-1]['bound_us_per_pair']:.3f}: {rows[-1]['over_bound']:.1f}x", flush=True)
+    return rows
+
+
+def padding_cost(base, rounds, repeats, seed):
+    """The plain fit of 5000 pairs of 200 points (padded to 5120, a copy) against 5120 pairs (none)."""
+    import jax
+
+    from motsfusion_jax.core import fit_se2
+
+    src, dst, valid, _ = (jax.device_put(a) for a in sweep_pairs(base, 5120, MAX_POINTS, seed))
+    cut = [a[:5000] for a in (src, dst, valid)]
+    exact, padded = [], []
+    for _ in range(rounds):
+        exact.append(time_batched(lambda: fit_se2(src, dst, valid), repeats)[0] * 1e3)
+        padded.append(time_batched(lambda: fit_se2(*cut), repeats)[0] * 1e3)
+    return dict(ms_5120_pairs=float(np.median(exact)), ms_5000_pairs_padded=float(np.median(padded)),
+                ratio=float(np.median([p / e for p, e in zip(padded, exact)])))
+
+
 def scipy_fit(src, dst, info=None, robust=None, scale=ROBUST_SCALE):
     """One pair on the objective fit_se2 minimises, by scipy.optimize.minimize (BFGS) from zero."""
     import scipy.optimize
@@ -207,6 +283,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--baseline-norm", choices=["l2", "spectral"], default="l2",
                         help="plain baseline: l2, the norm of all residuals (default); spectral: what np.linalg.norm(r, 2) computes in the released code")
+    parser.add_argument("--sweep-pairs", help="comma list of batch sizes for the sweep against the read-once bound "
+                        "(default 1024,5120,49152; quick 1024; empty: no sweep)")
+    parser.add_argument("--sweep-points", help="comma list of points per pair for the sweep (default 20,200,2000; quick 20,200)")
     add_output_options(parser, "fit_speed")
     args = parser.parse_args(argv)
     args.out = output_path(args, "fit_speed")
@@ -217,6 +296,14 @@ def main(argv=None) -> int:
         parser.error("need 1 <= --baseline-pairs <= --pairs")
     if args.rounds < 1:
         parser.error("--rounds must be at least 1")
+    counts = lambda text, default: [int(v) for v in (default if text is None else text).split(",") if v.strip()]
+    try:
+        sweep_pair_counts = counts(args.sweep_pairs, "1024" if args.quick else "1024,5120,49152")
+        sweep_point_counts = counts(args.sweep_points, "20,200" if args.quick else "20,200,2000")
+    except ValueError:
+        parser.error("--sweep-pairs and --sweep-points take comma lists of whole numbers")
+    if any(v < 1 for v in sweep_pair_counts + sweep_point_counts):
+        parser.error("--sweep-pairs and --sweep-points must be positive")
 
     import jax
     import jax.numpy as jnp
@@ -276,6 +363,14 @@ def main(argv=None) -> int:
             median_centre_difference_to_baseline_m=float(np.median(motion_errors(pose[subset], base_pose, centres[subset])[0])),
         )
 
+    sweep, padding = [], None
+    if sweep_pair_counts and sweep_point_counts:
+        print("sweep against the read-once bound:", flush=True)
+        base = (src, dst, valid, cameras)
+        sweep = run_sweep(base, sweep_pair_counts, sweep_point_counts, args.rounds, args.repeats, args.seed + 2)
+        if 5120 in sweep_pair_counts:  # the padding of a batch just below that bucket
+            padding = padding_cost(base, args.rounds, args.repeats, args.seed + 3)
+
     plain = results["plain"]
     report = dict(
         pairs=pairs,
@@ -295,6 +390,8 @@ def main(argv=None) -> int:
         repeats=args.repeats,
         seed=args.seed,
         objectives=results,
+        sweep=sweep,
+        padding=padding,
         device=f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
         jax_version=jax.__version__,
         python=platform.python_version(),
@@ -310,6 +407,9 @@ def main(argv=None) -> int:
               f"{r['baseline_median_trans_err_m']:>8.4f}/{r['baseline_median_rot_err_rad']:.4f} "
               f"{r['median_trans_err_m_subset']:>9.4f}/{r['median_rot_err_rad_subset']:.4f} {r['converged_fraction']:>9.3f}")
     print()
+    if padding:
+        print(f"padding: 5000 pairs (padded to 5120) {padding['ms_5000_pairs_padded']:.2f} ms, 5120 pairs "
+              f"{padding['ms_5120_pairs']:.2f} ms ({padding['ratio']:.2f}x)")
     write_report(args.out, report)
     return 0
 

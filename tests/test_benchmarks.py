@@ -48,7 +48,8 @@ def test_baseline_recovers_a_noise_free_motion():
 def test_benchmark_writes_its_report(tmp_path):
     bench = load_benchmark()
     out = tmp_path / "fit.json"
-    assert bench.main(["--pairs", "24", "--baseline-pairs", "6", "--repeats", "1", "--rounds", "3", "--out", str(out)]) == 0
+    assert bench.main(["--pairs", "24", "--baseline-pairs", "6", "--repeats", "1", "--rounds", "3",
+                       "--sweep-pairs", "64", "--sweep-points", "20", "--out", str(out)]) == 0
     report = json.loads(out.read_text())
     for key in (
         "pairs", "points_per_pair_max", "baseline_us_per_pair", "batched_us_per_pair", "speedup",
@@ -57,6 +58,12 @@ def test_benchmark_writes_its_report(tmp_path):
     ):
         assert key in report
     assert report["pairs"] == 24 and report["points_per_pair_max"] == 200
+    # the sweep: every objective against the read-once bound on the same arrays
+    assert [(r["pairs"], r["points"]) for r in report["sweep"]] == [(64, 20)] * 4
+    assert {r["objective"] for r in report["sweep"]} == set(bench.OBJECTIVES)
+    for row in report["sweep"]:
+        lo, hi = row["over_bound_range"]
+        assert row["us_per_pair"] > 0 and row["bound_us_per_pair"] > 0 and lo <= row["over_bound"] <= hi
     assert report["made"]["command"] == report["command"] and report["made"]["packages"]["jax"]  # what made it
     # the speed-up is the median of the alternating rounds' ratios, each round's baseline over its batched time
     rounds = report["objectives"]["plain"]["rounds"]

@@ -34,12 +34,15 @@ def _describe(shape: Sequence[int | str | None]) -> str:
     return "(" + ", ".join(parts) + ")"
 
 
-def real_array(name: str, x, trailing: Sequence[int | None] = (), *, exact_ndim: int | None = None) -> jax.Array:
+def real_array(name: str, x, trailing: Sequence[int | None] = (), *, exact_ndim: int | None = None,
+               keep_numpy: bool = False) -> jax.Array:
     """``x`` as a floating JAX array whose last dimensions are ``trailing``.
 
     ``None`` in ``trailing`` matches any length.  Integers are converted to
     the default floating dtype; booleans, complex numbers and non-numeric data
     are refused.  Float64 stays float64 only when ``jax_enable_x64`` is on.
+    With ``keep_numpy`` a NumPy array is checked and converted alike but stays
+    a NumPy array (for a caller that pads it on the host before transferring it).
 
     Raises:
         ValueError: naming ``name``, the expected shape and what was given.
@@ -51,7 +54,10 @@ def real_array(name: str, x, trailing: Sequence[int | None] = (), *, exact_ndim:
         x = x.astype(jnp.result_type(float))  # converted here, not by a compiled program
     elif isinstance(x, np.ndarray) and dtype.itemsize < 4:
         x = x.astype(np.float32)
-    arr = as_jax(x)
+    if keep_numpy and isinstance(x, np.ndarray):
+        arr = x.astype(jnp.result_type(float), copy=False) if x.dtype == np.float64 else x  # as a transfer would
+    else:
+        arr = as_jax(x)
     if not jnp.issubdtype(arr.dtype, jnp.floating):
         arr = arr.astype(jnp.result_type(float))
     elif arr.dtype in (jnp.float16, jnp.bfloat16):
@@ -69,9 +75,9 @@ def real_array(name: str, x, trailing: Sequence[int | None] = (), *, exact_ndim:
     return arr
 
 
-def bool_array(name: str, x, shape: tuple[int, ...]) -> jax.Array:
-    """``x`` as a boolean JAX array of exactly ``shape``."""
-    arr = as_jax(x)
+def bool_array(name: str, x, shape: tuple[int, ...], *, keep_numpy: bool = False) -> jax.Array:
+    """``x`` as a boolean JAX array of exactly ``shape`` (a NumPy array stays one with ``keep_numpy``)."""
+    arr = x if keep_numpy and isinstance(x, np.ndarray) else as_jax(x)
     if arr.dtype != jnp.bool_:
         raise ValueError(f"{name} must be a boolean array, got dtype {arr.dtype}")
     if tuple(arr.shape) != tuple(shape):

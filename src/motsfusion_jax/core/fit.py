@@ -14,8 +14,10 @@ of the same residuals.  What does the work depends on the objective:
 * whitened (``information``): no closed form exists.  optimistix's
   Gauss-Newton solves each pair on its own (``jax.vmap`` over a per-pair
   ``optx.least_squares``, so each pair stops on its own convergence test and
-  its result does not depend on the rest of its batch), started from the
-  relaxed closed form and differentiated with optimistix's implicit adjoint.
+  its result does not depend on the rest of its batch), started near the
+  optimum (the heading's minimiser with the translation eliminated, a few
+  Newton steps on one angle) and differentiated with optimistix's implicit
+  adjoint.
 * robust (``robust="huber"`` / ``"cauchy"``): iteratively reweighted rounds in
   a ``lax.fori_loop``, each round the plain closed form or the whitened
   Gauss-Newton solve with the new weights.
@@ -30,6 +32,7 @@ which is linear, so the covariance maps back exactly too.
 from __future__ import annotations
 
 from functools import partial
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -39,11 +42,10 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from .checks import bool_array, check_positive, finite_rows, real_array
+from .checks import bool_array, check_positive, real_array
 from .compilation import bucket
 from .linalg3 import (
     add_damping,
-    backward_substitute_transposed,
     cholesky_small,
     forward_substitute,
     inv_spd3,
@@ -142,9 +144,10 @@ def fit_se2(
             coordinates is a few 1e-6) and 1e-11 in float64.  They are
             traced: changing them does not compile again.
         init: Gauss-Newton start of the whitened solves: ``"closed_form"``,
-            the relaxed minimiser projected onto a rotation (each solve then
-            ends after a few steps), or ``"zero"``, the identity, where the
-            released code starts.  The plain fit needs no start.
+            the relaxed minimiser projected onto a rotation and refined by a
+            few Newton steps on the heading (each solve then ends after a step
+            or two), or ``"zero"``, the identity, where the released code
+            starts.  The plain fit needs no start.
 
     Returns:
         An `Se2Fit` with the pairs' batch shape.  Pairs with fewer than 3 valid
@@ -155,8 +158,9 @@ def fit_se2(
     share a few compiled fits; inside a caller's ``jit`` or ``vmap`` the fit
     compiles with the caller's shapes.
     """
-    src = real_array("points_src", points_src, (None, None))
-    dst = real_array("points_dst", points_dst, (None, None))
+    host = [isinstance(a, np.ndarray) for a in (points_src, points_dst, valid, weights, information)]
+    src = real_array("points_src", points_src, (None, None), keep_numpy=True)
+    dst = real_array("points_dst", points_dst, (None, None), keep_numpy=True)
     if src.shape[-1] not in (2, 3):
         raise ValueError(
             f"points_src must have shape (..., points, 2) or (..., points, 3), got {tuple(src.shape)}"
@@ -166,15 +170,14 @@ def fit_se2(
             f"points_dst must have the shape of points_src {tuple(src.shape)}, got {tuple(dst.shape)}"
         )
     batch_shape, n_points = src.shape[:-2], src.shape[-2]
-    valid = (
-        jnp.ones(src.shape[:-1], bool) if valid is None else bool_array("valid", valid, src.shape[:-1])
-    )
+    if valid is not None:
+        valid = bool_array("valid", valid, src.shape[:-1], keep_numpy=True)
     if weights is not None:  # None: every point weighs 1 (made inside the compiled fit)
-        weights = real_array("weights", weights, src.shape[-2:-1])
+        weights = real_array("weights", weights, src.shape[-2:-1], keep_numpy=True)
         if weights.shape != src.shape[:-1]:
             raise ValueError(f"weights must have shape {tuple(src.shape[:-1])}, got {tuple(weights.shape)}")
     if information is not None:
-        information = real_array("information", information, (2, 2))
+        information = real_array("information", information, (2, 2), keep_numpy=True)
         if information.shape != src.shape[:-1] + (2, 2):
             raise ValueError(
                 f"information must have shape {tuple(src.shape[:-1]) + (2, 2)}, got {tuple(information.shape)}"
@@ -188,29 +191,60 @@ def fit_se2(
     default_tol = 1e-11 if dtype == jnp.float64 else 1e-5
     rtol = default_tol if rtol is None else rtol
     atol = default_tol if atol is None else atol
-    # (x, z) of 3D points are taken and the default weights made inside the compiled fit: done
-    # here, on arrays outside a trace, each would be a program of its own to compile per shape
-    flat = lambda a, tail: a.astype(dtype).reshape((-1,) + tail)
     n_pairs = int(np.prod(batch_shape, dtype=np.int64))
-    # outside a trace the pairs are padded to a power of two (`FIT_BUCKET`), so that batches of any size
-    # share a few compiled fits; padding has no valid point and is cut off again
+    # outside a trace the pairs are padded to a bucket (`fit_rows`), so that batches of any size share a
+    # few compiled fits; padding has no valid point and is cut off again.  NumPy inputs are padded by
+    # NumPy before they are transferred, JAX arrays by JAX (a copy: a batch of a bucket's size has none);
+    # (x, z) of 3D points are taken and the default mask and weights made inside the compiled fit: done
+    # here, on arrays outside a trace, each would be a program of its own to compile per shape
     traced = any(isinstance(a, jax.core.Tracer) for a in (src, dst, valid, weights, information))
-    rows = n_pairs if traced else bucket(n_pairs, FIT_BUCKET)
-    grow = lambda a: a if a is None or rows == n_pairs else jnp.concatenate([a, jnp.zeros((rows - n_pairs,) + a.shape[1:], a.dtype)])
+    rows = n_pairs if traced else fit_rows(n_pairs)
+
+    def prepare(a, tail, on_host, cast=True):
+        if a is None:
+            return None
+        if on_host:
+            a = np.asarray(a, dtype if cast else None).reshape((n_pairs,) + tail)
+            if rows != n_pairs:
+                a = np.concatenate([a, np.zeros((rows - n_pairs,) + tail, a.dtype)])
+            return jax.device_put(a)
+        a = (a.astype(dtype) if cast else a).reshape((n_pairs,) + tail)
+        return a if rows == n_pairs else jnp.concatenate([a, jnp.zeros((rows - n_pairs,) + tail, a.dtype)])
+
+    if valid is None:  # every point valid (made on the host: no program to compile)
+        valid, host[2] = np.ones((n_pairs, n_points), bool), True
     result = _fit_se2_flat(
-        grow(flat(src, (n_points, src.shape[-1]))),
-        grow(flat(dst, (n_points, src.shape[-1]))),
-        grow(valid.reshape(-1, n_points)),
-        grow(None if weights is None else flat(weights, (n_points,))),
-        grow(None if information is None else flat(information, (n_points, 2, 2))),
+        prepare(src, (n_points, src.shape[-1]), host[0]),
+        prepare(dst, (n_points, src.shape[-1]), host[1]),
+        prepare(valid, (n_points,), host[2], cast=False),
+        prepare(weights, (n_points,), host[3]),
+        prepare(information, (n_points, 2, 2), host[4]),
         *(_scalar(v, dtype) for v in (robust_scale, rtol, atol)),
         robust=robust,
         robust_iterations=int(robust_iterations) if robust else 0,
         max_steps=int(max_steps),
         init=init,
     )
+    if rows == n_pairs and result.xi.shape[:-1] == batch_shape:
+        return result
     cut = (lambda a: a) if rows == n_pairs else (lambda a: a[:n_pairs])
     return jax.tree_util.tree_map(lambda a: cut(a).reshape(batch_shape + a.shape[1:]), result)
+
+
+def fit_rows(n: int) -> int:
+    """The number of rows `fit_se2` pads ``n`` pairs to outside a trace.
+
+    Powers of two from `FIT_BUCKET` (64) to 4096 (as `compilation.bucket`), then
+    quarter-octave steps (5120, 6144, 7168, 8192, 10240, ...): a large batch is
+    padded by at most a quarter of its size, and a few more compiled fits
+    serve the sizes above 4096.  Every power of two is a bucket, so the
+    tracker's batches (padded to powers of two) are fitted as they are.
+    """
+    size = bucket(n, FIT_BUCKET)
+    if size <= 4096:
+        return size
+    step = size // 8  # size is the next power of two: steps of a quarter of the octave below it
+    return -(-n // step) * step
 
 
 def _scalar(value, dtype):
@@ -235,8 +269,7 @@ def _scalar(value, dtype):
 # With G / W = U^T U (W the total weight), the four numbers  U u - U^-T h / W
 # have the same sum of squares (up to a constant and the factor 1 / W), the
 # same J^T J and the same J^T r as the full residual for every xi, hence the
-# same Gauss-Newton iterates.  Each solve costs one pass over the points for
-# these moments, and every Gauss-Newton step is O(1) per pair.
+# same Gauss-Newton iterates, and every Gauss-Newton step is O(1) per pair.
 #
 # Without information matrices, about the weighted centroid G is diagonal,
 # diag(W, W, S, S) with S = sum w |a|^2, and h = (W b_mean, alpha, beta) with
@@ -244,15 +277,136 @@ def _scalar(value, dtype):
 # const + W |t - b_mean|^2 - 2 (alpha cos(theta) + beta sin(theta)), minimised
 # exactly by theta = atan2(beta, alpha) and t = b_mean (2D Procrustes).
 #
+# One pass over the points per solve.  G and h are sums of per-point products,
+# so they can be gathered in the same pass as the centre c they are taken about:
+# each pair's points are first shifted by one of its own points k (its first
+# point marked valid), which keeps them within an object's size of the origin,
+# and the sums about k are then moved to c exactly (the shift enters G and h
+# through a handful of products of per-pair sums; about k the sums are of
+# metre-sized numbers, so nothing cancels at the 60 m scale of the world
+# coordinates).  All the sums of a pass are one variadic reduction (`_sums`):
+# XLA compiles separate `jnp.sum` calls into separate loops over the points.
+# A plain fit reads its points twice (the moments, then the residuals for the
+# summary), a robust fit once more per reweighting round.
+#
 # Every residual function below works on one pair or on a batch of them
 # (leading dimensions), so the same code serves the per-pair solves and the
-# batched summary.
+# batched summary.  Small matrix products are written out elementwise: XLA's
+# CPU backend runs a batched `dot` of 3x3 or 4x4 matrices one small matrix at a
+# time, far slower than the same arithmetic fused over the batch.
+
+
+@jax.custom_jvp
+def _sums(*terms):
+    """Each ``(pairs, points)`` term summed over the points, all in one pass (one variadic reduce)."""
+    zeros = tuple(jnp.zeros((), t.dtype) for t in terms)
+    add = lambda a, b: tuple(x + y for x, y in zip(a, b))
+    return tuple(jax.lax.reduce(terms, zeros, add, (terms[0].ndim - 1,)))
+
+
+@_sums.defjvp
+def _sums_jvp(primals, tangents):
+    # sums are linear; the tangents use plain sums, which reverse mode can transpose (a variadic reduce cannot)
+    return _sums(*primals), tuple(jnp.sum(t, axis=-1) for t in tangents)
+
+
+def _per_pair(values):
+    """Per-pair values computed once, before a pass over the points uses them.
+
+    Left to itself XLA fuses the arithmetic that makes them (a gather, a cosine) into the pass and
+    repeats it at every point; the barrier keeps it out.
+    """
+    return jax.lax.optimization_barrier(values)
+
+
+def _mv(a, x):
+    """``a @ x`` for batches of small matrices, written out (a reduction over a 3- or 4-long axis is slow)."""
+    out = a[..., :, 0] * x[..., None, 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k] * x[..., None, k]
+    return out
+
+
+def _mm(a, b):
+    """``a @ b`` for batches of small matrices, written out."""
+    out = a[..., :, 0, None] * b[..., None, 0, :]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k, None] * b[..., None, k, :]
+    return out
+
+
+def _shift_motion(xi, offset):
+    """``Ad(offset) xi``: a motion written about a frame moved by ``offset`` into the unmoved frame."""
+    return jnp.stack([xi[..., 0] + offset[..., 1] * xi[..., 2], xi[..., 1] - offset[..., 0] * xi[..., 2], xi[..., 2]], -1)
+
+
+def _translation_adjoint(offset: Float[Array, "pairs 2"]) -> Float[Array, "pairs 3 3"]:
+    """Ad of the pure translation by ``offset`` as a matrix (for the covariance)."""
+    return SE2(jnp.zeros_like(offset[..., 0]), offset).adjoint()
+
+
+class _Points(NamedTuple):
+    """Every pair's points, coordinate-major ``(pairs, points)`` arrays, and which of them are valid.
+
+    ``w`` is the weight, zero where not valid; ``sym`` the symmetric part ``(xx, xz, zz)`` of the
+    information matrices (None without them); ``shift`` one of each pair's own points.  The passes
+    over the points take their coordinates through `shifted` (the moments) or `world` (the
+    residuals): written differently, XLA fuses each into its own pass instead of storing a shared
+    copy of the points (which costs a write and a read more per point and coordinate).
+    """
+
+    sx: Array
+    sz: Array
+    dx: Array
+    dz: Array
+    w: Array
+    ok: Array
+    sym: tuple | None
+    shift: Array  # (pairs, 2)
+
+    def shifted(self):
+        """``(a_x, a_z, b_x, b_z)``: source and destination minus the shift, zero where not valid."""
+        rel = lambda v, k: jnp.where(self.ok, v - self.shift[:, k : k + 1], 0.0)
+        return rel(self.sx, 0), rel(self.sz, 1), rel(self.dx, 0), rel(self.dz, 1)
+
+    def world(self):
+        """The coordinates as given, zero where not valid (so that nothing non-finite flows on)."""
+        keep = lambda v: jnp.where(self.ok, v, 0.0)
+        return keep(self.sx), keep(self.sz), keep(self.dx), keep(self.dz)
+
+    def information(self):
+        """``(xx, xz, zz)`` of the information matrices, the identity where not valid; None without them."""
+        if self.sym is None:
+            return None
+        return tuple(jnp.where(self.ok, v, float(i != 1)) for i, v in enumerate(self.sym))
+
+
+def _points(src, dst, valid, weights, information) -> _Points:
+    sx, sz, dx, dz = src[..., 0], src[..., -1], dst[..., 0], dst[..., -1]  # (x, z) of 2D or 3D points
+    w = jnp.ones_like(sx) if weights is None else weights
+    ok = valid & jnp.isfinite(sx) & jnp.isfinite(sz) & jnp.isfinite(dx) & jnp.isfinite(dz) & jnp.isfinite(w) & (w > 0)
+    sym = None
+    if information is not None:
+        # the symmetric part is what the fit uses: that is the matrix that must be positive definite
+        full = 0.5 * (information + jnp.swapaxes(information, -1, -2))
+        ok = ok & _positive_definite2(full)
+        sym = (full[..., 0, 0], full[..., 0, 1], full[..., 1, 1])
+    # the first point the caller marks valid (any finite point serves: the sums are moved to the centre
+    # exactly); not differentiated, since nothing depends on it
+    n_points = valid.shape[-1]
+    first = jnp.minimum(jnp.min(jnp.where(valid, jnp.arange(n_points), n_points), axis=-1), n_points - 1)[:, None]
+    kx = jnp.take_along_axis(sx, first, axis=-1)[:, 0]
+    kz = jnp.take_along_axis(sz, first, axis=-1)[:, 0]
+    finite = jnp.isfinite(kx) & jnp.isfinite(kz)
+    shift = _per_pair(jax.lax.stop_gradient(jnp.stack([jnp.where(finite, kx, 0.0), jnp.where(finite, kz, 0.0)], -1)))
+    return _Points(sx, sz, dx, dz, jnp.where(ok, w, 0.0), ok, sym, shift)
 
 
 class _Moments(eqx.Module):
     """Sufficient statistics of each pair's weighted residuals, isotropic points."""
 
-    centre: Float[Array, "*pairs 2"]  # weighted centroid of the source points
+    centre: Float[Array, "*pairs 2"]  # weighted centroid of the source points (world)
+    offset: Float[Array, "*pairs 2"]  # the same in the pair's shifted frame
     sqrt_total: Float[Array, "*pairs"]  # sqrt(W)
     dst_mean: Float[Array, "*pairs 2"]  # weighted mean of b = dst - centre
     sqrt_spread: Float[Array, "*pairs"]  # sqrt(S)
@@ -280,80 +434,139 @@ class _Moments(eqx.Module):
 class _InformationMoments(eqx.Module):
     """The same with a 2x2 information matrix per point: the general 4x4 form."""
 
-    centre: Float[Array, "*pairs 2"]  # the centre the pair is expressed about
+    centre: Float[Array, "*pairs 2"]  # the centre the pair is expressed about (world)
+    offset: Float[Array, "*pairs 2"]  # the same in the pair's shifted frame
     sqrt_total: Float[Array, "*pairs"]  # sqrt(W), W = sum of w times half the information's trace
     factor: Float[Array, "*pairs 4 4"]  # U, upper triangular, U^T U = G / W
     target: Float[Array, "*pairs 4"]  # U^-T h / W
-    relaxed: Float[Array, "*pairs 4"]  # G^-1 h: the minimiser over u without cos^2 + sin^2 = 1
+    start_xi: Float[Array, "*pairs 3"]  # the Gauss-Newton start (`_heading_start`), about the centre
 
     def residuals(self, xi_c):
         T = SE2.exp(xi_c)
         u = jnp.concatenate([T.translation, jnp.cos(T.theta)[..., None], jnp.sin(T.theta)[..., None]], -1)
-        return jnp.einsum("...ij,...j->...i", self.factor, u) - self.target
+        return _mv(self.factor, u) - self.target
 
     def start(self):
-        """The relaxed minimiser projected onto the unit circle: the Gauss-Newton start."""
-        theta = jnp.arctan2(self.relaxed[..., 3], self.relaxed[..., 2])
-        return jax.lax.stop_gradient(SE2(theta, self.relaxed[..., :2]).log())
+        return jax.lax.stop_gradient(self.start_xi)
 
 
-def _moments(src, dst, w) -> _Moments:
-    """Sufficient statistics of each pair's weighted residuals.
-
-    ``src`` and ``dst`` are ``(x, z)`` tuples of ``(pairs, points)`` arrays:
-    coordinate-major layout keeps every pass over the points contiguous.
-    """
-    (sx, sz), (dx, dz) = src, dst
-    total = jnp.sum(w, axis=-1)
+def _moments(p: _Points, w) -> _Moments:
+    """One pass: each pair's weighted centroid and moments about it (weights ``w``)."""
+    ax, az, bx, bz = p.shifted()
+    total, sax, saz, sbx, sbz, saa, sab, sxb = _sums(
+        w, w * ax, w * az, w * bx, w * bz, w * (ax * ax + az * az), w * (ax * bx + az * bz), w * (ax * bz - az * bx)
+    )
     safe_total = jnp.where(total > 0, total, 1.0)
-    centre = jnp.stack([jnp.sum(w * sx, -1), jnp.sum(w * sz, -1)], -1) / safe_total[:, None]
-    ax, az = sx - centre[:, :1], sz - centre[:, 1:]
-    bx, bz = dx - centre[:, :1], dz - centre[:, 1:]
-    spread = jnp.sum(w * (ax * ax + az * az), axis=-1)
-    alpha = jnp.sum(w * (ax * bx + az * bz), axis=-1)
-    beta = jnp.sum(w * (ax * bz - az * bx), axis=-1)
-    dst_mean = jnp.stack([jnp.sum(w * bx, -1), jnp.sum(w * bz, -1)], -1) / safe_total[:, None]
-    return _Moments(centre, _safe_sqrt(total), dst_mean, _safe_sqrt(spread), alpha, beta)
+    mx, mz = sax / safe_total, saz / safe_total  # the centroid, shifted frame
+    # the same moments about the centroid: sum w (a - m).(b - m) = sum w a.b - m.sum w b, and so on
+    spread = jnp.maximum(saa - (sax * mx + saz * mz), 0.0)
+    alpha = sab - (mx * sbx + mz * sbz)
+    beta = sxb - (mx * sbz - mz * sbx)
+    offset = jnp.stack([mx, mz], -1)
+    dst_mean = jnp.stack([sbx / safe_total - mx, sbz / safe_total - mz], -1)
+    return _Moments(p.shift + offset, offset, _safe_sqrt(total), dst_mean, _safe_sqrt(spread), alpha, beta)
 
 
-def _information_moments(src, dst, w, info) -> _InformationMoments:
-    """`_moments` with a 2x2 information matrix per point: ``info`` is ``(xx, xz, zz)``.
+def _information_moments(p: _Points, w) -> _InformationMoments:
+    """`_moments` with a 2x2 information matrix per point, one pass as well.
 
     The centre is the centroid weighted by ``w`` times half the trace of each
     information matrix (any centre is exact; this one keeps G well scaled).
     """
-    (sx, sz), (dx, dz) = src, dst
-    lxx, lxz, lzz = info
-    omega = w * 0.5 * (lxx + lzz)
-    total = jnp.sum(omega, axis=-1)
-    safe_total = jnp.where(total > 0, total, 1.0)
-    centre = jnp.stack([jnp.sum(omega * sx, -1), jnp.sum(omega * sz, -1)], -1) / safe_total[:, None]
-    ax, az = sx - centre[:, :1], sz - centre[:, 1:]
-    bx, bz = dx - centre[:, :1], dz - centre[:, 1:]
-    # the columns of A_i (each a 2-vector per point): e_x, e_z, a, a_perp; and b
-    cols = ((1.0, 0.0), (0.0, 1.0), (ax, az), (-az, ax))
-    lam = lambda v: (lxx * v[0] + lxz * v[1], lxz * v[0] + lzz * v[1])
-    dot = lambda u, v: jnp.sum(w * (u[0] * v[0] + u[1] * v[1]), axis=-1)
-    lam_cols = [lam(c) for c in cols]
-    gram = jnp.stack([jnp.stack([dot(lam_cols[i], cols[j]) for j in range(4)], -1) for i in range(4)], -2)
-    h = jnp.stack([dot(lam_cols[i], (bx, bz)) for i in range(4)], -1)
+    ax, az, bx, bz = p.shifted()
+    lxx, lxz, lzz = (w * v for v in p.information())
+    la = (lxx * ax + lxz * az, lxz * ax + lzz * az)  # w Lambda a
+    lp = (lxz * ax - lxx * az, lzz * ax - lxz * az)  # w Lambda a_perp, a_perp = (-a_z, a_x)
+    lb = (lxx * bx + lxz * bz, lxz * bx + lzz * bz)  # w Lambda b
+    omega = 0.5 * (lxx + lzz)
+    (gxx, gxz, gzz, ox, oz, pa0, pa1, pp0, pp1, saa, sap, spp, pb0, pb1, sab, spb) = _sums(
+        lxx, lxz, lzz, omega * ax, omega * az, *la, *lp,
+        ax * la[0] + az * la[1], ax * lp[0] + az * lp[1], ax * lp[1] - az * lp[0], *lb,
+        bx * la[0] + bz * la[1], bx * lp[0] + bz * lp[1],
+    )
+    total = 0.5 * (gxx + gzz)
     has = total > 0
+    safe_total = jnp.where(has, total, 1.0)
+    d = (ox / safe_total, oz / safe_total)  # the centre, shifted frame
+    dp = (-d[1], d[0])
+    L = lambda v: (gxx * v[0] + gxz * v[1], gxz * v[0] + gzz * v[1])
+    dot = lambda u, v: u[0] * v[0] + u[1] * v[1]
+    ld, ldp = L(d), L(dp)
+    pa, pp, pb = (pa0, pa1), (pp0, pp1), (pb0, pb1)
+    # the sums about the centre: a = a_shifted - d, a_perp = a_perp_shifted - d_perp, b = b_shifted - d
+    g02 = (pa[0] - ld[0], pa[1] - ld[1])
+    g03 = (pp[0] - ldp[0], pp[1] - ldp[1])
+    g22 = saa - 2 * dot(d, pa) + dot(d, ld)
+    g23 = sap - dot(pa, dp) - dot(d, pp) + dot(d, ldp)
+    g33 = spp - 2 * dot(dp, pp) + dot(dp, ldp)
+    rows = (
+        (gxx, gxz, g02[0], g03[0]),
+        (gxz, gzz, g02[1], g03[1]),
+        (g02[0], g02[1], g22, g23),
+        (g03[0], g03[1], g23, g33),
+    )
+    gram = jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+    h = jnp.stack([pb[0] - ld[0], pb[1] - ld[1],
+                   sab - dot(pa, d) - dot(d, pb) + dot(d, ld),
+                   spb - dot(pp, d) - dot(dp, pb) + dot(dp, ld)], -1)
     gram = jnp.where(has[:, None, None], gram / safe_total[:, None, None], jnp.eye(4, dtype=gram.dtype))
     h = jnp.where(has[:, None], h / safe_total[:, None], 0.0)
     lower = cholesky_small(gram)
     target = forward_substitute(lower, h)
-    relaxed = backward_substitute_transposed(lower, target)
-    return _InformationMoments(centre, _safe_sqrt(total), jnp.swapaxes(lower, -1, -2), target, relaxed)
+    offset = jnp.stack(d, -1)
+    return _InformationMoments(p.shift + offset, offset, _safe_sqrt(total), jnp.swapaxes(lower, -1, -2), target,
+                               _heading_start(gram, h))
 
 
-def _squared_distances(xi, src, dst, info=None):
-    """``|T(src_i) - dst_i|^2`` for every point, coordinate-major inputs; with
-    ``info = (xx, xz, zz)`` the squared Mahalanobis length ``r^T Lambda r`` instead."""
-    (sx, sz), (dx, dz) = src, dst
+#: Newton steps on the heading in `_heading_start`.
+HEADING_NEWTON_STEPS = 4
+
+
+def _heading_start(gram, h):
+    """Near the minimiser of ``u^T G u - 2 h^T u`` over ``u = (t, cos(theta), sin(theta))``, as a motion.
+
+    For a fixed heading the best translation is linear, ``t = G_tt^-1 (h_t - G_tv v)`` with ``v = (cos,
+    sin)``; substituted, the objective is ``v^T S v - 2 g^T v`` on the unit circle.  Its heading starts at
+    the unconstrained minimiser ``S^-1 g`` projected onto the circle and takes `HEADING_NEWTON_STEPS`
+    Newton steps.  Gauss-Newton from the relaxed start alone converges only linearly where the residuals
+    are large (a noisy, distant pair: tens of steps, and a vmapped solve runs until its slowest pair
+    is done); from here it ends after a step or two.  The result is exact whatever this start is.
+    """
+    g_tt, g_tv, g_vv = gram[..., :2, :2], gram[..., :2, 2:], gram[..., 2:, 2:]
+    h_t, h_v = h[..., :2], h[..., 2:]
+    det = g_tt[..., 0, 0] * g_tt[..., 1, 1] - g_tt[..., 0, 1] * g_tt[..., 1, 0]
+    inv_tt = jnp.stack([jnp.stack([g_tt[..., 1, 1], -g_tt[..., 0, 1]], -1),
+                        jnp.stack([-g_tt[..., 1, 0], g_tt[..., 0, 0]], -1)], -2) / jnp.where(det > 0, det, 1.0)[..., None, None]
+    k_mat, k_vec = _mm(inv_tt, g_tv), _mv(inv_tt, h_t)  # t = k_vec - k_mat v
+    g_vt = jnp.swapaxes(g_tv, -1, -2)
+    S = g_vv - _mm(g_vt, k_mat)
+    g = h_v - _mv(g_vt, k_vec)
+    det_s = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    v0 = jnp.stack([S[..., 1, 1] * g[..., 0] - S[..., 0, 1] * g[..., 1], S[..., 0, 0] * g[..., 1] - S[..., 1, 0] * g[..., 0]], -1)
+    v0 = jnp.where((det_s > 0)[..., None], v0, g)  # S^-1 g up to a positive factor
+    has = jnp.sum(v0 * v0, -1) > 0
+    theta = jnp.arctan2(jnp.where(has, v0[..., 1], 0.0), jnp.where(has, v0[..., 0], 1.0))
+    scale = jnp.abs(S[..., 0, 0]) + jnp.abs(S[..., 1, 1]) + jnp.abs(g[..., 0]) + jnp.abs(g[..., 1])
+    floor = jnp.finfo(gram.dtype).eps * scale + jnp.finfo(gram.dtype).tiny
+    for _ in range(HEADING_NEWTON_STEPS):
+        c, s = jnp.cos(theta), jnp.sin(theta)
+        v, perp = jnp.stack([c, s], -1), jnp.stack([-s, c], -1)
+        r = _mv(S, v) - g
+        slope = jnp.sum(perp * r, -1)  # half the objective's derivative in theta
+        curve = jnp.sum(perp * _mv(S, perp), -1) - jnp.sum(v * r, -1)  # half the second derivative
+        theta = theta - jnp.clip(slope / jnp.maximum(jnp.abs(curve), floor), -0.5, 0.5)
+    v = jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
+    return SE2(theta, k_vec - _mv(k_mat, v)).log()
+
+
+def _squared_residuals(xi, points, info=None):
+    """``|T(src_i) - dst_i|^2`` for every point, ``points = (sx, sz, dx, dz)``; with ``info = (xx, xz, zz)``
+    the squared Mahalanobis length ``r^T Lambda r`` instead."""
+    sx, sz, dx, dz = points
     T = SE2.exp(xi)
-    c, s = jnp.cos(T.theta)[:, None], jnp.sin(T.theta)[:, None]
-    ex = c * sx - s * sz + T.translation[:, :1] - dx
-    ez = s * sx + c * sz + T.translation[:, 1:] - dz
+    c, s, t = _per_pair((jnp.cos(T.theta)[:, None], jnp.sin(T.theta)[:, None], T.translation))
+    ex = c * sx - s * sz + t[:, :1] - dx
+    ez = s * sx + c * sz + t[:, 1:] - dz
     if info is None:
         return ex * ex + ez * ez
     lxx, lxz, lzz = info
@@ -371,9 +584,40 @@ def _safe_sqrt(x):
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
-def _translation_adjoint(offset: Float[Array, "pairs 2"]) -> Float[Array, "pairs 3 3"]:
-    """Ad of the pure translation by ``offset``: conjugates a motion into a shifted frame."""
-    return SE2(jnp.zeros_like(offset[:, 0]), offset).adjoint()
+class _SmallNormal(lx.AbstractLinearSolver):
+    """Linear least squares with a 3-column Jacobian by its normal equations, in closed form.
+
+    The Gauss-Newton step of one pair: ``J`` is the 4x3 Jacobian of its compressed residuals.
+    ``lx.Normal(lx.Cholesky())`` gives the same step through a LAPACK call per pair, which vmapped
+    over thousands of pairs costs more than the rest of the step; here ``J^T J`` and ``J^T r`` are
+    written out and the 3x3 system solved by `linalg3.solve_spd3`.  Operators and vectors are single
+    1-D arrays; a wide operator (the transpose) gets the minimum-norm solution.
+    """
+
+    def init(self, operator, options):
+        del options
+        matrix = operator.as_matrix()
+        if matrix.ndim != 2 or min(matrix.shape) != 3:
+            raise ValueError(f"_SmallNormal solves systems with 3 unknowns, got a {matrix.shape} operator")
+        return matrix
+
+    def compute(self, state, vector, options):
+        del options
+        a = state
+        if a.shape[0] >= a.shape[1]:  # tall: the least-squares solution (a^T a)^-1 a^T v
+            x = solve_spd3(_mm(a.T, a), _mv(a.T, vector))
+        else:  # wide: the minimum-norm solution a^T (a a^T)^-1 v
+            x = _mv(a.T, solve_spd3(_mm(a, a.T), vector))
+        return x, lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        return state.T, options
+
+    def conj(self, state, options):
+        return state, options
+
+    def assume_full_rank(self):
+        return True
 
 
 def _gauss_newton(m: _InformationMoments, init, max_steps, rtol, atol):
@@ -383,62 +627,50 @@ def _gauss_newton(m: _InformationMoments, init, max_steps, rtol, atol):
     own termination test (a finished pair is held while others go on), so its
     result does not depend on the other pairs of the batch.
     """
-    # The iterates' 3x3 normal equations are solved by Cholesky (the converged
+    # The iterates' 3x3 normal equations are solved in closed form (the converged
     # value does not depend on their rounding); the implicit adjoint keeps
     # optimistix's default solver, QR on the Jacobian, for accurate gradients.
-    solver = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
+    solver = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=_SmallNormal())
 
     def one(moments, xi0):
         residuals = lambda xi, mo: mo.residuals(xi)
         sol = optx.least_squares(residuals, solver, xi0, args=moments, max_steps=max_steps, throw=False)
         return sol.value
 
-    xi0 = m.start() if init == "closed_form" else jnp.zeros_like(m.relaxed[..., :3])
+    xi0 = m.start() if init == "closed_form" else jnp.zeros_like(m.start_xi)
     return jax.vmap(one)(m, xi0)
 
 
-def _solve_weighted(src, dst, w, info, init, max_steps, rtol, atol):
-    """One weighted least-squares solve; returns (world xi, centred xi, moments)."""
-    if info is None:
-        m = _moments(src, dst, w)
-        xi_c = m.minimiser()
-    else:
-        m = _information_moments(src, dst, w, info)
-        xi_c = _gauss_newton(m, init, max_steps, rtol, atol)
-    return jnp.einsum("bij,bj->bi", _translation_adjoint(m.centre), xi_c), xi_c, m
+def _solve_weighted(p: _Points, w, init, max_steps, rtol, atol):
+    """One weighted least-squares solve (one pass over the points): (centred xi, moments)."""
+    if p.sym is None:
+        m = _moments(p, w)
+        return m.minimiser(), m
+    m = _information_moments(p, w)
+    return _gauss_newton(m, init, max_steps, rtol, atol), m
 
 
 @partial(jax.jit, static_argnames=("robust", "robust_iterations", "max_steps", "init"))
 def _fit_se2_flat(src, dst, valid, weights, information, robust_scale, rtol, atol, *, robust, robust_iterations, max_steps, init):
-    if src.shape[-1] == 3:  # 3D points: their (x, z)
-        src, dst = src[..., ::2], dst[..., ::2]
-    if weights is None:
-        weights = jnp.ones(src.shape[:-1], src.dtype)
-    valid = valid & finite_rows(src) & finite_rows(dst) & jnp.isfinite(weights) & (weights > 0)
-    info = None
-    if information is not None:
-        # the symmetric part is what the fit uses: that is the matrix that must be positive definite
-        sym = 0.5 * (information + jnp.swapaxes(information, -1, -2))
-        valid = valid & _positive_definite2(sym)
-        # (xx, xz, zz), the identity at invalid points
-        info = tuple(jnp.where(valid, sym[..., i, j], float(i == j)) for i, j in ((0, 0), (0, 1), (1, 1)))
-    w = jnp.where(valid, weights, 0.0)
-    # coordinate-major (x, z) tuples, zero at invalid points so nothing non-finite flows on
-    src = tuple(jnp.where(valid, src[..., k], 0.0) for k in range(2))
-    dst = tuple(jnp.where(valid, dst[..., k], 0.0) for k in range(2))
-    solve = lambda weights_: _solve_weighted(src, dst, weights_, info, init, max_steps, rtol, atol)
-
-    xi, xi_c, m = solve(w)
-    w_eff = w
+    p = _points(src, dst, valid, weights, information)
+    solve = lambda w: _solve_weighted(p, w, init, max_steps, rtol, atol)
+    xi_c, m = solve(p.w)
+    reweight = None
     if robust_iterations:
-        # Reweighting rounds in a loop; gradients flow through every round, so
-        # they are the derivative of the returned motion itself.
-        reweight = lambda xi_: w * _robust_weights(_safe_sqrt(_squared_distances(xi_, src, dst, info)), robust, robust_scale)
-        xi_prev = jax.lax.fori_loop(0, robust_iterations - 1, lambda _, x: solve(reweight(x))[0], xi)
-        w_eff = reweight(xi_prev)
-        xi, xi_c, m = solve(w_eff)
+        # Reweighting rounds in a loop, each one pass over the points (the residuals at the last
+        # motion, their robust weights and the moments with those weights); gradients flow through
+        # every round, so they are the derivative of the returned motion itself.
+        def reweight(xi_c_, m_):
+            dist = _safe_sqrt(_squared_residuals(_shift_motion(xi_c_, m_.centre), p.world(), p.information()))
+            return p.w * _robust_weights(dist, robust, robust_scale)
 
-    return _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol)
+        def round_(_, carry):
+            xi_c_, m_ = carry[2:]
+            return (xi_c_, m_) + solve(reweight(xi_c_, m_))
+
+        prev_c, prev_m, xi_c, m = jax.lax.fori_loop(0, robust_iterations, round_, (xi_c, m, xi_c, m))
+        reweight = partial(reweight, prev_c, prev_m)  # the weights of the last solve
+    return _summarise(xi_c, m, p, reweight, rtol, atol)
 
 
 def _positive_definite2(a):
@@ -449,21 +681,25 @@ def _positive_definite2(a):
     return finite & (a[..., 0, 0] > 0) & (det > 0)
 
 
-def _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol):
-    sq = jnp.where(valid, _squared_distances(xi, src, dst), 0.0)
-    n = jnp.sum(valid, axis=-1)
-    sum_w = jnp.sum(w_eff, axis=-1)
-    rms = _safe_sqrt(jnp.sum(w_eff * sq, axis=-1) / jnp.where(sum_w > 0, sum_w, 1.0))
-    whitened = sq if info is None else jnp.where(valid, _squared_distances(xi, src, dst, info), 0.0)
-    weighted_ss = jnp.sum(w_eff * whitened, axis=-1)
-    residual_norm = _safe_sqrt(jnp.sum(sq, axis=-1))
+def _summarise(xi_c, m, p: _Points, reweight, rtol, atol):
+    # one more pass: the residuals at the solution, with the weights of the last solve
+    xi = _shift_motion(xi_c, m.centre)
+    world = p.world()
+    sq = jnp.where(p.ok, _squared_residuals(xi, world), 0.0)
+    whitened = sq if p.sym is None else jnp.where(p.ok, _squared_residuals(xi, world, p.sym), 0.0)
+    w_eff = p.w if reweight is None else reweight()
+    n, sum_w, ss, weighted_ss, plain_ss = _sums(p.ok.astype(sq.dtype), w_eff, w_eff * sq, w_eff * whitened, sq)
+    n = n.astype(jnp.int32)
+    rms = _safe_sqrt(ss / jnp.where(sum_w > 0, sum_w, 1.0))
+    residual_norm = _safe_sqrt(plain_ss)
 
     # each pair's 4x3 Jacobian of the compressed residuals at the solution
     r, lin = jax.linearize(m.residuals, xi_c)
     unit = jnp.eye(3, dtype=xi_c.dtype)
     jac = jnp.stack([lin(jnp.broadcast_to(unit[k], xi_c.shape)) for k in range(3)], axis=-1)  # (pairs, 4, 3)
-    gram = jnp.einsum("bmi,bmj->bij", jac, jac)  # J^T W J / W of the full residual
-    step = solve_spd3(add_damping(gram), jnp.einsum("bmi,bm->bi", jac, r))
+    jac_t = jnp.swapaxes(jac, -1, -2)
+    gram = _mm(jac_t, jac)  # J^T W J / W of the full residual
+    step = solve_spd3(add_damping(gram), _mv(jac_t, r))
 
     # sigma^2 (J^T W J)^-1 = (weighted_ss / dof) (W gram)^-1, undamped where well posed
     well_posed = spd_pivots_ok(gram)
@@ -473,7 +709,7 @@ def _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol):
     variance = weighted_ss / (dof * jnp.where(total > 0, total, 1.0))  # reduced_chi2 / W
     gram_inv = inv_spd3(jnp.where(well_posed[:, None, None], gram, jnp.eye(3, dtype=gram.dtype)))
     ad = _translation_adjoint(m.centre)
-    cov = ad @ (variance[:, None, None] * gram_inv) @ jnp.swapaxes(ad, -1, -2)
+    cov = _mm(_mm(ad, variance[:, None, None] * gram_inv), jnp.swapaxes(ad, -1, -2))
 
     ok = (n >= MIN_POINTS) & well_posed
     ok = ok & jnp.all(jnp.isfinite(xi), axis=-1) & jnp.all(jnp.isfinite(cov), axis=(-2, -1))
@@ -485,7 +721,7 @@ def _summarise(xi, xi_c, m, src, dst, valid, w_eff, info, rtol, atol):
         rms=zero(rms),
         residual_norm=zero(residual_norm),
         reduced_chi2=zero(reduced_chi2),
-        num_points=n.astype(jnp.int32),
+        num_points=n,
         covariance=zero(cov),
         valid=ok,
         converged=converged,
