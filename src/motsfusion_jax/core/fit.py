@@ -653,23 +653,26 @@ def _solve_weighted(p: _Points, w, init, max_steps, rtol, atol):
 @partial(jax.jit, static_argnames=("robust", "robust_iterations", "max_steps", "init"))
 def _fit_se2_flat(src, dst, valid, weights, information, robust_scale, rtol, atol, *, robust, robust_iterations, max_steps, init):
     p = _points(src, dst, valid, weights, information)
-    solve = lambda w: _solve_weighted(p, w, init, max_steps, rtol, atol)
-    xi_c, m = solve(p.w)
+    xi_c, m = _solve_weighted(p, p.w, init, max_steps, rtol, atol)
     reweight = None
     if robust_iterations:
         # Reweighting rounds in a loop, each one pass over the points (the residuals at the last
         # motion, their robust weights and the moments with those weights); gradients flow through
-        # every round, so they are the derivative of the returned motion itself.
-        def reweight(xi_c_, m_):
-            dist = _safe_sqrt(_squared_residuals(_shift_motion(xi_c_, m_.centre), p.world(), p.information()))
-            return p.w * _robust_weights(dist, robust, robust_scale)
-
+        # every round, so they are the derivative of the returned motion itself.  A round takes the
+        # points about the last solve's centre, the frame its motion is written in: that keeps the
+        # pass inside the loop (XLA would otherwise store loop-invariant copies of the points).
         def round_(_, carry):
             xi_c_, m_ = carry[2:]
-            return (xi_c_, m_) + solve(reweight(xi_c_, m_))
+            q = p._replace(shift=m_.centre)
+            dist = _safe_sqrt(_squared_residuals(xi_c_, q.shifted(), q.information()))
+            return (xi_c_, m_) + _solve_weighted(q, p.w * _robust_weights(dist, robust, robust_scale),
+                                                 init, max_steps, rtol, atol)
 
         prev_c, prev_m, xi_c, m = jax.lax.fori_loop(0, robust_iterations, round_, (xi_c, m, xi_c, m))
-        reweight = partial(reweight, prev_c, prev_m)  # the weights of the last solve
+
+        def reweight():  # the weights of the last solve, for the summary's pass (world coordinates)
+            dist = _safe_sqrt(_squared_residuals(_shift_motion(prev_c, prev_m.centre), p.world(), p.information()))
+            return p.w * _robust_weights(dist, robust, robust_scale)
     return _summarise(xi_c, m, p, reweight, rtol, atol)
 
 
@@ -686,7 +689,7 @@ def _summarise(xi_c, m, p: _Points, reweight, rtol, atol):
     xi = _shift_motion(xi_c, m.centre)
     world = p.world()
     sq = jnp.where(p.ok, _squared_residuals(xi, world), 0.0)
-    whitened = sq if p.sym is None else jnp.where(p.ok, _squared_residuals(xi, world, p.sym), 0.0)
+    whitened = sq if p.sym is None else jnp.where(p.ok, _squared_residuals(xi, world, p.information()), 0.0)
     w_eff = p.w if reweight is None else reweight()
     n, sum_w, ss, weighted_ss, plain_ss = _sums(p.ok.astype(sq.dtype), w_eff, w_eff * sq, w_eff * whitened, sq)
     n = n.astype(jnp.int32)
