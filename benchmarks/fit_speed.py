@@ -32,8 +32,9 @@ reported on the same (baseline) pairs.
 The sweep then times each objective against the read-once bound: a jitted
 sum over the very arrays the fit reads (source and destination points, the
 mask, and the information matrices where the fit takes them), in the same
-process, alternating, ``--rounds`` times; reported is the median of the
-rounds' ratios.  Sizes are 1024, 5120 and 49152 pairs (`core.fit.fit_rows`
+process, alternating, ``--sweep-rounds`` times (default 3; each time the
+median of ``--sweep-repeats`` calls); reported is the median of the rounds'
+ratios.  Sizes are 1024, 5120 and 49152 pairs (`core.fit.fit_rows`
 buckets: nothing is padded, and a batch of another size is padded to the next
 bucket, a copy that is timed separately on 5000 pairs) of 20, 200 and 2000
 points, resampled from the realistic pairs above (all points valid).
@@ -286,6 +287,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sweep-pairs", help="comma list of batch sizes for the sweep against the read-once bound "
                         "(default 1024,5120,49152; quick 1024; empty: no sweep)")
     parser.add_argument("--sweep-points", help="comma list of points per pair for the sweep (default 20,200,2000; quick 20,200)")
+    parser.add_argument("--sweep-rounds", type=int, default=3, help="alternating rounds of each fit and the bound in the sweep (default 3)")
+    parser.add_argument("--sweep-repeats", type=int, default=3, help="timed runs of each call in the sweep (median; default 3)")
     add_output_options(parser, "fit_speed")
     args = parser.parse_args(argv)
     args.out = output_path(args, "fit_speed")
@@ -304,6 +307,8 @@ def main(argv=None) -> int:
         parser.error("--sweep-pairs and --sweep-points take comma lists of whole numbers")
     if any(v < 1 for v in sweep_pair_counts + sweep_point_counts):
         parser.error("--sweep-pairs and --sweep-points must be positive")
+    if args.sweep_rounds < 1 or args.sweep_repeats < 1:
+        parser.error("--sweep-rounds and --sweep-repeats must be at least 1")
 
     import jax
     import jax.numpy as jnp
@@ -367,9 +372,9 @@ def main(argv=None) -> int:
     if sweep_pair_counts and sweep_point_counts:
         print("sweep against the read-once bound:", flush=True)
         base = (src, dst, valid, cameras)
-        sweep = run_sweep(base, sweep_pair_counts, sweep_point_counts, args.rounds, args.repeats, args.seed + 2)
+        sweep = run_sweep(base, sweep_pair_counts, sweep_point_counts, args.sweep_rounds, args.sweep_repeats, args.seed + 2)
         if 5120 in sweep_pair_counts:  # the padding of a batch just below that bucket
-            padding = padding_cost(base, args.rounds, args.repeats, args.seed + 3)
+            padding = padding_cost(base, args.sweep_rounds, args.sweep_repeats, args.seed + 3)
 
     plain = results["plain"]
     report = dict(
