@@ -440,6 +440,7 @@ class _InformationMoments(eqx.Module):
     factor: Float[Array, "*pairs 4 4"]  # U, upper triangular, U^T U = G / W
     target: Float[Array, "*pairs 4"]  # U^-T h / W
     start_xi: Float[Array, "*pairs 3"]  # the Gauss-Newton start (`_heading_start`), about the centre
+    posed: Bool[Array, "*pairs"]  # the pair's own problem (else the identity's stands in: see `_information_moments`)
 
     def residuals(self, xi_c):
         T = SE2.exp(xi_c)
@@ -479,8 +480,8 @@ def _information_moments(p: _Points, w) -> _InformationMoments:
     lp = (lxz * ax - lxx * az, lzz * ax - lxz * az)  # w Lambda a_perp, a_perp = (-a_z, a_x)
     lb = (lxx * bx + lxz * bz, lxz * bx + lzz * bz)  # w Lambda b
     omega = 0.5 * (lxx + lzz)
-    (gxx, gxz, gzz, ox, oz, pa0, pa1, pp0, pp1, saa, sap, spp, pb0, pb1, sab, spb) = _sums(
-        lxx, lxz, lzz, omega * ax, omega * az, *la, *lp,
+    (count, gxx, gxz, gzz, ox, oz, pa0, pa1, pp0, pp1, saa, sap, spp, pb0, pb1, sab, spb) = _sums(
+        p.ok.astype(lxx.dtype), lxx, lxz, lzz, omega * ax, omega * az, *la, *lp,
         ax * la[0] + az * la[1], ax * lp[0] + az * lp[1], ax * lp[1] - az * lp[0], *lb,
         bx * la[0] + bz * la[1], bx * lp[0] + bz * lp[1],
     )
@@ -509,17 +510,45 @@ def _information_moments(p: _Points, w) -> _InformationMoments:
     h = jnp.stack([pb[0] - ld[0], pb[1] - ld[1],
                    sab - dot(pa, d) - dot(d, pb) + dot(d, ld),
                    spb - dot(pp, d) - dot(dp, pb) + dot(dp, ld)], -1)
-    gram = jnp.where(has[:, None, None], gram / safe_total[:, None, None], jnp.eye(4, dtype=gram.dtype))
-    h = jnp.where(has[:, None], h / safe_total[:, None], 0.0)
+    gram, h = gram / safe_total[:, None, None], h / safe_total[:, None]
+    # A pair that cannot be fitted (fewer than 3 points, or a heading the points do not fix: all of them
+    # at one place) gets a problem that can: the identity, a strict minimum in every direction.  Its fit
+    # is reported invalid either way; a problem without a minimum in the heading would make the implicit
+    # adjoint's linear solve singular, and with it every gradient of the batch.
+    posed = has & (count >= MIN_POINTS) & _heading_posed(gram)
+    gram = jnp.where(posed[:, None, None], gram, jnp.eye(4, dtype=gram.dtype))
+    h = jnp.where(posed[:, None], h, jnp.array([0.0, 0.0, 1.0, 0.0], h.dtype))
     lower = cholesky_small(gram)
     target = forward_substitute(lower, h)
     offset = jnp.stack(d, -1)
     return _InformationMoments(p.shift + offset, offset, _safe_sqrt(total), jnp.swapaxes(lower, -1, -2), target,
-                               _heading_start(gram, h))
+                               _heading_start(gram, h), posed)
 
 
 #: Newton steps on the heading in `_heading_start`.
 HEADING_NEWTON_STEPS = 4
+
+
+def _reduced_heading(gram, h):
+    """``u^T G u - 2 h^T u`` with the translation eliminated: ``t = k_vec - k_mat v`` and the objective
+    ``v^T S v - 2 g^T v`` (up to a constant) in ``v = (cos(theta), sin(theta))``: ``(k_mat, k_vec, S, g)``."""
+    g_tt, g_tv, g_vv = gram[..., :2, :2], gram[..., :2, 2:], gram[..., 2:, 2:]
+    h_t, h_v = h[..., :2], h[..., 2:]
+    det = g_tt[..., 0, 0] * g_tt[..., 1, 1] - g_tt[..., 0, 1] * g_tt[..., 1, 0]
+    inv_tt = jnp.stack([jnp.stack([g_tt[..., 1, 1], -g_tt[..., 0, 1]], -1),
+                        jnp.stack([-g_tt[..., 1, 0], g_tt[..., 0, 0]], -1)], -2) / jnp.where(det > 0, det, 1.0)[..., None, None]
+    k_mat, k_vec = _mm(inv_tt, g_tv), _mv(inv_tt, h_t)
+    g_vt = jnp.swapaxes(g_tv, -1, -2)
+    return k_mat, k_vec, g_vv - _mm(g_vt, k_mat), h_v - _mv(g_vt, k_vec)
+
+
+def _heading_posed(gram, rel_tol: float = 1e-6):
+    """True where the points fix the heading: the reduced 2x2 ``S`` of `_reduced_heading` is positive
+    definite relative to the size of ``G`` (all points at one place make it zero)."""
+    _, _, S, _ = _reduced_heading(gram, jnp.zeros(gram.shape[:-1], gram.dtype))
+    scale = jnp.trace(gram, axis1=-2, axis2=-1)
+    det_s = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    return (S[..., 0, 0] > rel_tol * scale) & (det_s > (rel_tol * scale) ** 2)
 
 
 def _heading_start(gram, h):
@@ -532,15 +561,7 @@ def _heading_start(gram, h):
     are large (a noisy, distant pair: tens of steps, and a vmapped solve runs until its slowest pair
     is done); from here it ends after a step or two.  The result is exact whatever this start is.
     """
-    g_tt, g_tv, g_vv = gram[..., :2, :2], gram[..., :2, 2:], gram[..., 2:, 2:]
-    h_t, h_v = h[..., :2], h[..., 2:]
-    det = g_tt[..., 0, 0] * g_tt[..., 1, 1] - g_tt[..., 0, 1] * g_tt[..., 1, 0]
-    inv_tt = jnp.stack([jnp.stack([g_tt[..., 1, 1], -g_tt[..., 0, 1]], -1),
-                        jnp.stack([-g_tt[..., 1, 0], g_tt[..., 0, 0]], -1)], -2) / jnp.where(det > 0, det, 1.0)[..., None, None]
-    k_mat, k_vec = _mm(inv_tt, g_tv), _mv(inv_tt, h_t)  # t = k_vec - k_mat v
-    g_vt = jnp.swapaxes(g_tv, -1, -2)
-    S = g_vv - _mm(g_vt, k_mat)
-    g = h_v - _mv(g_vt, k_vec)
+    k_mat, k_vec, S, g = _reduced_heading(gram, h)
     det_s = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
     v0 = jnp.stack([S[..., 1, 1] * g[..., 0] - S[..., 0, 1] * g[..., 1], S[..., 0, 0] * g[..., 1] - S[..., 1, 0] * g[..., 0]], -1)
     v0 = jnp.where((det_s > 0)[..., None], v0, g)  # S^-1 g up to a positive factor
@@ -620,12 +641,13 @@ class _SmallNormal(lx.AbstractLinearSolver):
         return True
 
 
-def _gauss_newton(m: _InformationMoments, init, max_steps, rtol, atol):
+def _gauss_newton(m: _InformationMoments, init, max_steps, rtol, atol, steps: bool = False):
     """Each pair's whitened least-squares motion about its centre, one optimistix solve per pair.
 
     ``jax.vmap`` over a per-pair ``optx.least_squares``: each pair runs its
     own termination test (a finished pair is held while others go on), so its
-    result does not depend on the other pairs of the batch.
+    result does not depend on the other pairs of the batch.  With ``steps`` the number of steps each
+    pair took is returned too (`benchmarks/fit_breakdown.py` counts them).
     """
     # The iterates' 3x3 normal equations are solved in closed form (the converged
     # value does not depend on their rounding); the implicit adjoint keeps
@@ -635,7 +657,7 @@ def _gauss_newton(m: _InformationMoments, init, max_steps, rtol, atol):
     def one(moments, xi0):
         residuals = lambda xi, mo: mo.residuals(xi)
         sol = optx.least_squares(residuals, solver, xi0, args=moments, max_steps=max_steps, throw=False)
-        return sol.value
+        return (sol.value, sol.stats["num_steps"]) if steps else sol.value
 
     xi0 = m.start() if init == "closed_form" else jnp.zeros_like(m.start_xi)
     return jax.vmap(one)(m, xi0)
@@ -714,7 +736,7 @@ def _summarise(xi_c, m, p: _Points, reweight, rtol, atol):
     ad = _translation_adjoint(m.centre)
     cov = _mm(_mm(ad, variance[:, None, None] * gram_inv), jnp.swapaxes(ad, -1, -2))
 
-    ok = (n >= MIN_POINTS) & well_posed
+    ok = (n >= MIN_POINTS) & well_posed & getattr(m, "posed", True)
     ok = ok & jnp.all(jnp.isfinite(xi), axis=-1) & jnp.all(jnp.isfinite(cov), axis=(-2, -1))
     tol = atol + rtol * jnp.max(jnp.abs(xi_c), axis=-1)
     converged = ok & (jnp.max(jnp.abs(step), axis=-1) <= 10 * tol)
