@@ -6,6 +6,7 @@ simulated detections; the synthetic street without a KITTI folder: --kitti-root 
 - stage 1 (2D tracklets) and the result masks;
 - stage 3 fusion, stage 4 merging, stage 5 recovery with the batched se(2) fit
   (budget: fusion + merging + recovery 10 ms per frame);
+- the batched pair fit's own time inside stage 3 and its share of stages 1-5;
 - the same run with the released per-pair scipy fit in place of the batched
   call (``fit=baseline.scipy_fit``), side by side, and how far the two runs'
   tracking results differ.
@@ -17,7 +18,8 @@ reported separately).
 ``git worktree add /tmp/old COMMIT``) in the same process: its package is
 imported under another name, both render the same sequence, and their runs
 alternate, so the machine's drift falls on both alike; it reports each
-version's per-stage medians and the median of the run-by-run ratios.
+version's per-stage medians, the median of the run-by-run ratios, and each
+version's pair fit time and share (each version's own ``fusion.batched_fit``).
 
     python benchmarks/pipeline_speed.py [--kitti-root DIR] [--seq 0001] [--frames 0:100] [--repeats 3] [--against CHECKOUT]
 """
@@ -68,6 +70,22 @@ def compare(a, b) -> dict:
     }
 
 
+class TimedFit:
+    """A tracker's pair fit (`fusion.batched_fit`, or another version's) that also adds up the seconds it takes.
+
+    Passed as ``track_sequence(..., fit=)``; the fit returns host arrays, so the time is the fit's own."""
+
+    def __init__(self, fit):
+        self.fit, self.seconds = fit, 0.0
+
+    def __call__(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return self.fit(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+
 def other_version(checkout: Path):
     """The package of another checkout (``CHECKOUT/src/motsfusion_jax``), imported as ``motsfusion_against``
     (its modules import each other relatively, so the copy is self-contained)."""
@@ -81,27 +99,33 @@ def other_version(checkout: Path):
     home = Path(tempfile.mkdtemp(prefix="motsfusion-against-"))
     shutil.copytree(package, home / "motsfusion_against")
     sys.path.insert(0, str(home))
-    return {name: importlib.import_module(f"motsfusion_against.{name}") for name in ("scenes", "tracking")}
+    return {name: importlib.import_module(f"motsfusion_against.{name}") for name in ("scenes", "tracking", "tracking.fusion")}
 
 
 def compare_versions(args, argv, make_scene, source) -> int:
     """This version and ``args.against``'s, alternating in one process: per-stage medians and run-by-run ratios."""
     other = other_version(args.against)
     stages = ("tracklets", "fusion", "merging", "recovery")
-    versions = {"this": (this_scenes, load_config, track_sequence),
-                "against": (other["scenes"], other["tracking"].load_config, other["tracking"].track_sequence)}
+    from motsfusion_jax.tracking.fusion import batched_fit
+
+    versions = {"this": (this_scenes, load_config, track_sequence, batched_fit),
+                "against": (other["scenes"], other["tracking"].load_config, other["tracking"].track_sequence,
+                            other["tracking.fusion"].batched_fit)}
     prepared = {}
-    for name, (scenes, load, track) in versions.items():
+    for name, (scenes, load, track, fit) in versions.items():
         print(f"rendering {source} for {name} ...", flush=True)
         seq = scenes.generate(make_scene(scenes))[0].in_memory()
-        prepared[name] = (seq, load(None), track)
-        track(seq, "full", prepared[name][1], cache={})  # warm-up: compilation
+        prepared[name] = (seq, load(None), track, fit)
+        track(seq, "full", prepared[name][1], cache={}, fit=fit)  # warm-up: compilation
     times = {name: [] for name in versions}
+    fit_ms = {name: [] for name in versions}
     for r in range(args.repeats):
         for name in (list(versions) if r % 2 == 0 else list(versions)[::-1]):
-            seq, configs, track = prepared[name]
-            seconds = track(seq, "full", configs, cache={}).seconds
+            seq, configs, track, fit = prepared[name]
+            timed = TimedFit(fit)
+            seconds = track(seq, "full", configs, cache={}, fit=timed).seconds
             times[name].append([1e3 * seconds[k] / seq.num_frames for k in stages])
+            fit_ms[name].append(1e3 * timed.seconds / seq.num_frames)
     t = {name: np.array(v) for name, v in times.items()}
     s35 = {name: v[:, 1:].sum(axis=1) for name, v in t.items()}
     ratio = s35["this"] / s35["against"]
@@ -114,6 +138,9 @@ def compare_versions(args, argv, make_scene, source) -> int:
               "ratio_this_over_against": {"median": float(np.median(ratio)), "quartiles": np.percentile(ratio, [25, 75]).tolist()},
               "stages_1_to_5_ms_per_frame": {name: float(np.median(v)) for name, v in s15.items()},
               "ratio_stages_1_to_5": {"median": float(np.median(ratio_all)), "quartiles": np.percentile(ratio_all, [25, 75]).tolist()},
+              # the batched pair fit inside stage 3: its time per frame and its share of stages 1-5, run by run
+              "fit_ms_per_frame": {name: float(np.median(v)) for name, v in fit_ms.items()},
+              "fit_share_of_stages_1_to_5": {name: float(np.median(np.array(fit_ms[name]) / s15[name])) for name in versions},
               "command": command_line(argv)}
     print(f"{source}: median of {args.repeats} alternating runs each, ms per frame")
     print(f"  {'':<10}" + "".join(f"{k:>11}" for k in stages) + f"{'stages 3-5':>12}")
@@ -125,6 +152,9 @@ def compare_versions(args, argv, make_scene, source) -> int:
     q = report["ratio_stages_1_to_5"]
     print(f"  stages 1-5 ({report['stages_1_to_5_ms_per_frame']['this']:.2f} against {report['stages_1_to_5_ms_per_frame']['against']:.2f}"
           f" ms/frame), run by run: median {q['median']:.3f} (quartiles {q['quartiles'][0]:.3f}-{q['quartiles'][1]:.3f})")
+    share = report["fit_share_of_stages_1_to_5"]
+    print("  the batched pair fit: " + ", ".join(
+        f"{name} {report['fit_ms_per_frame'][name]:.2f} ms/frame ({100 * share[name]:.1f} % of stages 1-5)" for name in versions))
     write_report(args.out, report)
     return 0
 
@@ -158,14 +188,18 @@ def main(argv=None) -> int:
     detections = float(np.mean([len(seq.detections(t)) for t in range(seq.num_frames)]))
     configs = load_config(None)
 
+    from motsfusion_jax.tracking.fusion import batched_fit
+
     def run(fit=None):
         cache: dict = {}
-        return track_sequence(seq, "full", configs, cache=cache, fit=fit)
+        return track_sequence(seq, "full", configs, cache=cache, **({} if fit is None else {"fit": fit}))
 
     start = time.perf_counter()
     warm = run()
     first_seconds = time.perf_counter() - start
-    runs = [run() for _ in range(args.repeats)]
+    timers = [TimedFit(batched_fit) for _ in range(args.repeats)]
+    runs = [run(timer) for timer in timers]
+    fit_ms = [1e3 * timer.seconds / seq.num_frames for timer in timers]
     per_stage = {k: 1e3 * float(np.median([r.seconds[k] for r in runs])) / seq.num_frames for k in warm.seconds}
     stages_3_5 = sum(per_stage[k] for k in ("fusion", "merging", "recovery"))
     report = {
@@ -173,6 +207,9 @@ def main(argv=None) -> int:
         "repeats": args.repeats, "ms_per_frame": per_stage, "fusion_merging_recovery_ms_per_frame": stages_3_5,
         "stage1_budget_ms": STAGE1_BUDGET_MS, "stages_3_5_budget_ms": STAGES_3_5_BUDGET_MS,
         "first_run_seconds_with_compilation": first_seconds,
+        "fit_ms_per_frame": float(np.median(fit_ms)),
+        "fit_share_of_stages_1_to_5": float(np.median([f / (1e3 * sum(r.seconds[k] for k in ("tracklets", "fusion", "merging", "recovery"))
+                                                          / seq.num_frames) for f, r in zip(fit_ms, runs)])),
         "pairs_fitted": int(sum(len(m.xi) for m in warm.motions.values())),
         "merges": len(warm.merge.links), "recovered": sum(len(t.frames) for t in warm.recovered),
     }
@@ -180,6 +217,7 @@ def main(argv=None) -> int:
           f"median of {args.repeats} runs, ms per frame:")
     for k, v in per_stage.items():
         print(f"  {k:<12} {v:8.2f}")
+    print(f"  the batched pair fit {report['fit_ms_per_frame']:.2f} ms/frame, {100 * report['fit_share_of_stages_1_to_5']:.1f} % of stages 1-5")
     print(f"  fusion + merging + recovery {stages_3_5:.2f} ms/frame (budget {STAGES_3_5_BUDGET_MS:.0f}); "
           f"stage 1 {per_stage['tracklets']:.2f} (budget {STAGE1_BUDGET_MS:.0f})")
     if not args.no_baseline:
