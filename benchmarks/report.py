@@ -205,7 +205,7 @@ def section_speed() -> list[str]:
            f"fit that is the released code), median of {fit['repeats']} runs"
            + (f"; the speed-up is the median of {fit['rounds']} alternating rounds' ratios (their range in brackets: the "
               f"baseline's own time varies between runs)." if "rounds" in fit else "."), ""]
-    work = {"plain": "closed-form weighted Procrustes, vectorised", "whitened": "optimistix Gauss-Newton under `vmap`",
+    work = {"plain": "closed-form weighted Procrustes, one pass for the moments", "whitened": "optimistix Gauss-Newton under `vmap`",
             "huber": "reweighted closed form in a `lax` loop", "whitened+huber": "reweighted Gauss-Newton"}
     span = lambda o: f"{o['speedup']:.0f}" + (f" ({o['speedup_range'][0]:.0f}-{o['speedup_range'][1]:.0f})" if "speedup_range" in o else "")
     rows = [[name, work.get(name, ""), f"{o['baseline_us_per_pair']:.0f}", o["us_per_pair"], span(o),
@@ -213,6 +213,23 @@ def section_speed() -> list[str]:
             for name, o in fit["objectives"].items()]
     out += table(["objective", "what does the work", "scipy µs/pair", "fit_se2 µs/pair", "speed-up", "converged",
                   "centre error (m), scipy", "ours"], rows)
+    if fit.get("sweep"):
+        sweep = fit["sweep"]
+        objectives = list(dict.fromkeys(r["objective"] for r in sweep))
+        sizes = list(dict.fromkeys((r["pairs"], r["points"]) for r in sweep))
+        cell = {(r["pairs"], r["points"], r["objective"]): r for r in sweep}
+        out += ["", "Against reading the inputs once (the same command): each fit's time over a jitted sum of the arrays "
+                "it reads (points, mask, and the information matrices for the whitened fits), same process, alternating "
+                "rounds, median of the rounds' ratios; µs per pair of the fit in brackets.", ""]
+        out += table(["pairs", "points", "read once µs/pair", *objectives],
+                     [[f"{pairs}", f"{points}", f"{cell[(pairs, points, objectives[0])]['bound_us_per_pair']:.3f}",
+                       *(f"{cell[(pairs, points, o)]['over_bound']:.1f}x ({cell[(pairs, points, o)]['us_per_pair']:.2f})"
+                         for o in objectives)] for pairs, points in sizes])
+        if fit.get("padding"):
+            pad = fit["padding"]
+            out += ["", f"A batch between buckets is padded first (a copy of its arrays): 5000 pairs of 200 points, padded to "
+                    f"5120, took {pad['ms_5000_pairs_padded']:.1f} ms, 5120 pairs {pad['ms_5120_pairs']:.1f} ms "
+                    f"({pad['ratio']:.2f}x). NumPy inputs are padded on the host as they are transferred."]
     out += ["", "### The stages, inputs in memory", "",
             f"`{pipe['command']}`: {pipe['source']}, {pipe['detections_per_frame']:.1f} detections per frame, "
             f"median of {pipe['repeats']}; the baseline is the same tracker with the released code's per-pair scipy fit.", ""]
@@ -222,6 +239,17 @@ def section_speed() -> list[str]:
                   ["scipy per pair", *(pipe["scipy_baseline_ms_per_frame"][k] for k in stages)]])
     out += ["", f"Fusion {pipe['speedup_fusion']:.1f}x faster; {pipe['difference']['identical_records_fraction']:.3f} "
             f"of the records identical, links {pipe['difference']['common_links']} of {pipe['difference']['links'][0]} in common."]
+    if "fit_ms_per_frame" in pipe:
+        out[-1] += (f" The batched pair fit itself (inside fusion) took {pipe['fit_ms_per_frame']:.2f} ms per frame, "
+                    f"{100 * pipe['fit_share_of_stages_1_to_5']:.1f} % of stages 1-5.")
+    against = BENCH / "pipeline_speed_against.json"
+    if against.is_file():
+        ag = json.loads(against.read_text())
+        share, fit_ms = ag["fit_share_of_stages_1_to_5"], ag["fit_ms_per_frame"]
+        out[-1] += (f" Against the tracker of an earlier version (`{ag['command']}`, a checkout of it, runs alternating in one "
+                    f"process): its pair fit {fit_ms['against']:.2f} ms per frame ({100 * share['against']:.1f} % of stages 1-5), "
+                    f"this one's {fit_ms['this']:.2f} ({100 * share['this']:.1f} %); stages 1-5 "
+                    f"{ag['stages_1_to_5_ms_per_frame']['against']:.1f} against {ag['stages_1_to_5_ms_per_frame']['this']:.1f} ms per frame.")
     e2e = load(BENCH, "e2e_speed")
     ms = e2e["ms_per_frame"]
     out += ["", "### What a user waits for: `track` from disk", "",
