@@ -91,3 +91,26 @@ def fit_pieces_fit(src, dst, valid, info, robust, scale):
     from motsfusion_jax.core import fit_se2
 
     return fit_se2(src, dst, valid, information=info, robust=robust, robust_scale=scale)
+
+
+def test_a_traced_robust_scale_that_is_not_positive_is_refused():
+    from motsfusion_jax.core import fit_se2
+
+    src = np.random.default_rng(4).normal(size=(8, 10, 2))
+    fit = jax.jit(lambda scale: fit_se2(src, src + 0.1, robust="huber", robust_scale=scale).xi)
+    assert np.all(np.isfinite(np.asarray(fit(0.3))))
+    with pytest.raises(Exception, match="robust_scale must be positive"):
+        jax.block_until_ready(fit(-1.0))
+
+
+def test_a_new_batch_size_compiles_one_small_program():
+    from test_fit import compiled_programs
+
+    from motsfusion_jax.core import fit_se2
+
+    rng = np.random.default_rng(5)
+    for size, expected in ((37, None), (38, ["jit(_cut)"]), (64, [])):  # 37 and 38 share the 64-pair fit
+        src = rng.normal(size=(size, 17, 3)).astype(np.float32)  # 17 points: a shape no other test uses
+        names = compiled_programs(lambda s=src: jax.block_until_ready(fit_se2(s, s + np.float32(0.5)).xi))
+        if expected is not None:
+            assert names == expected, (size, names)

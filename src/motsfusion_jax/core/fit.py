@@ -135,7 +135,8 @@ def fit_se2(
         robust_scale: scale of the robust loss, metres of point distance
             (with ``information``: standard deviations, the Mahalanobis length);
             traced like ``rtol`` and ``atol``, so it may be a ``jit``, ``vmap``
-            or ``grad`` argument (checked positive only when concrete).
+            or ``grad`` argument (checked when it is concrete, and by the
+            compiled fit, with an error, when it is traced).
         robust_iterations: reweighting rounds after the initial plain fit.
         max_steps: Gauss-Newton step limit for each whitened solve.
         rtol, atol: Gauss-Newton termination tolerances on xi (metres and
@@ -227,8 +228,14 @@ def fit_se2(
     )
     if rows == n_pairs and result.xi.shape[:-1] == batch_shape:
         return result
-    cut = (lambda a: a) if rows == n_pairs else (lambda a: a[:n_pairs])
-    return jax.tree_util.tree_map(lambda a: cut(a).reshape(batch_shape + a.shape[1:]), result)
+    return _cut(result, n_pairs=n_pairs, batch_shape=tuple(batch_shape))
+
+
+@partial(jax.jit, static_argnames=("n_pairs", "batch_shape"))
+def _cut(result: Se2Fit, *, n_pairs: int, batch_shape: tuple) -> Se2Fit:
+    """The real pairs of a padded fit in the caller's batch shape: one small program per batch size
+    (slicing each field outside a program would compile one per field)."""
+    return jax.tree_util.tree_map(lambda a: a[:n_pairs].reshape(batch_shape + a.shape[1:]), result)
 
 
 def fit_rows(n: int) -> int:
@@ -674,6 +681,8 @@ def _solve_weighted(p: _Points, w, init, max_steps, rtol, atol):
 
 @partial(jax.jit, static_argnames=("robust", "robust_iterations", "max_steps", "init"))
 def _fit_se2_flat(src, dst, valid, weights, information, robust_scale, rtol, atol, *, robust, robust_iterations, max_steps, init):
+    if robust_iterations:  # a traced scale was not checked by `fit_se2`: checked when it has a value
+        robust_scale = eqx.error_if(robust_scale, robust_scale <= 0, "fit_se2: robust_scale must be positive")
     p = _points(src, dst, valid, weights, information)
     xi_c, m = _solve_weighted(p, p.w, init, max_steps, rtol, atol)
     reweight = None
