@@ -114,6 +114,20 @@ def test_extrapolation_repeats_the_object_centric_step():
     assert float(d) == pytest.approx(1.0)
 
 
+def test_mahalanobis_without_uncertainty_is_infinite_or_zero_with_a_zero_gradient():
+    import jax
+
+    zero = np.zeros((2, 2))
+    a, b = np.array([1.0, 2.0]), np.array([0.5, 2.0])
+    assert float(mahalanobis(a, zero, b, zero)) == np.inf  # apart, and certain of it
+    assert float(mahalanobis(a, zero, a, zero)) == 0.0
+    for other in (a, b):
+        grad = jax.grad(lambda x, o=other: mahalanobis(x, zero, o, zero))(a)
+        np.testing.assert_array_equal(np.asarray(grad), 0.0)
+    # a covariance that is not positive definite counts as none
+    assert float(mahalanobis(a, -np.eye(2), b, zero)) == np.inf
+
+
 def test_occluded_then_reappearing_car_is_merged(passing):
     seq, tracklets, motions = passing
     car = _by_object(seq, tracklets)[1]

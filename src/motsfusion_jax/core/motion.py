@@ -80,7 +80,14 @@ def mahalanobis(
 
     Differentiable everywhere: at (or numerically at) zero distance the square root's derivative is
     infinite, so there the distance is 0 with gradient 0 (a subgradient), never NaN; ``q`` under the
-    smallest normal number of its dtype counts as zero."""
-    q, _ = inverse_quadratic(a - b, cov_a + cov_b)
+    smallest normal number of its dtype counts as zero.  Where ``S_a + S_b`` is not positive definite
+    (no uncertainty at all, say) the positions are at distance 0 if they coincide and infinitely far
+    apart otherwise, with gradient 0."""
+    d, s = a - b, cov_a + cov_b
+    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    posed = (det > 0) & (s[..., 0, 0] > 0)
+    q, _ = inverse_quadratic(d, jnp.where(posed[..., None, None], s, jnp.eye(2, dtype=s.dtype)))
     positive = q > jnp.finfo(q.dtype).tiny
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, q, 1.0)), 0.0)
+    dist = jnp.where(positive, jnp.sqrt(jnp.where(positive, q, 1.0)), 0.0)
+    apart = jnp.any(d != 0, axis=-1)
+    return jnp.where(posed, dist, jnp.where(apart, jnp.inf, 0.0))
