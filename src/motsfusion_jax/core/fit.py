@@ -159,7 +159,6 @@ def fit_se2(
     share a few compiled fits; inside a caller's ``jit`` or ``vmap`` the fit
     compiles with the caller's shapes.
     """
-    host = [isinstance(a, np.ndarray) for a in (points_src, points_dst, valid, weights, information)]
     src = real_array("points_src", points_src, (None, None), keep_numpy=True)
     dst = real_array("points_dst", points_dst, (None, None), keep_numpy=True)
     if src.shape[-1] not in (2, 3):
@@ -201,10 +200,10 @@ def fit_se2(
     traced = any(isinstance(a, jax.core.Tracer) for a in (src, dst, valid, weights, information))
     rows = n_pairs if traced else fit_rows(n_pairs)
 
-    def prepare(a, tail, on_host, cast=True):
+    def prepare(a, tail, cast=True):
         if a is None:
             return None
-        if on_host:
+        if isinstance(a, np.ndarray):  # the checks leave NumPy inputs NumPy and make the rest JAX arrays
             a = np.asarray(a, dtype if cast else None).reshape((n_pairs,) + tail)
             if rows != n_pairs:
                 a = np.concatenate([a, np.zeros((rows - n_pairs,) + tail, a.dtype)])
@@ -213,13 +212,13 @@ def fit_se2(
         return a if rows == n_pairs else jnp.concatenate([a, jnp.zeros((rows - n_pairs,) + tail, a.dtype)])
 
     if valid is None:  # every point valid (made on the host: no program to compile)
-        valid, host[2] = np.ones((n_pairs, n_points), bool), True
+        valid = np.ones((n_pairs, n_points), bool)
     result = _fit_se2_flat(
-        prepare(src, (n_points, src.shape[-1]), host[0]),
-        prepare(dst, (n_points, src.shape[-1]), host[1]),
-        prepare(valid, (n_points,), host[2], cast=False),
-        prepare(weights, (n_points,), host[3]),
-        prepare(information, (n_points, 2, 2), host[4]),
+        prepare(src, (n_points, src.shape[-1])),
+        prepare(dst, (n_points, src.shape[-1])),
+        prepare(valid, (n_points,), cast=False),
+        prepare(weights, (n_points,)),
+        prepare(information, (n_points, 2, 2)),
         *(_scalar(v, dtype) for v in (robust_scale, rtol, atol)),
         robust=robust,
         robust_iterations=int(robust_iterations) if robust else 0,
