@@ -29,26 +29,13 @@ from __future__ import annotations
 import argparse
 import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fit_speed import information_matrices, make_pairs, sweep_pairs  # noqa: E402
+from fit_speed import information_matrices, make_pairs, sweep_pairs, time_batched  # noqa: E402
 from outputs import add_output_options, command_line, output_path, write_report  # noqa: E402
-
-
-def median_call(fn, repeats: int) -> float:
-    import jax
-
-    jax.block_until_ready(fn())
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
 
 
 def main(argv=None) -> int:
@@ -103,7 +90,7 @@ def main(argv=None) -> int:
     for r in range(args.rounds):
         print(f"round {r + 1} of {args.rounds} ...", flush=True)
         for name, fn in pieces.items():
-            times[name].append(median_call(fn, args.repeats) / args.pairs * 1e6)
+            times[name].append(time_batched(fn, args.repeats)[0] / args.pairs * 1e6)
     us = {name: float(np.median(t)) for name, t in times.items()}
     # how many Gauss-Newton steps the whitened solves take, on fit_speed's realistic pairs themselves
     steps_of = jax.jit(lambda s, d, v, i: F._gauss_newton(info_moments(s, d, v, i), "closed_form", 20, tol, tol, steps=True)[1])

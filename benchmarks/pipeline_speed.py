@@ -192,7 +192,7 @@ def main(argv=None) -> int:
 
     def run(fit=None):
         cache: dict = {}
-        return track_sequence(seq, "full", configs, cache=cache, **({} if fit is None else {"fit": fit}))
+        return track_sequence(seq, "full", configs, cache=cache, fit=fit)
 
     start = time.perf_counter()
     warm = run()
