@@ -19,6 +19,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, help="also write every number to this JSON file")
     parser.add_argument("--boxes", action="store_true",
                         help="KITTI MOT on boxes instead: ground truth GT/label_02/SEQ.txt, KITTI tracking result files; IDS and IDS*")
+    parser.add_argument("--3d", dest="three_d", action="store_true",
+                        help="with --boxes, also AB3DMOT's 3D MOT metrics per class: sAMOTA, AMOTA, AMOTP, MOTA, MOTP "
+                             "at 3D IoU 0.25, 0.5, 0.7 (cars) and 0.25, 0.5 (pedestrians); the results need their 3D boxes")
     parser.set_defaults(func=run)
     return parser
 
@@ -27,12 +30,17 @@ def run(args: argparse.Namespace) -> int:
     """Score KITTI MOTS results against the ground truth of a sequence folder."""
     from ...evaluation import evaluate_mots, marked_without_ground_truth, summary_table
     from ...evaluation.mot import REPORTED_BOXES, evaluate_boxes
+    from ...evaluation.mot3d import evaluate_boxes_3d, summary_table_3d
     from ...host.errors import FormatError
     from ...host.textfile import write_text_atomic
 
+    if args.three_d and not args.boxes:
+        print("motsfusion-jax eval: --3d scores 3D boxes: give --boxes as well (KITTI tracking labels and results)", file=sys.stderr)
+        return 2
     try:
         if args.boxes:
             result = evaluate_boxes(args.gt, args.results, seqmap=args.seqmap)
+            three_d = evaluate_boxes_3d(args.gt, args.results, seqmap=args.seqmap) if args.three_d else None
         else:
             result = evaluate_mots(args.gt, args.results, seqmap=args.seqmap)
     except FormatError as err:
@@ -42,8 +50,13 @@ def run(args: argparse.Namespace) -> int:
     for line in _provenance_lines(args.results, result["sequences"]):
         print(line)
     print(summary_table(result, REPORTED_BOXES) if args.boxes else summary_table(result))
-    if args.json:  # a class without ground truth has null scores (marked_without_ground_truth)
-        write_text_atomic(args.json, json.dumps(marked_without_ground_truth(result), indent=2) + "\n")
+    saved = marked_without_ground_truth(result)  # a class without ground truth has null scores
+    if args.boxes and args.three_d:
+        print("3D MOT (AB3DMOT's evaluation; MOTA and MOTP at the score threshold that maximises MOTA):")
+        print(summary_table_3d(three_d))
+        saved["3d"] = {k: three_d[k] for k in ("per_class", "per_sequence")}
+    if args.json:
+        write_text_atomic(args.json, json.dumps(saved, indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
 
