@@ -20,6 +20,7 @@ from motsfusion_jax.host.formats import (
     read_flo,
     read_instance_png,
     read_kitti_flow_png,
+    read_kitti_objects,
     read_mots_txt,
     read_pointrcnn,
     read_poses,
@@ -44,10 +45,20 @@ VALID_TEXT = {
     "poses": (lambda p: read_poses(p), "1 0 0 0 0 1 0 0 0 0 1 0\n0.6 0 0.8 1.5 0 1 0 0.1 -0.8 0 0.6 2.5\n"),
     "seqmap": (lambda p: read_seqmap(p), "0001 empty 000000 000446\n0019 empty 000000 001058\n"),
     "pointrcnn": (lambda p: read_pointrcnn(p), "0,2,300.5,160.25,450.0,290.75,7.5,1.5,1.6,3.9,-4.25,1.75,13.5,-2.0,-1.75\n"),
+    # a per-frame detection file: its frame is its name
+    "kitti_objects": (lambda p: read_kitti_objects(_named_for_frame(p, 3), num_frames=10),
+                      "Car 0 0 -1.57 300.5 160.25 450.0 290.75 1.5 1.6 3.9 -4.25 1.75 13.5 -2.0 0.93\n"
+                      "Van 0 1 0.2 10 20 30 40 2.0 1.8 5.0 1.0 1.6 20.0 0.0 0.5\n"),
     # a tracker configuration (TOML): every mutation is named as the file's problem
     "config": (lambda p: _load_config(p), "[tracklets]\nscore_threshold = {car = 0.5, pedestrian = 0.8}\n[merging]\n"
                "threshold = {car = 3.0, pedestrian = 0.7}\nmotion_model = \"constant_turn\"\n[fusion.fit]\nrobust = \"huber\"\n"),
 }
+
+
+def _named_for_frame(path: Path, frame: int) -> Path:
+    named = path.with_name(f"{frame:06d}.txt")
+    path.replace(named)
+    return named
 
 
 def _load_config(path):

@@ -8,6 +8,7 @@ layout is documented in ``docs/data.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import re
 from collections import defaultdict
@@ -20,7 +21,9 @@ import numpy as np
 
 from .errors import FormatError
 from .formats.dense import read_depth, read_flow
-from .formats.kitti import Calibration, PointRcnnDetection, read_calibration, read_pointrcnn, read_poses
+from .formats.kitti import POINTRCNN_CLASSES as KITTI_CLASS_IDS
+from .formats.kitti import (Calibration, PointRcnnDetection, frame_of_file, read_calibration, read_kitti_objects, read_pointrcnn,
+                            read_poses)
 from .formats.mots import (
     CAR,
     IGNORE_CLASS,
@@ -144,6 +147,24 @@ class Detections:
 #: The PointRCNN files a sequence's 3D detections are read from (``detections/pointrcnn/CLASS/SEQ.txt``),
 #: and the KITTI MOTS class of each (PointRCNN's cyclists are not tracked)
 POINTRCNN_CLASSES = {"Car": CAR, "Pedestrian": PEDESTRIAN}
+
+
+KITTI_CLASS_NAMES = frozenset(KITTI_CLASS_IDS.values())  # PointRCNN's class folders (detections/pointrcnn/CLASS/)
+#: PointRCNN's class numbers of the tracked classes -> their KITTI MOTS class
+TRACKED_CLASSES = {2: CAR, 1: PEDESTRIAN}
+_PROBABILITY_FLOOR = 1e-12  # a probability of 0 or 1 is read as this far inside (0, 1) to have a logit
+
+
+def scores_as_logits(found: list[PointRcnnDetection]) -> list[PointRcnnDetection]:
+    """A sequence's per-frame detections with logit scores, as PointRCNN's files have them: scores that all lie in
+    [0, 1] are probabilities (OpenPCDet writes those) and are turned into logits; any score outside says they are
+    logits already (PointRCNN's own KITTI output), kept as they are."""
+    scores = np.array([d.score for d in found], float)
+    if len(scores) == 0 or scores.min() < 0 or scores.max() > 1:
+        return found
+    p = np.clip(scores, _PROBABILITY_FLOOR, 1 - _PROBABILITY_FLOOR)
+    logits = np.log(p) - np.log1p(-p)
+    return [dataclasses.replace(d, score=float(v)) for d, v in zip(found, logits)]
 
 
 def _sigmoid(logit: np.ndarray) -> np.ndarray:
@@ -476,7 +497,11 @@ class Sequence:
         """
         layout = SequenceFolder(Path(root), name)
         calib = read_calibration(layout.require(layout.calib))
-        poses = read_poses(layout.require(layout.poses))
+        if not layout.poses.exists() and layout.boxes_only:
+            # 3D detections alone and no ego-motion: tracked in the camera frame, the camera standing still
+            poses = np.tile(np.eye(4), (layout.frames_of_detections(), 1, 1))
+        else:
+            poses = read_poses(layout.require(layout.poses))
         size = tuple(image_size) if image_size is not None else layout.infer_image_size()
         return Sequence(name, len(poses), size, calib, poses, _FolderSource(layout, calib, size, len(poses)))
 
@@ -576,6 +601,34 @@ class SequenceFolder:
         self.depth = self.root / "depth" / name
         self.disparity = self.root / "disparity" / name
 
+    @functools.cached_property
+    def frame_detections(self) -> Path | None:
+        """The folder of the sequence's per-frame 3D detection files (``detections/NAME/SEQ/FRAME.txt``, any
+        detector NAME), None without one; FormatError where two detectors have one, or a sequence has them
+        and PointRCNN's per-sequence files too (which one is meant is not ours to guess)."""
+        folder = self.root / "detections"
+        found = sorted(p for p in folder.glob(f"*/{self.name}") if p.is_dir()) if folder.is_dir() and self.name not in KITTI_CLASS_NAMES else []
+        if len(found) > 1:
+            raise FormatError(found[1], f"sequence {self.name} has per-frame detections from two detectors, "
+                                        f"{found[0].parent.name} and {found[1].parent.name}: keep one")
+        if found and any(p.is_file() for p in self.pointrcnn.values()):
+            raise FormatError(found[0], f"sequence {self.name} has per-frame detections here and PointRCNN's "
+                                        f"per-sequence files ({self.root / 'detections' / 'pointrcnn'}/CLASS/{self.name}.txt): keep one")
+        return found[0] if found else None
+
+    def detection_files(self) -> dict[int, Path]:
+        """Frame -> file of the per-frame 3D detections (`frame_detections`); FormatError for a file not named by
+        its frame number."""
+        folder = self.frame_detections
+        if folder is None:
+            return {}
+        out = {}
+        for path in sorted(folder.iterdir()):
+            if path.name.startswith("."):
+                continue
+            out[frame_of_file(path)] = path
+        return out
+
     def require(self, path: Path) -> Path:
         problem = path_problem(path)
         if problem:
@@ -615,8 +668,29 @@ class SequenceFolder:
 
     @property
     def has_boxes3d(self) -> bool:
-        """Whether the sequence has 3D detections (a PointRCNN file of a tracked class)."""
-        return any(p.is_file() for p in self.pointrcnn.values())
+        """Whether the sequence has 3D detections (a PointRCNN file of a tracked class, or per-frame files)."""
+        if any(p.is_file() for p in self.pointrcnn.values()):
+            return True
+        try:
+            return self.frame_detections is not None
+        except FormatError:
+            return True  # two sources: reported by whoever reads them
+
+    @property
+    def boxes_only(self) -> bool:
+        """Whether the sequence has 3D detections and no mask detections (tracked from its boxes alone)."""
+        return self.has_boxes3d and not self.detections.is_file()
+
+    def frames_of_detections(self) -> int:
+        """The frame count of a sequence without poses, from its 3D detections: the last frame with a per-frame
+        file, or with a line in a PointRCNN file, plus one."""
+        files = self.detection_files()
+        if files:
+            return max(files) + 1
+        frames = [d.frame for path in self.pointrcnn.values() if path.is_file() for d in read_pointrcnn(path)]
+        if not frames:
+            raise FormatError(self.poses, f"missing: sequence {self.name} has no poses and no 3D detection to count its frames by")
+        return max(frames) + 1
 
     def input_folders(self, kind: str) -> list[Path]:
         """The folders a per-frame input (`FRAME_COVERAGE`) is read from."""
@@ -785,6 +859,13 @@ class _FolderSource:
         if not self.layout.has_boxes3d:
             return None
         grouped: dict[int, list] = defaultdict(list)
+        files = self.layout.detection_files()
+        if files:
+            found = [d for path in files.values() for d in read_kitti_objects(path, num_frames=self.num_frames)]
+            for d in scores_as_logits(found):
+                if d.class_id in TRACKED_CLASSES:
+                    grouped[d.frame].append((TRACKED_CLASSES[d.class_id], d))
+            return grouped
         for cls, path in self.layout.pointrcnn.items():
             if path.is_file():
                 for d in read_pointrcnn(path, num_frames=self.num_frames):

@@ -71,7 +71,7 @@ def _sniff_text(path: Path) -> str | None:
                 fields = text.split()
                 if len(fields) == 4 and fields[1] == "empty":
                     return "seqmap"
-                return {6: "mots", 10: "detections", 12: "poses", 17: "labels", 18: "labels"}.get(len(fields))
+                return {6: "mots", 10: "detections", 12: "poses", 16: "kitti_objects", 17: "labels", 18: "labels"}.get(len(fields))
     except OSError:
         return None
     return None
@@ -92,6 +92,8 @@ def file_kind(path: Path) -> str | None:
     if suffix == ".png":
         return {"flow": "flow_png", "flow_backward": "flow_png", "depth": "depth_png", "disparity": "disparity_png", "instances": "instance_png"}.get(grandparent, "png")
     if suffix == ".txt":
+        if len(parents) > 2 and parents[2] == "detections" and parent not in kitti.POINTRCNN_CLASSES.values():
+            return "kitti_objects"  # detections/NAME/SEQ/FRAME.txt
         if "pointrcnn" in parents:
             return "pointrcnn"
         by_folder = {"label_02": "labels", "calib": "calib", "poses": "poses", "instances_txt": "mots_gt", "detections": "detections"}
@@ -119,6 +121,7 @@ def check_file(path: Path, *, kind: str | None = None, num_frames: int | None = 
         "instance_png": lambda: mots.read_instance_png(path, image_size=image_size),
         "png": lambda: _any_png(path),
         "pointrcnn": lambda: kitti.read_pointrcnn(path, num_frames=num_frames),
+        "kitti_objects": lambda: kitti.read_kitti_objects(path, num_frames=num_frames),
         "labels": lambda: kitti.read_tracking_labels(path, num_frames=num_frames),
         "calib": lambda: kitti.read_calibration(path),
         "poses": lambda: kitti.read_poses(path),
@@ -148,12 +151,16 @@ def is_sequence_root(folder: Path) -> bool:
 
 def sequence_names(root: Path) -> list[str]:
     """The sequences of a sequence root: every name with a text file under ``calib/``, ``poses/``,
-    ``label_02/``, ``instances_txt/``, ``detections/`` or ``detections/pointrcnn/CLASS/``."""
+    ``label_02/``, ``instances_txt/``, ``detections/`` or ``detections/pointrcnn/CLASS/``, or a folder of
+    per-frame detections ``detections/NAME/SEQ/``."""
     names: set[str] = set()
     for part in ("calib", "poses", "label_02", "instances_txt", "detections", *(f"detections/pointrcnn/{c}" for c in POINTRCNN_CLASSES)):
         folder = root / part
         if folder.is_dir():
             names.update(p.stem for p in folder.glob("*.txt"))
+    detections = root / "detections"
+    if detections.is_dir():  # per-frame 3D detections: detections/NAME/SEQ/FRAME.txt
+        names.update(p.name for p in detections.glob("*/*") if p.is_dir() and p.name not in kitti.POINTRCNN_CLASSES.values())
     return sorted(names)
 
 
@@ -222,8 +229,12 @@ def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "al
         return None
 
     calib = required(layout.calib, "its calibration (P2, P3)", kitti.read_calibration)
-    poses = required(layout.poses, "its camera poses (one per frame)", kitti.read_poses)
-    num_frames = None if poses is None else len(poses)
+    boxes_only = _guard(problems, lambda: layout.boxes_only)
+    if not os.path.lexists(layout.poses) and boxes_only:  # tracked in the camera frame (`Sequence.load`)
+        poses, num_frames = None, _guard(problems, layout.frames_of_detections)
+    else:
+        poses = required(layout.poses, "its camera poses (one per frame)", kitti.read_poses)
+        num_frames = None if poses is None else len(poses)
     if lengths is not None:
         lengths[name] = num_frames
     image_size = layout.infer_image_size()
@@ -272,6 +283,13 @@ def _check_sequence(root: Path, name: str, covered: set[Path], frames: str = "al
         if _present(path, problems, covered):
             covered.add(path)
             problems += check_file(path, kind="pointrcnn", num_frames=num_frames)
+    folder = _guard(problems, lambda: layout.frame_detections)
+    if folder is not None and _present(folder, problems, covered, "folder"):
+        covered.add(folder)
+        for path in sorted(folder.iterdir()):
+            if _present(path, problems, covered):
+                covered.add(path)
+                problems += check_file(path, kind="kitti_objects", num_frames=num_frames)
     return problems
 
 
@@ -411,7 +429,8 @@ def check_mode_inputs(root: str | Path, name: str, mode: str, evidence: str = "a
         problems = broken
         if not layout.has_boxes3d:
             problems.append(Problem(str(layout.root / "detections" / "pointrcnn"), None,
-                                    f"missing: box evidence needs the sequence's 3D detections (detections/pointrcnn/CLASS/{name}.txt)"))
+                                    f"missing: box evidence needs the sequence's 3D detections (detections/pointrcnn/CLASS/{name}.txt, "
+                                    f"or per-frame files detections/NAME/{name}/FRAME.txt)"))
         if mode == "oracle":
             problems.append(Problem(str(layout.root), None, f"sequence {name}: mode oracle associates masks to the ground "
                                     "truth's and box evidence has none (choose another mode, or --evidence depth)"))

@@ -63,8 +63,12 @@ def kitti_root(args: argparse.Namespace, command: str) -> Path | None:
 
 
 def held_sequences(root: Path) -> list[str]:
-    """The sequences a seqmap may name in ``root``: those with both ``calib/SEQ.txt`` and ``poses/SEQ.txt``."""
-    return sorted(p.stem for p in (root / "poses").glob("*.txt") if (root / "calib" / p.name).is_file())
+    """The sequences a seqmap may name in ``root``: those with ``calib/SEQ.txt`` and ``poses/SEQ.txt``, or with
+    ``calib/SEQ.txt`` and 3D detections alone (tracked without poses)."""
+    from ...host.sequence import SequenceFolder
+
+    names = {p.stem for p in (root / "calib").glob("*.txt")}
+    return sorted(n for n in names if (root / "poses" / f"{n}.txt").is_file() or SequenceFolder(root, n).boxes_only)
 
 
 def absent_sequences(root: Path, names) -> list[str]:

@@ -106,11 +106,12 @@ def job_of(args: argparse.Namespace) -> TrackJob | int:
         return fail(str(err))
     if not names:
         return fail(f"{args.seqmap}: the seqmap lists no sequence" if args.seqmap else
-                    f"no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt, see docs/data.md)")
+                    f"no sequences under {args.seq_root} (need calib/SEQ.txt and poses/SEQ.txt, or calib/SEQ.txt and 3D "
+                    "detections, see docs/data.md)")
     absent = absent_sequences(args.seq_root, names)
     if absent:  # a seqmap's name the folder has nothing of (validate --seqmap says the same)
         there = held_sequences(args.seq_root)
-        return fail(f"{args.seqmap}: names {len(absent)} sequence(s) {args.seq_root} does not hold ({short_list(absent)}: "
+        return fail(f"{args.seqmap or args.seq_root}: names {len(absent)} sequence(s) {args.seq_root} does not hold ({short_list(absent)}: "
                     f"no calib/ or poses/ file); {missing_sequence(absent[0], there)}")
     try:
         from ...tracking import load_config
@@ -160,6 +161,10 @@ def job_of(args: argparse.Namespace) -> TrackJob | int:
                          "depth under their masks, as the paper does; docs/tracking.md)")
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
+    still = [name for name in names if not (args.seq_root / "poses" / f"{name}.txt").exists()]
+    if still:  # only sequences of 3D boxes alone get here without poses (the validator asks the others for them)
+        print(f"warning: {short_list(still)}: no poses/SEQ.txt, so tracked in the camera frame as if the camera stood still "
+              "(no ego-motion compensation; it costs HOTA where the camera turns, docs/data.md)", file=sys.stderr)
     return TrackJob(args.seq_root, tuple(names), args.mode, config, args.boxes_out if args.out is None else args.out,
                     args.out is not None, args.boxes_out, args.resume, args.workers, args.executor,
                     args.address)

@@ -13,6 +13,9 @@
 * PointRCNN (``detections/pointrcnn/CLASS/SEQ.txt``): comma separated ``frame, class
   (1 pedestrian, 2 car, 3 cyclist), x1, y1, x2, y2, score, h, w, l, x, y, z,
   rotation_y, alpha``.
+* Per-frame 3D detections (``detections/NAME/SEQ/FRAME.txt``, OpenPCDet's KITTI output):
+  KITTI's object format with a score, ``type truncated occluded alpha x1 y1 x2 y2 h w l
+  x y z rotation_y score``, one object per line.
 """
 
 from __future__ import annotations
@@ -346,6 +349,61 @@ def read_pointrcnn(path: str | Path, *, num_frames: int | None = None) -> list[P
         check_box3d(line, v[5:8], v[8:11], v[11], 7)
         out.append(PointRcnnDetection(frame, class_id, tuple(v[0:4]), v[4], tuple(v[5:8]), tuple(v[8:11]), v[11], v[12]))
     return out
+
+
+KITTI_OBJECT_COLUMNS = "type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y score"
+#: the types of a per-frame detection file that are kept, by PointRCNN's class numbers (the rest, vans, trucks,
+#: ..., are read, checked and left out)
+KITTI_OBJECT_CLASSES = {v: k for k, v in POINTRCNN_CLASSES.items()}
+
+
+def frame_of_file(path: Path) -> int:
+    """The frame a per-frame file is named for (``000042.txt``: 42); FormatError for a name that is no number."""
+    stem = Path(path).stem
+    if not stem.isdigit() or Path(path).suffix != ".txt":
+        raise FormatError(path, "a per-frame detection file must be named by its frame number, FRAME.txt (000042.txt), "
+                                f"not {Path(path).name!r}")
+    return int(stem)
+
+
+def read_kitti_objects(path: str | Path, *, num_frames: int | None = None) -> list[PointRcnnDetection]:
+    """Read one frame's 3D detections in KITTI's object format (OpenPCDet's and most 3D detectors' output:
+    ``detections/NAME/SEQ/FRAME.txt``, one line per object, `KITTI_OBJECT_COLUMNS`), the frame from the file's name.
+
+    Cars, pedestrians and cyclists are returned (as `PointRcnnDetection`, the score as the file gives it); the
+    other KITTI types are checked and left out.  Every 3D box is checked (`check_box3d`), as is the 2D box's order."""
+    path = Path(path)
+    frame = frame_of_file(path)
+    if num_frames is not None and frame >= num_frames:
+        raise FormatError(path, f"frame {frame} is outside the sequence (frames 0..{num_frames - 1})")
+    out = []
+    for number, fields in lines(path):
+        line = Line(path, number, fields)
+        if len(fields) == 15:
+            raise line.error(f"no score: a detection line has 16 columns ({KITTI_OBJECT_COLUMNS}), this one 15, "
+                             "as a KITTI label has (a label is ground truth, not a detector's output)")
+        line.expect_columns(16, what=f"a KITTI object detection line ({KITTI_OBJECT_COLUMNS})")
+        kind = fields[0]
+        if kind not in KITTI_TYPES:
+            raise line.error(f"column 1 (type) must be one of {', '.join(KITTI_TYPES)}, got {kind!r}")
+        names = ("truncated", "occluded", "alpha", "x1", "y1", "x2", "y2", "h", "w", "l", "x", "y", "z", "rotation_y", "score")
+        v = [line.float(1 + k, name) for k, name in enumerate(names)]
+        if v[5] < v[3] or v[6] < v[4]:
+            raise line.error(f"the 2D box must have x1 <= x2 and y1 <= y2, got ({v[3]:g}, {v[4]:g}, {v[5]:g}, {v[6]:g})")
+        check_box3d(line, v[7:10], v[10:13], v[13], 8)
+        if kind in KITTI_OBJECT_CLASSES:
+            out.append(PointRcnnDetection(frame, KITTI_OBJECT_CLASSES[kind], tuple(v[3:7]), v[14], tuple(v[7:10]),
+                                          tuple(v[10:13]), v[13], v[2]))
+    return out
+
+
+def write_kitti_objects(path: str | Path, detections: list[PointRcnnDetection]) -> None:
+    """One frame's detections as a KITTI object file (`read_kitti_objects`' format; truncation and occlusion 0)."""
+    def row(d: PointRcnnDetection) -> str:
+        values = (d.alpha, *d.box, *d.dimensions, *d.location, d.rotation_y, d.score)
+        return " ".join([POINTRCNN_CLASSES[d.class_id], "0", "0"] + [format_number(v) for v in values])
+
+    write_text_atomic(path, "".join(row(d) + "\n" for d in detections))
 
 
 def write_pointrcnn(path: str | Path, detections: list[PointRcnnDetection]) -> None:
