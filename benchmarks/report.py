@@ -163,6 +163,26 @@ def section_boxes() -> list[str]:
         for mode, label in MODES.items():
             rows.append([cls, f"**this project, {label}**"] + [b["held_out"][cls][mode][c] for c in cols])
     out += table(["class", "tracker", *cols], rows)
+    if "held_out_3d" in b:
+        best = {cls: b["peers"][cls]["best"] for cls in CLASSES}
+        out += ["", "The same results with the 3D MOT metrics 3D-MOT papers report (AB3DMOT's evaluation, "
+                "`eval --boxes --3d`; sAMOTA, AMOTA and AMOTP averaged over recall, MOTA at the best threshold):", ""]
+        cols3 = ("sAMOTA", "AMOTA", "AMOTP", "MOTA", "IDS", "FP", "FN")
+        rows = []
+        for cls in CLASSES:
+            for iou in b["peers_3d"][cls][best[cls]]:
+                rows.append([cls, iou, best[cls]] + [b["peers_3d"][cls][best[cls]][iou][c] for c in cols3])
+                for mode, label in MODES.items():
+                    rows.append([cls, iou, f"**this project, {label}**"] + [b["held_out_3d"][cls][mode][iou][c] for c in cols3])
+        out += table(["class", "3D IoU", "tracker", *cols3], rows)
+        check = EXPER / "ab3dmot_eval_check.json"
+        if check.is_file():
+            c = json.loads(check.read_text())
+            out += ["", f"These figures agree with AB3DMOT's own evaluation script run on the same files to "
+                    f"{c['largest_difference']['fractions']:.5f} (fractions, printed by it to 4 decimals) and "
+                    f"{c['largest_difference']['counts']} in the counts, over {', '.join(c['results'])} "
+                    f"(`{c['made']['command']}`, [experiments/results/ab3dmot_eval_check.json]"
+                    "(../experiments/results/ab3dmot_eval_check.json))."]
     collapses = b.get("collapses", [])
     out += ["", f"Collapses per sequence (more than 5 HOTA below the best AB3DMOT variant, at least 100 "
                 f"ground-truth boxes): {len(collapses)}."]

@@ -58,6 +58,7 @@ NO_FILLS = 0
 FILL_GAPS = (NO_FILLS, 1, 2, 3)
 ONLINE_DELAYS = (0, 2, 4, 6)  # frames the online mode waits beyond min_detections - 1
 COLUMNS = ("HOTA", "DetA", "AssA", "MOTA", "IDS", "IDS*", "FP", "FN")
+COLUMNS_3D = ("sAMOTA", "AMOTA", "AMOTP", "MOTA", "MOTP", "IDS", "FP", "FN")
 PEERS = [(ego, thresholds) for ego in (False, True) for thresholds in (False, True)]
 SMALL = 100  # a sequence with fewer ground-truth boxes of a class is not checked for a collapse (one object, a few frames)
 
@@ -184,6 +185,37 @@ def _peer_one(kitti_root: str, out: str, seq_name: str) -> tuple[str, dict, dict
     return seq_name, raw, seconds
 
 
+def _held_out_file(kitti_root: str, out: str, seq_name: str, key: tuple, dest: str) -> str:
+    """Write the entries of result ``key`` (variant, mode, class, base, gap, delay) that its policy reports to
+    ``dest/SEQ.txt``, as KITTI tracking results (what the 3D MOT scoring reads)."""
+    from motsfusion_jax.evaluation.mot import load_box_sequences
+    from motsfusion_jax.host.formats.kitti import read_poses, read_tracking_labels, write_tracking_labels
+
+    variant, mode, cls, base, gap, delay = key
+    n = len(read_poses(Path(kitti_root) / "poses" / f"{seq_name}.txt"))
+    results = Path(out) / variant / mode
+    loaded = load_box_sequences(kitti_root, results / "boxes", {seq_name: n})[seq_name]
+    keep = entry_policy(results, seq_name, loaded)(cls, base, gap, delay)
+    by_frame: dict[int, list] = {}
+    for label in read_tracking_labels(results / "boxes" / f"{seq_name}.txt", results=True):
+        by_frame.setdefault(label.frame, []).append(label)
+    kept = []
+    for t, (ids, k) in enumerate(zip(loaded.tracker_ids, keep)):
+        labels = [lab for lab in by_frame.get(t, []) if lab.type.lower() in CLASSES]  # what TrackEval's Kitti2DBox keeps
+        if [lab.track_id for lab in labels] != [int(i) for i in ids]:
+            raise RuntimeError(f"{seq_name} frame {t}: TrackEval's entries are not the file's, in its order")
+        kept += [lab for lab, keep_it in zip(labels, k) if keep_it]
+    write_tracking_labels(Path(dest) / f"{seq_name}.txt", kept)
+    return seq_name
+
+
+def scores_3d(kitti_root: Path, folder: Path, seqs: list[str], cls: str) -> dict:
+    """AB3DMOT's 3D MOT figures of one class over ``seqs`` pooled (`evaluation.mot3d`), by 3D IoU threshold."""
+    from motsfusion_jax.evaluation.mot3d import evaluate_boxes_3d
+
+    return evaluate_boxes_3d(kitti_root, folder, sequences=seqs, classes=(KITTI_CLASS[cls],))["per_class"][cls]
+
+
 def peer_name(ego: bool, thresholds: bool) -> str:
     return "AB3DMOT" + (" + ego-motion" if ego else "") + (", mean-logit filter" if thresholds else "")
 
@@ -247,8 +279,9 @@ def main(argv=None) -> int:
     report = {"command": common.command_line(), "folds": [list(f) for f in common.FOLDS], "variants": VARIANTS,
               "grid": {"score": SCORE, "distance": DISTANCE, "merge": MERGE, "stationary_gap": STATIONARY_GAP, "bases": BASES,
                        "fill_gaps": FILL_GAPS, "online_delays": ONLINE_DELAYS},
-              "chosen": {}, "held_out": {}, "per_sequence": {}, "peers": {}, "collapses": [], "timings": tracked}
-    rows, seq_rows, chosen_rows = [], [], []
+              "chosen": {}, "held_out": {}, "per_sequence": {}, "peers": {}, "collapses": [], "timings": tracked,
+              "held_out_3d": {}, "peers_3d": {}}
+    rows, seq_rows, chosen_rows, rows_3d = [], [], [], []
     peer_names = [peer_name(*p) for p in PEERS]
     for cls in CLASSES:
         peer_pooled = {name: combined_boxes({s: peers_raw[s][(name, cls)] for s in seqs}) for name in peer_names}
@@ -277,6 +310,14 @@ def main(argv=None) -> int:
                              ours["IDS*"], peer["IDS*"]])
             if truth >= SMALL and ours["HOTA"] < peer["HOTA"] - 5:
                 report["collapses"].append({"class": cls, "sequence": s, "HOTA": ours["HOTA"], "peer": peer["HOTA"]})
+        for mode in MODES:  # the held-out entries written out, scored with AB3DMOT's 3D metrics
+            dest = args.work / "results" / "box-only-held-out" / cls / mode
+            parallel(args, _held_out_file, [(str(root), str(out), s, held_key[mode][s], str(dest)) for s in seqs], f"{cls} {mode} held out")
+            report["held_out_3d"].setdefault(cls, {})[mode] = scores_3d(root, dest, seqs, cls)
+        report["peers_3d"][cls] = {name: scores_3d(root, args.work / "results" / "ab3dmot" / name, seqs, cls) for name in peer_names}
+        for name, by_iou in [*report["peers_3d"][cls].items(), *[(f"this project, {m} (held out)", v) for m, v in report["held_out_3d"][cls].items()]]:
+            for iou, m in by_iou.items():
+                rows_3d.append([cls, name, iou] + [m[c] for c in COLUMNS_3D])
         all_pick = picks[cls][-1]
         report["chosen"][cls] = {"per_fold": [[p[0], p[3], g, d] for p, g, d in zip(picks[cls][:-1], gaps[cls][:-1], delays[cls][:-1])],
                                  "all_twelve": {"variant": all_pick[0], "base": all_pick[3], "fill_gap": gaps[cls][-1],
@@ -307,6 +348,11 @@ def main(argv=None) -> int:
               "from a detection; the online mode's extra delay in frames)", "",
               "| class | chosen on | tracker | policy | fills | online delay |", "|---|---|---|---|---|---|"]
     extra += ["| " + " | ".join(str(v) for v in r) + " |" for r in chosen_rows]
+    extra += ["", "## 3D MOT: AB3DMOT's metrics on the same results (`eval --boxes --3d`, docs/tracking.md)", "",
+              "The held-out entries of each row above and AB3DMOT's four variants, pooled over the twelve sequences; sAMOTA, "
+              "AMOTA and AMOTP averaged over 40 recall thresholds, MOTA and MOTP at the threshold that maximises MOTA.", "",
+              "| class | tracker | 3D IoU | " + " | ".join(COLUMNS_3D) + " |", "|" + "---|" * (3 + len(COLUMNS_3D))]
+    extra += ["| " + " | ".join(f"{v:.2f}" if isinstance(v, float) else str(v) for v in r) + " |" for r in rows_3d]
     common.write_table(args.out / "box_only.md", "Tracking from 3D boxes alone: KITTI PointRCNN, held out, against AB3DMOT",
                        ["class", "tracker", *COLUMNS], rows, notes, extra)
     common.save_json(args.out / "box_only.json", report)
