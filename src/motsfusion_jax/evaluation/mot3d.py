@@ -125,6 +125,8 @@ def _box_arrays(labels: list[TrackingLabel]) -> tuple[np.ndarray, np.ndarray, np
 
 def _ious_of_sequence(boxes: Boxes3d) -> list[np.ndarray]:
     """Every frame's (g, t) 3D IoU matrix, all frames' pairs in one core call."""
+    import jax
+
     from ..core import bucket
     from ..core.overlap import box_overlaps_batched
 
@@ -141,11 +143,13 @@ def _ious_of_sequence(boxes: Boxes3d) -> list[np.ndarray]:
         a, b = _box_arrays(pairs_a), _box_arrays(pairs_b)
         padded = []
         for arr in (*a, *b):
-            full = np.ones((size, *arr.shape[1:]), np.float32)  # padding: unit boxes at the origin
+            full = np.ones((size, *arr.shape[1:]), np.float64)  # padding: unit boxes at the origin
             full[:n] = arr
             padded.append(full)
-        # the IoU is taken about the first box's middle, so float32 keeps its precision
-        out_flat = np.asarray(box_overlaps_batched(*padded)[0], np.float64)[:n]
+        # in float64, as AB3DMOT's evaluation computes them: an IoU at a threshold (0.7 to 1e-7) is matched
+        # or not as there
+        with jax.enable_x64(True):
+            out_flat = np.asarray(box_overlaps_batched(*padded)[0], np.float64)[:n]
     out, k = [], 0
     for g, t in shapes:
         m = g * t if g and t else 0
