@@ -193,6 +193,11 @@ def section_boxes() -> list[str]:
             f"against AB3DMOT's {s['ab3dmot_median_ms_per_frame']:.2f} on the same files "
             f"(ratio {s['warm_over_ab3dmot_median']:.3f}); the result files of every run identical: "
             f"{yes(s['identical_result_files'])}."]
+    if "pc3t_median_ms_per_frame" in s:
+        out += ["", f"CPU time of each whole process (user + system, all its threads) per frame: this project "
+                f"{s['track_cpu_ms_per_frame']:.2f} ms, AB3DMOT {s['ab3dmot_cpu_ms_per_frame']:.2f}, PC3T (global mode) "
+                f"{s['pc3t_cpu_ms_per_frame']:.2f} (wall {s['pc3t_median_ms_per_frame']:.2f}); this project over PC3T: "
+                f"{s['warm_over_pc3t_cpu_median']:.3f} in CPU time, {s['warm_over_pc3t_median']:.3f} in wall time."]
     return out
 
 
