@@ -17,6 +17,7 @@ _HOME = {
     "apply_object_centric": "se2",
     "back_project": "camera",
     "box_corners": "se2",
+    "box_overlaps": "overlap",
     "bucket": "compilation",
     "cache_folder": "compilation",
     "cumulative_poses": "se2",
