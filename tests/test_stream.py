@@ -209,3 +209,25 @@ def test_a_sequence_of_nan_marked_depth_and_flow_tracks_as_its_dense_form(street
     full = track_sequence(street, "full")
     assert full.recovered  # recovery reads depth and flow windows too
     assert mots_text(track_sequence(marked, "full").tracks.to_mots_records()) == mots_text(full.tracks.to_mots_records())
+
+
+def test_3d_boxes_alone_stream_without_poses_in_the_camera_frame():
+    """pose=None in every frame is the camera frame (identity poses, as `track` does a folder without poses);
+    a pose in some frames and not in others is refused."""
+    from motsfusion_jax.scenes.synth import SYNTH_CALIB
+
+    def run(pose):
+        tracker = OnlineTracker(SYNTH_CALIB, (375, 1242))
+        out = []
+        for t in range(20):
+            car = np.array([[1.6, 1.7, 4.0, 2.0, 1.65, 12.0 + 0.8 * t, -np.pi / 2]])
+            out += tracker.step(boxes3d=car, class_ids=[1], scores=[0.99], pose=pose)
+        return [(r.frame, r.track_id, tuple(r.box3d)) for r in out + tracker.finish()]
+
+    assert run(None) == run(np.eye(4)) and len(run(None)) == 20
+    tracker = OnlineTracker(SYNTH_CALIB, (375, 1242))
+    tracker.step(boxes3d=np.array([[1.6, 1.7, 4.0, 2.0, 1.65, 12.0, -np.pi / 2]]), class_ids=[1], scores=[0.99])
+    with pytest.raises(ValueError, match="frame 1: pose is needed in every frame or in none"):
+        tracker.step(boxes3d=np.array([[1.6, 1.7, 4.0, 2.0, 1.65, 12.8, -np.pi / 2]]), class_ids=[1], scores=[0.99], pose=np.eye(4))
+    with pytest.raises(ValueError, match="frame 0: pose is needed"):
+        OnlineTracker(SYNTH_CALIB, (375, 1242)).step(np.zeros((0, 375, 1242), bool), [], [])

@@ -126,6 +126,7 @@ class OnlineTracker:
         self.frames: FrameBuffer | None = None
         self.run: OnlineRun | None = None
         self.finished = False
+        self.without_poses = False  # set by the first frame: 3D boxes alone, given no pose
 
     @property
     def evidence(self) -> str | None:
@@ -192,7 +193,9 @@ class OnlineTracker:
                 boolean arrays; None for 3D boxes without masks.
             class_ids: ``(n,)`` KITTI MOTS classes (1 car, 2 pedestrian; others are not tracked).
             scores: ``(n,)`` the detector's scores, as probabilities (a logit's sigmoid).
-            pose: the camera-to-world pose ``T_world_cam`` of this frame, ``(4, 4)`` or ``(3, 4)``.
+            pose: the camera-to-world pose ``T_world_cam`` of this frame, ``(4, 4)`` or ``(3, 4)``.  3D boxes alone
+                may go without (None in every frame): they are then tracked in the camera frame, as if the camera
+                stood still (as `track` does a folder without poses; docs/data.md says what that costs).
             boxes: ``(n, 4)`` ``x1, y1, x2, y2`` (default: the masks' boxes, or the 3D boxes' projections).
             boxes3d: ``(n, 7)`` 3D boxes ``h, w, l, x, y, z, rotation_y`` in KITTI's rectified reference camera frame
                 (as KITTI object files and 3D detectors write them; x y z the bottom centre); their records carry
@@ -214,7 +217,12 @@ class OnlineTracker:
                                         or (boxes3d is not None) != ("boxes3d" in self.frames.inputs)):
             had = " and ".join(sorted({"masks", "boxes3d"} & self.frames.inputs))
             raise ValueError(f"frame {t}: every frame gives what the first gave ({had})")
-        pose = self._pose(t, pose)
+        if t == 0:
+            self.without_poses = pose is None and masks is None
+        elif (pose is None) != self.without_poses:
+            raise ValueError(f"frame {t}: pose is needed in every frame or in none (frame 0 "
+                             f"{'had none' if self.without_poses else 'had one'})")
+        pose = np.eye(4) if self.without_poses else self._pose(t, pose)
         n = len(np.asarray(class_ids).reshape(-1))
         boxes3d = self._boxes3d(t, boxes3d, n)
         if boxes is None and masks is None:
