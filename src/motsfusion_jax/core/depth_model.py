@@ -36,6 +36,7 @@ from jaxtyping import Array, Float
 
 from .camera import PIXEL_VARIANCE, aligned_poses, stereo_cov, to_camera, to_world
 from .checks import as_jax
+from .linalg3 import det2
 
 
 Points = Float[Array, "*points 3"]
@@ -113,7 +114,7 @@ def residual_information(model: DepthModel, points_world, P_left, P_right, T_wor
     """
     cov = point_covariances(model, points_world, P_left, P_right, T_world_cam)
     s = cov[..., ::2, ::2].sum(axis=0) + point_noise ** 2 * jnp.eye(2, dtype=cov.dtype)
-    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    det = det2(s)
     adjugate = jnp.stack([jnp.stack([s[..., 1, 1], -s[..., 0, 1]], -1), jnp.stack([-s[..., 1, 0], s[..., 0, 0]], -1)], -2)
     return adjugate / det[..., None, None]
 

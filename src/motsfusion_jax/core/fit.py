@@ -47,8 +47,11 @@ from .compilation import bucket
 from .linalg3 import (
     add_damping,
     cholesky_small,
+    det2,
     forward_substitute,
     inv_spd3,
+    small_matmul,
+    small_matvec,
     solve_spd3,
     spd_pivots_ok,
 )
@@ -325,22 +328,6 @@ def _per_pair(values):
     return jax.lax.optimization_barrier(values)
 
 
-def _mv(a, x):
-    """``a @ x`` for batches of small matrices, written out (a reduction over a 3- or 4-long axis is slow)."""
-    out = a[..., :, 0] * x[..., None, 0]
-    for k in range(1, a.shape[-1]):
-        out = out + a[..., :, k] * x[..., None, k]
-    return out
-
-
-def _mm(a, b):
-    """``a @ b`` for batches of small matrices, written out."""
-    out = a[..., :, 0, None] * b[..., None, 0, :]
-    for k in range(1, a.shape[-1]):
-        out = out + a[..., :, k, None] * b[..., None, k, :]
-    return out
-
-
 def _shift_motion(xi, offset):
     """``Ad(offset) xi``: a motion written about a frame moved by ``offset`` into the unmoved frame."""
     return jnp.stack([xi[..., 0] + offset[..., 1] * xi[..., 2], xi[..., 1] - offset[..., 0] * xi[..., 2], xi[..., 2]], -1)
@@ -451,7 +438,7 @@ class _InformationMoments(eqx.Module):
     def residuals(self, xi_c):
         T = SE2.exp(xi_c)
         u = jnp.concatenate([T.translation, jnp.cos(T.theta)[..., None], jnp.sin(T.theta)[..., None]], -1)
-        return _mv(self.factor, u) - self.target
+        return small_matvec(self.factor, u) - self.target
 
     def start(self):
         return jax.lax.stop_gradient(self.start_xi)
@@ -540,12 +527,12 @@ def _reduced_heading(gram, h):
     ``v^T S v - 2 g^T v`` (up to a constant) in ``v = (cos(theta), sin(theta))``: ``(k_mat, k_vec, S, g)``."""
     g_tt, g_tv, g_vv = gram[..., :2, :2], gram[..., :2, 2:], gram[..., 2:, 2:]
     h_t, h_v = h[..., :2], h[..., 2:]
-    det = g_tt[..., 0, 0] * g_tt[..., 1, 1] - g_tt[..., 0, 1] * g_tt[..., 1, 0]
+    det = det2(g_tt)
     inv_tt = jnp.stack([jnp.stack([g_tt[..., 1, 1], -g_tt[..., 0, 1]], -1),
                         jnp.stack([-g_tt[..., 1, 0], g_tt[..., 0, 0]], -1)], -2) / jnp.where(det > 0, det, 1.0)[..., None, None]
-    k_mat, k_vec = _mm(inv_tt, g_tv), _mv(inv_tt, h_t)
+    k_mat, k_vec = small_matmul(inv_tt, g_tv), small_matvec(inv_tt, h_t)
     g_vt = jnp.swapaxes(g_tv, -1, -2)
-    return k_mat, k_vec, g_vv - _mm(g_vt, k_mat), h_v - _mv(g_vt, k_vec)
+    return k_mat, k_vec, g_vv - small_matmul(g_vt, k_mat), h_v - small_matvec(g_vt, k_vec)
 
 
 def _heading_posed(gram, rel_tol: float = 1e-6):
@@ -553,7 +540,7 @@ def _heading_posed(gram, rel_tol: float = 1e-6):
     definite relative to the size of ``G`` (all points at one place make it zero)."""
     _, _, S, _ = _reduced_heading(gram, jnp.zeros(gram.shape[:-1], gram.dtype))
     scale = jnp.trace(gram, axis1=-2, axis2=-1)
-    det_s = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    det_s = det2(S)
     return (S[..., 0, 0] > rel_tol * scale) & (det_s > (rel_tol * scale) ** 2)
 
 
@@ -568,7 +555,7 @@ def _heading_start(gram, h):
     is done); from here it ends after a step or two.  The result is exact whatever this start is.
     """
     k_mat, k_vec, S, g = _reduced_heading(gram, h)
-    det_s = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    det_s = det2(S)
     v0 = jnp.stack([S[..., 1, 1] * g[..., 0] - S[..., 0, 1] * g[..., 1], S[..., 0, 0] * g[..., 1] - S[..., 1, 0] * g[..., 0]], -1)
     v0 = jnp.where((det_s > 0)[..., None], v0, g)  # S^-1 g up to a positive factor
     has = jnp.sum(v0 * v0, -1) > 0
@@ -578,12 +565,12 @@ def _heading_start(gram, h):
     for _ in range(HEADING_NEWTON_STEPS):
         c, s = jnp.cos(theta), jnp.sin(theta)
         v, perp = jnp.stack([c, s], -1), jnp.stack([-s, c], -1)
-        r = _mv(S, v) - g
+        r = small_matvec(S, v) - g
         slope = jnp.sum(perp * r, -1)  # half the objective's derivative in theta
-        curve = jnp.sum(perp * _mv(S, perp), -1) - jnp.sum(v * r, -1)  # half the second derivative
+        curve = jnp.sum(perp * small_matvec(S, perp), -1) - jnp.sum(v * r, -1)  # half the second derivative
         theta = theta - jnp.clip(slope / jnp.maximum(jnp.abs(curve), floor), -0.5, 0.5)
     v = jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
-    return SE2(theta, k_vec - _mv(k_mat, v)).log()
+    return SE2(theta, k_vec - small_matvec(k_mat, v)).log()
 
 
 def _squared_residuals(xi, points, info=None):
@@ -632,9 +619,9 @@ class _SmallNormal(lx.AbstractLinearSolver):
         del options
         a = state
         if a.shape[0] >= a.shape[1]:  # tall: the least-squares solution (a^T a)^-1 a^T v
-            x = solve_spd3(_mm(a.T, a), _mv(a.T, vector))
+            x = solve_spd3(small_matmul(a.T, a), small_matvec(a.T, vector))
         else:  # wide: the minimum-norm solution a^T (a a^T)^-1 v
-            x = _mv(a.T, solve_spd3(_mm(a, a.T), vector))
+            x = small_matvec(a.T, solve_spd3(small_matmul(a, a.T), vector))
         return x, lx.RESULTS.successful, {}
 
     def transpose(self, state, options):
@@ -710,7 +697,7 @@ def _positive_definite2(a):
     """True where each symmetric 2x2 matrix is finite and positive definite."""
     finite = jnp.all(jnp.isfinite(a), axis=(-2, -1))
     a = jnp.where(finite[..., None, None], a, 0.0)
-    det = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+    det = det2(a)
     return finite & (a[..., 0, 0] > 0) & (det > 0)
 
 
@@ -731,8 +718,8 @@ def _summarise(xi_c, m, p: _Points, reweight, rtol, atol):
     unit = jnp.eye(3, dtype=xi_c.dtype)
     jac = jnp.stack([lin(jnp.broadcast_to(unit[k], xi_c.shape)) for k in range(3)], axis=-1)  # (pairs, 4, 3)
     jac_t = jnp.swapaxes(jac, -1, -2)
-    gram = _mm(jac_t, jac)  # J^T W J / W of the full residual
-    step = solve_spd3(add_damping(gram), _mv(jac_t, r))
+    gram = small_matmul(jac_t, jac)  # J^T W J / W of the full residual
+    step = solve_spd3(add_damping(gram), small_matvec(jac_t, r))
 
     # sigma^2 (J^T W J)^-1 = (weighted_ss / dof) (W gram)^-1, undamped where well posed
     well_posed = spd_pivots_ok(gram)
@@ -742,7 +729,7 @@ def _summarise(xi_c, m, p: _Points, reweight, rtol, atol):
     variance = weighted_ss / (dof * jnp.where(total > 0, total, 1.0))  # reduced_chi2 / W
     gram_inv = inv_spd3(jnp.where(well_posed[:, None, None], gram, jnp.eye(3, dtype=gram.dtype)))
     ad = _translation_adjoint(m.centre)
-    cov = _mm(_mm(ad, variance[:, None, None] * gram_inv), jnp.swapaxes(ad, -1, -2))
+    cov = small_matmul(small_matmul(ad, variance[:, None, None] * gram_inv), jnp.swapaxes(ad, -1, -2))
 
     ok = (n >= MIN_POINTS) & well_posed & getattr(m, "posed", True)
     ok = ok & jnp.all(jnp.isfinite(xi), axis=-1) & jnp.all(jnp.isfinite(cov), axis=(-2, -1))

@@ -37,6 +37,27 @@ def spd_pivots_ok(a: Float[Array, "*batch 3 3"], rel_tol: float = 1e-7) -> Array
     return (scale > 0) & (p0 > thresh) & (p1 > thresh) & (p2 > thresh)
 
 
+def det2(a: Float[Array, "*batch 2 2"]) -> Float[Array, "*batch"]:
+    """The determinant of 2x2 matrices (batched), written out."""
+    return a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+
+
+def small_matvec(a: Float[Array, "*batch n k"], x: Float[Array, "*batch k"]) -> Float[Array, "*batch n"]:
+    """``a @ x`` for batches of small matrices, written out (a reduction over a 3- or 4-long axis is slow)."""
+    out = a[..., :, 0] * x[..., None, 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k] * x[..., None, k]
+    return out
+
+
+def small_matmul(a: Float[Array, "*batch n k"], b: Float[Array, "*batch k m"]) -> Float[Array, "*batch n m"]:
+    """``a @ b`` for batches of small matrices, written out."""
+    out = a[..., :, 0, None] * b[..., None, 0, :]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k, None] * b[..., None, k, :]
+    return out
+
+
 def _det3(a: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch"]:
     return (
         a[..., 0, 0] * (a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1])

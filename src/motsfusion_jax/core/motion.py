@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from .linalg3 import det2
 from .se2 import rotate
 
 
@@ -67,7 +68,7 @@ def extrapolate(
 
 def inverse_quadratic(d: Float[Array, "*b 2"], s: Float[Array, "*b 2 2"]) -> tuple[Float[Array, "*b"], Float[Array, "*b"]]:
     """``(d^T S^-1 d, det S)`` for 2x2 ``S``, the inverse in closed form: ``d^T adj(S) d / det(S)``."""
-    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    det = det2(s)
     q = (s[..., 1, 1] * d[..., 0] ** 2 - (s[..., 0, 1] + s[..., 1, 0]) * d[..., 0] * d[..., 1] + s[..., 0, 0] * d[..., 1] ** 2) / det
     return q, det
 
@@ -84,7 +85,7 @@ def mahalanobis(
     (no uncertainty at all, say) the positions are at distance 0 if they coincide and infinitely far
     apart otherwise, with gradient 0."""
     d, s = a - b, cov_a + cov_b
-    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    det = det2(s)
     posed = (det > 0) & (s[..., 0, 0] > 0)
     q, _ = inverse_quadratic(d, jnp.where(posed[..., None, None], s, jnp.eye(2, dtype=s.dtype)))
     positive = q > jnp.finfo(q.dtype).tiny
