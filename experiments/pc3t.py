@@ -157,6 +157,7 @@ POST_OFFSETS = (-1.0, 0.0, 1.0)
 COLUMNS = ("HOTA", "DetA", "AssA", "MOTA", "IDS", "IDS*", "FP", "FN")
 COLUMNS_3D = ("sAMOTA", "AMOTA", "MOTA", "IDS", "FP", "FN")
 OUR_MODES = {"full": "full (the default)", "nofill": "no fill", "online": "online"}
+SMALL = 100  # a sequence with fewer ground-truth boxes of a class is not flagged (one object, a few frames)
 
 
 def _grid_one(code: str, kitti_root: str, seq: str, out: str) -> str:
@@ -221,12 +222,13 @@ def main(argv=None) -> int:
     out = args.work / "results" / "pc3t"
     code, root = str(args.pc3t_code.resolve()), str(args.kitti_root.resolve())
     lengths = {s: len((args.kitti_root / "poses" / f"{s}.txt").read_text().splitlines()) for s in seqs}
+    names = [setting_name(i, q) for i in INIT_SCORES for q in POST_OFFSETS]
+    done = {s for s in seqs if all((out / m / n / f"{s}.txt").is_file() for m in MODES for n in names)} if args.resume else set()
     with worker_pool(args.workers) as pool:
-        for job in tqdm([pool.submit(_grid_one, code, root, s, str(out)) for s in seqs], desc="PC3T", unit="seq"):
+        for job in tqdm([pool.submit(_grid_one, code, root, s, str(out)) for s in seqs if s not in done], desc="PC3T", unit="seq"):
             job.result()
         grid = dict(tqdm((j.result() for j in [pool.submit(_score_one, root, str(out), s, lengths[s]) for s in seqs]),
                          total=len(seqs), desc="scoring", unit="seq"))
-    names = [setting_name(i, q) for i in INIT_SCORES for q in POST_OFFSETS]
     ours = json.loads((common.RESULTS / "box_only.json").read_text())
     report = {"folds": [list(f) for f in common.FOLDS], "grid": {"init_score": INIT_SCORES, "post_offsets": POST_OFFSETS},
               "shipped": {}, "held_out": {}, "chosen": {}, "per_sequence": {}, "three_d": {}}
@@ -270,7 +272,13 @@ def main(argv=None) -> int:
         for s in seqs:
             mine, peer = ours["per_sequence"][cls][s], report["per_sequence"][cls][best][s]
             truth = mine["TP"] + mine["FN"]
-            seq_rows.append([cls, s, truth, mine["HOTA"], peer["HOTA"], mine["HOTA"] - peer["HOTA"], mine["MOTA"], peer["MOTA"]])
+            if truth == 0:
+                continue  # no ground truth of the class: no score to compare
+            below = truth >= SMALL and mine["HOTA"] < peer["HOTA"] - 3
+            if below:
+                report.setdefault("below", []).append({"class": cls, "sequence": s, "HOTA": mine["HOTA"], "peer": peer["HOTA"]})
+            seq_rows.append([cls, s, truth, mine["HOTA"], peer["HOTA"], mine["HOTA"] - peer["HOTA"], mine["MOTA"], peer["MOTA"],
+                             "**more than 3 below**" if below else ""])
     report["seconds"] = time.perf_counter() - start
     fmt = lambda v: f"{v:.2f}" if isinstance(v, float) else str(v)
     notes = [f"The twelve KITTI training sequences of `{args.kitti_root}` (PointRCNN's 3D boxes, ORB-SLAM3 poses), scored on "
@@ -283,8 +291,12 @@ def main(argv=None) -> int:
              "| class | tracker | 3D IoU | " + " | ".join(COLUMNS_3D) + " |", "|" + "---|" * (3 + len(COLUMNS_3D))]
     extra += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows_3d]
     extra += ["", "## Per sequence: this project's default mode (full) held out against PC3T's best mode held out", "",
-              "| class | sequence | ground-truth boxes | HOTA | PC3T HOTA | difference | MOTA | PC3T MOTA |", "|" + "---|" * 8]
+              "| class | sequence | ground-truth boxes | HOTA | PC3T HOTA | difference | MOTA | PC3T MOTA | |", "|" + "---|" * 9]
     extra += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in seq_rows]
+    below = report.get("below", [])
+    extra += ["", f"Sequences with at least {SMALL} ground-truth boxes of a class where this project is more than 3 HOTA below "
+              f"PC3T's best mode: {len(below)}" + "".join(f"; {b['class']} {b['sequence']}: {b['HOTA']:.2f} against {b['peer']:.2f}"
+                                                         for b in below) + "."]
     extra += ["", "## Settings chosen per fold (init_score, post_score offset)", "", "| class | mode | " +
               " | ".join(f"without fold {k}" for k in range(len(common.FOLDS))) + " |", "|" + "---|" * (2 + len(common.FOLDS))]
     extra += [f"| {cls} | {mode} | " + " | ".join(picks) + " |" for cls, by in report["chosen"].items() for mode, picks in by.items()]
