@@ -166,7 +166,8 @@ def section_boxes() -> list[str]:
     if "held_out_3d" in b:
         best = {cls: b["peers"][cls]["best"] for cls in CLASSES}
         out += ["", "The same results with the 3D MOT metrics 3D-MOT papers report (AB3DMOT's evaluation, "
-                "`eval --boxes --3d`; sAMOTA, AMOTA and AMOTP averaged over recall, MOTA at the best threshold):", ""]
+                "`eval --boxes --3d`; sAMOTA, AMOTA and AMOTP averaged over recall, MOTA at the best threshold; AB3DMOT's "
+                "variant with the best HOTA, all four in experiments/results/box_only.md):", ""]
         cols3 = ("sAMOTA", "AMOTA", "AMOTP", "MOTA", "IDS", "FP", "FN")
         rows = []
         for cls in CLASSES:
@@ -186,6 +187,24 @@ def section_boxes() -> list[str]:
     collapses = b.get("collapses", [])
     out += ["", f"Collapses per sequence (more than 5 HOTA below the best AB3DMOT variant, at least 100 "
                 f"ground-truth boxes): {len(collapses)}."]
+    pc3t_path = EXPER / "pc3t.json"
+    if pc3t_path.is_file():
+        p = json.loads(pc3t_path.read_text())
+        out += ["", "PC3T (the strongest open tracker for these boxes, run from its checkout) on the same files, in its "
+                "three modes, its two score thresholds chosen on the folds like this project's settings, against this "
+                f"project's held-out rows above (`{p['made']['command']}`, [experiments/results/pc3t.md]"
+                "(../experiments/results/pc3t.md), with its shipped settings, the 3D metrics and every sequence):", ""]
+        cols3 = ("HOTA", "AssA", "MOTA", "IDS*", "FP", "FN")
+        rows = []
+        for cls in CLASSES:
+            for mode, m in p["held_out"][cls].items():
+                rows.append([cls, f"PC3T {mode.replace('_', '-')}, held out"] + [m[c] for c in cols3])
+            for mode, label in MODES.items():
+                rows.append([cls, f"**this project, {label}**"] + [b["held_out"][cls][mode][c] for c in cols3])
+        out += table(["class", "tracker", *cols3], rows)
+        below = p.get("below", [])
+        out += ["", f"Sequences with at least 100 ground-truth boxes where the default mode is more than 3 HOTA below "
+                f"PC3T's best mode: {len(below)}" + "".join(f"; {x['class']} {x['sequence']}" for x in below) + "."]
     s = load(BENCH, "box_speed")
     out += ["", "As a user runs it, from disk, all twelve sequences in one `motsfusion-jax track` process "
             f"(`{s['command']}`): {s['track_cold_ms_per_frame']:.2f} ms/frame cold (empty compilation cache), "
