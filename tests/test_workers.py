@@ -128,14 +128,16 @@ def test_an_interrupt_swallowed_by_a_garbage_collector_callback_is_raised_again(
     printed = []
     previous = sys.unraisablehook
     sys.unraisablehook = printed.append  # what Python would print, were it not handled
-    gc.callbacks.append(callback)
     try:
         with pytest.raises(KeyboardInterrupt):
             with _interrupts_not_swallowed():
+                # armed inside: a collection Python starts on its own (any allocation may) fires it too
+                gc.callbacks.append(callback)
                 gc.collect()
                 for _ in range(1000):  # the interrupt arrives at the main thread's next step
                     time.sleep(0.01)
     finally:
-        gc.callbacks.remove(callback)
+        if callback in gc.callbacks:
+            gc.callbacks.remove(callback)
         sys.unraisablehook = previous
     assert fired and not printed
