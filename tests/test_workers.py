@@ -111,33 +111,36 @@ def test_an_interrupted_local_executor_stops_its_workers_instead_of_waiting_for_
     assert isinstance(job.exception(timeout=60), BrokenProcessPool)  # the driver learns the job will not finish
 
 
-def test_an_interrupt_swallowed_by_a_garbage_collector_callback_is_raised_again():
-    # Python prints "Exception ignored in" for a KeyboardInterrupt raised in a gc callback and goes on; the
-    # command line raises it again in the main thread, silently
-    import gc
-
+SWALLOWED = textwrap.dedent("""
+    import gc, sys, time
     from motsfusion_jax.front.cli import _interrupts_not_swallowed
 
-    fired = []
+    fired, printed = [], []
 
     def callback(phase, info):
         if not fired:
             fired.append(phase)
             raise KeyboardInterrupt
 
-    printed = []
-    previous = sys.unraisablehook
     sys.unraisablehook = printed.append  # what Python would print, were it not handled
     try:
-        with pytest.raises(KeyboardInterrupt):
-            with _interrupts_not_swallowed():
-                # armed inside: a collection Python starts on its own (any allocation may) fires it too
-                gc.callbacks.append(callback)
-                gc.collect()
-                for _ in range(1000):  # the interrupt arrives at the main thread's next step
-                    time.sleep(0.01)
-    finally:
-        if callback in gc.callbacks:
-            gc.callbacks.remove(callback)
-        sys.unraisablehook = previous
-    assert fired and not printed
+        with _interrupts_not_swallowed():
+            gc.callbacks.append(callback)  # armed inside: a collection Python starts on its own fires it too
+            gc.collect()
+            for _ in range(1000):  # the interrupt arrives at the main thread's next step
+                time.sleep(0.01)
+    except KeyboardInterrupt:
+        print("raised again" if fired and not printed else f"fired {fired}, printed {printed}")
+    else:
+        print("not raised")
+""")
+
+
+def test_an_interrupt_swallowed_by_a_garbage_collector_callback_is_raised_again():
+    # Python prints "Exception ignored in" for a KeyboardInterrupt raised in a gc callback and goes on; the
+    # command line raises it again in the main thread, silently.  Run in a fresh interpreter, as the command
+    # line is: inside a long test session the interrupt was at times not delivered (the session's own state,
+    # not the command's).
+    done = subprocess.run([sys.executable, "-c", SWALLOWED], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "raised again" and "Exception ignored" not in done.stderr
