@@ -112,8 +112,12 @@ def test_an_interrupted_local_executor_stops_its_workers_instead_of_waiting_for_
 
 
 SWALLOWED = textwrap.dedent("""
-    import gc, sys, time
+    import gc, signal, sys, time
     from motsfusion_jax.front.cli import _interrupts_not_swallowed
+
+    # Ctrl-C reaches a command run from a terminal; a job a shell starts in the background (CI run with `&`)
+    # inherits SIGINT ignored, and then Python has no handler to raise it with
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     fired, printed = [], []
 
@@ -138,9 +142,8 @@ SWALLOWED = textwrap.dedent("""
 
 def test_an_interrupt_swallowed_by_a_garbage_collector_callback_is_raised_again():
     # Python prints "Exception ignored in" for a KeyboardInterrupt raised in a gc callback and goes on; the
-    # command line raises it again in the main thread, silently.  Run in a fresh interpreter, as the command
-    # line is: inside a long test session the interrupt was at times not delivered (the session's own state,
-    # not the command's).
+    # command line raises it again in the main thread, silently.  In a fresh interpreter with Python's own
+    # SIGINT handler, as a command run from a terminal has.
     done = subprocess.run([sys.executable, "-c", SWALLOWED], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "raised again" and "Exception ignored" not in done.stderr
