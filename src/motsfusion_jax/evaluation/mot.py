@@ -140,14 +140,21 @@ def combined_boxes(per_sequence: dict[str, dict]) -> dict:
     return _box_numbers(h, c, sum(r["kitti_ids"] for r in per_sequence.values()))
 
 
-def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: list[str] | None = None, seqmap: str | Path | None = None) -> dict:
-    """KITTI MOT scores per class and overall, and per class and sequence (results at ``results_dir/SEQ.txt``)."""
-    gt_root, results_dir = Path(gt_root), Path(results_dir)
+def box_sequence_lengths(gt_root: Path, sequences: list[str] | None, seqmap: str | Path | None) -> dict[str, int]:
+    """The sequences box scoring reads and their frame counts: ``sequences``, else the seqmap's, else every
+    KITTI tracking label file under ``gt_root/label_02``; FormatError where there are none."""
     if sequences is None and seqmap is None:
         sequences = sorted(p.stem for p in (gt_root / "label_02").glob("*.txt"))
     lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None, boxes=True)
     if not lengths:
         raise FormatError(gt_root / "label_02", "no ground-truth sequences found (KITTI tracking labels, label_02/SEQ.txt)")
+    return lengths
+
+
+def evaluate_boxes(gt_root: str | Path, results_dir: str | Path, *, sequences: list[str] | None = None, seqmap: str | Path | None = None) -> dict:
+    """KITTI MOT scores per class and overall, and per class and sequence (results at ``results_dir/SEQ.txt``)."""
+    gt_root, results_dir = Path(gt_root), Path(results_dir)
+    lengths = box_sequence_lengths(gt_root, sequences, seqmap)
     loaded = load_box_sequences(gt_root, results_dir, lengths)
     hota, clear = _box_metrics()
     per_class, per_sequence, pooled = {}, {}, {}

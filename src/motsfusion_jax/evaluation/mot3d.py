@@ -42,7 +42,8 @@ from scipy.optimize import linear_sum_assignment
 from ..host.errors import FormatError
 from ..host.formats.kitti import TrackingLabel, read_tracking_labels
 from ..host.textfile import check_strict_lines, lines
-from .mots import check_results_present, sequence_lengths
+from .mot import box_sequence_lengths
+from .mots import check_results_present
 
 #: 3D IoU thresholds reported per class (AB3DMOT's KITTI tables)
 IOU_THRESHOLDS = {"Car": (0.25, 0.5, 0.7), "Pedestrian": (0.25, 0.5)}
@@ -421,11 +422,7 @@ def evaluate_boxes_3d(gt_root: str | Path, results_dir: str | Path, *, sequences
     {name: frames}, "per_class": {cls: {iou: scores}}, "per_sequence": {cls: {iou: {name: scores}}}}``,
     scores as percentages (counts as integers)."""
     gt_root, results_dir = Path(gt_root), Path(results_dir)
-    if sequences is None and seqmap is None:
-        sequences = sorted(p.stem for p in (gt_root / "label_02").glob("*.txt"))
-    lengths = sequence_lengths(gt_root, sequences, Path(seqmap) if seqmap else None, boxes=True)
-    if not lengths:
-        raise FormatError(gt_root / "label_02", "no ground-truth sequences found (KITTI tracking labels, label_02/SEQ.txt)")
+    lengths = box_sequence_lengths(gt_root, sequences, seqmap)
     check_results_present(results_dir, lengths)
     files = {name: _read_files(gt_root / "label_02" / f"{name}.txt", results_dir / f"{name}.txt", n) for name, n in lengths.items()}
     per_class, per_sequence = {}, {}
