@@ -9,7 +9,9 @@ IoU >= 0.5, most overlap first, as CLEAR matches) and counts, per sequence:
   policy's confirmation delay: a track is reported from its first detection only once confirmed);
 - ``end``: its frames after its last match (a track lost at the end);
 - ``inside``: unmatched frames between its first and last match (occlusions not bridged);
-- ``switches``: changes of id between consecutive matched frames, and ``fragments`` the runs;
+- ``switches``: changes of id between consecutive matched frames; `track_lives` also splits them into
+  ``fragments`` (the new id holds no other object: the track was cut and a merge missed) and ``swaps``
+  (the new id holds another object too: a wrong merge, or a track that went over to a neighbour);
 - ``shared``: result ids matched to more than one ground-truth object (wrong merges).
 
 The project is scored under the output policy its fold chose without the sequence (``tune.json``),
@@ -36,7 +38,7 @@ COUNTS = ("gt_tracks", "gt_frames", "matched", "start", "end", "inside", "switch
 
 
 def track_lives(frames, class_id: int) -> dict:
-    """The counts of `COUNTS` over one sequence's ground-truth tracks of a class."""
+    """The counts of `COUNTS`, ``fragments`` and ``swaps`` over one sequence's ground-truth tracks of a class."""
     from scipy.optimize import linear_sum_assignment
 
     lives: dict[int, list[tuple[int, int | None]]] = defaultdict(list)
@@ -54,7 +56,7 @@ def track_lives(frames, class_id: int) -> dict:
             lives[gid].append((t, matched.get(gid)))
             if gid in matched:
                 owners[matched[gid]].add(gid)
-    out = dict.fromkeys(COUNTS, 0)
+    out = dict.fromkeys((*COUNTS, "fragments", "swaps"), 0)
     for life in lives.values():
         ids = [i for _, i in life]
         hit = [k for k, i in enumerate(ids) if i is not None]
@@ -68,7 +70,10 @@ def track_lives(frames, class_id: int) -> dict:
         out["end"] += len(life) - 1 - hit[-1]
         out["inside"] += hit[-1] - hit[0] + 1 - len(hit)
         run = [ids[k] for k in hit]
-        out["switches"] += sum(a != b for a, b in zip(run, run[1:]))
+        changes = [b for a, b in zip(run, run[1:]) if a != b]
+        out["switches"] += len(changes)
+        out["swaps"] += sum(len(owners[b]) > 1 for b in changes)
+        out["fragments"] += sum(len(owners[b]) == 1 for b in changes)
     out["shared"] = sum(len(g) > 1 for g in owners.values())
     return out
 

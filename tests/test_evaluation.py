@@ -239,8 +239,8 @@ def test_box_switch_across_a_gap_counts_in_ids_star_not_in_kittis_ids(tmp_path):
 
 
 def test_the_association_audit_counts_a_track_life_where_it_is_lost(load_experiment):
-    """experiments/assa_audit.py's counts on a hand-made life: one object found late, switched once,
-    lost a frame inside and at the end; another result id covering two objects."""
+    """experiments/assa_audit.py's counts on a hand-made life: one object found late, switched once to a
+    new id (a fragment), lost a frame inside and at the end; then switched to its neighbour's id (a swap)."""
     from types import SimpleNamespace
 
     audit = load_experiment("assa_audit")
@@ -254,9 +254,11 @@ def test_the_association_audit_counts_a_track_life_where_it_is_lost(load_experim
     # object 7: missed at 0 (start), 1 matched id 1, 2 missed (inside), 3-4 id 2 (a switch), 5 missed (end)
     # object 8: 4-5 id 3, 6 missed (end); id 3 covers only 8, so nothing is shared
     counts = audit.track_lives(frames, 1)
-    assert counts == {"gt_tracks": 2, "gt_frames": 9, "matched": 5, "start": 1, "end": 2, "inside": 1, "switches": 1, "shared": 0}
+    assert counts == {"gt_tracks": 2, "gt_frames": 9, "matched": 5, "start": 1, "end": 2, "inside": 1, "switches": 1,
+                      "fragments": 1, "swaps": 0, "shared": 0}  # id 2 holds only object 7: its track was cut
     frames[5] = frame([7, 8], [3], [[0.7], [0.0]])  # id 3 on object 7 at frame 5: one id over two objects
-    assert audit.track_lives(frames, 1)["shared"] == 1
+    swapped = audit.track_lives(frames, 1)
+    assert (swapped["shared"], swapped["switches"], swapped["fragments"], swapped["swaps"]) == (1, 2, 1, 1)
 
 
 def test_a_refinement_is_chosen_only_where_it_pays_beyond_the_sequences_scatter(monkeypatch, load_experiment):

@@ -26,6 +26,7 @@ from motsfusion_jax.scenes import (
     synth_street,
 )
 from motsfusion_jax.scenes.render import box_depth_in_crop, image_crop, ray_box_depth
+from motsfusion_jax.scenes.synth import SCENARIOS, synth_crowd
 
 KITTI = Path(__file__).resolve().parents[2] / "shared" / "kitti"
 needs_kitti = pytest.mark.skipif(not KITTI.is_dir(), reason=f"real KITTI files not found at {KITTI}")
@@ -214,12 +215,18 @@ def test_in_memory_sequence_has_everything_the_tracker_reads(street):
 
 @pytest.mark.slow
 def test_synth_and_replay_commands_write_valid_folders(tmp_path):
+    from motsfusion_jax.front.commands.synth import SCENARIO_NAMES
+
     run = lambda *a: subprocess.run([sys.executable, "-m", "motsfusion_jax", *a], capture_output=True, text=True)
     done = run("synth", "--out", str(tmp_path / "s"), "--frames", "3", "--depth", "lidar")
     assert done.returncode == 0, done.stderr
     assert "car        recall" in done.stdout and (tmp_path / "s" / "instances_txt" / "synth.txt").is_file()
     assert (tmp_path / "s" / "depth" / "synth" / "000002.png").is_file()
+    crowd = run("synth", "--scenario", "crowd", "--out", str(tmp_path / "s"), "--frames", "3")
+    assert crowd.returncode == 0, crowd.stderr
+    assert "pedestrian recall" in crowd.stdout and (tmp_path / "s" / "instances_txt" / "crowd.txt").is_file()
     assert validate([tmp_path / "s"]).ok
+    assert set(SCENARIO_NAMES) == set(SCENARIOS)  # the parser's names, kept free of NumPy, are the scenarios'
     bad = run("replay", "--kitti-root", str(tmp_path / "nowhere"), "--seq", "0001", "--out", str(tmp_path / "r"))
     assert bad.returncode == 2 and "no sequence 0001" in bad.stderr
     # no default folder: without --kitti-root the environment's MOTSFUSION_KITTI_ROOT, else a clear line
@@ -341,3 +348,35 @@ def test_what_a_render_announces_is_about_what_it_writes(tmp_path, kind, level):
     scene, config = synth_street(num_frames=4), SensorConfig(depth=DepthModel(kind=kind))
     written = write_sequence(scene, config, tmp_path, progress=False, png_compression=level)["bytes"]
     assert 0.8 < expected_bytes(scene, config, level) / written < 1.25
+
+
+def test_the_crowd_is_walkers_in_groups_hiding_each_other_for_a_frame_to_a_few_dozen():
+    """`synth_crowd`: a dozen or more pedestrians in view at a time, mostly 5 to 45 m away, hidden from
+    view by each other, mostly for 1 to 30 frames; seeded."""
+    from motsfusion_jax.scenes.write import occlusion_gaps
+
+    scene = synth_crowd(seed=0)
+    camera = PinholeCamera(scene.calib.P2, scene.image_size)
+    visible, in_view, distances, per_frame, hidden_by = {}, {}, [], [], []
+    for boxes in scene.boxes:
+        r = render_frame(boxes, camera)
+        walkers = [k for k, b in enumerate(boxes) if b.kind == "Pedestrian"]
+        for k in walkers:
+            visible.setdefault(boxes[k].track_id, {})[len(per_frame)] = int(r.visible_area[k])
+            in_view.setdefault(boxes[k].track_id, {})[len(per_frame)] = int(r.full_area[k])
+            if r.visible_area[k] >= 20:
+                distances.append(np.hypot(boxes[k].location[0], boxes[k].location[2]))
+            elif r.full_area[k] >= 200:  # in view and hidden: by whom (the instances over its own silhouette's box)
+                x0, y0, x1, y1 = image_crop(boxes[k], camera)[:4]
+                ids, counts = np.unique(r.instance[y0:y1, x0:x1], return_counts=True)
+                hider = ids[np.argmax(np.where(ids >= 0, counts, 0))]
+                hidden_by.append(boxes[hider].kind)
+        per_frame.append(sum(r.visible_area[k] >= 20 for k in walkers))
+    gaps = [g["length"] for g in occlusion_gaps(visible, in_view)]
+    assert np.mean(per_frame) >= 12
+    assert 3.0 <= np.percentile(distances, 5) and np.percentile(distances, 95) <= 46.0
+    assert len(gaps) >= 40 and np.mean(np.asarray(gaps) <= 30) >= 0.9 and min(gaps) == 1
+    assert np.mean(np.asarray(hidden_by) == "Pedestrian") >= 0.8  # the crowd hides itself, not the parked cars
+    again, other = synth_crowd(seed=0), synth_crowd(seed=1)
+    assert [b.location for b in again.boxes[50]] == [b.location for b in scene.boxes[50]]
+    assert [b.location for b in other.boxes[50]] != [b.location for b in scene.boxes[50]]

@@ -16,6 +16,13 @@ world is the first camera frame.  The ego car drives forward at about 10 m/s (1 
 and the simulated detector is scripted to drop some objects for a few frames.
 The seed jitters positions, speeds and gaps; the structure, and so the kinds of
 events, stays.
+
+The crowd (`synth_crowd`) is a street of pedestrians seen from a car crawling
+at 2.5 m/s: groups crossing the road in both directions through each other,
+pairs and threes walking beside each other on both pavements, all at 5 to 45 m,
+behind a row of parked cars.  Walkers in a group differ a little in speed, so
+they overtake each other and hide each other for a frame to a few dozen
+(``generator/NAME.json`` lists each full-occlusion gap).
 """
 
 from __future__ import annotations
@@ -67,12 +74,12 @@ def _static(x, z, heading=0.0) -> Trajectory:
     return lambda t: (x, z, heading)
 
 
-def ego_pose(t: int, speed: float = 1.0) -> np.ndarray:
+def ego_pose(t: int, speed: float = 1.0, weave: float = 0.6) -> np.ndarray:
     """Camera-to-world pose of the ego camera at frame t."""
     period = 150.0
-    x = 0.6 * np.sin(2 * np.pi * t / period)
+    x = weave * np.sin(2 * np.pi * t / period)
     z = speed * t
-    yaw = np.arctan2(0.6 * 2 * np.pi / period * np.cos(2 * np.pi * t / period), speed)
+    yaw = np.arctan2(weave * 2 * np.pi / period * np.cos(2 * np.pi * t / period), speed)
     c, s = np.cos(yaw), np.sin(yaw)
     T = np.eye(4)
     T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
@@ -125,13 +132,7 @@ def street_movers(num_frames: int, rng: np.random.Generator) -> tuple[list[Mover
             z_cross = start + 0.3 * num_frames + 40.0 + j(2.0)
             movers.append(Mover(next(ids), "Pedestrian", PED_DIMS, _straight(4.8, z_cross, -0.14, 0.0, start=start)))
 
-    # buildings (static background geometry)
-    for side_x in (10.5, -16.0):
-        z = -5.0
-        while z < length + 40:
-            w = 18.0 + abs(j(4.0))
-            movers.append(Mover(-1, "Building", (9.0 + abs(j(3.0)), 6.0, w), _static(side_x, z + w / 2, 0.0)))
-            z += w + 4.0 + abs(j(2.0))
+    _buildings(movers, length, j)
 
     # scripted detector drop-outs: the lead car and two pedestrians vanish for a few frames
     forced: dict[int, set[int]] = {}
@@ -152,13 +153,83 @@ def _box_in_camera(m: Mover, state, T_world_cam: np.ndarray) -> Box3D:
     return Box3D(m.track_id, m.kind, m.dimensions, tuple(float(v) for v in loc), rotation_y)
 
 
-def synth_street(*, seed: int = 0, num_frames: int = 100, name: str = "synth") -> Scene:
-    """The procedural street scene (deterministic for a seed)."""
-    if num_frames < 2:
-        raise ValueError(f"num_frames must be at least 2, got {num_frames}")
-    rng = np.random.default_rng(seed)
-    movers, forced = street_movers(num_frames, rng)
-    poses = np.stack([ego_pose(t) for t in range(num_frames)])
+#: the crowd's ego speed (m per frame) and weave (m)
+CROWD_EGO = (0.25, 0.2)
+
+
+def _buildings(movers: list[Mover], length: float, j) -> None:
+    """Static background geometry on both sides of the street."""
+    for side_x in (10.5, -16.0):
+        z = -5.0
+        while z < length + 40:
+            w = 18.0 + abs(j(4.0))
+            movers.append(Mover(-1, "Building", (9.0 + abs(j(3.0)), 6.0, w), _static(side_x, z + w / 2, 0.0)))
+            z += w + 4.0 + abs(j(2.0))
+
+
+def _group(movers: list[Mover], ids, rng, size: int, x0: float, z0: float, vx: float, vz: float, start: int = 0,
+           spread: float = 0.06, stagger: float = 0.8) -> list[int]:
+    """``size`` walkers starting together at (x0, z0) with velocity (vx, vz) m per frame, 0.8 m apart beside
+    each other, up to ``stagger`` m ahead or behind, and up to ``spread`` off the group's speed (so they
+    overtake and hide each other)."""
+    across = np.array([vz, -vx]) / np.hypot(vx, vz)  # beside each other
+    along = np.array([vx, vz]) / np.hypot(vx, vz)  # one behind another
+    out = []
+    for k in range(size):
+        off = across * (0.8 * k + rng.uniform(-0.15, 0.15)) + along * rng.uniform(-stagger, stagger)
+        scale = 1.0 + rng.uniform(-spread, spread)
+        out.append(next(ids))
+        movers.append(Mover(out[-1], "Pedestrian", PED_DIMS,
+                            _straight(x0 + off[0], z0 + off[1], vx * scale, vz * scale, start=start)))
+    return out
+
+
+def crowd_movers(num_frames: int, rng: np.random.Generator) -> tuple[list[Mover], dict[int, set[int]]]:
+    """The crowd's objects and the scripted detector drop-outs (`synth_crowd`)."""
+    movers: list[Mover] = []
+    ids = iter(range(1, 999))
+    j = lambda scale: float(rng.normal(scale=scale))
+    speed = CROWD_EGO[0]
+    length = speed * num_frames + 60.0
+
+    # a few parked cars on the right kerb hide the walkers behind them up to the head
+    z = 6.0 + j(1.0)
+    while z < length:
+        if rng.uniform() < 0.4:
+            movers.append(Mover(next(ids), "Car", CAR_DIMS, _static(3.7 + j(0.1), z, j(0.03))))
+        z += CAR_DIMS[2] + 3.0 + abs(j(2.0))
+
+    # groups crossing the road, in both directions, through each other, every ~50 frames, 15 to 35 m ahead
+    walkers = []
+    for start in range(0, max(num_frames - 30, 1), 50):
+        z_cross = speed * start + 25.0 + rng.uniform(-8.0, 10.0)
+        v = 0.13 + j(0.01)
+        walkers += _group(movers, ids, rng, int(rng.integers(3, 6)), 6.5, z_cross, -v, 0.0, start=start, spread=0.12, stagger=2.0)
+        walkers += _group(movers, ids, rng, int(rng.integers(2, 5)), -9.0, z_cross + rng.uniform(0.5, 2.5), v * 0.95, 0.0,
+                          start=start + int(rng.integers(0, 15)), spread=0.12, stagger=2.0)
+    # pavements: pairs and threes walking beside each other, towards the car and away from it, appearing
+    # at most 45 m ahead
+    for x0 in (5.6, -9.0):
+        z = 8.0 + rng.uniform(0.0, 6.0)
+        while z < speed * num_frames + 45.0:
+            start = max(0, int(np.ceil((z - 45.0) / speed)))
+            v = (0.12 + j(0.01)) * (1 if rng.uniform() < 0.5 else -1)
+            walkers += _group(movers, ids, rng, int(rng.integers(2, 4)), x0, z, 0.0, v, start=start, spread=0.04)
+            z += 9.0 + rng.uniform(0.0, 8.0)
+    _buildings(movers, length, j)
+
+    # scripted detector drop-outs: every fifth walker vanishes for 2 to 4 frames
+    forced: dict[int, set[int]] = {}
+    for i, w in enumerate(walkers[::5]):
+        start = int(rng.integers(0, max(num_frames - 4, 1)))
+        for t in range(start, min(start + 2 + i % 3, num_frames)):
+            forced.setdefault(t, set()).add(w)
+    return movers, forced
+
+
+def _scene(movers: list[Mover], forced: dict[int, set[int]], poses: np.ndarray, name: str) -> Scene:
+    """The scene of ``movers`` seen from the camera-to-world ``poses`` (re-based on the first frame)."""
+    num_frames = len(poses)
     boxes = []
     for t in range(num_frames):
         frame = []
@@ -178,3 +249,26 @@ def synth_street(*, seed: int = 0, num_frames: int = 100, name: str = "synth") -
         dontcare=[[] for _ in range(num_frames)],
         forced_misses=forced,
     )
+
+
+def _check_frames(num_frames: int) -> None:
+    if num_frames < 2:
+        raise ValueError(f"num_frames must be at least 2, got {num_frames}")
+
+
+def synth_street(*, seed: int = 0, num_frames: int = 100, name: str = "synth") -> Scene:
+    """The procedural street scene (deterministic for a seed)."""
+    _check_frames(num_frames)
+    movers, forced = street_movers(num_frames, np.random.default_rng(seed))
+    return _scene(movers, forced, np.stack([ego_pose(t) for t in range(num_frames)]), name)
+
+
+def synth_crowd(*, seed: int = 0, num_frames: int = 150, name: str = "crowd") -> Scene:
+    """The crowd: groups of pedestrians crossing and walking beside each other (deterministic for a seed)."""
+    _check_frames(num_frames)
+    movers, forced = crowd_movers(num_frames, np.random.default_rng(seed))
+    return _scene(movers, forced, np.stack([ego_pose(t, *CROWD_EGO) for t in range(num_frames)]), name)
+
+
+#: the built-in scenarios by name (``synth --scenario``)
+SCENARIOS = {"street": synth_street, "crowd": synth_crowd}
