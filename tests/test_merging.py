@@ -411,6 +411,57 @@ def test_an_online_track_keeps_its_motion_through_a_one_frame_tracklet():
     assert carried_end(turning, latest).frame == 11 and carried_end(turning, latest).centre is latest.centre
 
 
+def test_a_link_fills_the_gap_it_closes_in_the_frames_not_yet_reported():
+    """The online merger's link over a gap: the frames of the gap from ``open_from`` on (the online mode's frames
+    not yet reported) that forward prediction did not fill are filled between the two tracklets (the
+    recoverer's ``fill_between``), the frames already reported are left as they were, and a frame already
+    filled is not filled twice."""
+    from motsfusion_jax.core.motion_model import ConstantTurn
+    from motsfusion_jax.tracking import RecoveryConfig
+    from motsfusion_jax.tracking.confirmation import FILL_FEATURES
+    from motsfusion_jax.tracking.merging import OnlineMerger
+    from motsfusion_jax.tracking.records import EndMotion, FillEntry, MergeResult, TrackletEnds, Tracklet
+
+    speed, cov = 1.5, np.eye(2) * 0.05**2
+
+    def end(frame, moving=False):
+        step = np.array([speed, 0.0, 0.0]) if moving else None
+        return EndMotion(frame, np.array([speed * frame, 20.0]), 1.0, cov, step, None, 0.5, np.zeros((0, 3)))
+
+    def entry(frame):
+        return FillEntry(frame, (0.0, 0.0, 1.0, 1.0), None, np.zeros(3), np.zeros(len(FILL_FEATURES)))
+
+    class Stub:  # forward prediction fills frame 10 alone; a gap is filled wherever asked
+        def __init__(self):
+            self.asked = []
+
+        def extend_one(self, tracklet, frame_from, frame_to, prev_box, reference_box):
+            return entry(frame_to) if frame_to == 10 else None
+
+        def fill_between(self, earlier, later, frames):
+            self.asked.append((earlier.id, later.id, frames))
+            return [entry(f) for f in frames]
+
+    def run(delay):
+        tracklets = [Tracklet(1, 1, list(range(10)), boxes=[(0.0, 0.0, 1.0, 1.0)] * 10), Tracklet(3, 1, list(range(14, 20)))]
+        merge = MergeResult(ends={1: TrackletEnds(1, 1, end(0), end(9, True)), 3: TrackletEnds(3, 1, end(14), end(19, True))},
+                            model=ConstantTurn())
+        stub = Stub()
+        merger = OnlineMerger(merge, MergeConfig(), RecoveryConfig(), stub)
+        made = {t: [fill.frame for _, fill in merger.step(t, [tr for tr in tracklets if tr.start == t],
+                                                          None if delay is None else max(t - delay, 0))] for t in range(20)}
+        return merge, merger, stub, made
+
+    merge, merger, stub, made = run(2)
+    assert [(link.earlier, link.later) for link in merge.links] == [(1, 3)]
+    assert stub.asked == [(1, 3, range(12, 14))] and made[14] == [12, 13] and made[10] == [10]
+    assert sorted(e.frame for e in merger.active[1].fills) == [10, 12, 13]
+    _, merger, stub, made = run(4)  # the window reaches the forward fill: frame 10 is not filled twice
+    assert stub.asked == [(1, 3, range(10, 14))] and made[14] == [11, 12, 13]
+    _, merger, stub, made = run(None)  # no window: forward prediction alone
+    assert stub.asked == [] and sorted(e.frame for e in merger.active[1].fills) == [10]
+
+
 @pytest.mark.slow
 def test_a_track_of_one_frame_tracklets_is_not_filled():
     """A parked car detected only every other frame: one-frame tracklets, chained by the stationary

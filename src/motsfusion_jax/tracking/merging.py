@@ -439,7 +439,10 @@ class OnlineMerger:
     comparing with the new tracklet's centre at t (one-sided consistency, one assignment per frame; a track
     whose latest tracklet is too short for a motion of its own moves on as it did before it, `carried_end`);
     then every active track not seen at t is filled at t alone, from its forward prediction, by the
-    evidence's ``recoverer`` (`recovery.Recoverer.extend_one`), until its first failed check.
+    evidence's ``recoverer`` (`recovery.Recoverer.extend_one`), until its first failed check.  A link that
+    closes a gap also fills the gap's frames from ``open_from`` on (those not yet reported: the online mode's
+    delay) that have no fill, between the two tracklets as the full mode fills a gap
+    (`recovery.Recoverer.fill_between`).
 
     ``merge.ends`` must hold, by frame t, the end of every tracklet that ended before t (its start as
     `first_frame_end` makes it) and the start of every tracklet starting at t; ``merge.extrapolations`` the
@@ -452,9 +455,10 @@ class OnlineMerger:
         self.active: dict[int, OnlineTrack] = {}
         self.retired: list[OnlineTrack] = []  # tracks too long unseen to be linked or filled again
 
-    def step(self, t: int, new: list[Tracklet]) -> list[tuple[OnlineTrack, FillEntry]]:
-        """Frame t: link the tracklets starting at t to the waiting tracks, then fill every track not seen at t;
-        the fills made at t, as ``(track, fill entry)``."""
+    def step(self, t: int, new: list[Tracklet], open_from: int | None = None) -> list[tuple[OnlineTrack, FillEntry]]:
+        """Frame t: link the tracklets starting at t to the waiting tracks, fill the gaps they close from frame
+        ``open_from`` on (default t: none), then fill every track not seen at t; the fills made, as
+        ``(track, fill entry)``, those of earlier frames first."""
         config, merge, ends, rec = self.config, self.merge, self.merge.ends, self.rec
         horizon = max(config.max_gap, self.recovery.max_extension)
         for root in [root for root, tk in self.active.items() if t - tk.last.end > horizon]:
@@ -470,13 +474,17 @@ class OnlineMerger:
                              gaps, config.link_rule)
         root_of_last = {tk.last.id: tk for tk in waiting}
         continued = set()
+        closed = []  # (track, its tracklet before the link) of each link over a gap
         for link in links:
             tk = root_of_last[link.earlier]
             merge.links.append(Link(tk.last.id, link.later, link.distance, link.kind))
             merge.track_of[link.later] = tk.root
+            before = tk.last
             tk.last, tk.filling, tk.prev_box = next(b for b in new if b.id == link.later), True, None
             tk.members.append(tk.last)
             continued.add(link.later)
+            if tk.last.start - before.end > 1:
+                closed.append((tk, before))
         for b in new:
             if b.id not in continued:
                 merge.track_of[b.id] = b.id
@@ -484,6 +492,15 @@ class OnlineMerger:
         made = []
         if not self.fill:
             return made
+        for tk, before in closed if open_from is not None else ():
+            window = range(max(open_from, before.end + 1), t)
+            if not len(window) or not self.recovery.fills(tk.members):
+                continue
+            filled = {e.frame for e in tk.fills}
+            for entry in self.rec.fill_between(before, tk.last, window):
+                if entry.frame not in filled:
+                    tk.fills.append(entry)
+                    made.append((tk, entry))
         for tk in self.active.values():
             last = tk.last
             recovery = self.recovery

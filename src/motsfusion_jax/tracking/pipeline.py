@@ -243,9 +243,11 @@ class OnlineRun:
         first = self._project(t, previous, new)
         self._ends([tr for tr in previous if tr.frames[-1] != t], new, first)
         clock.lap("fusion")
-        fills = self.merger.step(t, new)
+        fills = self.merger.step(t, new, open_from=self.emitted)
         clock.lap("merging+recovery")
-        self._frame(t, fills)
+        for f in sorted({fill.frame for _, fill in fills if fill.frame < t}):  # a gap a link closed, not yet reported
+            self._settle(f, [_fill_entry(track, fill) for track, fill in fills if fill.frame == f])
+        self._frame(t, [(track, fill) for track, fill in fills if fill.frame == t])
         out = self._emit(t - self.delay)
         clock.lap("output")
         return out
@@ -344,24 +346,31 @@ class OnlineRun:
         return fusion.fused_motions(ended, ([r[0] for r in rows], src, dst, inliers), self.singles, self.evidence, fits, covariances)
 
     def _frame(self, t: int, fills: list) -> None:
-        """Frame t's entries made non-overlapping (`output.separated_rles`, as `output.to_tracks`) and numbered."""
-        h, w = self.seq.image_size
-        offset = self.seq.calib.reference_offset
+        """Frame t's entries (its tracklets' detections, then ``fills``: ``(track, fill entry)``) made
+        non-overlapping and numbered (`_settle`)."""
         entries = []
         for tr in sorted(self.builder.active, key=lambda tr: (tr.start, tr.id)):
             if tr.frames[-1] == t:
                 box3d = tr.boxes3d[-1] if tr.boxes3d else None
                 entries.append(_Entry(tr.scores[-1], self.merge.track_of[tr.id], tr.class_id, tr.masks[-1], tr.boxes[-1], box3d))
-        for track, fill in sorted(fills, key=lambda f: f[0].root):
-            entries.append(_Entry(0.0, track.root, track.last.class_id, fill.mask, tuple(float(v) for v in fill.box), fill.box3d,
-                                  fill.features))
-        for key in sorted({e.key for e in entries if e.key not in self.ids}, key=str):
+        entries += [_fill_entry(track, fill) for track, fill in sorted(fills, key=lambda f: f[0].root)]
+        self._settle(t, entries, detected=True)
+
+    def _settle(self, t: int, added: list, detected: bool = False) -> None:
+        """Frame t's records from its entries so far and ``added``: made non-overlapping (`output.separated_rles`,
+        as `output.to_tracks`) and numbered.  Fills a link adds to a frame not yet reported settle it again;
+        a frame's detections (``detected``: its first settling) count as their tracks' evidence once."""
+        h, w = self.seq.image_size
+        offset = self.seq.calib.reference_offset
+        for key in sorted({e.key for e in added if e.key not in self.ids}, key=str):
             self.ids[key] = len(self.ids) + 1
         frame = self.frames.setdefault(t, _Frame())
-        entries.sort(key=lambda e: -e.score)
+        frame.entries += added
+        frame.records, frame.fills = [], {}
+        entries = sorted(frame.entries, key=lambda e: -e.score)
         for e, mask in zip(entries, separated_rles([e.mask for e in entries], (h, w), self.depth_of, t)):
             tid = self.ids[e.key]
-            if e.fill is None:
+            if e.fill is None and detected:
                 found = self.track_evidence.setdefault(tid, [e.class_id, [], [], []])
                 found[1].append(t)
                 found[2].append(e.score)
@@ -372,8 +381,6 @@ class OnlineRun:
             if e.fill is not None:
                 frame.fills[tid] = e.fill
         frame.records.sort(key=lambda r: r.track_id)
-        if self.keep:
-            self.unconfirmed += frame.records
 
     def _emit(self, last: int) -> list[TrackRecord]:
         """The records of frames ``emitted .. last`` under the output policy, judged on what is known now."""
@@ -382,6 +389,8 @@ class OnlineRun:
         for t in range(self.emitted, last + 1):
             frame = self.frames.pop(t, _Frame())
             records = frame.records
+            if self.keep:
+                self.unconfirmed += records
             for r in records:
                 if r.track_id not in evidence:
                     evidence[r.track_id] = _track_evidence(self.track_evidence.get(r.track_id, (r.class_id, [], [], [])))
@@ -413,10 +422,16 @@ class _Entry:
         self.score, self.key, self.class_id, self.mask, self.box, self.box3d, self.fill = score, key, class_id, mask, box, box3d, fill
 
 
+def _fill_entry(track, fill) -> _Entry:
+    """A fill of a track (`merging.OnlineTrack`) as a frame's entry."""
+    return _Entry(0.0, track.root, track.last.class_id, fill.mask, tuple(float(v) for v in fill.box), fill.box3d, fill.features)
+
+
 class _Frame:
-    """A frame's records before the output policy, and its fills' features by track id."""
+    """A frame's entries, its records before the output policy, and its fills' features by track id."""
 
     def __init__(self):
+        self.entries: list[_Entry] = []
         self.records: list[TrackRecord] = []
         self.fills: dict[int, np.ndarray] = {}
 

@@ -50,6 +50,10 @@ class Recoverer(Protocol):
         """The fill of ``frame_to``, next to ``frame_from`` beyond the track's last (or first) tracklet ``tracklet``
         (``prev_box``: the box at ``frame_from``; ``reference_box``: the tracklet's real one there), or None."""
 
+    def fill_between(self, earlier: Tracklet, later: Tracklet, frames: range) -> list[FillEntry]:
+        """The fills of ``frames`` (inside the gap between two merged tracklets) that pass the check, as
+        `fill_chains` fills that gap (the online mode's fills of the gap a link closes within its delay)."""
+
 
 def recover(tracklets: list[Tracklet], merge: MergeResult, recoverer: Recoverer, config: RecoveryConfig, *,
             progress: Progress = False) -> list[RecoveredTracklet]:

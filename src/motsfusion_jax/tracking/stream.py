@@ -28,12 +28,14 @@ from .segmenters import Segmenter
 
 class FrameBuffer:
     """The frames an `OnlineTracker` has been given, behind the `host.sequence.Sequence` interface the stages
-    read: every frame's pose, the detections and dense inputs of the last `KEEP` frames."""
+    read: every frame's pose, the detections and dense inputs of the last ``keep`` frames (at least `KEEP`; the
+    tracker keeps its delay's frames and one more, which the fills of a gap a link closes read)."""
 
     KEEP = 3
 
     def __init__(self, name: str, calib: Calibration, image_size: tuple[int, int], inputs: frozenset[str]):
         self.name, self.calib, self.image_size, self.inputs = name, calib, tuple(image_size), inputs
+        self.keep = self.KEEP
         self._poses = np.zeros((64, 4, 4))
         self.num_frames = 0
         self._detections: dict[int, Detections] = {}
@@ -61,7 +63,7 @@ class FrameBuffer:
         if flow_backward is not None:
             self._flow_backward[t] = flow_backward
         for store in (self._detections, self._flow_forward, self._flow_backward, self._depth):
-            for old in [k for k in store if k < t - self.KEEP]:
+            for old in [k for k in store if k < t - self.keep]:
                 del store[old]
         return t
 
@@ -69,13 +71,20 @@ class FrameBuffer:
         return self._detections[t]
 
     def flow_forward(self, t: int) -> Flow | None:
-        return self._flow_forward.get(t)
+        return self._kept(t, self._flow_forward)
 
     def flow_backward(self, t: int) -> Flow | None:
-        return self._flow_backward.get(t)
+        return self._kept(t, self._flow_backward)
 
     def depth(self, t: int) -> Depth | None:
-        return self._depth.get(t)
+        return self._kept(t, self._depth)
+
+    def _kept(self, t: int, store: dict):
+        """Frame t's entry of ``store`` (None: not given); a frame no longer kept is an error, not a missing input."""
+        if t < self.num_frames - 1 - self.keep:
+            raise LookupError(f"frame {t} is no longer kept (the buffer holds frames {self.num_frames - 1 - self.keep} "
+                              f"to {self.num_frames - 1})")
+        return store.get(t)
 
     def ground_truth(self, t: int):
         return None
@@ -266,6 +275,7 @@ class OnlineTracker:
         config = getattr(evidence, "config", self.config)
         self.run = OnlineRun(self.frames, config, evidence, self.models, segmenter=self.segmenter)
         self.delay = self.run.delay
+        self.frames.keep = max(FrameBuffer.KEEP, self.delay + 1)  # the frames a gap's fills may read (the evidence's delay)
 
     def finish(self) -> list[TrackRecord]:
         """The records of the frames not yet reported (the last ``delay`` frames); the tracker takes no more frames."""

@@ -358,8 +358,8 @@ class BoxRecoverer:
         index = tracklet.frames.index(end.frame) if end.frame in tracklet.frames else (-1 if side == "end" else 0)
         return rec, float(headings[index]), np.median(dims[near], axis=0)
 
-    def gap_candidates(self, earlier: Tracklet, later: Tracklet) -> list[_Candidate]:
-        """A box for every frame strictly between two merged tracklets."""
+    def gap_candidates(self, earlier: Tracklet, later: Tracklet, frames: range | None = None) -> list[_Candidate]:
+        """A box for every frame strictly between two merged tracklets (``frames``: those of them; default all)."""
         a_side, b_side = self._side(earlier, "end"), self._side(later, "start")
         if a_side is None or b_side is None:
             return []
@@ -368,7 +368,7 @@ class BoxRecoverer:
         a, b = earlier.end, later.start
         box_a, box_b = np.asarray(earlier.boxes[-1]), np.asarray(later.boxes[0])
         out = []
-        for f in range(a + 1, b):
+        for f in range(a + 1, b) if frames is None else range(max(frames.start, a + 1), min(frames.stop, b)):
             w = (f - a) / (b - a)
             ka, kb = f - rec_a.end.frame, rec_b.end.frame - f
             centre = (1 - w) * predicted_centre(rec_a, ka) + w * predicted_centre(rec_b, kb)
@@ -468,6 +468,11 @@ class BoxRecoverer:
         masked = iter(self.with_masks([e for entries in found for e in entries],
                                       [chain[0].class_id for chain, entries in zip(chains, found) for _ in entries]))
         return [[next(masked) for _ in entries] for entries in found]
+
+    def fill_between(self, earlier: Tracklet, later: Tracklet, frames: range) -> list[FillEntry]:
+        """The fills of ``frames`` inside the gap between two merged tracklets (`recovery.Recoverer`)."""
+        found = self.accepted(self.gap_candidates(earlier, later, frames), False)
+        return self.with_masks(found, [earlier.class_id] * len(found))
 
     def extend_one(self, tracklet: Tracklet, frame_from: int, frame_to: int, prev_box, reference_box) -> FillEntry | None:
         """One frame beyond a track's end (the online mode's fill of the current frame), or None."""

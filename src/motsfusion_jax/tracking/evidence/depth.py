@@ -604,19 +604,22 @@ class DepthRecoverer:
         spread = max(max(e.spread for e in ends), c.min_spread)
         return min(c.check_max, c.check_factor * spread)
 
-    def fill_gap(self, earlier: Tracklet, later: Tracklet) -> Generator[int, None, list]:
-        """Frames strictly between two merged tracklets that pass the check, as a job of `run_in_frame_order`:
-        it yields each frame before it reads that frame's inputs, and returns its `records.FillEntry` s."""
+    def fill_gap(self, earlier: Tracklet, later: Tracklet, frames: range | None = None) -> Generator[int, None, list]:
+        """Frames strictly between two merged tracklets (``frames``: those of them, by default all) that pass the
+        check, as a job of `run_in_frame_order`: it yields each frame before it reads that frame's inputs, and
+        returns its `records.FillEntry` s.  Each frame's box is flow-warped from the one before it (the
+        earlier tracklet's last, or the interpolated box where ``frames`` starts later)."""
         c = self.config
         rec_a, rec_b = self.reconstruction(earlier.id, "end"), self.reconstruction(later.id, "start")
         if rec_a is None or rec_b is None:
             return []
         limit = self._spread_limit(rec_a.end, rec_b.end)
         a, b = earlier.end, later.start
+        frames = range(a + 1, b) if frames is None else range(max(frames.start, a + 1), min(frames.stop, b))
         box_a, box_b = np.asarray(earlier.boxes[-1]), np.asarray(later.boxes[0])
-        prev = tuple(box_a)
+        prev = tuple(box_a + (frames.start - 1 - a) / (b - a) * (box_b - box_a))
         out = []
-        for f in range(a + 1, b):
+        for f in frames:
             yield f
             w = (f - a) / (b - a)
             ca = predicted_centre(rec_a, f - rec_a.end.frame)
@@ -636,6 +639,10 @@ class DepthRecoverer:
                                          (1 - w) ** 2 * cov_a + w ** 2 * cov_b, (1 - w) * moving_a + w * moving_b, quality)
                 out.append(self._entry(f, box, pixels, pred.centre, features))
         return out
+
+    def fill_between(self, earlier: Tracklet, later: Tracklet, frames: range) -> list[FillEntry]:
+        """The fills of ``frames`` inside the gap between two merged tracklets (`recovery.Recoverer`)."""
+        return run_in_frame_order([self.fill_gap(earlier, later, frames)])[0]
 
     def extend_one(self, tracklet: Tracklet, frame_from: int, frame_to: int, prev_box, reference_box) -> FillEntry | None:
         """One frame beyond a track's end (or before its start), from ``frame_from`` next to it: the fill, or
