@@ -8,7 +8,9 @@ Kitti2DBox (HOTA, CLEAR with KITTI's IDS and MOTChallenge's IDS*), both classes.
 Every tracker setting of a grid (`VARIANTS`: stage 1's score threshold and gate,
 merging's threshold; per class, the classes never meet) is tracked once per mode
 with the output policy off; a policy is then applied to those results as
-`track_sequence` applies it (it only drops entries).  For each fold of
+`track_sequence` applies it (it only drops entries).  The online mode's results so hold
+no fills of the gaps a link closes within its delay (the policy off has none); the online
+rows are those of forward prediction alone.  For each fold of
 `common.FOLDS`, on the other nine sequences and per class: first the setting and
 the policy's detections and mean score (`BASES`, logit-averaged scores) on
 ``nofill``, best HOTA + MOTA; then the fills' largest distance to a detection

@@ -38,7 +38,10 @@ what the online mode's recovery is measured against, as ``nofill`` is for ``full
 Every mode is tracked once with the policy off (``WORK/results/SOURCE-unconfirmed``, with ``--evidence``
 other than auto ``SOURCE-EVIDENCE-unconfirmed``);
 a policy is applied to those results exactly as `track_sequence` applies it
-(it only drops result entries), so no policy needs a second tracking run.  Every
+(it only drops result entries), so no policy needs a second tracking run.  One exception: the
+online mode fills the gap a link closes in the frames its delay holds open, and with the policy off
+its delay is 0, so the online rows here hold no such fills (they are those of forward prediction
+alone); `online_gap.py` measures the online mode at the delay it ships with.  Every
 setting's scores are kept beside those results (``tune-grid.pkl``); with
 ``--resume`` a setting scored there before is not scored again (delete the file
 after changing the output policy's code).
