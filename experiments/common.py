@@ -96,11 +96,11 @@ def check_root(root: Path, seqs: list[str]) -> None:
         sys.exit(f"no KITTI sequence {', '.join(missing)} under {root} (need calib/, poses/, label_02/; see docs/data.md)")
 
 
-def _render_one(kitti_root: str, seq: str, folder: str, depth: str, detections: str) -> tuple[str, dict]:
+def _render_one(kitti_root: str, seq: str, folder: str, depth: str, detections: str, seed: int = 0) -> tuple[str, dict]:
     from motsfusion_jax.scenes import DepthModel, SensorConfig, replay_kitti, write_sequence
 
     scene = replay_kitti(kitti_root, seq)
-    stats = write_sequence(scene, SensorConfig(depth=DepthModel(kind=depth), detections=detections), folder,
+    stats = write_sequence(scene, SensorConfig(depth=DepthModel(kind=depth), detections=detections, seed=seed), folder,
                            kitti_root=Path(kitti_root), progress=False)
     return seq, stats
 
@@ -115,13 +115,14 @@ def gap_cell(counts: list[dict]) -> str:
     return f"{sum(c['bridged'] for c in counts)} / {sum(c['detected_both_sides'] for c in counts)}"
 
 
-def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simulated") -> Path:
-    """Replay every sequence once into WORK/DETECTIONS-DEPTH (skipping those already there)."""
-    folder = args.work / f"{'sim' if detections == 'simulated' else detections}-{depth}"
+def render(args, seqs: list[str], depth: str = "stereo", detections: str = "simulated", seed: int = 0) -> Path:
+    """Replay every sequence once into WORK/DETECTIONS-DEPTH (the sensors' noise ``seed`` other than 0:
+    WORK/DETECTIONS-DEPTH-seedN), skipping those already there."""
+    folder = args.work / (f"{'sim' if detections == 'simulated' else detections}-{depth}" + (f"-seed{seed}" if seed else ""))
     todo = [s for s in seqs if not (folder / "generator" / f"{s}.json").is_file()]
     if todo:
         with worker_pool(args.workers) as pool:
-            jobs = [pool.submit(_render_one, str(args.kitti_root), s, str(folder), depth, detections) for s in todo]
+            jobs = [pool.submit(_render_one, str(args.kitti_root), s, str(folder), depth, detections, seed) for s in todo]
             for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"rendering {folder.name}", unit="seq"):
                 job.result()
     return folder

@@ -5,7 +5,11 @@ included), on the replay with stereo depth and the simulated detector, and are s
 class, pooled and per sequence.  The shipped policy was chosen on all twelve sequences (``tune.py``), so
 these are not held-out figures; what they measure is the distance between the two modes under one policy.
 
-    python experiments/online_gap.py --kitti-root KITTI [--workers 2] [--work DIR] [--resume] [--out DIR]
+Several ``--noise-seeds`` render the replay once per seed of its sensor noise (detector, depth, flow); seed 0
+is the one every other experiment renders with, so the others are the same trajectories under noise that no
+setting was chosen on.
+
+    python experiments/online_gap.py --kitti-root KITTI [--noise-seeds 0,1] [--workers 2] [--work DIR] [--resume] [--out DIR]
 """
 
 from __future__ import annotations
@@ -50,37 +54,45 @@ def _score(data: str, results: str, seq: str) -> tuple[str, dict]:
 def main(argv=None) -> int:
     from motsfusion_jax.evaluation.mots import combined
 
-    args = common.parser(__doc__.split("\n\n")[0]).parse_args(argv)
-    seqs = args.seqs.split(",")
+    p = common.parser(__doc__.split("\n\n")[0])
+    p.add_argument("--noise-seeds", default="0", help="comma-separated seeds of the replay's sensor noise (default 0, "
+                   "the seed every other experiment renders with; no setting was chosen under another)")
+    args = p.parse_args(argv)
+    seqs, noise_seeds = args.seqs.split(","), [int(v) for v in args.noise_seeds.split(",")]
     common.check_root(args.kitti_root, seqs)
-    data = common.render(args, seqs, "stereo", "simulated")
-    results = args.work / "results" / f"shipped-{data.name}"
-    todo = [s for s in seqs if not (args.resume and all((results / m / f"{s}.txt").is_file() for m in MODES))]
-    with worker_pool(args.workers) as pool:
-        jobs = [pool.submit(_track, str(data), s, str(results)) for s in todo]
-        for job in tqdm(as_completed(jobs), total=len(jobs), desc="tracking", unit="seq"):
-            job.result()
-        scored = [pool.submit(_score, str(data), str(results), s) for s in seqs]
-        raw = dict(job.result() for job in tqdm(scored, desc="scoring", unit="seq"))
-    rows, report = [], {"command": common.command_line(), "sequences": seqs, "classes": {}}
-    for cls in CLASSES.values():
-        pooled = {m: combined({s: raw[s][(m, cls)] for s in seqs}) for m in MODES}
-        per_seq = {s: {m: combined({s: raw[s][(m, cls)]}) for m in MODES} for s in seqs}
-        report["classes"][cls] = {"pooled": pooled, "per_sequence": per_seq}
-        rows += [[cls, "pooled", m, *(pooled[m][c] for c in COLUMNS)] for m in MODES]
-        for s in seqs:
-            if per_seq[s]["full"]["HOTA"] == 0 and per_seq[s]["online"]["HOTA"] == 0:
-                continue  # no ground truth of the class there
-            gap = per_seq[s]["online"]["HOTA"] - per_seq[s]["full"]["HOTA"]
-            rows.append([cls, s, f"online - full: {gap:+.2f}" + (" (more than 1 below)" if gap < -1 else ""),
-                         *(per_seq[s]["online"][c] for c in COLUMNS)])
+    rows, report = [], {"command": common.command_line(), "sequences": seqs, "noise_seeds": noise_seeds, "classes": {}}
+    for seed in noise_seeds:
+        data = common.render(args, seqs, "stereo", "simulated", seed=seed)
+        results = args.work / "results" / f"shipped-{data.name}"
+        todo = [s for s in seqs if not (args.resume and all((results / m / f"{s}.txt").is_file() for m in MODES))]
+        with worker_pool(args.workers) as pool:
+            jobs = [pool.submit(_track, str(data), s, str(results)) for s in todo]
+            for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"tracking {data.name}", unit="seq"):
+                job.result()
+            scored = [pool.submit(_score, str(data), str(results), s) for s in seqs]
+            raw = dict(job.result() for job in tqdm(scored, desc=f"scoring {data.name}", unit="seq"))
+        for cls in CLASSES.values():
+            pooled = {m: combined({s: raw[s][(m, cls)] for s in seqs}) for m in MODES}
+            per_seq = {s: {m: combined({s: raw[s][(m, cls)]}) for m in MODES} for s in seqs}
+            report["classes"].setdefault(cls, {})[str(seed)] = {"pooled": pooled, "per_sequence": per_seq}
+            rows += [[cls, seed, "pooled", m, *(pooled[m][c] for c in COLUMNS)] for m in MODES]
+            for s in seqs:
+                if per_seq[s]["full"]["HOTA"] == 0 and per_seq[s]["online"]["HOTA"] == 0:
+                    continue  # no ground truth of the class there
+                gap = per_seq[s]["online"]["HOTA"] - per_seq[s]["full"]["HOTA"]
+                rows.append([cls, seed, s, f"online - full: {gap:+.2f}" + (" (more than 1 below)" if gap < -1 else ""),
+                             *(per_seq[s]["online"][c] for c in COLUMNS)])
+    spread = []
+    for cls, by_seed in report["classes"].items():
+        gaps = [v["pooled"]["online"]["HOTA"] - v["pooled"]["full"]["HOTA"] for v in by_seed.values()]
+        spread.append(f"{cls}: online - full {min(gaps):+.2f} to {max(gaps):+.2f} HOTA over the noise seeds")
     args.out.mkdir(parents=True, exist_ok=True)
     common.save_json(args.out / "online_gap.json", report)
     common.write_table(args.out / "online_gap.md", "The online mode against the full mode as they ship (KITTI replay)",
-                       ["class", "sequences", "mode (per sequence: the online mode's row)", *COLUMNS], rows,
+                       ["class", "noise seed", "sequences", "mode (per sequence: the online mode's row)", *COLUMNS], rows,
                        [f"Command: `{report['command']}`.", __doc__.split("\n\n")[1].replace("\n", " "),
                         ("Per-sequence rows are the online mode's, with its HOTA minus the full mode's; sequences "
-                         "without ground truth of the class are left out.")])
+                         "without ground truth of the class are left out."), "", "; ".join(spread) + "."])
     return 0
 
 
