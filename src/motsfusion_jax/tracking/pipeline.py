@@ -200,8 +200,9 @@ class OnlineRun:
     is in it, `step` (t) runs every stage on it: stage 1's `tracklets.TrackletBuilder`; the points of each
     tracklet's newest frame pair and the first-frame points of the new tracklets (one `evidence.Evidence.pair_points`
     call for both); for each tracklet that ended at t - 1, its pairs filtered and fitted in one batch, its fused
-    motion, its ends and their predictions; `merging.OnlineMerger`'s linking and filling of frame t; the frame's
-    entries made non-overlapping and numbered; and the output policy on what is known ``delay`` frames later.  `step`
+    motion, its ends and their predictions; `merging.OnlineMerger`'s linking and filling of frame t (and of the
+    frames not yet reported of a gap a link closes, settled again); the frame's entries made non-overlapping and
+    numbered; and the output policy on what is known ``delay`` frames later.  `step`
     returns the records of frame ``t - delay`` (none for the first ``delay`` frames), `finish` the last ``delay``.
     A frame that ends long tracklets costs more than one that ends none (docs/api.md gives the figures).
 
