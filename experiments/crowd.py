@@ -34,7 +34,8 @@ AUDIT = ("gt_tracks", "gt_frames", "matched", "start", "end", "inside", "switche
 
 
 def _one_seed(work: str, seed: int, frames: int) -> tuple[int, dict]:
-    """Render, track and score one seed: raw TrackEval results and track lives per (tracker, class)."""
+    """Render (once: a crowd already under WORK/crowd is reused), track and score one seed: raw TrackEval results
+    and track lives per (tracker, class), and merging's links judged per ``("links", class)``."""
     from motsfusion_jax.evaluation.mots import CLASS_NAMES, load_sequence, sequence_metrics
     from motsfusion_jax.host.sequence import Sequence
     from motsfusion_jax.scenes import SensorConfig, write_sequence
