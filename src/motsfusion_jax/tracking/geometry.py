@@ -206,6 +206,14 @@ class Reconstruction:
         return None if end is None else Reconstruction(end, merge.extrapolations.get((tracklet_id, side)))
 
 
+def gap_frames(earlier_end: int, later_start: int, frames: range | None = None) -> range:
+    """The frames strictly between two merged tracklets' ``earlier_end`` and ``later_start``: all of them, or
+    those of ``frames`` (the online mode fills only the frames it has not reported yet)."""
+    if frames is None:
+        return range(earlier_end + 1, later_start)
+    return range(max(frames.start, earlier_end + 1), min(frames.stop, later_start))
+
+
 def predicted_centre(rec: Reconstruction, k: int) -> np.ndarray:
     """The world centre ``k`` steps away from the end (the end's own where nothing is predicted: stationary)."""
     if rec.track is not None and k < len(rec.track[0]):

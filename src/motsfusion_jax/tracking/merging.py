@@ -35,7 +35,7 @@ from ..core import bucket, recentre
 from ..core.motion_model import MotionModel, MotionState, candidate_distances, predict_ends, summarise_ends
 from ..core.se2 import rotate
 from .config import LinkKind, MergeConfig, RecoveryConfig
-from .geometry import moved_into_many
+from .geometry import gap_frames, moved_into_many
 from .records import EndMotion, FillEntry, Link, MergeResult, RecoveredTracklet, Tracklet, TrackletEnds, TrackletMotion
 
 BATCH_BUCKET = 64  # batches are padded to a power of two, at least this: few compilations
@@ -493,7 +493,7 @@ class OnlineMerger:
         if not self.fill:
             return made
         for tk, before in closed if open_from is not None else ():
-            window = range(max(open_from, before.end + 1), t)
+            window = gap_frames(before.end, t, range(open_from, t))
             if not len(window) or not self.recovery.fills(tk.members):
                 continue
             filled = {e.frame for e in tk.fills}

@@ -355,12 +355,17 @@ class OnlineRun:
                 box3d = tr.boxes3d[-1] if tr.boxes3d else None
                 entries.append(_Entry(tr.scores[-1], self.merge.track_of[tr.id], tr.class_id, tr.masks[-1], tr.boxes[-1], box3d))
         entries += [_fill_entry(track, fill) for track, fill in sorted(fills, key=lambda f: f[0].root)]
-        self._settle(t, entries, detected=True)
+        self._settle(t, entries)
+        for e in entries:  # each detection is its track's evidence, once (a frame may be settled again)
+            if e.fill is None:
+                found = self.track_evidence.setdefault(self.ids[e.key], [e.class_id, [], [], []])
+                found[1].append(t)
+                found[2].append(e.score)
+                found[3].append(np.nan if e.mask is None else mask_area(e.mask))
 
-    def _settle(self, t: int, added: list, detected: bool = False) -> None:
+    def _settle(self, t: int, added: list) -> None:
         """Frame t's records from its entries so far and ``added``: made non-overlapping (`output.separated_rles`,
-        as `output.to_tracks`) and numbered.  Fills a link adds to a frame not yet reported settle it again;
-        a frame's detections (``detected``: its first settling) count as their tracks' evidence once."""
+        as `output.to_tracks`) and numbered.  Fills a link adds to a frame not yet reported settle it again."""
         h, w = self.seq.image_size
         offset = self.seq.calib.reference_offset
         for key in sorted({e.key for e in added if e.key not in self.ids}, key=str):
@@ -371,11 +376,6 @@ class OnlineRun:
         entries = sorted(frame.entries, key=lambda e: -e.score)
         for e, mask in zip(entries, separated_rles([e.mask for e in entries], (h, w), self.depth_of, t)):
             tid = self.ids[e.key]
-            if e.fill is None and detected:
-                found = self.track_evidence.setdefault(tid, [e.class_id, [], [], []])
-                found[1].append(t)
-                found[2].append(e.score)
-                found[3].append(np.nan if e.mask is None else mask_area(e.mask))
             if e.mask is not None and mask is None:
                 continue  # every pixel went to other masks
             frame.records.append(TrackRecord(t, tid, e.class_id, e.score, e.box, mask, (h, w), reference_box3d(e.box3d, offset)))

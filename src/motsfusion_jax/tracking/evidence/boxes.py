@@ -40,7 +40,7 @@ from ...core.box_model import box_measurements
 from ...host.rle import pixels_to_rle
 from ...host.sequence import Sequence
 from ..config import RecoveryConfig, TrackerConfig
-from ..geometry import Reconstruction, box_iou, median_point, predicted_centre, predicted_covariance, predicted_turn, project_boxes
+from ..geometry import Reconstruction, box_iou, gap_frames, median_point, predicted_centre, predicted_covariance, predicted_turn, project_boxes
 from ..records import CLASSES, FILL_FEATURES, Detection, FillEntry, MergeResult, PairToFit, Tracklet, TrackletMotion, fill_features
 from ..segmenters import BoxSilhouetteSegmenter, PredictedObject, Segmenter, box_share
 from .depth import STREAM_PAIRS, DepthEvidence, pad_point_sets
@@ -368,7 +368,7 @@ class BoxRecoverer:
         a, b = earlier.end, later.start
         box_a, box_b = np.asarray(earlier.boxes[-1]), np.asarray(later.boxes[0])
         out = []
-        for f in range(a + 1, b) if frames is None else range(max(frames.start, a + 1), min(frames.stop, b)):
+        for f in gap_frames(a, b, frames):
             w = (f - a) / (b - a)
             ka, kb = f - rec_a.end.frame, rec_b.end.frame - f
             centre = (1 - w) * predicted_centre(rec_a, ka) + w * predicted_centre(rec_b, kb)

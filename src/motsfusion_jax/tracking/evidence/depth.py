@@ -33,7 +33,7 @@ from ...host.progress import Progress, steps
 from ...host.rle import pixels_to_rle, rle_pixels
 from ...host.sequence import Depth, Flow, Sequence
 from ..config import FusionConfig, RecoveryConfig, TrackerConfig, TrackletConfig
-from ..geometry import (Reconstruction, box_iou, median_point, padded_points, position_covariances, predicted_centre, predicted_covariance,
+from ..geometry import (Reconstruction, box_iou, gap_frames, median_point, padded_points, position_covariances, predicted_centre, predicted_covariance,
                         project_boxes, world_points, world_points_of)
 from ..records import CLASSES, Detection, EndMotion, FillEntry, MergeResult, PairToFit, Tracklet, TrackletMotion, fill_features
 from ..segmenters import PredictedObject, ReconstructionSegmenter, Segmenter, box_share
@@ -615,7 +615,7 @@ class DepthRecoverer:
             return []
         limit = self._spread_limit(rec_a.end, rec_b.end)
         a, b = earlier.end, later.start
-        frames = range(a + 1, b) if frames is None else range(max(frames.start, a + 1), min(frames.stop, b))
+        frames = gap_frames(a, b, frames)
         box_a, box_b = np.asarray(earlier.boxes[-1]), np.asarray(later.boxes[0])
         prev = tuple(box_a + (frames.start - 1 - a) / (b - a) * (box_b - box_a))
         out = []
