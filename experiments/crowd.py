@@ -73,26 +73,21 @@ def _one_seed(work: str, seed: int, frames: int) -> tuple[int, dict]:
 
 def _link_audit(seq, result, config, class_id: int) -> dict:
     """Stage 4's links of a class judged against the ground truth: each tracklet is the object most of its
-    detections match (mask IoU > 0.3, one to one per frame), a link is right when both its tracklets are the
-    same object; counts of links and wrong links by kind (`config.LinkKind`)."""
+    detections match (`oracle.detection_owners`, mask IoU > 0.3), a link is right when both its tracklets are
+    the same object; counts of links and wrong links by kind (`config.LinkKind`)."""
     from collections import Counter
 
-    from scipy.optimize import linear_sum_assignment
-
+    from motsfusion_jax.host.masks import MaskStack
     from motsfusion_jax.tracking.evidence.depth import filtered_detections
-    from motsfusion_jax.tracking.oracle import MaskStack, mask_iou, rle_pixels
+    from motsfusion_jax.tracking.oracle import detection_owners
 
     h, w = seq.image_size
     stack, owner = MaskStack(h * w), {}
     for t in range(seq.num_frames):
-        gt, dets = seq.ground_truth(t), filtered_detections(seq, t, config.tracklets)
-        di = [j for j, d in enumerate(dets) if d.class_id == class_id]
-        gi = [k for k in range(len(gt)) if gt.class_ids[k] == class_id]
-        if di and gi:
-            iou = mask_iou([dets[j].pixels for j in di], [rle_pixels(gt.masks[k]) for k in gi], stack, h)
-            for r, c in zip(*linear_sum_assignment(-iou)):
-                if iou[r, c] > 0.3:
-                    owner[(t, tuple(dets[di[r]].box))] = int(gt.obj_ids[gi[c]])
+        dets = filtered_detections(seq, t, config.tracklets)
+        for d, found in zip(dets, detection_owners(dets, seq.ground_truth(t), stack, h, min_iou=0.3)):
+            if found is not None:
+                owner[(t, tuple(d.box))] = found
     objects = {}
     for tr in result.tracklets:
         found = Counter(owner[key] for key in zip(tr.frames, map(tuple, tr.boxes)) if key in owner)
@@ -104,17 +99,6 @@ def _link_audit(seq, result, config, class_id: int) -> dict:
             counts[str(link.kind)] += 1
             counts[f"{link.kind} wrong"] += objects[link.earlier] is None or objects[link.earlier] != objects[link.later]
     return dict(counts)
-
-
-def _best_setting(results: dict, peer: str, cls: str) -> str:
-    """A peer's setting with the best HOTA + sMOTSA of a class on one seed (``results``: `_one_seed`'s)."""
-    from motsfusion_jax.evaluation.mots import combined
-
-    def objective(name):
-        m = combined({"seed": results[(name, cls)]["metrics"]})
-        return m["HOTA"] + m["sMOTSA"]
-
-    return max((peers.setting_name(peer, o) for o in peers.settings(peer)), key=objective)
 
 
 def _row(metrics: dict) -> list:
@@ -135,10 +119,12 @@ def main(argv=None) -> int:
         jobs = [pool.submit(_one_seed, str(args.work), s, args.frames) for s in seeds]
         per_seed = dict(job.result() for job in tqdm(as_completed(jobs), total=len(jobs), desc="crowds", unit="seed"))
     settings = [peers.setting_name(peer, o) for peer in peers.PEERS for o in peers.settings(peer)]
+    raw = {s: {key: v["metrics"] for key, v in per_seed[s].items() if key[0] != "links"} for s in seeds}  # TrackEval results
     report = {"command": common.command_line(), "seeds": seeds, "frames": args.frames, "classes": {}}
     rows, audit_rows, link_rows = [], [], []
     for cls in CLASSES:
-        picks = {peer: {s: _best_setting(per_seed[s], peer, cls) for s in seeds} for peer in peers.PEERS}
+        picks = {peer: {s: common.best_setting(raw, [s], [peers.setting_name(peer, o) for o in peers.settings(peer)],
+                                               lambda name, cls=cls: (name, cls)) for s in seeds} for peer in peers.PEERS}
         who_runs = {f"this project, {m}": {s: f"project-{m}" for s in seeds} for m in MODES}
         who_runs.update({peer.removesuffix("Tracker"): picks[peer] for peer in peers.PEERS})
         pooled = {who: combined({s: per_seed[s][(run[s], cls)]["metrics"] for s in seeds}) for who, run in who_runs.items()}

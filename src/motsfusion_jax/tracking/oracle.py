@@ -18,6 +18,23 @@ from .evidence.depth import filtered_detections
 from .records import Tracklet
 
 
+def detection_owners(dets, gt, stack: MaskStack, height: int, min_iou: float = 0.0) -> list[tuple[int, int] | None]:
+    """The ground-truth object ``(class, object id)`` each detection of a frame takes, or None: per class, the
+    one-to-one assignment of most mask overlap, where the IoU is over ``min_iou``."""
+    owner = [None] * len(dets)
+    for c in (CAR, PEDESTRIAN):
+        di = [j for j, d in enumerate(dets) if d.class_id == c]
+        gi = [k for k in range(len(gt)) if gt.class_ids[k] == c]
+        if not di or not gi:
+            continue
+        iou = mask_iou([dets[j].pixels for j in di], [rle_pixels(gt.masks[k]) for k in gi], stack, height)
+        rows, cols = linear_sum_assignment(-iou)
+        for r, col in zip(rows, cols):
+            if iou[r, col] > min_iou:
+                owner[di[r]] = (c, int(gt.obj_ids[gi[col]]))
+    return owner
+
+
 def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> list[Tracklet]:
     """One tracklet per ground-truth identity (and one per unmatched detection)."""
     config = config or TrackletConfig()
@@ -30,17 +47,7 @@ def oracle_tracklets(seq: Sequence, config: TrackletConfig | None = None) -> lis
         if gt is None:
             raise ValueError(f"the oracle needs ground truth, and sequence {seq.name} has none for frame {t}")
         dets = filtered_detections(seq, t, config)
-        owner = [None] * len(dets)
-        for c in (CAR, PEDESTRIAN):
-            di = [j for j, d in enumerate(dets) if d.class_id == c]
-            gi = [k for k in range(len(gt)) if gt.class_ids[k] == c]
-            if not di or not gi:
-                continue
-            iou = mask_iou([dets[j].pixels for j in di], [rle_pixels(gt.masks[k]) for k in gi], stack, h)
-            rows, cols = linear_sum_assignment(-iou)
-            for r, col in zip(rows, cols):
-                if iou[r, col] > 0:
-                    owner[di[r]] = (c, int(gt.obj_ids[gi[col]]))
+        owner = detection_owners(dets, gt, stack, h)
         for j, d in enumerate(dets):
             key = owner[j]
             if key is None:
